@@ -120,3 +120,75 @@ def test_dry_run_prints_the_plan(tmp_path, capsys):
     assert "runs/pretrain/AntContinuousGoal/hat/300k/seed2" in out and "Walker" not in out
     assert "CPU-hours" in out
     assert not (tmp_path / "r").exists()  # a dry run writes nothing
+
+
+def test_every_method_of_the_experiments_starts_at_the_composites_action_noise():
+    """The comparison must not turn on initial noise: each spec's first policy has the composite's initial std."""
+    import gymnasium as gym
+    import numpy as np
+    import torch
+
+    import hatrl.envs  # noqa: F401  (registers the tasks)
+    from hatrl.methods import METHODS as REGISTERED
+    from hatrl.methods import get_method
+
+    env = gym.make("hatrl/AntContinuousGoal-v0")
+    obs_space, act_space = env.observation_space, env.action_space
+    env.close()
+    torch.manual_seed(0)
+    n = 4096
+    obs = {k: torch.as_tensor(np.stack([sp.sample() for _ in range(n)]), dtype=torch.float32).clamp(-3, 3)
+           for k, sp in obs_space.spaces.items()}
+    stds = {}
+    for key, spec in METHODS.items():
+        name = spec.pretrain or spec.transfer
+        if name not in REGISTERED:
+            continue
+        m = get_method(name)
+        pol = m.make_policy(obs_space, act_space, dict(spec.policy_kwargs), m.resolve_kwargs(spec.pretrain_kwargs))
+        with torch.no_grad():
+            step = pol.act(obs, pol.initial_state(n))
+        # E[-log N(a; mu, sigma)] = sum_j 0.5 log(2 pi e sigma_j^2): the geometric-mean std of the action noise
+        ent = -step.log_prob.double().mean().item()
+        stds[key] = float(np.exp(ent / act_space.shape[0] - 0.5 * np.log(2 * np.pi * np.e)))
+    assert {"hat", "mcp", "finetune", "scratch"} <= set(stds)
+    assert all(abs(s - 0.5) < 0.05 for s in stds.values()), stds
+
+
+def test_policy_kwargs_of_a_spec_reach_its_runs_and_name_them():
+    graph, _ = plan(get_experiments("comparison"), get_scale("quick"), methods=CORE,
+                    tasks=("TransAntContinuousGoal",))
+    tag = f"-log_std_init{METHODS['finetune'].policy_kwargs['log_std_init']:g}"
+    pre = graph.jobs[f"runs/pretrain/AntContinuousGoal/gaussian{tag}/300k/seed0"]
+    scratch = graph.jobs[f"runs/scratch/TransAntContinuousGoal/gaussian{tag}/200k/seed0"]
+    fine = next(j for j in graph.jobs.values() if j.init_from == pre.id)
+    assert f"from-AntContinuousGoal.gaussian{tag}.300k" in fine.id
+    for j in (pre, scratch, fine):
+        assert j.config["policy_kwargs"] == {"log_std_init": METHODS["finetune"].policy_kwargs["log_std_init"]}
+    hat = graph.jobs["runs/pretrain/AntContinuousGoal/hat/300k/seed0"]  # unchanged ids: nothing to tag
+    assert hat.config["policy_kwargs"] == {}
+
+
+def test_running_an_experiment_in_parts_accumulates_its_arms_in_the_manifest(tmp_path):
+    import json
+
+    from hatrl.experiments.suite import write_manifests
+
+    sc = get_scale("quick")
+    exp = get_experiments("comparison")
+    _, ant = plan(exp, sc, methods=("hat", "scratch"), tasks=("TransAntContinuousGoal",))
+    _, walker = plan(exp, sc, methods=("hat",), tasks=("WalkerHalfSlope",))
+    _, ant_again = plan(exp, sc, methods=("hat",), tasks=("TransAntContinuousGoal",))
+    for m in (ant, walker, ant_again):
+        write_manifests(tmp_path, m)
+    got = json.loads((tmp_path / "experiments" / "comparison.json").read_text())
+    arms = sorted((s["panel"], s["label"]) for s in got["series"])
+    assert arms == [("TransAntContinuousGoal", "HAT"), ("TransAntContinuousGoal", "Scratch"),
+                    ("WalkerHalfSlope", "HAT")]  # planned again: replaced, not doubled
+    _, other_scale = plan(exp, get_scale("quick", seeds=1), methods=("hat",), tasks=("WalkerHalfSlope",))
+    write_manifests(tmp_path, other_scale)  # a different scale's arms are other runs: replaced
+    got = json.loads((tmp_path / "experiments" / "comparison.json").read_text())
+    assert [s["label"] for s in got["series"]] == ["HAT"] and got["scale"]["seeds"] == 1
+    (tmp_path / "experiments" / "comparison.json").write_text("{not json")
+    with pytest.raises(ConfigError, match="not a readable experiment manifest"):
+        write_manifests(tmp_path, walker)

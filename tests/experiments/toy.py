@@ -76,7 +76,8 @@ def toy_experiment(source: str = "hatrl_test/Counter-v0", target: str = "hatrl_t
     adds transfers from two stages of a staged pretraining."""
 
     def arms(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
-        ft, sc = METHODS["finetune"], METHODS["scratch"]
+        # without the specs' policy kwargs, so the ids the runner's tests name stay short
+        ft, sc = (replace(METHODS[k], policy_kwargs={}) for k in ("finetune", "scratch"))
         out = [Arm("A", "Scratch", sc, None, target, s.pretrain_steps, s.transfer_steps),
                Arm("A", "Finetune", ft, source, target, s.pretrain_steps, s.transfer_steps),
                Arm("B", "Finetune", ft, source, target, s.pretrain_steps, s.transfer_steps + 64)]

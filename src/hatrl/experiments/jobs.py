@@ -161,12 +161,18 @@ def est_seconds(job: Job) -> float:
 
 # ------------------------------------------------------------------------------------------------ arms -> jobs
 
-def _config(task: str, method: str, steps: int, seed: int, kwargs: dict[str, Any], scale: Scale) -> dict[str, Any]:
+def _config(task: str, method: str, steps: int, seed: int, kwargs: dict[str, Any], scale: Scale,
+            policy_kwargs: dict[str, Any]) -> dict[str, Any]:
     # tensorboard off: progress.csv holds the same numbers and the sweep writes many runs.
     cfg = TrainConfig(task=task_id(task), method=method, total_steps=steps, seed=seed, method_kwargs=kwargs,
-                      tensorboard=False, checkpoint_every=scale.checkpoint_every,
+                      policy_kwargs=dict(policy_kwargs), tensorboard=False, checkpoint_every=scale.checkpoint_every,
                       ppo=PPOConfig(**{**scale.ppo, "n_steps": scale.n_steps}))
     return cfg.to_dict()
+
+
+def policy_tag(policy_kwargs: dict[str, Any]) -> str:
+    """``{"log_std_init": -0.693} -> "-log_std_init-0.693"``: a job id suffix for non-empty policy kwargs."""
+    return "".join(f"-{k}{_v(v)}" for k, v in sorted(policy_kwargs.items()))
 
 
 def _chain(graph: JobGraph, base: str, tail: str, chain: tuple[int, ...], upto: int, make: Any,
@@ -194,10 +200,10 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
     if m.pretrain is not None:
         assert arm.source is not None, f"{arm.label}: pretraining needs a source task"
         tag, kw = kwargs_tag(m.pretrain, m.pretrain_kwargs, transfer=False)
-        base = f"runs/pretrain/{short_task(arm.source)}/{m.pretrain}{tag}"
+        base = f"runs/pretrain/{short_task(arm.source)}/{m.pretrain}{tag}{policy_tag(m.policy_kwargs)}"
 
         def make_pre(b: int) -> dict[str, Any]:
-            return {"seed": seed, "config": _config(arm.source, m.pretrain, b, seed, kw, scale)}
+            return {"seed": seed, "config": _config(arm.source, m.pretrain, b, seed, kw, scale, m.policy_kwargs)}
 
         if arm.pretrain_chain:
             pre_id = _chain(graph, base, f"/seed{seed}", arm.pretrain_chain, arm.pretrain_steps, make_pre, (), None)
@@ -209,9 +215,11 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
         assert m.transfer is not None, f"{arm.label}: a target task needs a transfer method"
         transfer = pre_id is not None
         tag, kw = kwargs_tag(m.transfer, m.transfer_kwargs, transfer=transfer)
+        if not transfer:  # Scratch: the policy kwargs are its own; a transfer's are its source's (in from-...)
+            tag += policy_tag(m.policy_kwargs)
 
         def make_run(b: int) -> dict[str, Any]:
-            return {"seed": seed, "config": _config(arm.target, m.transfer, b, seed, kw, scale)}
+            return {"seed": seed, "config": _config(arm.target, m.transfer, b, seed, kw, scale, m.policy_kwargs)}
 
         if transfer:
             assert pre_id is not None

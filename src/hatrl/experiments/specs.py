@@ -143,17 +143,32 @@ class MethodSpec:
     """hatrl method on the target task (``hatrl transfer``, or ``hatrl train`` when ``pretrain`` is None)."""
     pretrain_kwargs: dict[str, Any] = field(default_factory=dict)
     transfer_kwargs: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Policy kwargs of the first run of the arm (the pretraining, or Scratch's run); a transfer builds its kept
+    networks as its source did, so it gets the same. Non-empty ones are part of the job ids."""
 
+
+FLAT_LOG_STD_INIT = round(math.log(0.5), 3)
+"""Initial log-std of every method whose actions come from one Gaussian (Finetune's and Scratch's flat policy,
+Option-Critic's options, MLSH's sub-policies): -0.693, a std of 0.5, **the composite's initial std**. HAT's and
+MCP's composite starts from 8 primitives of std 1 under gates w = sigmoid(0) = 0.5, a precision of
+sum(w / sigma^2) = 4, i.e. std 0.5; SB3/CleanRL's flat default is std 1 (``log_std_init`` 0). The comparison must
+not turn on the initial noise: on the ant tasks unit noise costs more control penalty than the survival bonus
+earns, and the flat baselines at std 1 learned to end episodes early (quick scale, TransAntContinuousGoal:
+Finetune -5 and Scratch 1 at std 1 vs 961 and 612 at std 0.5, ``benchmarks/results/flat_noise_ant.md``). So the
+experiments start every method at the same std; ``hatrl train`` keeps the SB3 default for a flat policy."""
+
+_FLAT = {"log_std_init": FLAT_LOG_STD_INIT}
 
 METHODS: dict[str, MethodSpec] = {m.key: m for m in (
     MethodSpec("hat", "HAT", "hat", "hat"),
     MethodSpec("mcp", "MCP", "mcp", "mcp"),
-    MethodSpec("finetune", "Finetune", "gaussian", "finetune"),
-    MethodSpec("scratch", "Scratch", None, "gaussian"),
-    MethodSpec("option-critic", "Option-Critic", "option-critic", "option-critic"),
-    MethodSpec("mlsh", "MLSH", "mlsh", "mlsh"),
+    MethodSpec("finetune", "Finetune", "gaussian", "finetune", policy_kwargs=_FLAT),
+    MethodSpec("scratch", "Scratch", None, "gaussian", policy_kwargs=_FLAT),
+    MethodSpec("option-critic", "Option-Critic", "option-critic", "option-critic", policy_kwargs=_FLAT),
+    MethodSpec("mlsh", "MLSH", "mlsh", "mlsh", policy_kwargs=_FLAT),
 )}
-"""The paper's methods, in the order of its figures."""
+"""The paper's methods, in the order of its figures; all start at the same action noise (:data:`FLAT_LOG_STD_INIT`)."""
 
 
 @dataclass(frozen=True)

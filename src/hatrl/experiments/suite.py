@@ -19,11 +19,35 @@ def manifest_dir(out: Path) -> Path:
     return out / "experiments"
 
 
+def _series_key(s: dict) -> tuple:
+    return s["panel"], s["label"], s["x"]
+
+
+def merge_manifest(old: dict, new: dict) -> dict:
+    """``new`` with the arms of ``old`` that it does not plan again: running an experiment in parts into one
+    results directory (``--tasks``/``--methods`` one after another) accumulates its arms, and the report reads
+    them all. An arm planned again replaces its old entry (same panel, label and x). Only a manifest of the same
+    scale is merged: a different scale's arms are other runs, and the new scale replaces them."""
+    if old.get("scale") != json.loads(json.dumps(new.get("scale"))):  # as read back: tuples are lists
+        return new
+    planned = {_series_key(s) for s in new["series"]}
+    kept = [s for s in old.get("series", []) if _series_key(s) not in planned]
+    return {**new, "series": kept + list(new["series"])}
+
+
 def write_manifests(out: Path, manifests: list[dict]) -> None:
-    """``<out>/experiments/<name>.json``: what the report reads to group runs into figures."""
+    """``<out>/experiments/<name>.json``: what the report reads to group runs into figures; merged with the
+    manifest already there (:func:`merge_manifest`)."""
     d = manifest_dir(out)
     d.mkdir(parents=True, exist_ok=True)
     for m in manifests:
+        path = d / f"{m['experiment']}.json"
+        if path.exists():
+            try:
+                m = merge_manifest(json.loads(path.read_text()), m)
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise ConfigError(f"{path} is not a readable experiment manifest ({e}); move it away and rerun "
+                                  f"(the runs themselves are kept and skipped when done)") from e
         tmp = d / f"{m['experiment']}.json.tmp"
         tmp.write_text(json.dumps(m, indent=1))
         os.replace(tmp, d / f"{m['experiment']}.json")
