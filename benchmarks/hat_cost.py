@@ -58,7 +58,7 @@ def make_engine(name: str, n_steps: int, seed: int):
     method, policy_kwargs = POLICIES[name]
     cfg = TrainConfig(task=TASK, method=method, policy_kwargs=policy_kwargs, seed=seed, total_steps=10 * n_steps,
                       ppo=PPOConfig(n_steps=n_steps))
-    engine, envs = build(cfg)
+    engine, envs = build(cfg, full_info=False)  # as `hatrl train`
     engine.reset(seed)
     return engine, envs
 

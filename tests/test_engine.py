@@ -176,3 +176,65 @@ def test_parameter_groups_must_cover_and_be_disjoint():
     with pytest.raises(ValueError, match="in no group"):
         PPO(tiny_config(), Bad(envs.single_observation_space, envs.single_action_space), envs, Schedule())
     envs.close()
+
+
+def test_direct_fused_adam_step_is_bit_identical_to_optimizer_step():
+    from hatrl.algos.ppo import _fast_adam_ok, adam_step
+
+    def make():
+        torch.manual_seed(0)
+        return [torch.nn.Parameter(torch.randn(4, 3)), torch.nn.Parameter(torch.randn(3)),
+                torch.nn.Parameter(torch.randn(2))]
+
+    ref, fast = make(), make()
+    o_ref = torch.optim.Adam(ref, lr=1e-2, eps=1e-5, fused=True)
+    o_fast = torch.optim.Adam(fast, lr=1e-2, eps=1e-5, fused=True)
+    assert _fast_adam_ok(o_fast)
+    for step in range(6):
+        for ps, opt, direct in ((ref, o_ref, False), (fast, o_fast, True)):
+            for q in ps:
+                q.grad = None
+            # the last parameter gets a gradient only from step 3 on (its first step initializes its state)
+            loss = (ps[0].sum(0) * ps[1]).pow(2).sum() + (ps[2].pow(3).sum() if step >= 3 else 0.0)
+            loss.backward()
+            if direct:
+                adam_step(opt, ps, fast=True)
+            else:
+                opt.step()
+        for a, b in zip(ref, fast, strict=True):
+            assert torch.equal(a, b)
+    assert str(o_ref.state_dict()) == str(o_fast.state_dict())
+    o_ref.param_groups[0]["amsgrad"] = True  # options the direct call does not implement: opt.step() instead
+    assert not _fast_adam_ok(o_ref)
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_training_vector_env_equals_gymnasiums_sync_env_except_for_the_info(n_envs):
+    from hatrl.vec import FinalObsSyncVectorEnv
+
+    kw = {"max_episode_steps": 15}  # truncations, besides the ant's falls (terminations) under random actions
+    full = make_vector_env("hatrl/AntContinuousGoal-v0", n_envs, env_kwargs=kw)
+    lean = make_vector_env("hatrl/AntContinuousGoal-v0", n_envs, env_kwargs=kw, full_info=False)
+    assert isinstance(lean, FinalObsSyncVectorEnv) and not isinstance(full, FinalObsSyncVectorEnv)
+    o1, _ = full.reset(seed=3)
+    o2, _ = lean.reset(seed=3)
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(80):
+        a = rng.uniform(-1, 1, (n_envs, 8)).astype(np.float32)
+        o1, r1, te1, tr1, i1 = full.step(a)
+        o2, r2, te2, tr2, i2 = lean.step(a)
+        for k in o1:
+            np.testing.assert_array_equal(o1[k], o2[k])
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(te1, te2)
+        np.testing.assert_array_equal(tr1, tr2)
+        end = te1 | tr1
+        ends += int(end.sum())
+        assert set(i2) <= {"final_obs", "_final_obs"}
+        for i in np.flatnonzero(end):
+            for k in o1:
+                np.testing.assert_array_equal(i1["final_obs"][i][k], i2["final_obs"][i][k])
+    assert ends >= n_envs * 4  # the comparison went through several autoresets
+    full.close()
+    lean.close()

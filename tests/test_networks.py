@@ -56,3 +56,43 @@ def test_gaussian_act_without_grad_equals_the_torch_path() -> None:
             torch.testing.assert_close(a, b.detach(), rtol=1e-5, atol=1e-5)
         ev = pol.evaluate(obs, got.actions, {})  # what the update computes for the stored action
         torch.testing.assert_close(ev.log_prob.detach(), got.log_prob, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+@pytest.mark.parametrize("out_dim", [3, None])
+def test_side_by_side_numpy_equals_each_mlp_and_follows_every_change(activation: str, out_dim: int | None) -> None:
+    from hatrl.policies.networks import SideBySideNumpy
+
+    torch.manual_seed(0)
+    a, b = mlp(7, (32, 16), out_dim, activation), mlp(7, (8, 5), 1 if out_dim else None, activation)
+    extra = torch.nn.Parameter(torch.randn(3))
+    net = SideBySideNumpy([a, b], [extra], derive=lambda t: t[0] * 2)
+    x = np.random.default_rng(0).standard_normal((4, 7)).astype(np.float32)
+
+    def check() -> None:
+        got = net(x)
+        ref = np.concatenate([a(torch.from_numpy(x)).detach().numpy(), b(torch.from_numpy(x)).detach().numpy()], 1)
+        assert got.dtype == np.float32 and got.shape == ref.shape
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(net.derived, extra.detach().numpy() * 2)
+
+    check()
+    with torch.no_grad():
+        b.layers[1].weight.mul_(3.0)  # in place, as Adam: the version counter moves
+        extra.add_(1.0)
+    check()
+    a.load_state_dict({k: torch.randn_like(v) for k, v in a.state_dict().items()})
+    check()
+    a.layers[0].weight = torch.nn.Parameter(torch.zeros(32, 7))  # a new Parameter
+    check()
+    # the engine's optimizer step (fused Adam does not move version counters; adam_step moves them)
+    from hatrl.algos.ppo import adam_step
+
+    params = [*a.parameters(), *b.parameters()]
+    opt = torch.optim.Adam(params, lr=0.1, fused=True)
+    for fast in (False, True):  # the first step initializes Adam's state through opt.step()
+        (a(torch.from_numpy(x)).sum() + b(torch.from_numpy(x)).sum()).backward()
+        adam_step(opt, params, fast=fast)
+        check()
+    with pytest.raises(ValueError, match="one depth"):
+        SideBySideNumpy([a, mlp(7, (8,), 1, activation)])

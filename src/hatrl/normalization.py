@@ -113,8 +113,10 @@ class RewardScaler:
             return rewards.astype(np.float32)
         self.returns = self.returns * self.gamma + rewards
         self.stats.update(self.returns)
-        out = np.clip(rewards / np.sqrt(self.stats.var + self.eps), -self.clip, self.clip)
-        self.returns[episode_end] = 0.0
+        out = rewards / np.sqrt(self.stats.var + self.eps)
+        np.minimum(np.maximum(out, -self.clip, out=out), self.clip, out=out)  # np.clip's wrapper costs more
+        if episode_end.any():
+            self.returns[episode_end] = 0.0
         return out.astype(np.float32)
 
     def state_dict(self) -> dict[str, Any]:

@@ -21,13 +21,14 @@ from hatrl.runs import CHECKPOINT, RunDir, load_checkpoint, read_config
 from hatrl.vec import make_vector_env
 
 
-def build(cfg: TrainConfig, n_envs: int | None = None, vector: str | None = None) -> tuple[PPO, Any]:
+def build(cfg: TrainConfig, n_envs: int | None = None, vector: str | None = None,
+          full_info: bool = True) -> tuple[PPO, Any]:
     """Envs, policy and engine for ``cfg`` (not yet reset or loaded). ``cfg.init_from`` selects the method's
-    transfer schedule."""
+    transfer schedule. ``full_info`` False: the envs' info holds only what the engine reads (training)."""
     transfer = cfg.init_from is not None
     method = get_method(cfg.method, transfer=transfer)
     method_kwargs = method.resolve_kwargs(cfg.method_kwargs, transfer)
-    envs = make_vector_env(cfg.task, n_envs or cfg.n_envs, vector or cfg.vector, cfg.env_kwargs)
+    envs = make_vector_env(cfg.task, n_envs or cfg.n_envs, vector or cfg.vector, cfg.env_kwargs, full_info)
     try:
         torch.manual_seed(cfg.seed)  # the policy's initial parameters follow the seed too
         policy = method.make_policy(envs.single_observation_space, envs.single_action_space,
@@ -116,7 +117,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
                 raise ConfigError("--from and --out are the same directory; transfer into a new --out")
             check_transfer_source(cfg)  # fail before building anything when the source is unusable
     torch.set_num_threads(cfg.torch_threads)
-    engine, envs = build(cfg)  # validates the task, method and kwargs before anything is written
+    engine, envs = build(cfg, full_info=False)  # validates the task, method and kwargs before anything is written
     try:
         if resume and (out / CHECKPOINT).exists():
             engine.load_state_dict(load_checkpoint(out)["engine"])

@@ -15,6 +15,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, VectorEnv
+from gymnasium.vector.utils import concatenate, iterate
 
 from hatrl.errors import ConfigError
 
@@ -103,13 +104,37 @@ def env_factory(task: str, env_kwargs: dict[str, Any]) -> Callable[[], gym.Env]:
     return make
 
 
+class FinalObsSyncVectorEnv(SyncVectorEnv):
+    """Gymnasium's SyncVectorEnv with SAME_STEP autoreset whose ``step`` gathers only ``final_obs`` into its info.
+
+    The training loop reads nothing else from the vector info, and merging every env's info dict into arrays
+    (``_add_info``, per key and step) costs ~20 us per step on Ant-v5 (~9 keys), ~3% of an env step of PPO
+    there. Otherwise the same: the same envs, resets, observations, rewards and flags (tested against
+    SyncVectorEnv); ``hatrl evaluate`` and rollouts, which read the task's info, use the full SyncVectorEnv."""
+
+    def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        infos: dict[str, Any] = {}
+        for i, action in enumerate(iterate(self.action_space, actions)):
+            env = self.envs[i]
+            obs, self._rewards[i], self._terminations[i], self._truncations[i], _ = env.step(action)
+            if self._terminations[i] or self._truncations[i]:
+                infos = self._add_info(infos, {"final_obs": obs}, i)
+                obs, _ = env.reset()
+            self._env_obs[i] = obs
+        self._observations = concatenate(self.single_observation_space, self._env_obs, self._observations)
+        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        return (copy.deepcopy(self._observations) if self.copy else self._observations, np.copy(self._rewards),
+                np.copy(self._terminations), np.copy(self._truncations), infos)
+
+
 def make_vector_env(task: str, n_envs: int, vector: str = "sync",
-                    env_kwargs: dict[str, Any] | None = None) -> VectorEnv:
-    """``n_envs`` copies of ``task`` in a Sync or Async vector env with SAME_STEP autoreset."""
+                    env_kwargs: dict[str, Any] | None = None, full_info: bool = True) -> VectorEnv:
+    """``n_envs`` copies of ``task`` in a Sync or Async vector env with SAME_STEP autoreset. ``full_info`` False
+    (training): the sync env's info holds only ``final_obs`` (:class:`FinalObsSyncVectorEnv`)."""
     check_task(task)
     fns = [env_factory(task, dict(env_kwargs or {})) for _ in range(n_envs)]
     fns[0]().close()  # fail fast, in this process, on bad kwargs
-    cls = AsyncVectorEnv if vector == "async" else SyncVectorEnv
+    cls = AsyncVectorEnv if vector == "async" else (SyncVectorEnv if full_info else FinalObsSyncVectorEnv)
     # copy=False: the engine copies every observation into its buffers (normalization makes new arrays) anyway.
     envs = cls(fns, autoreset_mode=AutoresetMode.SAME_STEP, copy=False)
     if not isinstance(envs.single_action_space, gym.spaces.Box):

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from gymnasium.vector import VectorEnv
 from torch import Tensor
+from torch.autograd.graph import increment_version
 
 from hatrl.algos.gae import compute_gae
 from hatrl.algos.losses import explained_variance, ppo_loss
@@ -59,6 +60,53 @@ def _clip_grad_norm(params: list[torch.nn.Parameter], max_norm: float) -> Tensor
     norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
     torch._foreach_mul_(grads, torch.clamp(max_norm / (norm + 1e-6), max=1.0))
     return norm
+
+
+def _fast_adam_ok(opt: torch.optim.Optimizer) -> bool:
+    """Whether :func:`adam_step` may skip ``opt.step()``: one fused CPU Adam group with plain options, no hooks."""
+    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1 or not hasattr(torch, "_fused_adam_"):
+        return False
+    g = opt.param_groups[0]
+    from torch.optim import optimizer as _opt_mod
+
+    hooks = (opt._optimizer_step_pre_hooks, opt._optimizer_step_post_hooks,
+             _opt_mod._global_optimizer_pre_hooks, _opt_mod._global_optimizer_post_hooks)
+    return (bool(g.get("fused")) and not g["amsgrad"] and not g["maximize"] and not g["capturable"]
+            and not g["differentiable"] and not g.get("decoupled_weight_decay", False)
+            and not isinstance(g["lr"], Tensor) and not any(hooks)
+            and all(q.device.type == "cpu" and q.dtype == torch.float32 for q in g["params"]))
+
+
+def adam_step(opt: torch.optim.Adam, params: list[torch.nn.Parameter], fast: bool) -> None:
+    """``opt.step()`` over ``params`` (those with a gradient; Adam skips the others), calling the fused kernel
+    directly when ``fast`` (see :func:`_fast_adam_ok`); then the stepped parameters' version counters move.
+
+    ``Optimizer.step`` wraps that one kernel in ~0.1 ms of Python per call (profiler records, hooks, state
+    initialization, grouping tensors by device): a tenth of a 64-sample minibatch step of the 64x64 MLPs here.
+    This is the same kernel with the same arguments and the optimizer's own state tensors, so the result is
+    bit-identical and ``opt.state_dict()`` is unchanged; a parameter without Adam state yet (its first step) goes
+    through ``opt.step()``, which initializes it (and steps every parameter of ``opt`` that has a gradient: the
+    caller keeps the others' ``.grad`` None, as :meth:`PPO.update` does for the frozen groups).
+
+    The fused kernel writes the parameters without bumping their version counters (as of torch 2.13), which
+    caches of the weights key on (:class:`~hatrl.policies.networks.SideBySideNumpy`), so they are bumped here."""
+    stepped = [q for q in params if q.grad is not None]
+    if not stepped:
+        return
+    if fast and all(opt.state.get(q) for q in stepped):
+        state = opt.state
+        sts = [state[q] for q in stepped]
+        g = opt.param_groups[0]
+        beta1, beta2 = g["betas"]
+        steps = [st["step"] for st in sts]
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(stepped, [q.grad for q in stepped], [st["exp_avg"] for st in sts],
+                           [st["exp_avg_sq"] for st in sts], [], steps, amsgrad=False, lr=g["lr"], beta1=beta1,
+                           beta2=beta2, weight_decay=g["weight_decay"], eps=g["eps"], maximize=False,
+                           grad_scale=None, found_inf=None)
+    else:
+        opt.step()
+    increment_version(stepped)
 
 
 def _stack_obs(items: list[Any]) -> Any:
@@ -201,6 +249,8 @@ class PPO:
     def _track_episodes(self, r: np.ndarray, end: np.ndarray) -> None:
         self._ep_return += r
         self._ep_length += 1
+        if not end.any():
+            return
         for i in np.flatnonzero(end):
             self.recent_returns.append(float(self._ep_return[i]))
             self.recent_lengths.append(int(self._ep_length[i]))
@@ -220,6 +270,7 @@ class PPO:
         for g, ps in self.groups.items():
             for q in ps:
                 q.requires_grad_(g in trainable)
+                q.grad = None  # a frozen group keeps no stale gradient from an earlier phase for Adam to apply
         if p.anneal_lr:
             lr = p.lr * (1.0 - self.update_idx / max(self.cfg.num_updates, 1))
             for pg in self.optimizer.param_groups:
@@ -229,6 +280,7 @@ class PPO:
         mb = p.minibatch_size
         sums: dict[str, list[Tensor]] = {}
         grad_norms: list[Tensor] = []
+        fast_adam = _fast_adam_ok(self.optimizer)
         stopped_early = False
         extras, states = batch["extras"], batch["states"]
         try:
@@ -254,10 +306,11 @@ class PPO:
                         bad = [k for k, v in {**metrics, **aux_metrics}.items() if not torch.isfinite(v)]
                         raise NonFiniteError(f"non-finite loss at update {self.update_idx + 1} "
                                              f"(non-finite terms: {', '.join(bad) or 'total'})")
-                    self.optimizer.zero_grad(set_to_none=True)
+                    for q in train_params:  # zero_grad(set_to_none=True) on what trains (the rest has no grad)
+                        q.grad = None
                     total.backward()
                     grad_norms.append(_clip_grad_norm(train_params, p.max_grad_norm))
-                    self.optimizer.step()
+                    adam_step(self.optimizer, train_params, fast_adam)
                     for k, v in {**metrics, **aux_metrics}.items():
                         sums.setdefault(k, []).append(v)
                 if p.target_kl is not None and torch.stack(sums["train/approx_kl"][-math.ceil(B / mb):]).mean() \

@@ -10,7 +10,14 @@ import torch
 from torch import Tensor, nn
 
 from hatrl.policies.base import Obs, Policy, PolicyEval, PolicyStep
-from hatrl.policies.networks import LOG_2PI, diag_gaussian_entropy, diag_gaussian_log_prob, flat_obs, mlp
+from hatrl.policies.networks import (
+    LOG_2PI,
+    SideBySideNumpy,
+    diag_gaussian_entropy,
+    diag_gaussian_log_prob,
+    flat_obs,
+    mlp,
+)
 
 
 def obs_dim_and_keys(space: gym.Space) -> tuple[int, list[str] | None]:
@@ -21,6 +28,12 @@ def obs_dim_and_keys(space: gym.Space) -> tuple[int, list[str] | None]:
     if isinstance(space, gym.spaces.Box):
         return int(np.prod(space.shape)), None
     raise TypeError(f"observation space {space} is not a Box or a Dict of Boxes")
+
+
+def _std_and_log_prob_const(tensors: list[np.ndarray]) -> tuple[np.ndarray, np.float32]:
+    """``(std, sum(log_std) + A/2 log(2 pi))`` from ``[log_std]``: what sampling needs, once per update."""
+    log_std = tensors[0]
+    return np.exp(log_std), np.float32(log_std.sum() + 0.5 * LOG_2PI * log_std.shape[0])
 
 
 class GaussianPolicy(Policy):
@@ -70,19 +83,27 @@ class GaussianPolicy(Policy):
         return PolicyStep(actions, log_prob, self.critic(x).squeeze(-1))
 
     def _act_numpy(self, obs: Obs, deterministic: bool) -> PolicyStep:
-        """:meth:`act` through :meth:`MLP.forward_numpy`: the same distribution and the same draws from torch's
-        generator (so seeding and resume are unchanged); values agree with the torch path to float32 rounding."""
+        """:meth:`act` in numpy, actor and critic as one side-by-side MLP (:class:`SideBySideNumpy`): the same
+        distribution and the same draws from torch's generator (so seeding and resume are unchanged); values
+        agree with the torch path to float32 rounding."""
         x = flat_obs(obs, self.obs_keys).numpy()
-        mean = self.mean_net.forward_numpy(x)
-        log_std = self.log_std.detach().numpy()
-        const = log_std.sum() + 0.5 * LOG_2PI * mean.shape[-1]
+        net = self.__dict__.get("_np_net")
+        if net is None or net.mlps[0] is not self.mean_net or net.mlps[1] is not self.critic \
+                or net.tensors[0] is not self.log_std:
+            net = self.__dict__["_np_net"] = SideBySideNumpy([self.mean_net, self.critic], [self.log_std],
+                                                             derive=_std_and_log_prob_const)
+        out = net(x)
+        std, const = net.derived
+        a_dim = std.shape[0]
+        mean, value = out[:, :a_dim], out[:, a_dim]
         if deterministic:
             actions, log_prob = mean, np.full(mean.shape[0], -const, np.float32)
         else:
             eps = torch.randn(mean.shape).numpy()
-            actions = mean + eps * np.exp(log_std)
-            log_prob = (-0.5 * np.einsum("ij,ij->i", eps, eps) - const).astype(np.float32)
-        value = self.critic.forward_numpy(x)[:, 0]
+            actions = mean + eps * std
+            log_prob = np.einsum("ij,ij->i", eps, eps)
+            log_prob *= np.float32(-0.5)
+            log_prob -= const
         return PolicyStep(torch.from_numpy(actions), torch.from_numpy(log_prob), torch.from_numpy(value))
 
     def evaluate(self, obs: Obs, actions: Tensor, extras: dict[str, Tensor]) -> PolicyEval:

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -84,6 +85,83 @@ class MLP(nn.Module):
             p = lin._parameters
             x = F.linear(x, p["weight"], p["bias"])
             if i < n - 1 or self.activate_last:
+                x = act(x)
+        return x
+
+
+class SideBySideNumpy:
+    """Several MLPs that read the same input, run in numpy as **one** MLP whose layers are theirs side by side
+    (the first layers concatenated, deeper ones block-diagonal), for batch-1 inference.
+
+    The flat policy's actor and critic are two 64x64 MLPs on the same observation; at batch 1 each numpy call
+    costs ~1 us of overhead whatever its size, so one pass through [in, 128] -> [128, 128] -> [128, A + 1] costs
+    about half of two passes (and the 128x128 block-diagonal product wastes only ~8k multiply-adds). The fused
+    weights are copies, rebuilt when any parameter changed: a parameter is replaced, gets new storage, or is
+    written in place (its version counter moves: ``load_state_dict``, re-initialization and optimizers do;
+    fused Adam does not as of torch 2.13, so :func:`hatrl.algos.ppo.adam_step` bumps it). The output is
+    ``[B, sum of out dims]``, the MLPs' outputs side by side; it agrees with their ``forward`` to float32
+    rounding (the zero blocks add exact zeros, but the GEMM kernel differs).
+
+    The MLPs must have the same depth, input size, activation and last-layer activation. ``derive`` computes
+    constants from numpy copies of the extra ``tensors`` (e.g. a state-independent log-std) whenever the cache is
+    rebuilt; :attr:`derived` holds its result."""
+
+    def __init__(self, mlps: Sequence[MLP], tensors: Sequence[Tensor] = (),
+                 derive: Callable[[list[np.ndarray]], Any] | None = None) -> None:
+        self.mlps, self.tensors, self.derive = list(mlps), list(tensors), derive
+        depth = {len(m.layers) for m in self.mlps}
+        if len(depth) != 1 or len({m.act for m in self.mlps}) != 1 or len({m.activate_last for m in self.mlps}) != 1 \
+                or len({m.layers[0].in_features for m in self.mlps}) != 1:
+            raise ValueError("SideBySideNumpy needs MLPs of one depth, input size and activation")
+        self.act = NUMPY_ACTIVATIONS[self.mlps[0].act]
+        self.activate_last = self.mlps[0].activate_last
+        # where each parameter lives (its module's parameter dict and name): a replaced Parameter is seen there
+        self._slots = [(lin._parameters, name) for m in self.mlps for lin in m.layers._modules.values()
+                       for name in ("weight", "bias")]
+        self._cached: list[Tensor] = []
+        self._versions: list[int] = []
+        self._ptr = 0
+        self._plan: list[tuple[np.ndarray, np.ndarray]] = []
+        self.derived: Any = None
+
+    def _valid(self) -> bool:
+        cached = self._cached
+        if not cached or cached[0].data_ptr() != self._ptr:
+            return False
+        for (d, name), q in zip(self._slots, cached, strict=False):
+            if d[name] is not q:
+                return False
+        return [q._version for q in cached] == self._versions
+
+    def _rebuild(self) -> None:
+        plan = []
+        for layer in range(len(self.mlps[0].layers)):
+            ws = [m.layers[layer].weight.detach().numpy() for m in self.mlps]  # [out_i, in_i]
+            bs = [m.layers[layer].bias.detach().numpy() for m in self.mlps]
+            if layer == 0:
+                w_t = np.ascontiguousarray(np.concatenate(ws, axis=0).T)
+            else:
+                w_t = np.zeros((sum(w.shape[1] for w in ws), sum(w.shape[0] for w in ws)), np.float32)
+                r = c = 0
+                for w in ws:
+                    w_t[r:r + w.shape[1], c:c + w.shape[0]] = w.T
+                    r, c = r + w.shape[1], c + w.shape[0]
+            plan.append((w_t, np.concatenate(bs).astype(np.float32)))
+        self._plan = plan
+        self.derived = self.derive([t.detach().numpy().copy() for t in self.tensors]) if self.derive else None
+        self._cached = [d[name] for d, name in self._slots] + self.tensors
+        self._versions = [q._version for q in self._cached]
+        self._ptr = self._cached[0].data_ptr()
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        if not self._valid():
+            self._rebuild()
+        act, plan = self.act, self._plan
+        last = len(plan) - 1
+        for i, (w_t, b) in enumerate(plan):
+            x = x @ w_t
+            x += b
+            if i < last or self.activate_last:
                 x = act(x)
         return x
 
