@@ -192,8 +192,19 @@ def _mean_dicts(rows: list[dict[str, float]]) -> dict[str, float]:
 
 def evaluate(run_dir: str | Path, episodes: int = 10, seed: int = 0,
              deterministic: bool = True) -> dict[str, Any]:
+    """:func:`evaluate_policy`, then write the result to ``eval.json`` and append it to ``eval_history.jsonl``."""
+    result = evaluate_policy(run_dir, episodes, seed, deterministic)
+    run_dir = Path(run_dir)
+    (run_dir / "eval.json").write_text(json.dumps(result, indent=2))
+    with open(run_dir / "eval_history.jsonl", "a") as fh:
+        fh.write(json.dumps(result) + "\n")
+    return result
+
+
+def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0,
+                    deterministic: bool = True) -> dict[str, Any]:
     """Run ``episodes`` episodes of the run's policy (mean action unless not ``deterministic``) with its frozen
-    observation normalizer; write ``eval.json`` and append to ``eval_history.jsonl``.
+    observation normalizer; writes nothing.
 
     Besides the returns, the result holds the task's own measures where its ``info`` has numeric scalars:
     ``reward_terms_mean`` (per-episode sums of the ``reward_*`` terms, e.g. progress vs healthy bonus) and
@@ -249,7 +260,4 @@ def evaluate(run_dir: str | Path, episodes: int = 10, seed: int = 0,
               "length_mean": float(np.mean(lengths)), "returns": returns,
               "reward_terms_mean": _mean_dicts(terms), "info_at_end_mean": _mean_dicts(finals),
               "wall_s": time.perf_counter() - t0, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    (run_dir / "eval.json").write_text(json.dumps(result, indent=2))
-    with open(run_dir / "eval_history.jsonl", "a") as fh:
-        fh.write(json.dumps(result) + "\n")
     return result

@@ -93,3 +93,29 @@ def test_plot_learning_curves_still_works(tmp_path):
     write_run(tmp_path, "a", [1.0, 2.0, None, 3.0])
     png = plot_learning_curves({"A": tmp_path / "a"}, tmp_path / "a.png", title="t")
     assert png.exists() and png.stat().st_size > 1000
+
+
+def _evaluation(progress: float, survive: float, goals: float) -> dict:
+    return {"return_mean": progress + survive - 3.0, "episodes": 5, "length_mean": 1000.0,
+            "reward_terms_mean": {"reward_progress": progress - 1.0, "reward_reach": 1.0, "reward_survive": survive,
+                                  "reward_ctrl": -2.0, "reward_contact": -1.0},
+            "info_at_end_mean": {"goals_reached": goals, "distance_to_goal": 3.0}}
+
+
+def test_report_tabulates_task_reward_of_the_deterministic_evaluations_and_claims_on_it(tmp_path):
+    out = tmp_path / "res"
+    # HAT: more return (survival) but less task reward than Finetune: the two claims must disagree
+    write_experiment(out, "comparison", [
+        {"panel": "TransAntContinuousGoal", "label": "HAT", "finals": [900.0, 905.0, 910.0],
+         "rollouts": {"evaluate": [_evaluation(p, 950.0, g) for p, g in ((10.0, 0.0), (12.0, 0.2), (14.0, 0.0))]}},
+        {"panel": "TransAntContinuousGoal", "label": "Finetune", "finals": [500.0, 505.0, 510.0],
+         "rollouts": {"evaluate": [_evaluation(p, 400.0, g) for p, g in ((60.0, 1.0), (70.0, 1.2), (80.0, 0.8))]}},
+    ], seeds=3)
+    assert main(["report", str(out)]) == 0
+    rep = (out / "report.md").read_text()
+    r = row(rep, "| TransAntContinuousGoal |", "| HAT |", "goals reached")
+    # task reward = progress + reach (survive, ctrl and contact left out) = the given progress values; mean 12
+    assert "| 12.0 [" in r and "goals reached: 0.07 [" in r and "| 3/3 |" in r
+    assert "| 959.0 [" in r  # the deterministic return: 12 + 950 - 3
+    assert "holds | HAT > Finetune on TransAntContinuousGoal" in rep  # by return
+    assert "reversed | HAT > Finetune on TransAntContinuousGoal in task reward" in rep

@@ -13,7 +13,8 @@ from hatrl.experiments.specs import EXPERIMENTS
 def test_demo_plan_is_hat_beside_mcp_and_scratch_on_the_ant_pair():
     scale = demo_scale()
     graph, manifests = plan([EXPERIMENTS["comparison"]], scale, methods=DEMO_METHODS)
-    assert sorted(j.split("/")[1] for j in graph.jobs) == ["pretrain", "pretrain", "scratch", "transfer", "transfer"]
+    assert sorted(j.split("/")[1] for j in graph.jobs) == ["evaluate"] * 3 + ["pretrain", "pretrain", "scratch",
+                                                                             "transfer", "transfer"]
     assert {s["label"] for s in manifests[0]["series"]} == {"HAT", "MCP", "Scratch"}
     assert {s["target"] for s in manifests[0]["series"]} == {"TransAntContinuousGoal"}
     assert scale.seeds == 1 and scale.pretrain_steps == DEMO_PRETRAIN_FACTOR * DEMO_TRANSFER_STEPS

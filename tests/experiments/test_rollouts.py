@@ -51,3 +51,26 @@ def test_random_weight_trajectories_use_the_primitives(runs):
     assert all(len(s["xy"]) <= 11 for s in res["samples"])
     with pytest.raises(ConfigError, match="MCP/HAT"):
         random_weight_trajectories(flat, samples=1, steps=2)
+
+
+def test_evaluate_rollout_job_records_the_task_measures_without_touching_the_run(runs, tmp_path):
+    import json
+    import shutil
+
+    from hatrl.experiments.jobs import Job
+    from hatrl.experiments.work import execute
+
+    out = tmp_path / "res"
+    shutil.copytree(runs[1], out / "runs" / "flat")
+    before = sorted(p.name for p in (out / "runs" / "flat").iterdir())
+    job = Job("rollouts/evaluate/episodes2/flat", "rollout", 0, deps=("runs/flat",), steps=2000,
+              rollout={"kind": "evaluate", "run": "runs/flat", "params": {"episodes": 2}})
+    execute(job, out)
+    res = json.loads((out / job.id / "rollout.json").read_text())
+    assert res["episodes"] == 2 and res["deterministic"] and len(res["returns"]) == 2
+    terms = res["reward_terms_mean"]
+    assert {"reward_progress", "reward_survive", "reward_ctrl"} <= set(terms)
+    # the terms are the reward: they add up to the return
+    assert sum(terms.values()) == pytest.approx(res["return_mean"], rel=1e-6, abs=1e-6)
+    assert "goals_reached" in res["info_at_end_mean"]
+    assert sorted(p.name for p in (out / "runs" / "flat").iterdir()) == before  # no eval.json written there

@@ -58,6 +58,69 @@ def final_table(series: list[Series], x_name: str | None = None) -> str:
     return "\n".join(rows)
 
 
+SHAPING_TERMS = ("reward_survive", "reward_ctrl", "reward_contact")
+"""Reward terms that are not the task: the survival bonus and the control and contact costs. What is left of an
+episode's return without them (the ant's progress and reach rewards, the walker's and cheetah's forward or
+target-speed reward) is its **task reward**: at quick budgets the survival bonus alone can make a return of
+~900 on the ant tasks from a policy that stands still."""
+PROGRESS_KEYS = (("goals_reached", "goals reached"), ("x_position", "x at the end (m)"))
+"""The first of these the task reports in its info at episode end is tabulated (ant goals; planar distance)."""
+
+
+def task_reward(evaluation: dict) -> float:
+    """Per-episode sum of a deterministic evaluation's reward terms, without :data:`SHAPING_TERMS`."""
+    terms = evaluation.get("reward_terms_mean", {})
+    if not terms:
+        return float("nan")
+    return float(sum(v for k, v in terms.items() if k not in SHAPING_TERMS))
+
+
+def eval_summaries(s: Series) -> dict[str, Summary]:
+    """Across seeds, from the arm's ``evaluate`` rollouts: ``return``, ``task reward`` and the progress measure."""
+    evs = list(s.rollouts.get("evaluate", {}).values())
+    out = {"return": Summary.of([e["return_mean"] for e in evs]),
+           "task reward": Summary.of([task_reward(e) for e in evs])}
+    for key, label in PROGRESS_KEYS:
+        vals = [e.get("info_at_end_mean", {}).get(key) for e in evs]
+        if evs and all(v is not None for v in vals):
+            out[label] = Summary.of(vals)
+            break
+    return out
+
+
+def eval_table(series: list[Series], x_name: str | None = None) -> str | None:
+    """Markdown table of the deterministic evaluations (``evaluate`` rollouts); None when there are none."""
+    if not any(s.rollouts.get("evaluate") for s in series):
+        return None
+    xcol = f" {x_name} |" if x_name else ""
+    rows = [f"| task |{xcol} method | return (deterministic) | task reward | progress | seeds |",
+            "|---|" + ("---|" if x_name else "") + "---|---|---|---|---:|"]
+    for s in series:
+        e = eval_summaries(s)
+        xv = (f" {s.x:g} |" if s.x is not None else " – |") if x_name else ""
+        prog = next(((k, v) for k, v in e.items() if k not in ("return", "task reward")), None)
+        ptxt = f"{prog[0]}: {prog[1].fmt(2)}" if prog else "–"
+        n = e["return"].n
+        if n == 0:
+            rows.append(f"| {s.panel} |{xv} {s.label} | – | – | – | 0/{s.planned} |")
+        else:
+            rows.append(f"| {s.panel} |{xv} {s.label} | {e['return'].fmt()} | {e['task reward'].fmt()} | {ptxt} "
+                        f"| {n}/{s.planned} |")
+    one = next(e for s in series for e in s.rollouts.get("evaluate", {}).values())
+    return ("Deterministic evaluation of each final policy (mean action, "
+            f"{one.get('episodes', '?')} episodes per seed; mean [95% bootstrap CI] across "
+            "seeds). **Task reward** is the return without the survival bonus and the control and contact costs "
+            "(`hatrl.analysis.report.SHAPING_TERMS`): what the policy does about the task.\n\n" + "\n".join(rows))
+
+
+def _vs_task(exp: Experiment, sec: Section, panel: str, a: str, b: str, text: str) -> None:
+    sa, sb = exp.find(panel, a), exp.find(panel, b)
+    if sa is None or sb is None or not sa.rollouts.get("evaluate") or not sb.rollouts.get("evaluate"):
+        return
+    sec.claims.append(Claim(exp.name, text, greater(eval_summaries(sa)["task reward"],
+                                                    eval_summaries(sb)["task reward"], a, b)))
+
+
 def _fig(sec: Section, caption: str, paths: list[Path]) -> None:
     sec.figures.append((caption, paths[0]))
 
@@ -97,10 +160,15 @@ def comparison(exp: Experiment, fig_dir: Path) -> Section:
         _fig(sec, "Pretraining on the source tasks (what each transfer starts from)",
              fg.plot_curves(pre, fig_dir / "comparison_pretraining", runs="pretrain"))
     sec.tables.append(final_table(exp.series))
+    ev = eval_table(exp.series)
+    if ev:
+        sec.tables.append(ev)
     for panel, series in panels:
         for s in series:
             if s.label != "HAT":
                 _vs(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel}")
+                _vs_task(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel} in task reward "
+                         "(deterministic evaluation)")
     return sec
 
 
@@ -113,6 +181,9 @@ def transfer_range(exp: Experiment, fig_dir: Path) -> Section:
                             xticks={x: f"arc {int(x)}" for x in sorted(arcs)}))
     _fig(sec, "Learning curves per arc", fg.plot_curves(_panels(exp), fig_dir / "transfer_range_curves"))
     sec.tables.append(final_table(exp.series))
+    ev = eval_table(exp.series)
+    if ev:
+        sec.tables.append(ev)
     far, near = arcs.get(max(arcs)) if arcs else None, arcs.get(min(arcs)) if arcs else None
     if far:
         _vs(exp, sec, far, "Finetune", "MCP", f"MCP falls below Finetune on arc {int(max(arcs))} ({far})")
@@ -135,6 +206,9 @@ def period(exp: Experiment, fig_dir: Path) -> Section:
          fg.plot_period(panels, fig_dir / "period"))
     _fig(sec, "Learning curves per P", fg.plot_curves(panels, fig_dir / "period_curves"))
     sec.tables.append(final_table(exp.series, x_name="P"))
+    ev = eval_table(exp.series, x_name="P")
+    if ev:
+        sec.tables.append(ev)
     for panel, series in panels:
         by_p = {s.x: s.finals() for s in series if s.x is not None}
         sec.claims.append(Claim(exp.name, f"performance is insensitive to P on {panel}", insensitive(by_p)))

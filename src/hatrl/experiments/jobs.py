@@ -245,7 +245,7 @@ def add_rollout(graph: JobGraph, r: Rollout, run_id: str | None, seed: int) -> s
     if run_id is None:
         raise ValueError(f"rollout {r.kind} of a missing run")
     params = "-".join(f"{k}{_v(round(v, 4) if isinstance(v, float) else v)}" for k, v in sorted(r.params.items()))
-    steps = int(r.params.get("episodes", 1)) * 1000 if r.kind == "goal" else \
+    steps = int(r.params.get("episodes", 1)) * 1000 if r.kind in ("goal", "evaluate") else \
         int(r.params.get("samples", 1)) * int(r.params.get("steps", 1))
     jid = f"rollouts/{r.kind}/{params or 'default'}/{run_id.removeprefix('runs/')}"
     return graph.add(Job(jid, "rollout", seed, rollout={"kind": r.kind, "run": run_id, "params": dict(r.params)},

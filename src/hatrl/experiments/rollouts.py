@@ -1,6 +1,10 @@
-"""Roll out saved policies and record the ant's torso xy (``env.unwrapped.data.qpos[:2]``).
+"""Roll out saved policies: deterministic evaluations, and the ant's torso xy (``env.unwrapped.data.qpos[:2]``).
 
-Two kinds, both run as jobs of a sweep (plotting never trains, nor rolls out):
+Three kinds, all run as jobs of a sweep (plotting never trains, nor rolls out):
+
+* :func:`evaluation` (comparison, transfer range, period): ``hatrl evaluate``'s deterministic episodes of a
+  run's final policy, with the task's own measures (reward terms per episode, info at the end: the ant's
+  ``goals_reached``), so the report can say what the returns are made of.
 
 * :func:`goal_trajectories` (trajectories experiment, Fig. 3d): the policy of a run, deterministic (mean
   action), toward one fixed goal direction: the task's goal arc is narrowed to the single angle ``theta``, so
@@ -57,6 +61,13 @@ class SavedPolicy:
         batched = {k: np.asarray(v)[None] for k, v in raw.items()} if isinstance(raw, dict) else np.asarray(raw)[None]
         obs = self.obs_norm.normalize(batched)
         return {k: torch.from_numpy(v) for k, v in obs.items()} if isinstance(obs, dict) else torch.from_numpy(obs)
+
+
+def evaluation(run_dir: str | Path, episodes: int = 5, seed: int = 0) -> dict[str, Any]:
+    """:func:`hatrl.train.evaluate_policy` of the run, deterministic; the run directory is not written to."""
+    from hatrl.train import evaluate_policy
+
+    return evaluate_policy(run_dir, episodes=episodes, seed=seed, deterministic=True)
 
 
 def _xy(env: Any) -> list[float]:

@@ -72,6 +72,9 @@ class Scale:
     """Transfer budgets along one transfer run at which trajectories are recorded (trajectories experiment)."""
     trajectory_episodes: int = 3
     """Episodes rolled out toward the fixed goal per recorded policy."""
+    eval_episodes: int = 5
+    """Deterministic evaluation episodes of every final policy of the comparison, transfer-range and period
+    experiments (``hatrl evaluate``'s measures: what the returns are made of, e.g. goals reached)."""
     random_weight_samples: int = 8
     """Gating-weight vectors w ~ U(0, 1)^k sampled per pretrained policy (ablation, ant)."""
     random_weight_steps: int = 200
@@ -116,7 +119,7 @@ SCALES: dict[str, Scale] = {
         periods=(1, 5, 20), period_pairs=(ANT_PAIR,),
         quality_stages=(50_000, 100_000, 300_000),
         trajectory_stages=(40_000, 100_000, 200_000),
-        trajectory_episodes=2,
+        trajectory_episodes=2, eval_episodes=5,
     ),
     "paper": Scale(
         name="paper", seeds=10, pretrain_steps=5_000_000, transfer_steps=1_000_000,
@@ -124,7 +127,7 @@ SCALES: dict[str, Scale] = {
         periods=(1, 2, 5, 10, 25, 50), period_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
         quality_stages=(500_000, 1_000_000, 2_000_000, 5_000_000),
         trajectory_stages=(100_000, 300_000, 1_000_000),
-        trajectory_episodes=5,
+        trajectory_episodes=5, eval_episodes=10,
     ),
 }
 
@@ -176,7 +179,8 @@ class Rollout:
     """Policy rollouts recorded after training (plotting never trains, so rollouts are jobs of the sweep)."""
 
     kind: str
-    """``goal``: torso xy toward one fixed goal; ``random-weights``: torso xy under random gating weights."""
+    """``evaluate``: deterministic episodes with the task's measures; ``goal``: torso xy toward one fixed goal;
+    ``random-weights``: torso xy under random gating weights."""
     of: str = "run"
     """Which run of the arm is rolled out: ``run`` (the arm's final run) or ``pretrain``."""
     params: dict[str, Any] = field(default_factory=dict)
@@ -229,9 +233,10 @@ class Experiment:
 # ------------------------------------------------------------------------------------------------ builders
 
 def _transfer_arm(m: MethodSpec, source: str, target: str, s: Scale, panel: str, x: float | None = None,
-                  label: str | None = None) -> Arm:
+                  label: str | None = None, evaluate: bool = True) -> Arm:
+    ev = (Rollout("evaluate", params={"episodes": s.eval_episodes}),) if evaluate and s.eval_episodes > 0 else ()
     return Arm(panel=panel, label=label or m.label, method=m, source=None if m.pretrain is None else source,
-               target=target, pretrain_steps=s.pretrain_steps, transfer_steps=s.transfer_steps, x=x)
+               target=target, pretrain_steps=s.pretrain_steps, transfer_steps=s.transfer_steps, x=x, rollouts=ev)
 
 
 def _comparison(s: Scale, methods: tuple[str, ...]) -> list[Arm]:

@@ -222,7 +222,8 @@ def _rollout(job: Job, out: Path) -> None:
     assert job.rollout is not None
     spec = job.rollout
     run = out / spec["run"]
-    fn = {"goal": rollouts.goal_trajectories, "random-weights": rollouts.random_weight_trajectories}[spec["kind"]]
+    fn = {"goal": rollouts.goal_trajectories, "random-weights": rollouts.random_weight_trajectories,
+          "evaluate": rollouts.evaluation}[spec["kind"]]
     result = fn(run, seed=job.seed, **spec["params"])
     result.update({"job": job.id, "run": spec["run"], "kind": spec["kind"], "params": spec["params"]})
     d = out / job.id
