@@ -19,6 +19,10 @@ def manifest_dir(out: Path) -> Path:
     return out / "experiments"
 
 
+SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps", "ppo")
+"""The Scale fields that make two manifests the same scale (other fields, e.g. rollout sizes, may be added)."""
+
+
 def _series_key(s: dict) -> tuple:
     return s["panel"], s["label"], s["x"]
 
@@ -27,8 +31,13 @@ def merge_manifest(old: dict, new: dict) -> dict:
     """``new`` with the arms of ``old`` that it does not plan again: running an experiment in parts into one
     results directory (``--tasks``/``--methods`` one after another) accumulates its arms, and the report reads
     them all. An arm planned again replaces its old entry (same panel, label and x). Only a manifest of the same
-    scale is merged: a different scale's arms are other runs, and the new scale replaces them."""
-    if old.get("scale") != json.loads(json.dumps(new.get("scale"))):  # as read back: tuples are lists
+    scale is merged (same name, seeds, budgets and PPO settings: :data:`SCALE_IDENTITY`): a different scale's arms
+    are other runs, and the new scale replaces them."""
+    def ident(m: dict) -> dict:
+        sc = json.loads(json.dumps(m.get("scale") or {}))  # as read back: tuples are lists
+        return {k: sc.get(k) for k in SCALE_IDENTITY}
+
+    if ident(old) != ident(new):
         return new
     planned = {_series_key(s) for s in new["series"]}
     kept = [s for s in old.get("series", []) if _series_key(s) not in planned]
