@@ -5,8 +5,12 @@ lambda 0.95, clip 0.2, 64x64 tanh actor and critic (separate), observation + rew
 VecNormalize, clip 10; hatrl's default), one torch thread each. Every job runs in its own subprocess, so peak RSS is
 that process's ``ru_maxrss`` and neither library warms the other's caches.
 
-Phase 1 (throughput): ``--speed-steps`` env steps per run, hatrl and SB3 alternated ``--speed-reps`` times per env on
-an otherwise idle machine, one job at a time; the ratio of medians is reported.
+Phase 1 (throughput): ``--speed-steps`` env steps per run, ``--speed-reps`` pairs of runs per env. ``--pairing
+alternate`` (default): one job at a time, hatrl and SB3 alternated, on an otherwise idle machine; the ratio of the
+medians. ``concurrent``: each pair is hatrl and SB3 started at the same time, one per core, and the ratio is the
+median of the per-pair ratios. This machine is a shared VM whose speed drifts by up to +-30% within minutes, so a
+single run's ratio moves by ~0.2 either way; concurrent pairs did not remove that (the two cores drift apart
+too) and slow both by sharing the cache, so alternation stays the default and the results say how many runs.
 Phase 2 (learning): ``--learn-steps`` env steps, ``--seeds`` seeds per library per env (``--jobs`` at a time); the
 final return is the mean of the last 10 training episodes (raw rewards, as SB3's Monitor counts them).
 
@@ -163,7 +167,10 @@ def main() -> None:
                     help="sync: envs in the training process (SB3 DummyVecEnv); async: one subprocess per env "
                          "(SB3 SubprocVecEnv, hatrl AsyncVectorEnv)")
     ap.add_argument("--speed-steps", type=int, default=2048 * 10)
-    ap.add_argument("--speed-reps", type=int, default=3)
+    ap.add_argument("--speed-reps", type=int, default=5)
+    ap.add_argument("--pairing", choices=["alternate", "concurrent"], default="alternate",
+                    help="throughput runs: one job at a time, alternated (default), or hatrl and SB3 at the same "
+                         "time, one per core")
     ap.add_argument("--learn-steps", type=int, default=300_000, help="learning budget per run")
     ap.add_argument("--learn-steps-ant", type=int, default=None,
                     help="learning budget for Ant-v5 (default: --learn-steps); Ant costs ~2x per step")
@@ -186,15 +193,27 @@ def main() -> None:
         return
 
     speed: dict[tuple[str, str], list[dict]] = {}
+    pair_ratios: dict[str, list[float]] = {}
     for env_id in a.envs:
         for rep in range(a.speed_reps):
-            for lib in (("hatrl", "sb3") if rep % 2 == 0 else ("sb3", "hatrl")):
-                r = run_job(lib, env_id, a.speed_steps, seed=100 + rep, n_envs=a.n_envs, vector=a.vector)
+            libs = ("hatrl", "sb3") if rep % 2 == 0 else ("sb3", "hatrl")
+            if a.pairing == "concurrent":
+                with ThreadPoolExecutor(2) as pool:
+                    futs = {lib: pool.submit(run_job, lib, env_id, a.speed_steps, 100 + rep, a.n_envs, a.vector)
+                            for lib in libs}
+                    got = {lib: f.result() for lib, f in futs.items()}
+            else:
+                got = {lib: run_job(lib, env_id, a.speed_steps, seed=100 + rep, n_envs=a.n_envs, vector=a.vector)
+                       for lib in libs}
+            for lib in libs:
+                r = got[lib]
                 speed.setdefault((env_id, lib), []).append(r)
                 print(f"[speed] {env_id:15s} {lib:6s} rep {rep}: {r['cpu_sps']:7.0f} env-steps per CPU-s "
                       f"({r['sps']:.0f} per wall-s; simulation {1e6 * r['sim_cpu'] / r['steps']:.0f} us, the rest "
                       f"{1e6 * (r['cpu'] - r['sim_cpu']) / r['steps']:.0f} us per step), peak RSS "
                       f"{r['peak_rss_mb']:.0f} MB", flush=True)
+            pair_ratios.setdefault(env_id, []).append(got["hatrl"]["cpu_sps"] / got["sb3"]["cpu_sps"])
+            print(f"[speed] {env_id:15s} pair {rep}: ratio {pair_ratios[env_id][-1]:.2f}", flush=True)
 
     learn: dict[tuple[str, str], list[dict]] = {}
     if a.learn_steps > 0:
@@ -220,7 +239,12 @@ def main() -> None:
              + ", 64x64 tanh actor and critic, obs+reward normalization, 1 torch thread. "
              f"Throughput: {a.speed_steps} env steps per run (the learn()/train() call; imports and model construction "
              "happen before the timer for both), "
-             f"median of {a.speed_reps} alternated runs per library, one job at a time, counted per "
+             + (f"{a.speed_reps} pairs of runs, each pair hatrl and SB3 started together, one per core (both meet "
+                "the same machine: this shared VM's speed drifts within minutes); the ratio is the median of the "
+                "per-pair ratios (range in brackets), the env-steps columns medians per library; "
+                if a.pairing == "concurrent" else
+                f"median of {a.speed_reps} alternated runs per library, one job at a time; ")
+             + "counted per "
              + ("second of the training process's CPU time (the machine is shared: CPU time is what other jobs "
                 "cannot inflate; both run single-threaded) and, for reference, per wall second."
                 if a.vector == "sync" else
@@ -250,7 +274,10 @@ def main() -> None:
         h_tot, s_tot = _us_per_step(hr, "cpu"), _us_per_step(sr, "cpu")
         split = f"| {h_sim:.0f} + {h_tot - h_sim:.0f} | {s_sim:.0f} + {s_tot - s_sim:.0f} | {s_tot / h_sim:.2f} |"
         if a.vector == "sync":
-            lines.append(f"| {env_id} | {h:.0f} | {s:.0f} | **{h / s:.2f}** | {hw / sw:.2f} | {hm:.0f} | {sm:.0f} "
+            pr = pair_ratios[env_id]
+            ratio = (f"**{statistics.median(pr):.2f}** [{min(pr):.2f}, {max(pr):.2f}]" if a.pairing == "concurrent"
+                     else f"**{h / s:.2f}**")
+            lines.append(f"| {env_id} | {h:.0f} | {s:.0f} | {ratio} | {hw / sw:.2f} | {hm:.0f} | {sm:.0f} "
                          + split)
         else:  # (the simulation runs in the env workers there: not in the training process's time)
             lines.append(f"| {env_id} | {hw:.0f} | {sw:.0f} | **{hw / sw:.2f}** | {h / s:.2f} | {hm:.0f} | {sm:.0f} "
