@@ -35,9 +35,9 @@ class Section:
 def _steps(n: float | None) -> str:
     if n is None:
         return "-"
-    if n >= 1e6:
-        return f"{n / 1e6:g}M"
-    return f"{n / 1e3:g}k" if n >= 1e3 else f"{n:g}"
+    if n >= 1e6:  # three significant digits: 97 updates of 2048 are 198,656 steps, shown "199k"
+        return f"{n / 1e6:.3g}M"
+    return f"{n / 1e3:.3g}k" if n >= 1e3 else f"{n:g}"
 
 
 def final_table(series: list[Series], x_name: str | None = None) -> str:
