@@ -112,6 +112,11 @@ class FinalObsSyncVectorEnv(SyncVectorEnv):
     there. Otherwise the same: the same envs, resets, observations, rewards and flags (tested against
     SyncVectorEnv); ``hatrl evaluate`` and rollouts, which read the task's info, use the full SyncVectorEnv."""
 
+    def __init__(self, env_fns: Any, **kwargs: Any) -> None:
+        super().__init__(env_fns, **kwargs)
+        if self.autoreset_mode != AutoresetMode.SAME_STEP:
+            raise ValueError(f"FinalObsSyncVectorEnv implements SAME_STEP autoreset only, got {self.autoreset_mode}")
+
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         infos: dict[str, Any] = {}
         for i, action in enumerate(iterate(self.action_space, actions)):
