@@ -294,3 +294,30 @@ def test_a_finished_run_with_another_config_is_reported_not_skipped(tmp_path):
     assert not is_finished(changed, tmp_path)
     res = Sweep(graph, tmp_path, LocalBackend(tmp_path, 1)).run()
     assert "another config" in res.failed[job.id] and "ppo.lr" in res.failed[job.id]
+
+
+def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destination(tmp_path, capsys):
+    from hatrl.cli import main
+    from hatrl.experiments.suite import export_results
+
+    out = tmp_path / "res"
+    for rel, text in {"experiments/comparison.json": "{}", "runs/a/seed0/config.json": "{}",
+                      "runs/a/seed0/progress.csv": "update\n1\n", "runs/a/seed0/checkpoint.pt": "x" * 100,
+                      "sweep/status.json": "{}", "sweep/locks/a.lock": "", "sweep/logs/a.log": "log",
+                      "sweep/outcomes/a.json": "{}", "report.md": "# r", "figures/f.png": "png"}.items():
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        (out / rel).write_text(text)
+    dest = tmp_path / "dest"
+    (dest / "NOTES.md").parent.mkdir(parents=True)
+    (dest / "NOTES.md").write_text("mine")
+    n, _ = export_results(out, dest)
+    got = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*") if p.is_file())
+    assert got == ["NOTES.md", "experiments/comparison.json", "figures/f.png", "report.md",
+                   "runs/a/seed0/config.json", "runs/a/seed0/progress.csv", "sweep/status.json"] and n == 6
+    assert (dest / "NOTES.md").read_text() == "mine"
+    for argv in (["export", str(tmp_path / "nothing"), str(dest)], ["export", str(out), str(out / "inside")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("hatrl: error:"), err
+    assert main(["export", str(out), str(tmp_path / "d2")]) == 0
+    assert "exported 6 files" in capsys.readouterr().out

@@ -1,4 +1,5 @@
-"""``hatrl experiment`` and ``hatrl report`` (added to the ``hatrl`` parser by :func:`add_parsers`)."""
+"""``hatrl experiment``, ``hatrl report`` and ``hatrl export`` (added to the ``hatrl`` parser by
+:func:`add_parsers`)."""
 
 from __future__ import annotations
 
@@ -36,6 +37,14 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from hatrl.experiments.suite import export_results
+
+    n, size = export_results(args.dir, args.dest)
+    print(f"exported {n} files ({size / 1e6:.1f} MB) to {args.dest}")
+    return 0
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add ``experiment`` and ``report`` to the ``hatrl`` subcommands."""
     from hatrl.experiments.specs import EXPERIMENTS, SCALES
@@ -69,3 +78,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                        "(reads result files only; never trains).")
     r.add_argument("dir", metavar="DIR", help="a results directory written by `hatrl experiment`")
     r.set_defaults(func=_cmd_report)
+
+    x = sub.add_parser("export", help="copy a results directory without its checkpoints (what to commit)",
+                       description="Copy DIR to DEST without checkpoints, the sweep's locks, logs and outcome "
+                       "records: manifests, configs, progress CSVs, rollouts, figures and the report. Files only in "
+                       "DEST are kept; `hatrl report DEST` rebuilds the report from the copy.")
+    x.add_argument("dir", metavar="DIR", help="a results directory written by `hatrl experiment`")
+    x.add_argument("dest", metavar="DEST", help="where to copy it (e.g. results/quick in the repository)")
+    x.set_defaults(func=_cmd_export)
