@@ -34,8 +34,9 @@ core, the HAT/MCP composite ~750-820, option-critic ~680, MLSH ~740):
   **300k pretraining, 200k transfer** env steps (97 PPO updates; HAT's P = 5 alternation gets ~10 cycles).
   The comparison on the ant pair (51 jobs with the evaluations) is ~2.7 CPU-hours, ~1.3 h on 2 workers,
   within the 2 h budget with room for what the table leaves out (start-up, checkpoints, two workers never
-  scaling perfectly on two cores: the demo's jobs recorded ~5% more CPU seconds than the table gives). The three pairs take ~3.9 h, and every
-  experiment together (432 jobs, shared pretrainings run once) ~18 CPU-hours, ~9 h on this machine. The period
+  scaling perfectly on two cores: the demo's jobs recorded ~5% more CPU seconds than the table gives). The three
+  pairs take ~3.9 h, and every experiment together (432 jobs, shared pretrainings run once) ~18 CPU-hours, ~9 h
+  on this machine. The period
   sweep runs on the ant pair only at this scale (P = 1, 5, 20).
 """
 
