@@ -65,7 +65,9 @@ def plot_curves(panels: Sequence[tuple[str, Sequence[Series]]], out_base: Path, 
                 smoothing: float = 0.1, runs: str = "runs") -> list[Path]:
     """One axes per panel, one line per series: mean over seeds of the EMA-smoothed return, with the min-max
     band (``band="minmax"``) or the 95% bootstrap CI of the mean (``band="ci"``). ``runs="pretrain"`` plots the
-    series' pretraining runs instead."""
+    series' pretraining runs instead. Panels without a finished run are left out (the tables list them as 0/n);
+    with none anywhere, the first panel is drawn empty."""
+    panels = [(t, ss) for t, ss in panels if any(getattr(s, runs) for s in ss)] or list(panels[:1])
     fig, axes = _grid(len(panels))
     for ax, (title, series) in zip(axes.flat, panels, strict=False):
         for i, s in enumerate(series):
