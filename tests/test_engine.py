@@ -238,3 +238,24 @@ def test_training_vector_env_equals_gymnasiums_sync_env_except_for_the_info(n_en
     assert ends >= n_envs * 4  # the comparison went through several autoresets
     full.close()
     lean.close()
+
+
+@pytest.mark.parametrize("max_norm", [0.05, 1e6])
+def test_grad_clipping_matches_torch(max_norm):
+    from hatrl.algos.ppo import _clip_grad_norm
+
+    torch.manual_seed(0)
+    a = [torch.nn.Parameter(torch.randn(s)) for s in ((5, 3), (3,), (2, 2))]
+    b = [torch.nn.Parameter(q.detach().clone()) for q in a]
+    for ps in (a, b):
+        for q in ps:
+            q.grad = torch.randn(q.shape, generator=torch.Generator().manual_seed(q.numel()))
+    a[2].grad = None  # a parameter without a gradient is skipped
+    b[2].grad = None
+    norm = _clip_grad_norm(a, max_norm)
+    ref = torch.nn.utils.clip_grad_norm_([q for q in b if q.grad is not None], max_norm)
+    assert norm == pytest.approx(float(ref), rel=1e-6)
+    for x, y in zip(a[:2], b[:2], strict=True):
+        torch.testing.assert_close(x.grad, y.grad, rtol=1e-6, atol=0)
+    if max_norm > 1e5:  # not clipped: untouched
+        assert all(torch.equal(x.grad, y.grad) for x, y in zip(a[:2], b[:2], strict=True))

@@ -51,15 +51,20 @@ def _index_obs(obs: Any, idx: Any) -> Any:
 
 
 @torch.no_grad()
-def _clip_grad_norm(params: list[torch.nn.Parameter], max_norm: float) -> Tensor:
-    """Global-norm gradient clipping, as ``torch.nn.utils.clip_grad_norm_`` (same result), with two foreach
-    kernels and none of its per-call checks: at minibatch 64 the checks cost as much as the arithmetic."""
+def _clip_grad_norm(params: list[torch.nn.Parameter], max_norm: float) -> float:
+    """Global-norm gradient clipping, as ``torch.nn.utils.clip_grad_norm_`` (gradients scaled by
+    ``max_norm / (norm + 1e-6)`` when that is below 1; the coefficient is computed in float64, so it can differ
+    from torch's float32 one in the last bit), with foreach kernels and none of its per-call checks; the norm is
+    read once (a CPU scalar) so an unclipped step skips the scaling. Returns the norm before clipping."""
     grads = [q.grad for q in params if q.grad is not None]
     if not grads:
-        return torch.zeros(())
+        return 0.0
     norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
-    torch._foreach_mul_(grads, torch.clamp(max_norm / (norm + 1e-6), max=1.0))
-    return norm
+    value = float(norm)
+    coef = max_norm / (value + 1e-6)
+    if coef < 1.0:
+        torch._foreach_mul_(grads, torch.tensor(coef, dtype=grads[0].dtype))
+    return value
 
 
 def _fast_adam_ok(opt: torch.optim.Optimizer) -> bool:
@@ -279,7 +284,7 @@ class PPO:
         B = batch["actions"].shape[0]
         mb = p.minibatch_size
         sums: dict[str, list[Tensor]] = {}
-        grad_norms: list[Tensor] = []
+        grad_norms: list[float] = []
         fast_adam = _fast_adam_ok(self.optimizer)
         stopped_early = False
         extras, states = batch["extras"], batch["states"]
@@ -328,7 +333,7 @@ class PPO:
                     raise NonFiniteError(f"parameter {name} (group {g!r}) became non-finite at update "
                                          f"{self.update_idx + 1}; lower --lr or --max-grad-norm")
         out = {k: float(torch.stack(v).mean()) for k, v in sums.items()}
-        out["train/grad_norm"] = float(torch.stack(grad_norms).mean())
+        out["train/grad_norm"] = float(np.mean(grad_norms))
         out["train/lr"] = lr_now
         out["train/explained_variance"] = explained_variance(batch["values"], batch["returns"])
         out["train/stopped_early"] = float(stopped_early)
