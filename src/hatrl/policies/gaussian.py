@@ -99,7 +99,10 @@ class GaussianPolicy(Policy):
         if deterministic:
             actions, log_prob = mean, np.full(mean.shape[0], -const, np.float32)
         else:
-            eps = torch.randn(mean.shape).numpy()
+            buf = self.__dict__.get("_eps")
+            if buf is None or buf.shape != mean.shape:
+                buf = self.__dict__["_eps"] = torch.empty(mean.shape)
+            eps = buf.normal_().numpy()  # the same draws as torch.randn(mean.shape), without allocating
             actions = mean + eps * std
             log_prob = np.einsum("ij,ij->i", eps, eps)
             log_prob *= np.float32(-0.5)
