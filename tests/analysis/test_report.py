@@ -119,3 +119,22 @@ def test_report_tabulates_task_reward_of_the_deterministic_evaluations_and_claim
     assert "| 959.0 [" in r  # the deterministic return: 12 + 950 - 3
     assert "holds | HAT > Finetune on TransAntContinuousGoal" in rep  # by return
     assert "reversed | HAT > Finetune on TransAntContinuousGoal in task reward" in rep
+
+
+def test_learning_curve_figures_leave_out_panels_without_finished_runs(tmp_path, monkeypatch):
+    from hatrl.analysis import figures as fg
+
+    out = tmp_path / "res"
+    write_experiment(out, "comparison", [
+        {"panel": "TransAntContinuousGoal", "label": "HAT", "finals": [1.0, 2.0]},
+        {"panel": "WalkerHalfSlope", "label": "HAT", "finals": []},  # planned, nothing finished yet
+    ], seeds=2)
+    exp = next(e for e in load_results(out) if e.name == "comparison")
+    panels = [(p, [s for s in exp.series if s.panel == p]) for p in exp.panels()]
+    drawn: list[int] = []
+    grid = fg._grid
+    monkeypatch.setattr(fg, "_grid", lambda n, *a, **k: (drawn.append(n), grid(n, *a, **k))[1])
+    fg.plot_curves(panels, tmp_path / "curves")
+    assert drawn == [1]
+    fg.plot_curves(panels[1:], tmp_path / "empty")  # nothing finished anywhere: one empty panel, no error
+    assert drawn == [1, 1] and (tmp_path / "empty.png").exists()
