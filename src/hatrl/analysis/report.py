@@ -113,6 +113,14 @@ def eval_table(series: list[Series], x_name: str | None = None) -> str | None:
             "(`hatrl.analysis.report.SHAPING_TERMS`): what the policy does about the task.\n\n" + "\n".join(rows))
 
 
+def _result_tables(sec: Section, series: list[Series], x_name: str | None = None) -> None:
+    """The final-return table, and the deterministic evaluations' table where the arms have them."""
+    sec.tables.append(final_table(series, x_name))
+    ev = eval_table(series, x_name)
+    if ev:
+        sec.tables.append(ev)
+
+
 def _vs_task(exp: Experiment, sec: Section, panel: str, a: str, b: str, text: str) -> None:
     sa, sb = exp.find(panel, a), exp.find(panel, b)
     if sa is None or sb is None or not sa.rollouts.get("evaluate") or not sb.rollouts.get("evaluate"):
@@ -159,10 +167,7 @@ def comparison(exp: Experiment, fig_dir: Path) -> Section:
     if pre:
         _fig(sec, "Pretraining on the source tasks (what each transfer starts from)",
              fg.plot_curves(pre, fig_dir / "comparison_pretraining", runs="pretrain"))
-    sec.tables.append(final_table(exp.series))
-    ev = eval_table(exp.series)
-    if ev:
-        sec.tables.append(ev)
+    _result_tables(sec, exp.series)
     for panel, series in panels:
         for s in series:
             if s.label != "HAT":
@@ -180,10 +185,7 @@ def transfer_range(exp: Experiment, fig_dir: Path) -> Section:
                             "Transfer range (return at the budget)",
                             xticks={x: f"arc {int(x)}" for x in sorted(arcs)}))
     _fig(sec, "Learning curves per arc", fg.plot_curves(_panels(exp), fig_dir / "transfer_range_curves"))
-    sec.tables.append(final_table(exp.series))
-    ev = eval_table(exp.series)
-    if ev:
-        sec.tables.append(ev)
+    _result_tables(sec, exp.series)
     far, near = arcs.get(max(arcs)) if arcs else None, arcs.get(min(arcs)) if arcs else None
     if far:
         _vs(exp, sec, far, "Finetune", "MCP", f"MCP falls below Finetune on arc {int(max(arcs))} ({far})")
@@ -205,10 +207,7 @@ def period(exp: Experiment, fig_dir: Path) -> Section:
     _fig(sec, "Final return normalized by the best P of each task",
          fg.plot_period(panels, fig_dir / "period"))
     _fig(sec, "Learning curves per P", fg.plot_curves(panels, fig_dir / "period_curves"))
-    sec.tables.append(final_table(exp.series, x_name="P"))
-    ev = eval_table(exp.series, x_name="P")
-    if ev:
-        sec.tables.append(ev)
+    _result_tables(sec, exp.series, x_name="P")
     for panel, series in panels:
         by_p = {s.x: s.finals() for s in series if s.x is not None}
         sec.claims.append(Claim(exp.name, f"performance is insensitive to P on {panel}", insensitive(by_p)))

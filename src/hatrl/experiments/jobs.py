@@ -89,6 +89,12 @@ def _v(v: Any) -> str:
     return str(v)
 
 
+def policy_tag(kwargs: dict[str, Any]) -> str:
+    """``{"log_std_init": -0.693} -> "-log_std_init-0.693"``: kwargs as a job id suffix, sorted by key (the
+    method kwargs that differ from their defaults, or an arm's policy kwargs)."""
+    return "".join(f"-{k}{_v(v)}" for k, v in sorted(kwargs.items()))
+
+
 def kwargs_tag(method: str, given: dict[str, Any], transfer: bool) -> tuple[str, dict[str, Any]]:
     """``("-alpha0", resolved kwargs)``: the non-default entries of ``given`` as a path suffix, and every kwarg
     resolved against the registered method (a ConfigError names the registered methods if it is unknown)."""
@@ -98,7 +104,7 @@ def kwargs_tag(method: str, given: dict[str, Any], transfer: bool) -> tuple[str,
     resolved = m.resolve_kwargs(dict(given), transfer=transfer)
     defaults = m.transfer_kwargs if transfer else m.method_kwargs
     diff = {k: v for k, v in resolved.items() if k not in defaults or defaults[k] != v}
-    return "".join(f"-{k}{_v(v)}" for k, v in sorted(diff.items())), resolved
+    return policy_tag(diff), resolved
 
 
 class JobGraph:
@@ -168,11 +174,6 @@ def _config(task: str, method: str, steps: int, seed: int, kwargs: dict[str, Any
                       policy_kwargs=dict(policy_kwargs), tensorboard=False, checkpoint_every=scale.checkpoint_every,
                       ppo=PPOConfig(**{**scale.ppo, "n_steps": scale.n_steps}))
     return cfg.to_dict()
-
-
-def policy_tag(policy_kwargs: dict[str, Any]) -> str:
-    """``{"log_std_init": -0.693} -> "-log_std_init-0.693"``: a job id suffix for non-empty policy kwargs."""
-    return "".join(f"-{k}{_v(v)}" for k, v in sorted(policy_kwargs.items()))
 
 
 def _chain(graph: JobGraph, base: str, tail: str, chain: tuple[int, ...], upto: int, make: Any,

@@ -235,8 +235,8 @@ class Experiment:
 # ------------------------------------------------------------------------------------------------ builders
 
 def _transfer_arm(m: MethodSpec, source: str, target: str, s: Scale, panel: str, x: float | None = None,
-                  label: str | None = None, evaluate: bool = True) -> Arm:
-    ev = (Rollout("evaluate", params={"episodes": s.eval_episodes}),) if evaluate and s.eval_episodes > 0 else ()
+                  label: str | None = None) -> Arm:
+    ev = (Rollout("evaluate", params={"episodes": s.eval_episodes}),) if s.eval_episodes > 0 else ()
     return Arm(panel=panel, label=label or m.label, method=m, source=None if m.pretrain is None else source,
                target=target, pretrain_steps=s.pretrain_steps, transfer_steps=s.transfer_steps, x=x, rollouts=ev)
 
