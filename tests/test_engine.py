@@ -69,9 +69,10 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch, task, n_envs):
     assert strip(rows_a) == strip(rows_b)
 
 
-def _one_update(schedule, warm_updates=0):
+def _one_update(schedule, warm_updates=0, numpy_grads=True):
     cfg = tiny_config(total_steps=64 * 8)
     engine, envs = build(cfg)
+    engine.numpy_grads = numpy_grads  # the flat policy's closed-form gradient, or autograd
     engine.reset(0)
     for _ in range(warm_updates):  # train everything first so that Adam holds moments for every group
         engine.iterate()
@@ -84,9 +85,10 @@ def _one_update(schedule, warm_updates=0):
     return engine, before, adam_before
 
 
+@pytest.mark.parametrize("numpy_grads", [True, False])
 @pytest.mark.parametrize("warm", [0, 1])
-def test_frozen_group_is_bit_identical_including_adam_state(warm):
-    engine, before, adam_before = _one_update(Fixed(("critic",)), warm_updates=warm)
+def test_frozen_group_is_bit_identical_including_adam_state(warm, numpy_grads):
+    engine, before, adam_before = _one_update(Fixed(("critic",)), warm_updates=warm, numpy_grads=numpy_grads)
     actor = {id(p) for p in engine.groups["actor"]}
     changed_critic = False
     for n, p in engine.policy.named_parameters():
@@ -98,6 +100,7 @@ def test_frozen_group_is_bit_identical_including_adam_state(warm):
                     assert torch.equal(st[k], v) if torch.is_tensor(v) else st[k] == v, f"Adam {k} of {n} moved"
             else:
                 assert not st, f"Adam created state for frozen {n}"
+            assert p.grad is None, f"frozen {n} holds a gradient"
         else:
             changed_critic |= not torch.equal(p, before[n])
     assert changed_critic, "the trained group did not change"

@@ -23,7 +23,7 @@ from torch import Tensor
 from torch.autograd.graph import increment_version
 
 from hatrl.algos.gae import compute_gae
-from hatrl.algos.losses import explained_variance, ppo_loss
+from hatrl.algos.losses import explained_variance, ppo_loss, ppo_loss_grads
 from hatrl.algos.schedules import Schedule
 from hatrl.config import TrainConfig
 from hatrl.errors import CheckpointError, NonFiniteError
@@ -65,6 +65,41 @@ def _clip_grad_norm(params: list[torch.nn.Parameter], max_norm: float) -> float:
     if coef < 1.0:
         torch._foreach_mul_(grads, torch.tensor(coef, dtype=grads[0].dtype))
     return value
+
+
+def _clip_grad_norm_numpy(segments: list[np.ndarray], max_norm: float) -> float:
+    """:func:`_clip_grad_norm` over gradients that live in the float32 ``segments`` (one op per segment)."""
+    value = math.sqrt(sum(float(np.dot(s, s)) for s in segments))
+    coef = max_norm / (value + 1e-6)
+    if coef < 1.0:
+        for s in segments:
+            s *= np.float32(coef)
+    return value
+
+
+def _gradient_buffer(groups: dict[str, list[torch.nn.Parameter]], trainable: list[str]
+                     ) -> tuple[dict[torch.nn.Parameter, np.ndarray], list[np.ndarray]]:
+    """One zeroed float32 buffer for every parameter's gradient, group after group, for a policy's numpy
+    backward: ``({parameter: numpy view of its gradient}, [the training groups' stretches of the buffer])``.
+    The training groups' parameters get their views as ``.grad`` (what Adam steps); the frozen groups' gradients
+    are computed but never attached, so the frozen parameters stay untouched. Contiguous stretches make the
+    global norm and the clipping one numpy op per group."""
+    flat = torch.zeros(sum(q.numel() for ps in groups.values() for q in ps))
+    flat_np = flat.numpy()
+    views: dict[torch.nn.Parameter, np.ndarray] = {}
+    segments = []
+    off = 0
+    for g, ps in groups.items():
+        start = off
+        for q in ps:
+            view = flat[off:off + q.numel()].view(q.shape)
+            views[q] = view.numpy()
+            if g in trainable:
+                q.grad = view
+            off += q.numel()
+        if g in trainable:
+            segments.append(flat_np[start:off])
+    return views, segments
 
 
 def _fast_adam_ok(opt: torch.optim.Optimizer) -> bool:
@@ -114,6 +149,18 @@ def adam_step(opt: torch.optim.Adam, params: list[torch.nn.Parameter], fast: boo
     increment_version(stepped)
 
 
+def _numpy_obs(obs: Any) -> Any:
+    """Numpy views of a batch's observation tensors (a dict's per key)."""
+    return {k: v.numpy() for k, v in obs.items()} if isinstance(obs, dict) else obs.numpy()
+
+
+def _mean(values: list[Any]) -> float:
+    """Mean of a metric's per-minibatch values: floats (numpy gradients) or 0-d tensors (autograd)."""
+    if isinstance(values[0], Tensor):
+        return float(torch.stack(values).mean())
+    return float(np.mean(values))
+
+
 def _stack_obs(items: list[Any]) -> Any:
     if isinstance(items[0], dict):
         return {k: np.stack([o[k] for o in items]) for k in items[0]}
@@ -129,11 +176,16 @@ class PPO:
         envs: a Gymnasium vector env with SAME_STEP autoreset (see :func:`hatrl.vec.make_vector_env`).
         schedule: which parameter groups train in each update.
         obs_normalizer: optional pre-loaded normalizer (transfer keeps the source run's state statistics).
+        numpy_grads: take a minibatch's gradient from the policy's closed-form numpy backward where it has one
+            (:meth:`~hatrl.policies.base.Policy.loss_grads_numpy`: the flat policy's update runs ~3x faster) rather
+            than autograd. The two agree to float32 rounding (tested), so runs differ in the last bits, not in
+            distribution; False forces autograd everywhere (to compare the two, or to debug a policy's backward).
     """
 
     def __init__(self, cfg: TrainConfig, policy: Policy, envs: VectorEnv, schedule: Schedule,
-                 obs_normalizer: ObsNormalizer | None = None) -> None:
+                 obs_normalizer: ObsNormalizer | None = None, numpy_grads: bool = True) -> None:
         self.cfg, self.p = cfg, cfg.ppo
+        self.numpy_grads = numpy_grads
         self.policy, self.envs, self.schedule = policy, envs, schedule
         self.n_envs = envs.num_envs
         self.groups = policy.parameter_groups()
@@ -266,16 +318,23 @@ class PPO:
     # ------------------------------------------------------------------ update
 
     def update(self, batch: dict[str, Any]) -> dict[str, float]:
-        """``n_epochs`` of minibatch PPO steps on ``batch`` over the groups the schedule trains now."""
+        """``n_epochs`` of minibatch PPO steps on ``batch`` over the groups the schedule trains now.
+
+        The gradient of a minibatch comes from the policy's :meth:`~Policy.loss_grads_numpy` where it has one
+        (the flat Gaussian policy; :attr:`numpy_grads`) and from autograd otherwise; both compute the same
+        function (to float32 rounding), draw the same shuffles, and clip and step the same way."""
         p = self.p
         trainable = self.schedule.trainable(self.update_idx, list(self.groups))
         if not trainable:
             raise ValueError(f"schedule trains no group at update {self.update_idx}")
         train_params = [q for g in trainable for q in self.groups[g]]
+        use_numpy = self.numpy_grads and self.policy.supports_numpy_grads()
         for g, ps in self.groups.items():
             for q in ps:
                 q.requires_grad_(g in trainable)
                 q.grad = None  # a frozen group keeps no stale gradient from an earlier phase for Adam to apply
+        if use_numpy:
+            grads_np, train_segments = _gradient_buffer(self.groups, trainable)
         if p.anneal_lr:
             lr = p.lr * (1.0 - self.update_idx / max(self.cfg.num_updates, 1))
             for pg in self.optimizer.param_groups:
@@ -283,43 +342,58 @@ class PPO:
         lr_now = self.optimizer.param_groups[0]["lr"]
         B = batch["actions"].shape[0]
         mb = p.minibatch_size
-        sums: dict[str, list[Tensor]] = {}
+        n_mb = math.ceil(B / mb)
+        sums: dict[str, list[Any]] = {}
         grad_norms: list[float] = []
         fast_adam = _fast_adam_ok(self.optimizer)
         stopped_early = False
         extras, states = batch["extras"], batch["states"]
+        loss_kw = dict(clip_coef=p.clip_coef, clip_vloss=p.clip_vloss, vf_coef=p.vf_coef, ent_coef=p.ent_coef,
+                       norm_adv=p.norm_adv)
+        data_keys = ("actions", "log_probs", "advantages", "values", "returns")
         try:
             for _epoch in range(p.n_epochs):
                 perm = torch.randperm(B)
-                # Shuffle every tensor once per epoch; each minibatch is then a slice (a view), not a gather.
-                sh_obs = _index_obs(batch["obs"], perm)
-                sh = {k: batch[k][perm] for k in ("actions", "log_probs", "advantages", "values", "returns")}
+                # Shuffle every array once per epoch; each minibatch is then a slice (a view), not a gather.
                 sh_extras = {k: v[perm] for k, v in extras.items()}
                 sh_extras.update({f"state/{k}": v[perm] for k, v in states.items()})
+                if use_numpy:
+                    idx = perm.numpy()
+                    sh_obs = _index_obs(_numpy_obs(batch["obs"]), idx)
+                    sh = {k: batch[k].numpy()[idx] for k in data_keys}
+                    sh_extras = {k: v.numpy() for k, v in sh_extras.items()}
+                else:
+                    sh_obs = _index_obs(batch["obs"], perm)
+                    sh = {k: batch[k][perm] for k in data_keys}
                 for start in range(0, B, mb):
                     sl = slice(start, start + mb)
                     obs = _index_obs(sh_obs, sl)
                     mb_extras = {k: v[sl] for k, v in sh_extras.items()}
-                    ev = self.policy.evaluate(obs, sh["actions"][sl], mb_extras)
-                    loss, metrics = ppo_loss(
-                        ev.log_prob, sh["log_probs"][sl], sh["advantages"][sl], ev.value,
-                        sh["values"][sl], sh["returns"][sl], ev.entropy, clip_coef=p.clip_coef,
-                        clip_vloss=p.clip_vloss, vf_coef=p.vf_coef, ent_coef=p.ent_coef, norm_adv=p.norm_adv)
-                    aux, aux_metrics = self.policy.auxiliary_loss(obs, ev)
-                    total = loss + aux
-                    if not torch.isfinite(total):
-                        bad = [k for k, v in {**metrics, **aux_metrics}.items() if not torch.isfinite(v)]
+                    if use_numpy:
+                        old_lp, adv, old_v, ret = (sh[k][sl] for k in data_keys[1:])
+                        total, metrics = self.policy.loss_grads_numpy(
+                            obs, sh["actions"][sl], mb_extras,
+                            lambda lp, ent, v, old_lp=old_lp, adv=adv, old_v=old_v, ret=ret: ppo_loss_grads(
+                                lp, old_lp, adv, v, old_v, ret, ent, **loss_kw),
+                            grads_np)
+                        finite = math.isfinite(total)
+                    else:
+                        for q in train_params:  # zero_grad(set_to_none=True) on what trains (the rest has none)
+                            q.grad = None
+                        total, metrics = self._loss_autograd(obs, sh, sl, mb_extras, loss_kw)
+                        finite = bool(torch.isfinite(total))
+                    if not finite:
+                        bad = [k for k, v in metrics.items() if not math.isfinite(float(v))]
                         raise NonFiniteError(f"non-finite loss at update {self.update_idx + 1} "
                                              f"(non-finite terms: {', '.join(bad) or 'total'})")
-                    for q in train_params:  # zero_grad(set_to_none=True) on what trains (the rest has no grad)
-                        q.grad = None
-                    total.backward()
-                    grad_norms.append(_clip_grad_norm(train_params, p.max_grad_norm))
+                    if not use_numpy:
+                        total.backward()
+                    grad_norms.append(_clip_grad_norm_numpy(train_segments, p.max_grad_norm) if use_numpy
+                                      else _clip_grad_norm(train_params, p.max_grad_norm))
                     adam_step(self.optimizer, train_params, fast_adam)
-                    for k, v in {**metrics, **aux_metrics}.items():
+                    for k, v in metrics.items():
                         sums.setdefault(k, []).append(v)
-                if p.target_kl is not None and torch.stack(sums["train/approx_kl"][-math.ceil(B / mb):]).mean() \
-                        > p.target_kl:
+                if p.target_kl is not None and _mean(sums["train/approx_kl"][-n_mb:]) > p.target_kl:
                     stopped_early = True
                     break
         finally:
@@ -332,12 +406,21 @@ class PPO:
                     name = next(n for n, x in self.policy.named_parameters() if x is q)
                     raise NonFiniteError(f"parameter {name} (group {g!r}) became non-finite at update "
                                          f"{self.update_idx + 1}; lower --lr or --max-grad-norm")
-        out = {k: float(torch.stack(v).mean()) for k, v in sums.items()}
+        out = {k: _mean(v) for k, v in sums.items()}
         out["train/grad_norm"] = float(np.mean(grad_norms))
         out["train/lr"] = lr_now
         out["train/explained_variance"] = explained_variance(batch["values"], batch["returns"])
         out["train/stopped_early"] = float(stopped_early)
         return out
+
+    def _loss_autograd(self, obs: Any, sh: dict[str, Tensor], sl: slice, mb_extras: dict[str, Tensor],
+                       loss_kw: dict[str, Any]) -> tuple[Tensor, dict[str, Tensor]]:
+        """A minibatch's PPO loss plus the policy's auxiliary loss, as a graph for autograd, and their metrics."""
+        ev = self.policy.evaluate(obs, sh["actions"][sl], mb_extras)
+        loss, metrics = ppo_loss(ev.log_prob, sh["log_probs"][sl], sh["advantages"][sl], ev.value,
+                                 sh["values"][sl], sh["returns"][sl], ev.entropy, **loss_kw)
+        aux, aux_metrics = self.policy.auxiliary_loss(obs, ev)
+        return loss + aux, {**metrics, **aux_metrics}
 
     def reset_group(self, name: str) -> None:
         """Re-initialize group ``name`` (the policy's :meth:`~Policy.reset_group`) and forget its Adam state."""

@@ -9,9 +9,10 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from hatrl.policies.base import Obs, Policy, PolicyEval, PolicyStep
+from hatrl.policies.base import LossGrads, NumpyObs, Obs, Policy, PolicyEval, PolicyStep
 from hatrl.policies.networks import (
     LOG_2PI,
+    NUMPY_ACTIVATION_GRADS,
     SideBySideNumpy,
     diag_gaussian_entropy,
     diag_gaussian_log_prob,
@@ -113,6 +114,35 @@ class GaussianPolicy(Policy):
         x, mean, log_std = self._dist(obs)
         return PolicyEval(diag_gaussian_log_prob(actions, mean, log_std), diag_gaussian_entropy(log_std),
                           self.critic(x).squeeze(-1))
+
+    def supports_numpy_grads(self) -> bool:
+        # A subclass that changes what the loss sees (evaluate, an auxiliary loss) falls back to autograd.
+        cls = type(self)
+        return (cls.evaluate is GaussianPolicy.evaluate and cls.auxiliary_loss is Policy.auxiliary_loss
+                and self.mean_net.act in NUMPY_ACTIVATION_GRADS and self.critic.act in NUMPY_ACTIVATION_GRADS)
+
+    def loss_grads_numpy(self, obs: NumpyObs, actions: np.ndarray, extras: dict[str, np.ndarray],
+                         loss: LossGrads, grads: dict[nn.Parameter, np.ndarray]) -> tuple[float, dict[str, float]]:
+        """:meth:`evaluate`, the loss and the backward pass in numpy (see :meth:`Policy.loss_grads_numpy`).
+
+        With ``z = (a - mean) / std``: d log N / d mean = z / std, d log N / d log_std = z^2 - 1, and the
+        entropy sum(log_std) + A/2 (1 + log 2 pi) has gradient 1 per log-std entry. No auxiliary loss."""
+        x = (np.concatenate([obs[k] for k in self.obs_keys], axis=-1) if self.obs_keys is not None
+             else obs)
+        mean, a_in = self.mean_net.forward_keep_numpy(x)
+        value, c_in = self.critic.forward_keep_numpy(x)
+        log_std = self.log_std.detach().numpy()
+        inv_std = np.exp(-log_std)
+        z = (actions - mean) * inv_std
+        log_prob = -(0.5 * (z * z) + log_std).sum(-1) - np.float32(0.5 * LOG_2PI * log_std.shape[0])
+        entropy = np.full(x.shape[0], (log_std + np.float32(0.5 * (1.0 + LOG_2PI))).sum(), np.float32)
+        total, metrics, d_lp, d_ent, d_v = loss(log_prob, entropy, value[:, 0])
+        self.mean_net.backward_numpy(a_in, mean, (d_lp[:, None] * z) * inv_std, grads)
+        g_log_std = grads[self.log_std]
+        np.matmul(d_lp, z * z - 1.0, out=g_log_std)
+        g_log_std += d_ent.sum()
+        self.critic.backward_numpy(c_in, value, d_v[:, None], grads)
+        return total, metrics
 
     def value(self, obs: Obs, state: dict[str, Tensor]) -> Tensor:
         x = flat_obs(obs, self.obs_keys)

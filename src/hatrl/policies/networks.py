@@ -23,6 +23,14 @@ def _np_elu(x: np.ndarray) -> np.ndarray:
 NUMPY_ACTIVATIONS = {torch.tanh: np.tanh, torch.relu: lambda x: np.maximum(x, 0.0, out=x), F.elu: _np_elu}
 """The numpy twin of each torch activation, for the batch-1 inference paths (``forward_numpy``)."""
 
+NUMPY_ACTIVATION_GRADS: dict[Callable, Callable[[np.ndarray], np.ndarray]] = {
+    torch.tanh: lambda y: 1.0 - y * y,
+    torch.relu: lambda y: y > 0,
+    F.elu: lambda y: np.where(y > 0, np.float32(1.0), y + np.float32(1.0)),
+}
+"""Each activation's derivative from its **output** ``y`` (tanh' = 1 - y^2, relu' = [y > 0], elu' = y + 1 below 0),
+as torch's backward computes them, for :meth:`MLP.backward_numpy`."""
+
 
 class MLP(nn.Module):
     """Linear layers with an activation between them, run functionally in one module call.
@@ -60,6 +68,43 @@ class MLP(nn.Module):
             if i < n - 1 or self.activate_last:
                 x = act(x)
         return x
+
+    def forward_keep_numpy(self, x: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """:meth:`forward_numpy` that also returns each layer's input (what :meth:`backward_numpy` needs)."""
+        views = self._views()
+        act = NUMPY_ACTIVATIONS[self.act]
+        n = len(views)
+        inputs = []
+        for i, (w_t, b) in enumerate(views):
+            inputs.append(x)
+            x = x @ w_t
+            x += b
+            if i < n - 1 or self.activate_last:
+                x = act(x)
+        return x, inputs
+
+    def backward_numpy(self, inputs: list[np.ndarray], out: np.ndarray, grad_out: np.ndarray,
+                       grads: dict[nn.Parameter, np.ndarray]) -> None:
+        """Backpropagate ``grad_out`` = d loss / d ``out`` ``[B, out]`` through the pass that
+        :meth:`forward_keep_numpy` returned ``(out, inputs)`` for, writing d loss / d weight and d loss / d bias
+        of every layer into ``grads[parameter]`` (float32 arrays of the parameters' shapes, overwritten).
+
+        The same products as autograd's backward of :meth:`forward` (equal to float32 rounding, tested), at
+        ~1 us per numpy op instead of ~10 us per autograd node: the flat policy's PPO minibatch step runs this
+        (:meth:`hatrl.policies.gaussian.GaussianPolicy.loss_grads_numpy`)."""
+        views = self._views()
+        layers = list(self.layers._modules.values())
+        d_act = NUMPY_ACTIVATION_GRADS[self.act]
+        n = len(views)
+        g = grad_out
+        for i in range(n - 1, -1, -1):
+            if i < n - 1 or self.activate_last:
+                g = g * d_act(inputs[i + 1] if i < n - 1 else out)
+            p = layers[i]._parameters
+            np.matmul(g.T, inputs[i], out=grads[p["weight"]])
+            np.sum(g, axis=0, out=grads[p["bias"]])
+            if i > 0:
+                g = g @ views[i][0].T
 
     def _views(self) -> list[tuple[np.ndarray, np.ndarray]]:
         # Valid while the layers hold the same Parameter objects (a re-assigned layer weight is a new one) and the
