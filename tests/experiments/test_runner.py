@@ -65,6 +65,28 @@ def test_local_pool_runs_a_toy_sweep_end_to_end_and_a_rerun_skips_everything(tmp
     assert mtimes == {j: (out / j / "progress.csv").stat().st_mtime_ns for j in graph.jobs}
 
 
+def test_dry_run_into_a_results_directory_says_what_is_left(tmp_path, capsys):
+    """A sweep stopped after its pretrainings: the dry run marks them finished and costs only the rest."""
+    out = tmp_path / "res"
+    exp = toy_experiment(staged=True)
+    graph, _ = plan([exp], TOY_SCALE)
+    pretrain = [jid for jid in graph.jobs if "/pretrain/" in jid]
+    assert 0 < len(pretrain) < len(graph)
+    for jid in pretrain:  # graph order is topological: a staged pretraining after its first stage
+        execute(graph.jobs[jid], out)
+    capsys.readouterr()
+    assert run_experiments([exp], TOY_SCALE, out, dry_run=True) is None
+    text = capsys.readouterr().out
+    assert f"{len(pretrain)} of {len(graph)} jobs already finished in {out}; left to run:" in text
+    everything, left = text.split("left to run:")
+    assert f"  {'total':10s} {len(graph):5d} jobs" in everything
+    assert f"  {'total':10s} {len(graph) - len(pretrain):5d} jobs" in left
+    for jid in graph.jobs:
+        assert (f"  {jid}  (finished)\n" in text) == (jid in pretrain), jid
+    assert run_experiments([exp], TOY_SCALE, tmp_path / "fresh", dry_run=True) is None
+    assert "already finished" not in capsys.readouterr().out and not (tmp_path / "fresh").exists()
+
+
 def _kill_when(proc: subprocess.Popen | mp.Process, cond, timeout: float = 60.0) -> None:
     t0 = time.time()
     while not cond():

@@ -68,7 +68,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--methods", type=_csv, default=None, help="only these methods, comma-separated "
                    "(hat, mcp, finetune, scratch, option-critic, mlsh)")
     e.add_argument("--tasks", type=_csv, default=None, help="only arms on these tasks, comma-separated")
-    e.add_argument("--dry-run", action="store_true", help="print the jobs and their env steps; run nothing")
+    e.add_argument("--dry-run", action="store_true",
+                   help="print the jobs, their env steps and CPU-hours, and which of them --out already holds "
+                   "finished (and what the rest costs); run nothing")
     e.add_argument("--no-report", action="store_true", help="do not write DIR/report.md at the end")
     e.add_argument("--quiet", action="store_true", help="no live view")
     e.set_defaults(func=_cmd_experiment)

@@ -13,6 +13,7 @@ from hatrl.experiments.backends import make_backend
 from hatrl.experiments.jobs import JobGraph, est_seconds, plan
 from hatrl.experiments.runner import LiveView, Sweep, SweepResult
 from hatrl.experiments.specs import Experiment, Scale, get_experiments, get_scale
+from hatrl.experiments.work import is_finished
 
 
 def manifest_dir(out: Path) -> Path:
@@ -62,18 +63,24 @@ def write_manifests(out: Path, manifests: list[dict]) -> None:
         os.replace(tmp, d / f"{m['experiment']}.json")
 
 
-def cost_summary(graph: JobGraph) -> str:
-    """Jobs and env steps by kind (``--dry-run``)."""
+def cost_summary(graph: JobGraph, finished: frozenset[str] = frozenset()) -> str:
+    """Jobs and env steps by kind (``--dry-run``); with ``finished`` job ids, the cost of what is left."""
+    left = [j for jid, j in graph.jobs.items() if jid not in finished]
     by: dict[str, list[int]] = {}
-    for job in graph.jobs.values():
+    for job in left:
         phase = job.id.split("/")[1] if job.id.startswith("runs/") else job.kind
         by.setdefault(phase, []).append(job.steps)
     rows = [f"  {k:10s} {len(v):5d} jobs {sum(v) / 1e6:9.2f}M env steps" for k, v in sorted(by.items())]
-    total = sum(j.steps for j in graph.jobs.values())
-    cpu_s = sum(est_seconds(j) for j in graph.jobs.values())
-    longest = max(graph.critical_path().values(), default=0.0)
+    total = sum(j.steps for j in left)
+    cpu_s = sum(est_seconds(j) for j in left)
+    dep = graph.dependents()
+    chain: dict[str, float] = {}  # the longest chain of unfinished jobs from each job (graph.critical_path's)
+    for jid in reversed(list(graph.jobs)):
+        own = 0.0 if jid in finished else est_seconds(graph.jobs[jid])
+        chain[jid] = own + max((chain[d] for d in dep[jid]), default=0.0)
+    longest = max(chain.values(), default=0.0)
     walls = ", ".join(f"{k} workers ~{max(cpu_s / k, longest) / 3600:.1f} h" for k in (2, 16, 64))
-    return "\n".join(rows + [f"  {'total':10s} {len(graph):5d} jobs {total / 1e6:9.2f}M env steps",
+    return "\n".join(rows + [f"  {'total':10s} {len(left):5d} jobs {total / 1e6:9.2f}M env steps",
                               f"  estimated {cpu_s / 3600:.1f} CPU-hours at the measured throughput "
                               f"(hatrl.experiments.specs.THROUGHPUT); wall: {walls} "
                               f"(longest chain {longest / 3600:.1f} h)"])
@@ -97,8 +104,13 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
     if dry_run:
         print(f"{label}: {sc.seeds} seeds, pretraining {sc.pretrain_steps:,} and transfer {sc.transfer_steps:,} "
               f"env steps\n{cost_summary(graph)}")
+        # What a rerun into an existing --out would skip (the sweep's own test: complete runs of the same config).
+        done = frozenset(jid for jid, j in graph.jobs.items() if is_finished(j, out)) if out.is_dir() else frozenset()
+        if done:
+            print(f"{len(done)} of {len(graph)} jobs already finished in {out}; left to run:\n"
+                  f"{cost_summary(graph, done)}")
         for jid in graph.jobs:
-            print(f"  {jid}")
+            print(f"  {jid}" + ("  (finished)" if jid in done else ""))
         return None
     out.mkdir(parents=True, exist_ok=True)
     write_manifests(out, manifests)
