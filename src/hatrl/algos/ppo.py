@@ -6,6 +6,8 @@ One update = one rollout of ``n_steps`` steps in each of ``n_envs`` envs, then `
 minibatch gradient steps on the PPO loss plus the policy's auxiliary loss, over the groups the schedule names.
 A group that does not train in an update has ``requires_grad=False`` for that update, so it gets no gradient,
 and Adam (which skips parameters whose ``.grad`` is None) moves neither it nor its moments: it is bit-identical.
+(A policy with a closed-form numpy gradient, :meth:`~hatrl.policies.base.Policy.loss_grads_numpy`, computes
+every group's; the frozen groups' are never attached as ``.grad``, so the same holds.)
 """
 
 from __future__ import annotations
