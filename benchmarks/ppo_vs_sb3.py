@@ -175,6 +175,8 @@ def main() -> None:
     ap.add_argument("--learn-steps-ant", type=int, default=None,
                     help="learning budget for Ant-v5 (default: --learn-steps); Ant costs ~2x per step")
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="learning seeds are first-seed .. first-seed + seeds - 1 (to add seeds to a table)")
     ap.add_argument("--jobs", type=int, default=2, help="learning jobs at a time (throughput runs are serial)")
     ap.add_argument("--out", type=Path, default=None,
                     help="results file (default benchmarks/results/ppo_vs_sb3.md for 1 sync env, "
@@ -219,7 +221,8 @@ def main() -> None:
     if a.learn_steps > 0:
         budget = {e: (a.learn_steps_ant if e.startswith("Ant") and a.learn_steps_ant else a.learn_steps)
                   for e in a.envs}
-        jobs = [(lib, env_id, s) for env_id in a.envs for s in range(a.seeds) for lib in ("hatrl", "sb3")]
+        seeds = range(a.first_seed, a.first_seed + a.seeds)
+        jobs = [(lib, env_id, s) for env_id in a.envs for s in seeds for lib in ("hatrl", "sb3")]
         with ThreadPoolExecutor(a.jobs) as pool:
             futs = {pool.submit(run_job, lib, env_id, budget[env_id], s, a.n_envs, a.vector): (lib, env_id, s)
                     for lib, env_id, s in jobs}
@@ -262,7 +265,7 @@ def main() -> None:
              + " hatrl us/step: simulation + the rest | SB3 us/step: simulation + the rest "
              "| bound: SB3 / hatrl's simulation |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    for env_id in a.envs:
+    for env_id in a.envs if speed else ():  # --speed-reps 0: the learning table only
         h = statistics.median(r["cpu_sps"] for r in speed[(env_id, "hatrl")])
         s = statistics.median(r["cpu_sps"] for r in speed[(env_id, "sb3")])
         hw = statistics.median(r["sps"] for r in speed[(env_id, "hatrl")])
@@ -282,8 +285,14 @@ def main() -> None:
         else:  # (the simulation runs in the env workers there: not in the training process's time)
             lines.append(f"| {env_id} | {hw:.0f} | {sw:.0f} | **{hw / sw:.2f}** | {h / s:.2f} | {hm:.0f} | {sm:.0f} "
                          "| | | |")
+    if not speed:
+        lines = lines[:6] + ["Same hyperparameters for both: " + ", ".join(f"{k} {v}" for k, v in HYPER.items())
+                             + ", 64x64 tanh, obs+reward normalization, 1 torch thread. No throughput runs "
+                             "(--speed-reps 0)."]
     if learn:
-        lines += ["", f"{LEARNING}, {a.seeds} seeds (final return = mean of the last 10 training episodes; mean ± std "
+        which = "" if a.first_seed == 0 else f" ({seeds.start}-{seeds.stop - 1})"
+        lines += ["", f"{LEARNING}, {a.seeds} seeds{which} (final return = mean of the last 10 training episodes; "
+                  "mean ± std "
                   "over seeds, then each seed):", "",
                   "| env | env steps | hatrl | SB3 | hatrl seeds | SB3 seeds |", "|---|---|---|---|---|---|"]
         for env_id in a.envs:
