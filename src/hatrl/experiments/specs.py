@@ -19,8 +19,8 @@ MLSH           ``mlsh``                    ``mlsh`` (sub-policies frozen)
 =============  ==========================  ===================================================
 
 Budgets (see :data:`SCALES`), and why. Costs are ``hatrl experiment NAME --dry-run`` estimates from the
-throughput measured on this machine (:data:`THROUGHPUT`, CPU time per env step: flat PPO ~1480 env steps/s per
-core, the HAT/MCP composite ~750-820, option-critic ~680, MLSH ~740):
+throughput measured on this machine (:data:`THROUGHPUT`, CPU time per env step: flat PPO ~2380 env steps/s per
+core, the HAT/MCP composite ~940-980, option-critic ~680, MLSH ~740):
 
 * ``paper``: 10 seeds and 1M transfer env steps, as the paper. **Pretraining 5M env steps** per run: the
   supplementary that would hold the paper's pretraining budget is not public. Flat PPO at these settings is still
@@ -28,14 +28,14 @@ core, the HAT/MCP composite ~750-820, option-critic ~680, MLSH ~740):
   slowly (more parameters, one gate per primitive), and primitives that have not converged would confound every
   transfer comparison (primitive quality is itself an experiment, with stages 0.5M, 1M, 2M, 5M from barely
   walking to converged). 5x the transfer budget is the margin; it is also most of the cost: the whole paper
-  scale is ~660 CPU-hours (1740 jobs, 690 of them short evaluation and rollout jobs; 1.96G env steps, 64% of
-  them pretraining), ~10 h on 64 Ray workers.
+  scale is ~560 CPU-hours (1740 jobs, 690 of them short evaluation and rollout jobs; 1.96G env steps, 64% of
+  them pretraining), ~9 h on 64 Ray workers.
 * ``quick``: what this 2-core machine does. **3 seeds** (the fewest for which a bootstrap CI means anything),
   **300k pretraining, 200k transfer** env steps (97 PPO updates; HAT's P = 5 alternation gets ~10 cycles).
-  The comparison on the ant pair (51 jobs with the evaluations) is ~2.7 CPU-hours, ~1.3 h on 2 workers,
+  The comparison on the ant pair (51 jobs with the evaluations) is ~2.3 CPU-hours, ~1.2 h on 2 workers,
   within the 2 h budget with room for what the table leaves out (start-up, checkpoints, two workers never
   scaling perfectly on two cores: the demo's jobs recorded ~5% more CPU seconds than the table gives). The three
-  pairs take ~3.9 h, and every experiment together (432 jobs, shared pretrainings run once) ~18 CPU-hours, ~9 h
+  pairs take ~3.5 h, and every experiment together (432 jobs, shared pretrainings run once) ~16 CPU-hours, ~8 h
   on this machine. The period
   sweep runs on the ant pair only at this scale (P = 1, 5, 20).
 """
@@ -94,16 +94,18 @@ class Scale:
 
 
 THROUGHPUT: dict[str, float] = {
-    "gaussian": 1480.0, "finetune": 1480.0, "hat": 750.0, "mcp": 820.0, "option-critic": 680.0, "mlsh": 740.0,
+    "gaussian": 2380.0, "finetune": 2380.0, "hat": 940.0, "mcp": 980.0, "option-critic": 680.0, "mlsh": 740.0,
     "rollout": 1500.0,
 }
 """Env steps per second of one job (one worker, one torch thread) on the ant, by hatrl method: CPU time per env
-step (so a shared machine's load does not enter) measured on this project's 2-core machine (2026-12-13, torch
-2.13 CPU). gaussian, hat, mcp: ``benchmarks/results/hat_cost.md`` (AntContinuousGoal, the default sizes: the
-composite of 8 primitives on a 256-256 trunk with a 256-256 gating costs ~1.9x the flat 64x64 MLP per step);
-option-critic, mlsh: measured earlier on the same task. The walker and cheetah tasks are within 10%. Used for the
-job order (longest chains first), ``--dry-run``'s cost estimate and the ETA of methods not measured yet; the
-live view's ETA otherwise uses the rates measured during the sweep."""
+step (so a shared machine's load does not enter) measured on this project's 2-core machine (torch 2.13 CPU).
+gaussian, hat, mcp: ``benchmarks/results/hat_cost.md`` of 2026-12-14 (AntContinuousGoal, the default sizes; the
+flat policy's update with its closed-form numpy gradient, the composite of 8 primitives on a 256-256 trunk with
+a 256-256 gating through autograd: ~2.5x the flat 64x64 MLP per step); option-critic, mlsh: measured on
+2026-12-13 on the same task, when the same machine gave the composite 750 (so they are on the slow side). The
+walker and cheetah tasks are within 10%. Used for the job order (longest chains first), ``--dry-run``'s cost
+estimate and the ETA of methods not measured yet; the live view's ETA otherwise uses the rates measured during
+the sweep."""
 
 ANT_PAIR = ("AntContinuousGoal", "TransAntContinuousGoal")
 WALKER_PAIR = ("WalkerTerrain", "WalkerHalfSlope")
