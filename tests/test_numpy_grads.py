@@ -121,6 +121,7 @@ def test_policies_that_change_the_loss_use_autograd() -> None:
 
     box = gym.spaces.Box(-1, 1, (4,))
     assert not WithAux(box, gym.spaces.Box(-1, 1, (2,))).supports_numpy_grads()
+    assert not GaussianPolicy(box, gym.spaces.Box(-1, 1, (2,))).double().supports_numpy_grads()  # float32 only
     mcp = MCPPolicy(gym.spaces.Dict({"state": box, "goal": gym.spaces.Box(-1, 1, (2,))}), gym.spaces.Box(-1, 1, (2,)))
     assert not mcp.supports_numpy_grads()
     with pytest.raises(NotImplementedError, match="autograd"):

@@ -119,7 +119,8 @@ class GaussianPolicy(Policy):
         # A subclass that changes what the loss sees (evaluate, an auxiliary loss) falls back to autograd.
         cls = type(self)
         return (cls.evaluate is GaussianPolicy.evaluate and cls.auxiliary_loss is Policy.auxiliary_loss
-                and self.mean_net.act in NUMPY_ACTIVATION_GRADS and self.critic.act in NUMPY_ACTIVATION_GRADS)
+                and self.mean_net.act in NUMPY_ACTIVATION_GRADS and self.critic.act in NUMPY_ACTIVATION_GRADS
+                and all(q.dtype == torch.float32 and q.device.type == "cpu" for q in self.parameters()))
 
     def loss_grads_numpy(self, obs: NumpyObs, actions: np.ndarray, extras: dict[str, np.ndarray],
                          loss: LossGrads, grads: dict[nn.Parameter, np.ndarray]) -> tuple[float, dict[str, float]]:
