@@ -121,6 +121,23 @@ def test_report_tabulates_task_reward_of_the_deterministic_evaluations_and_claim
     assert "reversed | HAT > Finetune on TransAntContinuousGoal in task reward" in rep
 
 
+def test_report_tabulates_the_pretrained_policies_on_their_source_task(tmp_path):
+    out = tmp_path / "res"
+    src = [_evaluation(p, 990.0, g) for p, g in ((1.0, 0.0), (3.0, 0.0), (5.0, 0.0))]
+    write_experiment(out, "comparison", [
+        {"panel": "TransAntContinuousGoal", "label": "HAT", "finals": [900.0, 905.0, 910.0],
+         "source": "AntContinuousGoal", "pretrain_finals": [950.0, 960.0, 970.0],
+         "rollouts": {"evaluate-source": src}},
+        {"panel": "TransAntContinuousGoal", "label": "Scratch", "finals": [500.0, 505.0, 510.0]},
+    ], seeds=3)
+    assert main(["report", str(out)]) == 0
+    rep = (out / "report.md").read_text()
+    assert "Deterministic evaluation of each pretrained policy on its source task" in rep
+    r = row(rep, "| AntContinuousGoal |", "| hat |", "goals reached")
+    assert "| 3.0 [" in r and "goals reached: 0.00 [" in r and "| 3/3 |" in r  # task reward: mean progress 3
+    assert "| Scratch |" not in rep.split("on its source task")[1].split("\n\n")[1]  # no pretraining, no row
+
+
 def test_learning_curve_figures_leave_out_panels_without_finished_runs(tmp_path, monkeypatch):
     from hatrl.analysis import figures as fg
 

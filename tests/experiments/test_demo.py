@@ -13,8 +13,12 @@ from hatrl.experiments.specs import EXPERIMENTS
 def test_demo_plan_is_hat_beside_mcp_and_scratch_on_the_ant_pair():
     scale = demo_scale()
     graph, manifests = plan([EXPERIMENTS["comparison"]], scale, methods=DEMO_METHODS)
-    assert sorted(j.split("/")[1] for j in graph.jobs) == ["evaluate"] * 3 + ["pretrain", "pretrain", "scratch",
-                                                                             "transfer", "transfer"]
+    # every final policy evaluated, and both pretrained ones on the source task
+    assert sorted(j.split("/")[1] for j in graph.jobs) == ["evaluate"] * 3 + ["evaluate-source"] * 2 + [
+        "pretrain", "pretrain", "scratch", "transfer", "transfer"]
+    src = [j for j in graph.jobs.values() if j.id.split("/")[1] == "evaluate-source"]
+    assert sorted(j.rollout["run"] for j in src) == sorted(j for j in graph.jobs if j.startswith("runs/pretrain/"))
+    assert all(j.deps == (j.rollout["run"],) for j in src)
     assert {s["label"] for s in manifests[0]["series"]} == {"HAT", "MCP", "Scratch"}
     assert {s["target"] for s in manifests[0]["series"]} == {"TransAntContinuousGoal"}
     assert scale.seeds == 1 and scale.pretrain_steps == DEMO_PRETRAIN_FACTOR * DEMO_TRANSFER_STEPS

@@ -75,9 +75,10 @@ def task_reward(evaluation: dict) -> float:
     return float(sum(v for k, v in terms.items() if k not in SHAPING_TERMS))
 
 
-def eval_summaries(s: Series) -> dict[str, Summary]:
-    """Across seeds, from the arm's ``evaluate`` rollouts: ``return``, ``task reward`` and the progress measure."""
-    evs = list(s.rollouts.get("evaluate", {}).values())
+def eval_summaries(s: Series, kind: str = "evaluate") -> dict[str, Summary]:
+    """Across seeds, from the arm's ``kind`` rollouts (``evaluate``: its final policy; ``evaluate-source``: its
+    pretrained policy on the source task): ``return``, ``task reward`` and the progress measure."""
+    evs = list(s.rollouts.get(kind, {}).values())
     out = {"return": Summary.of([e["return_mean"] for e in evs]),
            "task reward": Summary.of([task_reward(e) for e in evs])}
     for key, label in PROGRESS_KEYS:
@@ -88,26 +89,32 @@ def eval_summaries(s: Series) -> dict[str, Summary]:
     return out
 
 
-def eval_table(series: list[Series], x_name: str | None = None) -> str | None:
-    """Markdown table of the deterministic evaluations (``evaluate`` rollouts); None when there are none."""
-    if not any(s.rollouts.get("evaluate") for s in series):
+def eval_table(series: list[Series], x_name: str | None = None, kind: str = "evaluate") -> str | None:
+    """Markdown table of the deterministic evaluations (``kind`` rollouts: ``evaluate`` of the final policies,
+    ``evaluate-source`` of the pretrained ones on their source tasks); None when there are none."""
+    if not any(s.rollouts.get(kind) for s in series):
         return None
+    source = kind == "evaluate-source"
     xcol = f" {x_name} |" if x_name else ""
-    rows = [f"| task |{xcol} method | return (deterministic) | task reward | progress | seeds |",
+    rows = [f"| {'source task' if source else 'task'} |{xcol} {'pretraining' if source else 'method'} "
+            "| return (deterministic) | task reward | progress | seeds |",
             "|---|" + ("---|" if x_name else "") + "---|---|---|---|---:|"]
     for s in series:
-        e = eval_summaries(s)
+        e = eval_summaries(s, kind)
+        panel, label = (s.spec.get("source"), s.spec.get("pretrain_method")) if source else (s.panel, s.label)
         xv = (f" {s.x:g} |" if s.x is not None else " – |") if x_name else ""
         prog = next(((k, v) for k, v in e.items() if k not in ("return", "task reward")), None)
         ptxt = f"{prog[0]}: {prog[1].fmt(2)}" if prog else "–"
         n = e["return"].n
         if n == 0:
-            rows.append(f"| {s.panel} |{xv} {s.label} | – | – | – | 0/{s.planned} |")
+            rows.append(f"| {panel} |{xv} {label} | – | – | – | 0/{s.planned} |")
         else:
-            rows.append(f"| {s.panel} |{xv} {s.label} | {e['return'].fmt()} | {e['task reward'].fmt()} | {ptxt} "
+            rows.append(f"| {panel} |{xv} {label} | {e['return'].fmt()} | {e['task reward'].fmt()} | {ptxt} "
                         f"| {n}/{s.planned} |")
-    one = next(e for s in series for e in s.rollouts.get("evaluate", {}).values())
-    return ("Deterministic evaluation of each final policy (mean action, "
+    one = next(e for s in series for e in s.rollouts.get(kind, {}).values())
+    what = ("each pretrained policy on its source task (what the transfers start from: did the source task get "
+            "learned?)" if source else "each final policy")
+    return (f"Deterministic evaluation of {what} (mean action, "
             f"{one.get('episodes', '?')} episodes per seed; mean [95% bootstrap CI] across "
             "seeds). **Task reward** is the return without the survival bonus and the control and contact costs "
             "(`hatrl.analysis.report.SHAPING_TERMS`): what the policy does about the task.\n\n" + "\n".join(rows))
@@ -168,6 +175,9 @@ def comparison(exp: Experiment, fig_dir: Path) -> Section:
         _fig(sec, "Pretraining on the source tasks (what each transfer starts from)",
              fg.plot_curves(pre, fig_dir / "comparison_pretraining", runs="pretrain"))
     _result_tables(sec, exp.series)
+    src = eval_table([s for _, ss in pre for s in ss], kind="evaluate-source")
+    if src:
+        sec.tables.append(src)
     for panel, series in panels:
         for s in series:
             if s.label != "HAT":

@@ -76,7 +76,8 @@ class Scale:
     """Episodes rolled out toward the fixed goal per recorded policy."""
     eval_episodes: int = 5
     """Deterministic evaluation episodes of every final policy of the comparison, transfer-range and period
-    experiments (``hatrl evaluate``'s measures: what the returns are made of, e.g. goals reached)."""
+    experiments, and of every pretrained policy they start from on its source task (``hatrl evaluate``'s
+    measures: what the returns are made of, e.g. goals reached or distance)."""
     random_weight_samples: int = 8
     """Gating-weight vectors w ~ U(0, 1)^k sampled per pretrained policy (ablation, ant)."""
     random_weight_steps: int = 200
@@ -183,8 +184,9 @@ class Rollout:
     """Policy rollouts recorded after training (plotting never trains, so rollouts are jobs of the sweep)."""
 
     kind: str
-    """``evaluate``: deterministic episodes with the task's measures; ``goal``: torso xy toward one fixed goal;
-    ``random-weights``: torso xy under random gating weights."""
+    """``evaluate``: deterministic episodes with the task's measures (``evaluate-source``: the same, of the
+    pretrained policy on its source task); ``goal``: torso xy toward one fixed goal; ``random-weights``: torso xy
+    under random gating weights."""
     of: str = "run"
     """Which run of the arm is rolled out: ``run`` (the arm's final run) or ``pretrain``."""
     params: dict[str, Any] = field(default_factory=dict)
@@ -238,7 +240,11 @@ class Experiment:
 
 def _transfer_arm(m: MethodSpec, source: str, target: str, s: Scale, panel: str, x: float | None = None,
                   label: str | None = None) -> Arm:
-    ev = (Rollout("evaluate", params={"episodes": s.eval_episodes}),) if s.eval_episodes > 0 else ()
+    ev: tuple[Rollout, ...] = ()
+    if s.eval_episodes > 0:
+        ev = (Rollout("evaluate", params={"episodes": s.eval_episodes}),)
+        if m.pretrain is not None:  # did the source task get learned? (what the transfer starts from)
+            ev += (Rollout("evaluate-source", of="pretrain", params={"episodes": s.eval_episodes}),)
     return Arm(panel=panel, label=label or m.label, method=m, source=None if m.pretrain is None else source,
                target=target, pretrain_steps=s.pretrain_steps, transfer_steps=s.transfer_steps, x=x, rollouts=ev)
 

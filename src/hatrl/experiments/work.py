@@ -223,7 +223,7 @@ def _rollout(job: Job, out: Path) -> None:
     spec = job.rollout
     run = out / spec["run"]
     fn = {"goal": rollouts.goal_trajectories, "random-weights": rollouts.random_weight_trajectories,
-          "evaluate": rollouts.evaluation}[spec["kind"]]
+          "evaluate": rollouts.evaluation, "evaluate-source": rollouts.evaluation}[spec["kind"]]
     result = fn(run, seed=job.seed, **spec["params"])
     result.update({"job": job.id, "run": spec["run"], "kind": spec["kind"], "params": spec["params"]})
     d = out / job.id
