@@ -112,8 +112,8 @@ def eval_table(series: list[Series], x_name: str | None = None, kind: str = "eva
             rows.append(f"| {panel} |{xv} {label} | {e['return'].fmt()} | {e['task reward'].fmt()} | {ptxt} "
                         f"| {n}/{s.planned} |")
     one = next(e for s in series for e in s.rollouts.get(kind, {}).values())
-    what = ("each pretrained policy on its source task (what the transfers start from: did the source task get "
-            "learned?)" if source else "each final policy")
+    what = ("each pretrained policy on its source task, what the transfers start from" if source
+            else "each final policy")
     return (f"Deterministic evaluation of {what} (mean action, "
             f"{one.get('episodes', '?')} episodes per seed; mean [95% bootstrap CI] across "
             "seeds). **Task reward** is the return without the survival bonus and the control and contact costs "
