@@ -145,12 +145,14 @@ class JobGraph:
                 stack.extend(dep[j])
         return seen
 
-    def critical_path(self) -> dict[str, float]:
-        """Estimated seconds of the longest chain of jobs starting at each job (itself included)."""
+    def critical_path(self, finished: frozenset[str] = frozenset()) -> dict[str, float]:
+        """Estimated seconds of the longest chain of jobs starting at each job (itself included); ``finished``
+        jobs count 0 s."""
         dep = self.dependents()
         memo: dict[str, float] = {}
         for jid in reversed(list(self.jobs)):  # insertion order is topological: dependents come later
-            memo[jid] = est_seconds(self.jobs[jid]) + max((memo[d] for d in dep[jid]), default=0.0)
+            own = 0.0 if jid in finished else est_seconds(self.jobs[jid])
+            memo[jid] = own + max((memo[d] for d in dep[jid]), default=0.0)
         return memo
 
     def __len__(self) -> int:

@@ -73,12 +73,7 @@ def cost_summary(graph: JobGraph, finished: frozenset[str] = frozenset()) -> str
     rows = [f"  {k:10s} {len(v):5d} jobs {sum(v) / 1e6:9.2f}M env steps" for k, v in sorted(by.items())]
     total = sum(j.steps for j in left)
     cpu_s = sum(est_seconds(j) for j in left)
-    dep = graph.dependents()
-    chain: dict[str, float] = {}  # the longest chain of unfinished jobs from each job (graph.critical_path's)
-    for jid in reversed(list(graph.jobs)):
-        own = 0.0 if jid in finished else est_seconds(graph.jobs[jid])
-        chain[jid] = own + max((chain[d] for d in dep[jid]), default=0.0)
-    longest = max(chain.values(), default=0.0)
+    longest = max(graph.critical_path(finished).values(), default=0.0)
     walls = ", ".join(f"{k} workers ~{max(cpu_s / k, longest) / 3600:.1f} h" for k in (2, 16, 64))
     return "\n".join(rows + [f"  {'total':10s} {len(left):5d} jobs {total / 1e6:9.2f}M env steps",
                               f"  estimated {cpu_s / 3600:.1f} CPU-hours at the measured throughput "
