@@ -343,3 +343,28 @@ def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destin
         assert len(err) == 1 and err[0].startswith("hatrl: error:"), err
     assert main(["export", str(out), str(tmp_path / "d2")]) == 0
     assert "exported 6 files" in capsys.readouterr().out
+
+
+def test_a_transfer_arm_evaluates_its_final_and_its_pretrained_policy(tmp_path):
+    """The comparison's arms evaluate the final policy on the target and the pretrained one on the source task
+    (``evaluate-source``); the report tabulates both."""
+    from hatrl.experiments.specs import METHODS, Experiment, _transfer_arm
+
+    counter = "hatrl_test/Counter-v0"
+    exp = Experiment("comparison", "Fig. T", "toy", "toy comparison",
+                     lambda s, _m: [_transfer_arm(METHODS["finetune"], counter, counter, s, panel="Counter")],
+                     ("finetune",))
+    out = tmp_path / "res"
+    graph, _ = plan([exp], TOY_SCALE)
+    res = run_experiments([exp], TOY_SCALE, out, workers=2, quiet=True)
+    assert res is not None and res.ok
+    for kind, of in (("evaluate", "runs/transfer/"), ("evaluate-source", "runs/pretrain/")):
+        jobs = [j for j in graph.jobs.values() if j.id.startswith(f"rollouts/{kind}/")]
+        assert len(jobs) == TOY_SCALE.seeds
+        for j in jobs:
+            ro = json.loads((out / j.id / "rollout.json").read_text())
+            assert ro["kind"] == kind and ro["run"].startswith(of) and ro["episodes"] == TOY_SCALE.eval_episodes
+            assert j.deps == (ro["run"],)
+    rep = (out / "report.md").read_text()
+    assert "Deterministic evaluation of each final policy" in rep
+    assert "Deterministic evaluation of each pretrained policy on its source task" in rep
