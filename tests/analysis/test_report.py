@@ -133,7 +133,7 @@ def test_report_tabulates_the_pretrained_policies_on_their_source_task(tmp_path)
     assert main(["report", str(out)]) == 0
     rep = (out / "report.md").read_text()
     assert "Deterministic evaluation of each pretrained policy on its source task" in rep
-    r = row(rep, "| AntContinuousGoal |", "| hat |", "goals reached")
+    r = row(rep, "| AntContinuousGoal |", "| hat (HAT) |", "goals reached")
     assert "| 3.0 [" in r and "goals reached: 0.00 [" in r and "| 3/3 |" in r  # task reward: mean progress 3
     assert "| Scratch |" not in rep.split("on its source task")[1].split("\n\n")[1]  # no pretraining, no row
 

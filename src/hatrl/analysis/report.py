@@ -101,7 +101,8 @@ def eval_table(series: list[Series], x_name: str | None = None, kind: str = "eva
             "|---|" + ("---|" if x_name else "") + "---|---|---|---|---:|"]
     for s in series:
         e = eval_summaries(s, kind)
-        panel, label = (s.spec.get("source"), s.spec.get("pretrain_method")) if source else (s.panel, s.label)
+        panel, label = (s.spec.get("source"), f"{s.spec.get('pretrain_method')} ({s.label})") if source else \
+            (s.panel, s.label)
         xv = (f" {s.x:g} |" if s.x is not None else " – |") if x_name else ""
         prog = next(((k, v) for k, v in e.items() if k not in ("return", "task reward")), None)
         ptxt = f"{prog[0]}: {prog[1].fmt(2)}" if prog else "–"
@@ -233,11 +234,17 @@ def ablation(exp: Experiment, fig_dir: Path) -> Section:
              fg.plot_curves(curves, fig_dir / "ablation_curves"))
         _fig(sec, "The same with the 95% bootstrap CI", fg.plot_curves(curves, fig_dir / "ablation_curves_ci",
                                                                         band="ci"))
-        sec.tables.append(final_table([s for _, ss in curves for s in ss]))
+        transfers = [s for _, ss in curves for s in ss]
+        _result_tables(sec, transfers)
+        src = eval_table(transfers, kind="evaluate-source")  # each variant's own pretraining on the source task
+        if src:
+            sec.tables.append(src)
         for panel, ss in curves:
             for s in ss:
                 if s.label != "HAT":
                     _vs(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel}")
+                    _vs_task(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel} in task reward "
+                             "(deterministic evaluation)")
     if rw:
         _fig(sec, "Pretrained primitives under random gating weights w ~ U(0,1)^k (one color per w)",
              fg.plot_random_weights(rw, fig_dir / "ablation_random_weights"))
