@@ -36,7 +36,7 @@ def flat_then(final: float, n: int = UPDATES) -> list[float]:
 
 def write_experiment(out: Path, name: str, arms: list[dict], seeds: int) -> None:
     """Manifest + runs. Each arm: {"panel", "label", "finals": [per seed], "x"?, "rollouts"?: {kind: [per seed]},
-    "source"?, "pretrain_finals"?: [per seed] (a pretraining run per seed on ``source``)}."""
+    "source"?, "pretrain_finals"?: [per seed] (a pretraining run per seed on ``source``), "pretrain_method"?}."""
     series = []
     for a in arms:
         seeds_map = {}
@@ -57,7 +57,8 @@ def write_experiment(out: Path, name: str, arms: list[dict], seeds: int) -> None
                 write_run(out, pid, flat_then(a["pretrain_finals"][s]))
             seeds_map[str(s)] = {"run": rid, "pretrain": pid, "rollouts": ro}
         series.append({"panel": a["panel"], "label": a["label"], "method": a["label"].lower(),
-                       "pretrain_method": a["label"].lower() if a.get("source") else None, "transfer_method": None,
+                       "pretrain_method": a.get("pretrain_method", a["label"].lower()) if a.get("source") else None,
+                       "transfer_method": None,
                        "source": a.get("source"),
                        "target": a.get("target", a["panel"]), "x": a.get("x"), "pretrain_steps": 0,
                        "transfer_steps": N_STEPS * UPDATES, "seeds": seeds_map})

@@ -138,6 +138,24 @@ def test_report_tabulates_the_pretrained_policies_on_their_source_task(tmp_path)
     assert "| Scratch |" not in rep.split("on its source task")[1].split("\n\n")[1]  # no pretraining, no row
 
 
+def test_ablation_tabulates_evaluations_claims_on_task_reward_and_each_variants_pretraining(tmp_path):
+    out = tmp_path / "res"
+    ev = lambda prog: [_evaluation(p, 900.0, 0.0) for p in prog]  # noqa: E731
+    write_experiment(out, "ablation", [
+        {"panel": "WalkerHalfSlope", "label": "HAT", "finals": [900.0, 905.0, 910.0], "source": "WalkerTerrain",
+         "pretrain_finals": [800.0, 810.0, 820.0], "pretrain_method": "hat",
+         "rollouts": {"evaluate": ev((50.0, 52.0, 54.0)), "evaluate-source": ev((30.0, 31.0, 32.0))}},
+        {"panel": "WalkerHalfSlope", "label": "HAT w/o DR", "finals": [500.0, 505.0, 510.0],
+         "source": "WalkerTerrain", "pretrain_finals": [700.0, 710.0, 720.0], "pretrain_method": "hat",
+         "rollouts": {"evaluate": ev((10.0, 11.0, 12.0)), "evaluate-source": ev((20.0, 21.0, 22.0))}},
+    ], seeds=3)
+    assert main(["report", str(out)]) == 0
+    rep = (out / "report.md").read_text()
+    assert "| 52.0 [" in row(rep, "| WalkerHalfSlope |", "| HAT |", "goals reached")  # the final policies
+    assert "| 21.0 [" in row(rep, "| WalkerTerrain |", "| hat (HAT w/o DR) |")  # that variant's pretraining
+    assert "holds | HAT > HAT w/o DR on WalkerHalfSlope in task reward" in rep
+
+
 def test_learning_curve_figures_leave_out_panels_without_finished_runs(tmp_path, monkeypatch):
     from hatrl.analysis import figures as fg
 
