@@ -163,6 +163,15 @@ def _mean(values: list[Any]) -> float:
     return float(np.mean(values))
 
 
+def _buffer(bufs: dict[str, Tensor], key: str, steps: int, like: Tensor) -> Tensor:
+    """The rollout buffer ``[steps, *like.shape]`` of ``key``, allocated at its first step (a ``setdefault``
+    would build a new ``[T, ...]`` tensor at every step only to throw it away)."""
+    buf = bufs.get(key)
+    if buf is None:
+        buf = bufs[key] = torch.zeros((steps, *like.shape), dtype=like.dtype)
+    return buf
+
+
 def _stack_obs(items: list[Any]) -> Any:
     if isinstance(items[0], dict):
         return {k: np.stack([o[k] for o in items]) for k in items[0]}
@@ -259,10 +268,10 @@ class PPO:
             else:
                 obs_buf[t] = self.obs
             for k, v in self.state.items():  # the state the action was taken in (evaluate needs it)
-                states.setdefault(k, torch.zeros((T, *v.shape), dtype=v.dtype))[t] = v
+                _buffer(states, k, T, v)[t] = v
             step = policy.act(_to_torch(self.obs), self.state)
             for k, v in step.extras.items():
-                extras.setdefault(k, torch.zeros((T, *v.shape), dtype=v.dtype))[t] = v
+                _buffer(extras, k, T, v)[t] = v
             a = step.actions.numpy()
             actions[t], log_probs[t], values[t] = a, step.log_prob.numpy(), step.value.numpy()
             raw_obs, r, term, trunc, info = self.envs.step(np.clip(a, self.act_low, self.act_high))

@@ -200,10 +200,11 @@ class AntGoalEnv(MujocoEnv, utils.EzPickle):
         d_after = float(np.linalg.norm(self.goal - self.torso_xy))
         reached = d_after <= self._reach_radius
         contact = np.clip(self.data.cfrc_ext, *self._contact_force_range)
+        healthy = self.is_healthy  # once: moving the goal below does not move the ant
         terms = {
             "reward_progress": self._progress_reward_weight * (d_before - d_after) / self.dt,
             "reward_reach": self._reach_reward * reached,
-            "reward_survive": self._healthy_reward * self.is_healthy,
+            "reward_survive": self._healthy_reward * healthy,
             "reward_ctrl": -self._ctrl_cost_weight * float(np.sum(np.square(action))),
             "reward_contact": -self._contact_cost_weight * float(np.sum(np.square(contact))),
         }
@@ -211,7 +212,7 @@ class AntGoalEnv(MujocoEnv, utils.EzPickle):
         if reached:
             self.goals_reached += 1
             self._draw_goal()
-        terminated = bool(self._terminate_when_unhealthy and not self.is_healthy)
+        terminated = bool(self._terminate_when_unhealthy and not healthy)
         info = {"x_position": float(self.data.qpos[0]), "y_position": float(self.data.qpos[1]),
                 "goal": self.goal.copy(), "distance_to_goal": float(np.linalg.norm(self.goal - self.torso_xy)),
                 "goal_reached": reached, "goals_reached": self.goals_reached, **terms}
