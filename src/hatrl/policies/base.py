@@ -95,7 +95,7 @@ class Policy(nn.Module, ABC):
     def loss_grads_numpy(self, obs: NumpyObs, actions: np.ndarray, extras: dict[str, np.ndarray],
                          loss: LossGrads, grads: dict[nn.Parameter, np.ndarray]) -> tuple[float, dict[str, float]]:
         """Optional: a minibatch's PPO loss and its gradient without autograd, for small policies whose
-        update is dominated by autograd's per-op cost (the flat Gaussian policy: 4x faster at 64x64).
+        update is dominated by autograd's per-op cost (the flat Gaussian policy: its update ~3x faster at 64x64).
 
         Compute :meth:`evaluate`'s log-prob, entropy and value of ``actions`` in numpy, call ``loss`` on them,
         backpropagate its three gradients and that of :meth:`auxiliary_loss` through the networks, and write
