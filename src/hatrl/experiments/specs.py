@@ -28,14 +28,14 @@ core, the HAT/MCP composite ~940-980, option-critic ~680, MLSH ~740):
   slowly (more parameters, one gate per primitive), and primitives that have not converged would confound every
   transfer comparison (primitive quality is itself an experiment, with stages 0.5M, 1M, 2M, 5M from barely
   walking to converged). 5x the transfer budget is the margin; it is also most of the cost: the whole paper
-  scale is ~560 CPU-hours (1740 jobs, 690 of them short evaluation and rollout jobs; 1.96G env steps, 64% of
+  scale is ~560 CPU-hours (1960 jobs, 910 of them short evaluation and rollout jobs; 1.96G env steps, 64% of
   them pretraining), ~9 h on 64 Ray workers.
 * ``quick``: what this 2-core machine does. **3 seeds** (the fewest for which a bootstrap CI means anything),
   **300k pretraining, 200k transfer** env steps (97 PPO updates; HAT's P = 5 alternation gets ~10 cycles).
-  The comparison on the ant pair (51 jobs with the evaluations) is ~2.3 CPU-hours, ~1.2 h on 2 workers,
+  The comparison on the ant pair (66 jobs with the evaluations) is ~2.3 CPU-hours, ~1.2 h on 2 workers,
   within the 2 h budget with room for what the table leaves out (start-up, checkpoints, two workers never
   scaling perfectly on two cores: the demo's jobs recorded ~5% more CPU seconds than the table gives). The three
-  pairs take ~3.5 h, and every experiment together (432 jobs, shared pretrainings run once) ~16 CPU-hours, ~8 h
+  pairs take ~3.5 h, and every experiment together (498 jobs, shared pretrainings run once) ~16 CPU-hours, ~8 h
   on this machine. The period
   sweep runs on the ant pair only at this scale (P = 1, 5, 20).
 """
