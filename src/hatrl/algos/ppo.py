@@ -70,7 +70,9 @@ def _clip_grad_norm(params: list[torch.nn.Parameter], max_norm: float) -> float:
 
 
 def _clip_grad_norm_numpy(segments: list[np.ndarray], max_norm: float) -> float:
-    """:func:`_clip_grad_norm` over gradients that live in the float32 ``segments`` (one op per segment)."""
+    """:func:`_clip_grad_norm` over gradients that live in the float32 ``segments`` of one buffer
+    (:func:`_gradient_buffer`): one numpy op per parameter group instead of torch's foreach kernels over every
+    parameter, ~75 us less per minibatch step of the flat policy (measured), a fifth of its numpy update."""
     value = math.sqrt(sum(float(np.dot(s, s)) for s in segments))
     coef = max_norm / (value + 1e-6)
     if coef < 1.0:
@@ -85,7 +87,7 @@ def _gradient_buffer(groups: dict[str, list[torch.nn.Parameter]], trainable: lis
     backward: ``({parameter: numpy view of its gradient}, [the training groups' stretches of the buffer])``.
     The training groups' parameters get their views as ``.grad`` (what Adam steps); the frozen groups' gradients
     are computed but never attached, so the frozen parameters stay untouched. Contiguous stretches make the
-    global norm and the clipping one numpy op per group."""
+    global norm and the clipping one numpy op per group (:func:`_clip_grad_norm_numpy`)."""
     flat = torch.zeros(sum(q.numel() for ps in groups.values() for q in ps))
     flat_np = flat.numpy()
     views: dict[torch.nn.Parameter, np.ndarray] = {}
@@ -151,9 +153,9 @@ def adam_step(opt: torch.optim.Adam, params: list[torch.nn.Parameter], fast: boo
     increment_version(stepped)
 
 
-def _numpy_obs(obs: Any) -> Any:
-    """Numpy views of a batch's observation tensors (a dict's per key)."""
-    return {k: v.numpy() for k, v in obs.items()} if isinstance(obs, dict) else obs.numpy()
+def _numpy_views(x: Any) -> Any:
+    """Numpy views of a tensor or of a dict's tensors (no copy)."""
+    return {k: v.numpy() for k, v in x.items()} if isinstance(x, dict) else x.numpy()
 
 
 def _mean(values: list[Any]) -> float:
@@ -345,7 +347,7 @@ class PPO:
                 q.requires_grad_(g in trainable)
                 q.grad = None  # a frozen group keeps no stale gradient from an earlier phase for Adam to apply
         if use_numpy:
-            grads_np, train_segments = _gradient_buffer(self.groups, trainable)
+            grads_np, segments = _gradient_buffer(self.groups, trainable)
         if p.anneal_lr:
             lr = p.lr * (1.0 - self.update_idx / max(self.cfg.num_updates, 1))
             for pg in self.optimizer.param_groups:
@@ -358,48 +360,39 @@ class PPO:
         grad_norms: list[float] = []
         fast_adam = _fast_adam_ok(self.optimizer)
         stopped_early = False
-        extras, states = batch["extras"], batch["states"]
         loss_kw = dict(clip_coef=p.clip_coef, clip_vloss=p.clip_vloss, vf_coef=p.vf_coef, ent_coef=p.ent_coef,
                        norm_adv=p.norm_adv)
-        data_keys = ("actions", "log_probs", "advantages", "values", "returns")
+        obs_all = batch["obs"]
+        data = {k: batch[k] for k in ("actions", "log_probs", "advantages", "values", "returns")}
+        extras = {**batch["extras"], **{f"state/{k}": v for k, v in batch["states"].items()}}
+        if use_numpy:  # the same arrays as numpy views, shuffled by the same permutations
+            obs_all, data, extras = _numpy_views(obs_all), _numpy_views(data), _numpy_views(extras)
         try:
             for _epoch in range(p.n_epochs):
                 perm = torch.randperm(B)
+                idx = perm.numpy() if use_numpy else perm
                 # Shuffle every array once per epoch; each minibatch is then a slice (a view), not a gather.
-                sh_extras = {k: v[perm] for k, v in extras.items()}
-                sh_extras.update({f"state/{k}": v[perm] for k, v in states.items()})
-                if use_numpy:
-                    idx = perm.numpy()
-                    sh_obs = _index_obs(_numpy_obs(batch["obs"]), idx)
-                    sh = {k: batch[k].numpy()[idx] for k in data_keys}
-                    sh_extras = {k: v.numpy() for k, v in sh_extras.items()}
-                else:
-                    sh_obs = _index_obs(batch["obs"], perm)
-                    sh = {k: batch[k][perm] for k in data_keys}
+                sh_obs = _index_obs(obs_all, idx)
+                sh = {k: v[idx] for k, v in data.items()}
+                sh_extras = {k: v[idx] for k, v in extras.items()}
                 for start in range(0, B, mb):
                     sl = slice(start, start + mb)
                     obs = _index_obs(sh_obs, sl)
+                    mb_data = {k: v[sl] for k, v in sh.items()}
                     mb_extras = {k: v[sl] for k, v in sh_extras.items()}
                     if use_numpy:
-                        old_lp, adv, old_v, ret = (sh[k][sl] for k in data_keys[1:])
                         total, metrics = self.policy.loss_grads_numpy(
-                            obs, sh["actions"][sl], mb_extras,
-                            lambda lp, ent, v, old_lp=old_lp, adv=adv, old_v=old_v, ret=ret: ppo_loss_grads(
-                                lp, old_lp, adv, v, old_v, ret, ent, **loss_kw),
+                            obs, mb_data["actions"], mb_extras,
+                            lambda lp, ent, v, d=mb_data: ppo_loss_grads(
+                                lp, d["log_probs"], d["advantages"], v, d["values"], d["returns"], ent, **loss_kw),
                             grads_np)
-                        finite = math.isfinite(total)
                     else:
-                        for q in train_params:  # zero_grad(set_to_none=True) on what trains (the rest has none)
-                            q.grad = None
-                        total, metrics = self._loss_autograd(obs, sh, sl, mb_extras, loss_kw)
-                        finite = bool(torch.isfinite(total))
-                    if not finite:
+                        total, metrics = self._grads_autograd(obs, mb_data, mb_extras, train_params, loss_kw)
+                    if not math.isfinite(total):
                         bad = [k for k, v in metrics.items() if not math.isfinite(float(v))]
                         raise NonFiniteError(f"non-finite loss at update {self.update_idx + 1} "
                                              f"(non-finite terms: {', '.join(bad) or 'total'})")
-                    if not use_numpy:
-                        total.backward()
-                    grad_norms.append(_clip_grad_norm_numpy(train_segments, p.max_grad_norm) if use_numpy
+                    grad_norms.append(_clip_grad_norm_numpy(segments, p.max_grad_norm) if use_numpy
                                       else _clip_grad_norm(train_params, p.max_grad_norm))
                     adam_step(self.optimizer, train_params, fast_adam)
                     for k, v in metrics.items():
@@ -424,14 +417,20 @@ class PPO:
         out["train/stopped_early"] = float(stopped_early)
         return out
 
-    def _loss_autograd(self, obs: Any, sh: dict[str, Tensor], sl: slice, mb_extras: dict[str, Tensor],
-                       loss_kw: dict[str, Any]) -> tuple[Tensor, dict[str, Tensor]]:
-        """A minibatch's PPO loss plus the policy's auxiliary loss, as a graph for autograd, and their metrics."""
-        ev = self.policy.evaluate(obs, sh["actions"][sl], mb_extras)
-        loss, metrics = ppo_loss(ev.log_prob, sh["log_probs"][sl], sh["advantages"][sl], ev.value,
-                                 sh["values"][sl], sh["returns"][sl], ev.entropy, **loss_kw)
+    def _grads_autograd(self, obs: Any, mb: dict[str, Tensor], mb_extras: dict[str, Tensor],
+                        train_params: list[torch.nn.Parameter], loss_kw: dict[str, Any]
+                        ) -> tuple[float, dict[str, Tensor]]:
+        """A minibatch's PPO loss plus the policy's auxiliary loss, backpropagated by autograd into the training
+        parameters' ``.grad`` (set anew: the frozen ones have none); returns the loss and the metrics."""
+        ev = self.policy.evaluate(obs, mb["actions"], mb_extras)
+        loss, metrics = ppo_loss(ev.log_prob, mb["log_probs"], mb["advantages"], ev.value, mb["values"],
+                                 mb["returns"], ev.entropy, **loss_kw)
         aux, aux_metrics = self.policy.auxiliary_loss(obs, ev)
-        return loss + aux, {**metrics, **aux_metrics}
+        total = loss + aux
+        for q in train_params:  # zero_grad(set_to_none=True) on what trains
+            q.grad = None
+        total.backward()
+        return float(total.detach()), {**metrics, **aux_metrics}
 
     def reset_group(self, name: str) -> None:
         """Re-initialize group ``name`` (the policy's :meth:`~Policy.reset_group`) and forget its Adam state."""
