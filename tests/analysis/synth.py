@@ -53,7 +53,7 @@ def write_experiment(out: Path, name: str, arms: list[dict], seeds: int) -> None
                 ro[kind] = jid
             pid = None
             if a.get("source"):
-                pid = f"runs/pretrain/{a['source']}/{a['label'].lower()}/seed{s}"
+                pid = f"runs/pretrain/{a['source']}/{a['label'].lower()}/{a.get('x', '')}/seed{s}"
                 write_run(out, pid, flat_then(a["pretrain_finals"][s]))
             seeds_map[str(s)] = {"run": rid, "pretrain": pid, "rollouts": ro}
         series.append({"panel": a["panel"], "label": a["label"], "method": a["label"].lower(),

@@ -173,3 +173,38 @@ def test_learning_curve_figures_leave_out_panels_without_finished_runs(tmp_path,
     assert drawn == [1]
     fg.plot_curves(panels[1:], tmp_path / "empty")  # nothing finished anywhere: one empty panel, no error
     assert drawn == [1, 1] and (tmp_path / "empty.png").exists()
+
+
+def test_transfer_range_and_primitive_quality_claim_on_task_reward_and_show_the_source_evaluations(tmp_path):
+    out = tmp_path / "res"
+    ev = {  # (label, arc) -> task reward per seed; survival 950 everywhere, so the returns order is the finals'
+        ("HAT", 1): (30.0, 31.0, 32.0), ("MCP", 1): (40.0, 41.0, 42.0), ("Finetune", 1): (10.0, 11.0, 12.0),
+        ("HAT", 4): (20.0, 21.0, 22.0), ("MCP", 4): (1.0, 2.0, 3.0), ("Finetune", 4): (5.0, 6.0, 7.0)}
+    src = [_evaluation(p, 990.0, 0.0) for p in (4.0, 5.0, 6.0)]
+    write_experiment(out, "transfer-range", [
+        {"panel": f"AntArc{i}", "label": lab, "x": float(i), "finals": [900.0, 901.0, 902.0],
+         "source": "AntArcPretrain", "pretrain_finals": [950.0, 951.0, 952.0],
+         "rollouts": {"evaluate": [_evaluation(p, 950.0, 0.0) for p in ev[(lab, i)]], "evaluate-source": src}}
+        for i in (1, 4) for lab in ("HAT", "MCP", "Finetune")], seeds=3)
+    quality = {("HAT", 1000.0): (9.0, 10.0, 11.0), ("MCP", 1000.0): (1.0, 2.0, 3.0),
+               ("HAT", 3000.0): (9.0, 10.0, 11.0), ("MCP", 3000.0): (9.5, 10.0, 10.5)}
+    write_experiment(out, "primitive-quality", [
+        {"panel": "TransAntContinuousGoal", "label": lab, "x": x, "finals": [800.0, 800.0, 800.0],
+         "source": "AntContinuousGoal", "pretrain_finals": [900.0, 900.0, 900.0],
+         "rollouts": {"evaluate": [_evaluation(p, 950.0, 0.0) for p in quality[(lab, x)]],
+                      "evaluate-source": [_evaluation(q * x / 1000.0, 990.0, 0.0) for q in (1.0, 2.0, 3.0)]}}
+        for lab in ("HAT", "MCP") for x in (1000.0, 3000.0)], seeds=3)
+    assert main(["report", str(out)]) == 0
+    rep = (out / "report.md").read_text()
+    assert "reversed | HAT > MCP on arc 1 (AntArc1) in task reward" in rep
+    assert "holds | HAT > MCP on arc 4 (AntArc4) in task reward" in rep
+    assert "holds | HAT > Finetune on arc 4 (AntArc4) in task reward" in rep
+    assert "holds | MCP falls below Finetune on arc 4 (AntArc4) in task reward" in rep
+    assert "holds | MCP's task reward falls from arc 1 to arc 4" in rep
+    # the arc pretraining on its source task: one row per pretraining, not one per arc
+    assert len([ln for ln in rep.splitlines() if ln.startswith("| AntArcPretrain |")]) == 3
+    # primitive quality: the transfer and the stage it starts from, on the x axis of pretraining steps
+    assert "holds | HAT > MCP from the least-trained primitives (1k) in task reward" in rep
+    assert "inconclusive | HAT > MCP from the most-trained primitives (3k) in task reward" in rep
+    r = row(rep, "| AntContinuousGoal |", "| 3000 |", "| mcp (MCP) |")
+    assert "| 6.0 [" in r and "| 3/3 |" in r  # the 3k stage on the source task: task reward 3, 6, 9

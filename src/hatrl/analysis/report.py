@@ -162,6 +162,12 @@ def _vs(exp: Experiment, sec: Section, panel: str, a: str, b: str, text: str) ->
     sec.claims.append(Claim(exp.name, text, greater(sa.finals(), sb.finals(), a, b)))
 
 
+def _vs_both(exp: Experiment, sec: Section, panel: str, a: str, b: str, text: str) -> None:
+    """The claim "a > b" on the final return, and on the task reward of the deterministic evaluations."""
+    _vs(exp, sec, panel, a, b, text)
+    _vs_task(exp, sec, panel, a, b, f"{text} in task reward (deterministic evaluation)")
+
+
 # ------------------------------------------------------------------------------------------------ experiments
 
 def comparison(exp: Experiment, fig_dir: Path) -> Section:
@@ -182,9 +188,7 @@ def comparison(exp: Experiment, fig_dir: Path) -> Section:
     for panel, series in panels:
         for s in series:
             if s.label != "HAT":
-                _vs(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel}")
-                _vs_task(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel} in task reward "
-                         "(deterministic evaluation)")
+                _vs_both(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel}")
     return sec
 
 
@@ -197,18 +201,26 @@ def transfer_range(exp: Experiment, fig_dir: Path) -> Section:
                             xticks={x: f"arc {int(x)}" for x in sorted(arcs)}))
     _fig(sec, "Learning curves per arc", fg.plot_curves(_panels(exp), fig_dir / "transfer_range_curves"))
     _result_tables(sec, exp.series)
+    src = eval_table([s for _, ss in _pretraining_panels(exp) for s in ss], kind="evaluate-source")
+    if src:
+        sec.tables.append(src)
     far, near = arcs.get(max(arcs)) if arcs else None, arcs.get(min(arcs)) if arcs else None
     if far:
-        _vs(exp, sec, far, "Finetune", "MCP", f"MCP falls below Finetune on arc {int(max(arcs))} ({far})")
+        _vs_both(exp, sec, far, "Finetune", "MCP", f"MCP falls below Finetune on arc {int(max(arcs))} ({far})")
         for x in sorted(arcs):
-            _vs(exp, sec, arcs[x], "HAT", "MCP", f"HAT > MCP on arc {int(x)} ({arcs[x]})")
-        _vs(exp, sec, far, "HAT", "Finetune", f"HAT > Finetune on arc {int(max(arcs))} ({far})")
+            _vs_both(exp, sec, arcs[x], "HAT", "MCP", f"HAT > MCP on arc {int(x)} ({arcs[x]})")
+        _vs_both(exp, sec, far, "HAT", "Finetune", f"HAT > Finetune on arc {int(max(arcs))} ({far})")
     if far and near and far != near:
         a, b = exp.find(near, "MCP"), exp.find(far, "MCP")
         if a is not None and b is not None:
             sec.claims.append(Claim(exp.name, f"MCP's return falls from arc {int(min(arcs))} to arc "
                                     f"{int(max(arcs))}", greater(a.finals(), b.finals(), f"MCP {near}",
                                                                  f"MCP {far}")))
+            if a.rollouts.get("evaluate") and b.rollouts.get("evaluate"):
+                sec.claims.append(Claim(exp.name, f"MCP's task reward falls from arc {int(min(arcs))} to arc "
+                                        f"{int(max(arcs))} (deterministic evaluation)",
+                                        greater(eval_summaries(a)["task reward"], eval_summaries(b)["task reward"],
+                                                f"MCP {near}", f"MCP {far}")))
     return sec
 
 
@@ -242,9 +254,7 @@ def ablation(exp: Experiment, fig_dir: Path) -> Section:
         for panel, ss in curves:
             for s in ss:
                 if s.label != "HAT":
-                    _vs(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel}")
-                    _vs_task(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel} in task reward "
-                             "(deterministic evaluation)")
+                    _vs_both(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel}")
     if rw:
         _fig(sec, "Pretrained primitives under random gating weights w ~ U(0,1)^k (one color per w)",
              fg.plot_random_weights(rw, fig_dir / "ablation_random_weights"))
@@ -271,13 +281,20 @@ def primitive_quality(exp: Experiment, fig_dir: Path) -> Section:
         last = [s for s in pre if s.x == stages[-1]]
         _fig(sec, "The staged pretraining runs (one run, checkpoints at each stage)",
              fg.plot_curves([("pretraining", last)], fig_dir / "primitive_quality_pretraining", runs="pretrain"))
-    sec.tables.append(final_table(exp.series, x_name="pretrain steps"))
+    _result_tables(sec, exp.series, x_name="pretrain steps")
+    src = eval_table(exp.series, x_name="pretrain steps", kind="evaluate-source")  # the quality on the x axis
+    if src:
+        sec.tables.append(src)
     for x, which in ((stages[0], "least"), (stages[-1], "most")) if stages else ():
         a = next((s for s in exp.series if s.label == "HAT" and s.x == x), None)
         b = next((s for s in exp.series if s.label == "MCP" and s.x == x), None)
         if a and b:
-            sec.claims.append(Claim(exp.name, f"HAT > MCP from the {which}-trained primitives ({_steps(x)})",
-                                    greater(a.finals(), b.finals(), "HAT", "MCP")))
+            text = f"HAT > MCP from the {which}-trained primitives ({_steps(x)})"
+            sec.claims.append(Claim(exp.name, text, greater(a.finals(), b.finals(), "HAT", "MCP")))
+            if a.rollouts.get("evaluate") and b.rollouts.get("evaluate"):
+                sec.claims.append(Claim(exp.name, f"{text} in task reward (deterministic evaluation)",
+                                        greater(eval_summaries(a)["task reward"], eval_summaries(b)["task reward"],
+                                                "HAT", "MCP")))
     return sec
 
 

@@ -28,14 +28,14 @@ core, the HAT/MCP composite ~940-980, option-critic ~680, MLSH ~740):
   slowly (more parameters, one gate per primitive), and primitives that have not converged would confound every
   transfer comparison (primitive quality is itself an experiment, with stages 0.5M, 1M, 2M, 5M from barely
   walking to converged). 5x the transfer budget is the margin; it is also most of the cost: the whole paper
-  scale is ~560 CPU-hours (1960 jobs, 910 of them short evaluation and rollout jobs; 1.96G env steps, 64% of
+  scale is ~560 CPU-hours (2120 jobs, 1070 of them short evaluation and rollout jobs; 1.96G env steps, 64% of
   them pretraining), ~9 h on 64 Ray workers.
 * ``quick``: what this 2-core machine does. **3 seeds** (the fewest for which a bootstrap CI means anything),
   **300k pretraining, 200k transfer** env steps (97 PPO updates; HAT's P = 5 alternation gets ~10 cycles).
   The comparison on the ant pair (66 jobs with the evaluations) is ~2.3 CPU-hours, ~1.2 h on 2 workers,
   within the 2 h budget with room for what the table leaves out (start-up, checkpoints, two workers never
   scaling perfectly on two cores: the demo's jobs recorded ~5% more CPU seconds than the table gives). The three
-  pairs take ~3.5 h, and every experiment together (498 jobs, shared pretrainings run once) ~16 CPU-hours, ~8 h
+  pairs take ~3.5 h, and every experiment together (534 jobs, shared pretrainings run once) ~16 CPU-hours, ~8 h
   on this machine. The period
   sweep runs on the ant pair only at this scale (P = 1, 5, 20).
 """
@@ -75,8 +75,8 @@ class Scale:
     trajectory_episodes: int = 3
     """Episodes rolled out toward the fixed goal per recorded policy."""
     eval_episodes: int = 5
-    """Deterministic evaluation episodes of every final policy of the comparison, transfer-range and period
-    experiments, and of every pretrained policy they start from on its source task (``hatrl evaluate``'s
+    """Deterministic evaluation episodes of every final policy of the comparison, transfer-range, period and
+    primitive-quality experiments, and of every pretrained policy they start from on its source task (``hatrl evaluate``'s
     measures: what the returns are made of, e.g. goals reached or distance)."""
     random_weight_samples: int = 8
     """Gating-weight vectors w ~ U(0, 1)^k sampled per pretrained policy (ablation, ant)."""
@@ -238,15 +238,22 @@ class Experiment:
 
 # ------------------------------------------------------------------------------------------------ builders
 
+def _evaluations(m: MethodSpec, s: Scale) -> tuple[Rollout, ...]:
+    """The deterministic evaluations of a transfer arm: its final policy on the target task and, unless Scratch,
+    its pretrained policy on the source task (did the source get learned? what the transfer starts from)."""
+    if s.eval_episodes <= 0:
+        return ()
+    ev = (Rollout("evaluate", params={"episodes": s.eval_episodes}),)
+    if m.pretrain is not None:
+        ev += (Rollout("evaluate-source", of="pretrain", params={"episodes": s.eval_episodes}),)
+    return ev
+
+
 def _transfer_arm(m: MethodSpec, source: str, target: str, s: Scale, panel: str, x: float | None = None,
                   label: str | None = None) -> Arm:
-    ev: tuple[Rollout, ...] = ()
-    if s.eval_episodes > 0:
-        ev = (Rollout("evaluate", params={"episodes": s.eval_episodes}),)
-        if m.pretrain is not None:  # did the source task get learned? (what the transfer starts from)
-            ev += (Rollout("evaluate-source", of="pretrain", params={"episodes": s.eval_episodes}),)
     return Arm(panel=panel, label=label or m.label, method=m, source=None if m.pretrain is None else source,
-               target=target, pretrain_steps=s.pretrain_steps, transfer_steps=s.transfer_steps, x=x, rollouts=ev)
+               target=target, pretrain_steps=s.pretrain_steps, transfer_steps=s.transfer_steps, x=x,
+               rollouts=_evaluations(m, s))
 
 
 def _comparison(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
@@ -301,7 +308,8 @@ def _ablation(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
 def _primitive_quality(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
     src, tgt = ANT_PAIR
     return [Arm(panel=tgt, label=METHODS[k].label, method=METHODS[k], source=src, target=tgt,
-                pretrain_steps=b, transfer_steps=s.transfer_steps, x=float(b), pretrain_chain=s.quality_stages)
+                pretrain_steps=b, transfer_steps=s.transfer_steps, x=float(b), pretrain_chain=s.quality_stages,
+                rollouts=_evaluations(METHODS[k], s))
             for k in methods for b in s.quality_stages]
 
 
