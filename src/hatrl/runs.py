@@ -16,6 +16,7 @@ import json
 import math
 import os
 import subprocess
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -68,7 +69,7 @@ class RunDir:
 
         meta = {"config": cfg.to_dict(), "hatrl_version": __version__, "git_commit": git_commit(),
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-        _atomic_write_text(path / CONFIG, json.dumps(meta, indent=2, sort_keys=True))
+        atomic_write_text(path / CONFIG, json.dumps(meta, indent=2, sort_keys=True))
         return cls(path, cfg)
 
     @staticmethod
@@ -148,15 +149,24 @@ class RunDir:
         save_atomic(state, self.path / CHECKPOINT)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+def _tmp_path(path: Path) -> Path:
+    """A temporary name beside ``path`` that no other process or thread uses (several sweeps may write into one
+    directory: with one shared name, one sweep's rename took the other's file and it crashed), ending in ``.tmp``
+    (what ``hatrl export`` leaves out)."""
+    return path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary file, then rename it over ``path``: readers see the old or the new file,
+    never a torn one, and concurrent writers do not trip over each other's temporary file."""
+    tmp = _tmp_path(path)
     tmp.write_text(text)
     os.replace(tmp, path)
 
 
 def save_atomic(obj: Any, path: Path) -> None:
     """torch.save to a temporary file, fsync, then rename over ``path``: a kill never leaves a torn file."""
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp = _tmp_path(path)
     with open(tmp, "wb") as fh:
         torch.save(obj, fh)
         fh.flush()

@@ -368,3 +368,38 @@ def test_a_transfer_arm_evaluates_its_final_and_its_pretrained_policy(tmp_path):
     rep = (out / "report.md").read_text()
     assert "Deterministic evaluation of each final policy" in rep
     assert "Deterministic evaluation of each pretrained policy on its source task" in rep
+
+
+def test_two_sweeps_into_one_directory_at_once_both_finish_and_run_every_job_once(tmp_path):
+    out = tmp_path / "res"
+    code = SWEEP_SCRIPT.format(here=str(HERE), out=str(out)).replace("workers=2", "workers=1")
+    procs = [subprocess.Popen([sys.executable, "-c", code], start_new_session=True) for _ in range(2)]
+    assert [p.wait(timeout=300) for p in procs] == [0, 0]
+    graph, _ = plan([slow_experiment()], SLOW_SCALE)
+    finished = [e["job"] for e in events(out) if e["event"] == "done"]
+    assert sorted(finished) == sorted(graph.jobs)  # each job done once, by one of the two sweeps
+    for job in graph.jobs.values():
+        assert updates(out / job.id) == list(range(1, job.config["total_steps"] // 64 + 1)), job.id
+    assert not list(out.rglob("*.tmp"))
+
+
+def test_concurrent_writers_never_share_a_temporary_file(tmp_path):
+    import threading
+
+    from hatrl.runs import _tmp_path, atomic_write_text
+
+    f = tmp_path / "status.json"
+    here = _tmp_path(f)
+    child = subprocess.run([sys.executable, "-c", f"from pathlib import Path; from hatrl.runs import _tmp_path; "
+                            f"print(_tmp_path(Path({str(f)!r})))"], capture_output=True, text=True, check=True)
+    names: list[Path] = []
+    t = threading.Thread(target=lambda: names.append(_tmp_path(f)))
+    t.start()
+    t.join()
+    assert len({here, Path(child.stdout.strip()), names[0]}) == 3
+    assert all(p.name.endswith(".tmp") and p.parent == tmp_path for p in (here, names[0]))
+    here.write_text("another writer's half-written file")  # a rename by us must not take it
+    other = _tmp_path(f).with_name(f.name + ".999999-1.tmp")
+    other.write_text("x")
+    atomic_write_text(f, "{}")
+    assert f.read_text() == "{}" and other.read_text() == "x"

@@ -21,6 +21,7 @@ from typing import Any, Protocol
 from hatrl.errors import ConfigError
 from hatrl.experiments.jobs import Job
 from hatrl.experiments.work import execute, execute_logged, safe_name, sweep_dir
+from hatrl.runs import atomic_write_text
 
 Outcome = dict[str, Any]
 
@@ -64,10 +65,7 @@ def _child(job_dict: dict[str, Any], out: str, outcome_file: str) -> None:
     sys.stdout = sys.stderr = open(fd, "w", buffering=1, closefd=False)  # noqa: SIM115 (lives as the process)
     print(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.id} (pid {os.getpid()})", flush=True)
     res = execute(job, Path(out))
-    tmp = outcome_file + ".tmp"
-    with open(tmp, "w") as fh:
-        json.dump(res, fh)
-    os.replace(tmp, outcome_file)
+    atomic_write_text(Path(outcome_file), json.dumps(res))
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(0)

@@ -20,7 +20,6 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ from hatrl.experiments.backends import Backend
 from hatrl.experiments.jobs import Job, JobGraph
 from hatrl.experiments.specs import THROUGHPUT
 from hatrl.experiments.work import BUSY, is_finished, is_locked, last_update, safe_name, sweep_dir
+from hatrl.runs import atomic_write_text
 
 BUSY_RETRY_S = 5.0
 
@@ -144,9 +144,7 @@ class Sweep:
                 rec["errors"] = (rec.get("errors", []) + [{
                     "attempt": attempt, "time": rec["updated"], "error": outcome.get("error"),
                     "traceback": outcome.get("traceback", "")}])[-5:]
-        tmp = f.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(rec, indent=1))
-        os.replace(tmp, f)
+        atomic_write_text(f, json.dumps(rec, indent=1))
         with open(self.dir / "events.jsonl", "a") as fh:
             ev = {"time": time.time(), "job": job.id, "event": status}
             if attempt is not None:
@@ -249,9 +247,7 @@ class Sweep:
                 + (f" | {running}" if running else ""))
 
     def _write_status(self, snap: dict[str, Any]) -> None:
-        tmp = self.dir / "status.json.tmp"
-        tmp.write_text(json.dumps(snap, indent=1))
-        os.replace(tmp, self.dir / "status.json")
+        atomic_write_text(self.dir / "status.json", json.dumps(snap, indent=1))
 
     # ---------------------------------------------------------------- the loop
 
@@ -291,6 +287,12 @@ class Sweep:
                             self.view.event(f"waiting {jid}: another sweep is running it")
                         not_before[jid] = now + BUSY_RETRY_S
                         continue
+                    if is_finished(job, self.out):  # another sweep into this directory finished it meanwhile
+                        pending.remove(jid)
+                        done.add(jid)
+                        res.skipped.append(jid)
+                        self.view.event(f"skipped {jid}: another sweep finished it")
+                        continue
                     pending.remove(jid)
                     attempts[jid] = attempts.get(jid, 0) + 1
                     # an extend job's run starts from the copied previous stage: that is not this sweep's work
@@ -313,7 +315,8 @@ class Sweep:
                         self._account(job)
                         self._record(job, "done", attempts[jid], outcome)
                         self.view.event(f"done    {jid} ({_fmt_duration(outcome.get('wall_s') or 0.0)})")
-                    elif status == BUSY:  # locked between our check and the worker's start
+                    elif status == BUSY:  # locked between our check and the worker's start (the job's record
+                        # says "running": it is, in the other sweep, which records its end)
                         attempts[jid] -= 1
                         not_before[jid] = time.time() + BUSY_RETRY_S
                         self._insert(pending, jid)

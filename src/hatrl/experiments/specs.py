@@ -76,8 +76,8 @@ class Scale:
     """Episodes rolled out toward the fixed goal per recorded policy."""
     eval_episodes: int = 5
     """Deterministic evaluation episodes of every final policy of the comparison, transfer-range, period and
-    primitive-quality experiments, and of every pretrained policy they start from on its source task (``hatrl evaluate``'s
-    measures: what the returns are made of, e.g. goals reached or distance)."""
+    primitive-quality experiments, and of every pretrained policy they start from on its source task (``hatrl
+    evaluate``'s measures: what the returns are made of, e.g. goals reached or distance)."""
     random_weight_samples: int = 8
     """Gating-weight vectors w ~ U(0, 1)^k sampled per pretrained policy (ablation, ant)."""
     random_weight_steps: int = 200

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -14,6 +13,7 @@ from hatrl.experiments.jobs import JobGraph, est_seconds, plan
 from hatrl.experiments.runner import LiveView, Sweep, SweepResult
 from hatrl.experiments.specs import Experiment, Scale, get_experiments, get_scale
 from hatrl.experiments.work import is_finished
+from hatrl.runs import atomic_write_text
 
 
 def manifest_dir(out: Path) -> Path:
@@ -58,9 +58,7 @@ def write_manifests(out: Path, manifests: list[dict]) -> None:
             except (OSError, ValueError, KeyError, TypeError) as e:
                 raise ConfigError(f"{path} is not a readable experiment manifest ({e}); move it away and rerun "
                                   f"(the runs themselves are kept and skipped when done)") from e
-        tmp = d / f"{m['experiment']}.json.tmp"
-        tmp.write_text(json.dumps(m, indent=1))
-        os.replace(tmp, d / f"{m['experiment']}.json")
+        atomic_write_text(d / f"{m['experiment']}.json", json.dumps(m, indent=1))
 
 
 def cost_summary(graph: JobGraph, finished: frozenset[str] = frozenset()) -> str:

@@ -31,7 +31,7 @@ from typing import Any
 from hatrl.config import TrainConfig, config_diff
 from hatrl.errors import HatrlError, RunDirError
 from hatrl.experiments.jobs import Job
-from hatrl.runs import CHECKPOINT, CONFIG, PROGRESS, RunDir, read_config
+from hatrl.runs import CHECKPOINT, CONFIG, PROGRESS, RunDir, atomic_write_text, read_config
 
 ROLLOUT_FILE = "rollout.json"
 BUSY = "busy"
@@ -136,9 +136,7 @@ def mark_done(out: Path, job: Job) -> None:
         return
     f = _done_file(out, job)
     f.parent.mkdir(parents=True, exist_ok=True)
-    tmp = f.with_name(f.name + ".tmp")
-    tmp.write_text(stamp)
-    os.replace(tmp, f)
+    atomic_write_text(f, stamp)
 
 
 def is_locked(out: Path, job: Job) -> bool:
@@ -228,9 +226,7 @@ def _rollout(job: Job, out: Path) -> None:
     result.update({"job": job.id, "run": spec["run"], "kind": spec["kind"], "params": spec["params"]})
     d = out / job.id
     d.mkdir(parents=True, exist_ok=True)
-    tmp = d / (ROLLOUT_FILE + ".tmp")
-    tmp.write_text(json.dumps(result))
-    os.replace(tmp, d / ROLLOUT_FILE)
+    atomic_write_text(d / ROLLOUT_FILE, json.dumps(result))
 
 
 def _cpu_s() -> float:
