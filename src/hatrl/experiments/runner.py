@@ -4,6 +4,10 @@
   (:func:`hatrl.experiments.work.is_finished`); the others run, and an interrupted one resumes from its checkpoint.
   Killing the sweep at any moment (even SIGKILL: workers die with it) and rerunning the command ends with exactly
   the full set of results, and a finished job never runs twice.
+* **Several sweeps into one directory at once** (two commands, one per core; two experiments that share a
+  pretraining): each job runs under a lock (:func:`hatrl.experiments.work.job_lock`), a sweep waits for a job
+  another one holds and skips it once that one finished it, and the shared files (``sweep/status.json``, the job
+  records) are replaced atomically through per-process temporary files (the last writer's status wins).
 * **Failures.** A job that fails is recorded (``sweep/jobs/<job>.json``: every attempt's error and traceback
   tail; ``sweep/events.jsonl``) and retried up to ``retries`` more times in this sweep while the others go on
   (not after a :class:`~hatrl.errors.HatrlError`: a bad config or a diverged run fails the same way again);
