@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -262,3 +267,31 @@ def test_grad_clipping_matches_torch(max_norm):
         torch.testing.assert_close(x.grad, y.grad, rtol=1e-6, atol=0)
     if max_norm > 1e5:  # not clipped: untouched
         assert all(torch.equal(x.grad, y.grad) for x, y in zip(a[:2], b[:2], strict=True))
+
+
+_HASH_SEED_RUN = """
+import sys
+sys.path.insert(0, {root!r})
+from tests.conftest import tiny_config
+from tests.test_hat_transfer import SMALL
+from hatrl.train import train
+cfg = tiny_config("hatrl_test/DictCounter-v0", method="hat", policy_kwargs=SMALL, total_steps=64 * 3,
+                  ppo=dict(max_grad_norm=1e-3))  # the clip acts in every minibatch: the norm's rounding counts
+train(cfg, sys.argv[1], progress=False)
+"""
+
+
+def test_same_seed_same_parameters_in_processes_with_different_hash_seeds(tmp_path):
+    """A set of group names iterates in an order that depends on PYTHONHASHSEED; the engine must not let that
+    order into the arithmetic (it did: HAT's gradient norm summed its groups in set order, and two processes
+    with the same seed gave different runs after one update)."""
+    root = str(Path(__file__).resolve().parents[1])
+    code = _HASH_SEED_RUN.format(root=root)
+    runs = []
+    for h in ("0", "1", "2", "3", "4"):
+        d = tmp_path / f"h{h}"
+        subprocess.run([sys.executable, "-c", code, str(d)], check=True, cwd=root,
+                       env={**os.environ, "PYTHONHASHSEED": h})
+        runs.append(load_checkpoint(d)["engine"]["policy"])
+    for other in runs[1:]:
+        _assert_same_params(runs[0], other)

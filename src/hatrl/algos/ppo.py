@@ -337,7 +337,11 @@ class PPO:
         (the flat Gaussian policy; :attr:`numpy_grads`) and from autograd otherwise; both compute the same
         function (to float32 rounding), draw the same shuffles, and clip and step the same way."""
         p = self.p
-        trainable = self.schedule.trainable(self.update_idx, list(self.groups))
+        chosen = self.schedule.trainable(self.update_idx, list(self.groups))
+        # In the policy's group order, not the set's: a set of strings iterates in an order that changes with
+        # the process's hash seed, and the order of the parameters changes the float sum of the gradient norm
+        # (so runs of the same seed differed from process to process after one update).
+        trainable = [g for g in self.groups if g in chosen]
         if not trainable:
             raise ValueError(f"schedule trains no group at update {self.update_idx}")
         train_params = [q for g in trainable for q in self.groups[g]]
