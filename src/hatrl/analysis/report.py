@@ -129,12 +129,17 @@ def _result_tables(sec: Section, series: list[Series], x_name: str | None = None
         sec.tables.append(ev)
 
 
-def _vs_task(exp: Experiment, sec: Section, panel: str, a: str, b: str, text: str) -> None:
-    sa, sb = exp.find(panel, a), exp.find(panel, b)
+def _task_claim(exp: Experiment, sec: Section, sa: Series | None, sb: Series | None, text: str, name_a: str,
+                name_b: str) -> None:
+    """The claim "sa > sb" on the task reward of their deterministic evaluations, where both have them."""
     if sa is None or sb is None or not sa.rollouts.get("evaluate") or not sb.rollouts.get("evaluate"):
         return
     sec.claims.append(Claim(exp.name, text, greater(eval_summaries(sa)["task reward"],
-                                                    eval_summaries(sb)["task reward"], a, b)))
+                                                    eval_summaries(sb)["task reward"], name_a, name_b)))
+
+
+def _vs_task(exp: Experiment, sec: Section, panel: str, a: str, b: str, text: str) -> None:
+    _task_claim(exp, sec, exp.find(panel, a), exp.find(panel, b), text, a, b)
 
 
 def _fig(sec: Section, caption: str, paths: list[Path]) -> None:
@@ -216,11 +221,8 @@ def transfer_range(exp: Experiment, fig_dir: Path) -> Section:
             sec.claims.append(Claim(exp.name, f"MCP's return falls from arc {int(min(arcs))} to arc "
                                     f"{int(max(arcs))}", greater(a.finals(), b.finals(), f"MCP {near}",
                                                                  f"MCP {far}")))
-            if a.rollouts.get("evaluate") and b.rollouts.get("evaluate"):
-                sec.claims.append(Claim(exp.name, f"MCP's task reward falls from arc {int(min(arcs))} to arc "
-                                        f"{int(max(arcs))} (deterministic evaluation)",
-                                        greater(eval_summaries(a)["task reward"], eval_summaries(b)["task reward"],
-                                                f"MCP {near}", f"MCP {far}")))
+            _task_claim(exp, sec, a, b, f"MCP's task reward falls from arc {int(min(arcs))} to arc "
+                        f"{int(max(arcs))} (deterministic evaluation)", f"MCP {near}", f"MCP {far}")
     return sec
 
 
@@ -291,10 +293,7 @@ def primitive_quality(exp: Experiment, fig_dir: Path) -> Section:
         if a and b:
             text = f"HAT > MCP from the {which}-trained primitives ({_steps(x)})"
             sec.claims.append(Claim(exp.name, text, greater(a.finals(), b.finals(), "HAT", "MCP")))
-            if a.rollouts.get("evaluate") and b.rollouts.get("evaluate"):
-                sec.claims.append(Claim(exp.name, f"{text} in task reward (deterministic evaluation)",
-                                        greater(eval_summaries(a)["task reward"], eval_summaries(b)["task reward"],
-                                                "HAT", "MCP")))
+            _task_claim(exp, sec, a, b, f"{text} in task reward (deterministic evaluation)", "HAT", "MCP")
     return sec
 
 
