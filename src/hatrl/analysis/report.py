@@ -121,12 +121,14 @@ def eval_table(series: list[Series], x_name: str | None = None, kind: str = "eva
             "(`hatrl.analysis.report.SHAPING_TERMS`): what the policy does about the task.\n\n" + "\n".join(rows))
 
 
-def _result_tables(sec: Section, series: list[Series], x_name: str | None = None) -> None:
-    """The final-return table, and the deterministic evaluations' table where the arms have them."""
-    sec.tables.append(final_table(series, x_name))
-    ev = eval_table(series, x_name)
-    if ev:
-        sec.tables.append(ev)
+def _result_tables(sec: Section, series: list[Series], x_name: str | None = None,
+                   sources: list[Series] = ()) -> None:
+    """The final-return table, the deterministic evaluations' table where the arms have them, and the
+    evaluations of ``sources``' pretrained policies on their source tasks (what the transfers start from)."""
+    tables = [final_table(series, x_name), eval_table(series, x_name)]
+    if sources:
+        tables.append(eval_table(sources, x_name, kind="evaluate-source"))
+    sec.tables += [tb for tb in tables if tb]
 
 
 def _task_claim(exp: Experiment, sec: Section, sa: Series | None, sb: Series | None, text: str, name_a: str,
@@ -186,10 +188,7 @@ def comparison(exp: Experiment, fig_dir: Path) -> Section:
     if pre:
         _fig(sec, "Pretraining on the source tasks (what each transfer starts from)",
              fg.plot_curves(pre, fig_dir / "comparison_pretraining", runs="pretrain"))
-    _result_tables(sec, exp.series)
-    src = eval_table([s for _, ss in pre for s in ss], kind="evaluate-source")
-    if src:
-        sec.tables.append(src)
+    _result_tables(sec, exp.series, sources=[s for _, ss in pre for s in ss])
     for panel, series in panels:
         for s in series:
             if s.label != "HAT":
@@ -205,10 +204,7 @@ def transfer_range(exp: Experiment, fig_dir: Path) -> Section:
                             "Transfer range (return at the budget)",
                             xticks={x: f"arc {int(x)}" for x in sorted(arcs)}))
     _fig(sec, "Learning curves per arc", fg.plot_curves(_panels(exp), fig_dir / "transfer_range_curves"))
-    _result_tables(sec, exp.series)
-    src = eval_table([s for _, ss in _pretraining_panels(exp) for s in ss], kind="evaluate-source")
-    if src:
-        sec.tables.append(src)
+    _result_tables(sec, exp.series, sources=[s for _, ss in _pretraining_panels(exp) for s in ss])
     far, near = arcs.get(max(arcs)) if arcs else None, arcs.get(min(arcs)) if arcs else None
     if far:
         _vs_both(exp, sec, far, "Finetune", "MCP", f"MCP falls below Finetune on arc {int(max(arcs))} ({far})")
@@ -249,10 +245,7 @@ def ablation(exp: Experiment, fig_dir: Path) -> Section:
         _fig(sec, "The same with the 95% bootstrap CI", fg.plot_curves(curves, fig_dir / "ablation_curves_ci",
                                                                         band="ci"))
         transfers = [s for _, ss in curves for s in ss]
-        _result_tables(sec, transfers)
-        src = eval_table(transfers, kind="evaluate-source")  # each variant's own pretraining on the source task
-        if src:
-            sec.tables.append(src)
+        _result_tables(sec, transfers, sources=transfers)  # each variant's own pretraining on the source task
         for panel, ss in curves:
             for s in ss:
                 if s.label != "HAT":
@@ -283,10 +276,7 @@ def primitive_quality(exp: Experiment, fig_dir: Path) -> Section:
         last = [s for s in pre if s.x == stages[-1]]
         _fig(sec, "The staged pretraining runs (one run, checkpoints at each stage)",
              fg.plot_curves([("pretraining", last)], fig_dir / "primitive_quality_pretraining", runs="pretrain"))
-    _result_tables(sec, exp.series, x_name="pretrain steps")
-    src = eval_table(exp.series, x_name="pretrain steps", kind="evaluate-source")  # the quality on the x axis
-    if src:
-        sec.tables.append(src)
+    _result_tables(sec, exp.series, x_name="pretrain steps", sources=exp.series)  # each stage: the x axis's quality
     for x, which in ((stages[0], "least"), (stages[-1], "most")) if stages else ():
         a = next((s for s in exp.series if s.label == "HAT" and s.x == x), None)
         b = next((s for s in exp.series if s.label == "MCP" and s.x == x), None)
