@@ -179,13 +179,14 @@ def test_transfer_range_and_primitive_quality_claim_on_task_reward_and_show_the_
     out = tmp_path / "res"
     ev = {  # (label, arc) -> task reward per seed; survival 950 everywhere, so the returns order is the finals'
         ("HAT", 1): (30.0, 31.0, 32.0), ("MCP", 1): (40.0, 41.0, 42.0), ("Finetune", 1): (10.0, 11.0, 12.0),
-        ("HAT", 4): (20.0, 21.0, 22.0), ("MCP", 4): (1.0, 2.0, 3.0), ("Finetune", 4): (5.0, 6.0, 7.0)}
+        ("HAT", 4): (20.0, 21.0, 22.0), ("MCP", 4): (1.0, 2.0, 3.0), ("Finetune", 4): (5.0, 6.0, 7.0),
+        ("Option-Critic", 1): (0.0, 1.0, 2.0), ("Option-Critic", 4): (24.0, 25.0, 26.0)}
     src = [_evaluation(p, 990.0, 0.0) for p in (4.0, 5.0, 6.0)]
     write_experiment(out, "transfer-range", [
         {"panel": f"AntArc{i}", "label": lab, "x": float(i), "finals": [900.0, 901.0, 902.0],
          "source": "AntArcPretrain", "pretrain_finals": [950.0, 951.0, 952.0],
          "rollouts": {"evaluate": [_evaluation(p, 950.0, 0.0) for p in ev[(lab, i)]], "evaluate-source": src}}
-        for i in (1, 4) for lab in ("HAT", "MCP", "Finetune")], seeds=3)
+        for i in (1, 4) for lab in ("HAT", "MCP", "Finetune", "Option-Critic")], seeds=3)
     quality = {("HAT", 1000.0): (9.0, 10.0, 11.0), ("MCP", 1000.0): (1.0, 2.0, 3.0),
                ("HAT", 3000.0): (9.0, 10.0, 11.0), ("MCP", 3000.0): (9.5, 10.0, 10.5)}
     write_experiment(out, "primitive-quality", [
@@ -199,10 +200,13 @@ def test_transfer_range_and_primitive_quality_claim_on_task_reward_and_show_the_
     assert "reversed | HAT > MCP on arc 1 (AntArc1) in task reward" in rep
     assert "holds | HAT > MCP on arc 4 (AntArc4) in task reward" in rep
     assert "holds | HAT > Finetune on arc 4 (AntArc4) in task reward" in rep
+    # "HAT stays on top across the range" covers every other method on the farthest arc, not only Finetune
+    assert "reversed | HAT > Option-Critic on arc 4 (AntArc4) in task reward" in rep
+    assert "HAT > Option-Critic on arc 1" not in rep and "HAT > MCP on arc 1" in rep
     assert "holds | MCP falls below Finetune on arc 4 (AntArc4) in task reward" in rep
     assert "holds | MCP's task reward falls from arc 1 to arc 4" in rep
-    # the arc pretraining on its source task: one row per pretraining, not one per arc
-    assert len([ln for ln in rep.splitlines() if ln.startswith("| AntArcPretrain |")]) == 3
+    # the arc pretraining on its source task: one row per pretraining, not one per arc (four methods)
+    assert len([ln for ln in rep.splitlines() if ln.startswith("| AntArcPretrain |")]) == 4
     # primitive quality: the transfer and the stage it starts from, on the x axis of pretraining steps
     assert "holds | HAT > MCP from the least-trained primitives (1k) in task reward" in rep
     assert "inconclusive | HAT > MCP from the most-trained primitives (3k) in task reward" in rep

@@ -210,7 +210,11 @@ def transfer_range(exp: Experiment, fig_dir: Path) -> Section:
         _vs_both(exp, sec, far, "Finetune", "MCP", f"MCP falls below Finetune on arc {int(max(arcs))} ({far})")
         for x in sorted(arcs):
             _vs_both(exp, sec, arcs[x], "HAT", "MCP", f"HAT > MCP on arc {int(x)} ({arcs[x]})")
-        _vs_both(exp, sec, far, "HAT", "Finetune", f"HAT > Finetune on arc {int(max(arcs))} ({far})")
+        # "HAT stays on top across the range": HAT against every other method on the farthest arc (MCP is
+        # compared on every arc above)
+        for s in exp.series:
+            if s.panel == far and s.label not in ("HAT", "MCP"):
+                _vs_both(exp, sec, far, "HAT", s.label, f"HAT > {s.label} on arc {int(max(arcs))} ({far})")
     if far and near and far != near:
         a, b = exp.find(near, "MCP"), exp.find(far, "MCP")
         if a is not None and b is not None:
