@@ -140,10 +140,6 @@ def _task_claim(exp: Experiment, sec: Section, sa: Series | None, sb: Series | N
                                                     eval_summaries(sb)["task reward"], name_a, name_b)))
 
 
-def _vs_task(exp: Experiment, sec: Section, panel: str, a: str, b: str, text: str) -> None:
-    _task_claim(exp, sec, exp.find(panel, a), exp.find(panel, b), text, a, b)
-
-
 def _fig(sec: Section, caption: str, paths: list[Path]) -> None:
     sec.figures.append((caption, paths[0]))
 
@@ -162,17 +158,18 @@ def _pretraining_panels(exp: Experiment) -> list[tuple[str, list[Series]]]:
     return [(src, list(d.values())) for src, d in out.items()]
 
 
-def _vs(exp: Experiment, sec: Section, panel: str, a: str, b: str, text: str) -> None:
-    sa, sb = exp.find(panel, a), exp.find(panel, b)
+def _claims(exp: Experiment, sec: Section, sa: Series | None, sb: Series | None, text: str, name_a: str,
+            name_b: str) -> None:
+    """The claim "sa > sb" on the final return, and on the task reward of the deterministic evaluations."""
     if sa is None or sb is None:
         return
-    sec.claims.append(Claim(exp.name, text, greater(sa.finals(), sb.finals(), a, b)))
+    sec.claims.append(Claim(exp.name, text, greater(sa.finals(), sb.finals(), name_a, name_b)))
+    _task_claim(exp, sec, sa, sb, f"{text} in task reward (deterministic evaluation)", name_a, name_b)
 
 
 def _vs_both(exp: Experiment, sec: Section, panel: str, a: str, b: str, text: str) -> None:
-    """The claim "a > b" on the final return, and on the task reward of the deterministic evaluations."""
-    _vs(exp, sec, panel, a, b, text)
-    _vs_task(exp, sec, panel, a, b, f"{text} in task reward (deterministic evaluation)")
+    """:func:`_claims` for the series labelled ``a`` and ``b`` in ``panel``."""
+    _claims(exp, sec, exp.find(panel, a), exp.find(panel, b), text, a, b)
 
 
 # ------------------------------------------------------------------------------------------------ experiments
@@ -205,24 +202,24 @@ def transfer_range(exp: Experiment, fig_dir: Path) -> Section:
                             xticks={x: f"arc {int(x)}" for x in sorted(arcs)}))
     _fig(sec, "Learning curves per arc", fg.plot_curves(_panels(exp), fig_dir / "transfer_range_curves"))
     _result_tables(sec, exp.series, sources=[s for _, ss in _pretraining_panels(exp) for s in ss])
-    far, near = arcs.get(max(arcs)) if arcs else None, arcs.get(min(arcs)) if arcs else None
-    if far:
-        _vs_both(exp, sec, far, "Finetune", "MCP", f"MCP falls below Finetune on arc {int(max(arcs))} ({far})")
-        for x in sorted(arcs):
-            _vs_both(exp, sec, arcs[x], "HAT", "MCP", f"HAT > MCP on arc {int(x)} ({arcs[x]})")
-        # "HAT stays on top across the range": HAT against every other method on the farthest arc (MCP is
-        # compared on every arc above)
-        for s in exp.series:
-            if s.panel == far and s.label not in ("HAT", "MCP"):
-                _vs_both(exp, sec, far, "HAT", s.label, f"HAT > {s.label} on arc {int(max(arcs))} ({far})")
-    if far and near and far != near:
-        a, b = exp.find(near, "MCP"), exp.find(far, "MCP")
-        if a is not None and b is not None:
-            sec.claims.append(Claim(exp.name, f"MCP's return falls from arc {int(min(arcs))} to arc "
-                                    f"{int(max(arcs))}", greater(a.finals(), b.finals(), f"MCP {near}",
-                                                                 f"MCP {far}")))
-            _task_claim(exp, sec, a, b, f"MCP's task reward falls from arc {int(min(arcs))} to arc "
-                        f"{int(max(arcs))} (deterministic evaluation)", f"MCP {near}", f"MCP {far}")
+    if not arcs:
+        return sec
+    lo, hi = int(min(arcs)), int(max(arcs))
+    near, far = arcs[min(arcs)], arcs[max(arcs)]
+    _vs_both(exp, sec, far, "Finetune", "MCP", f"MCP falls below Finetune on arc {hi} ({far})")
+    for x in sorted(arcs):
+        _vs_both(exp, sec, arcs[x], "HAT", "MCP", f"HAT > MCP on arc {int(x)} ({arcs[x]})")
+    # "HAT stays on top across the range": HAT against every other method on the farthest arc (MCP is compared
+    # on every arc above)
+    for s in exp.series:
+        if s.panel == far and s.label not in ("HAT", "MCP"):
+            _vs_both(exp, sec, far, "HAT", s.label, f"HAT > {s.label} on arc {hi} ({far})")
+    a, b = exp.find(near, "MCP"), exp.find(far, "MCP")
+    if far != near and a is not None and b is not None:
+        sec.claims.append(Claim(exp.name, f"MCP's return falls from arc {lo} to arc {hi}",
+                                greater(a.finals(), b.finals(), f"MCP {near}", f"MCP {far}")))
+        _task_claim(exp, sec, a, b, f"MCP's task reward falls from arc {lo} to arc {hi} (deterministic evaluation)",
+                    f"MCP {near}", f"MCP {far}")
     return sec
 
 
@@ -284,10 +281,7 @@ def primitive_quality(exp: Experiment, fig_dir: Path) -> Section:
     for x, which in ((stages[0], "least"), (stages[-1], "most")) if stages else ():
         a = next((s for s in exp.series if s.label == "HAT" and s.x == x), None)
         b = next((s for s in exp.series if s.label == "MCP" and s.x == x), None)
-        if a and b:
-            text = f"HAT > MCP from the {which}-trained primitives ({_steps(x)})"
-            sec.claims.append(Claim(exp.name, text, greater(a.finals(), b.finals(), "HAT", "MCP")))
-            _task_claim(exp, sec, a, b, f"{text} in task reward (deterministic evaluation)", "HAT", "MCP")
+        _claims(exp, sec, a, b, f"HAT > MCP from the {which}-trained primitives ({_steps(x)})", "HAT", "MCP")
     return sec
 
 
