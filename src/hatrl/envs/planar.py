@@ -40,6 +40,9 @@ beyond any physical value here (m, rad, m/s, rad/s), so it changes nothing but k
 observation inside its (finite) space."""
 TERRAIN_GROUP = 3
 """Geom group of the collision terrain (boxes, ground plane): hidden when rendering, selectable by rays."""
+CONTACT_ATTRIBUTES = ("friction", "condim", "solref", "solimp", "margin", "gap", "contype", "conaffinity",
+                      "priority", "solmix")
+"""The geom attributes that decide how a terrain box collides, copied from the stock model's floor."""
 _PARK = (0.0, -20.0, 0.1, 0.1, 0.0)  # an unused slot's box, below every terrain (|height| <= limit < 10)
 _PLANE_AABB = (0.0, 0.0, -5e9, 1e10, 1e10, 5e9)  # what MuJoCo compiles for a plane: unbounded
 
@@ -66,8 +69,9 @@ def compile_planar_model(
     bodies as the deprecated compiler attribute ``settotalmass`` did."""
     spec = mujoco.MjSpec.from_file(xml_file)
     floor = spec.geom("floor")
-    contact = {k: getattr(floor, k) for k in ("friction", "condim", "solref", "solimp", "margin", "gap",
-                                               "contype", "conaffinity", "priority", "solmix")}
+    # the floor's contact parameters, as far as this MuJoCo has them: 4.1 dropped ``solmix`` (the weight that
+    # mixes two geoms' solref/solimp), which every geom here leaves at its default, so nothing is lost with it
+    contact = {k: getattr(floor, k) for k in CONTACT_ATTRIBUTES if hasattr(floor, k)}
     for i in range(n_slots):
         body = spec.worldbody.add_body(name=f"terrain_box{i}", pos=[0.0, 0.0, _PARK[1]])
         body.add_geom(name=f"terrain_box{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.1, 0.5, 0.1], density=0.0,
