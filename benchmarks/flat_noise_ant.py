@@ -9,7 +9,7 @@ Finetune and Scratch arms of ``hatrl experiment comparison`` with the flat polic
 (``--policy-kwargs '{"log_std_init": -0.693}'``), everything else as the sweep (PPO defaults, 300k pretraining on
 AntContinuousGoal, 200k on TransAntContinuousGoal, seeds 0-2), and tabulates them beside the sweep's own arms.
 
-    python benchmarks/flat_noise_ant.py --sweep /work/runs/quick --runs /work/runs/flat_noise   # ~15 min, 2 jobs
+    python benchmarks/flat_noise_ant.py --sweep runs/quick --runs runs/flat_noise   # ~15 min, 2 jobs
     python benchmarks/flat_noise_ant.py --sweep results/quick --report-only
 
 Writes ``benchmarks/results/flat_noise_ant.md``. Resumable: a finished run is skipped, an interrupted one resumed.
@@ -127,7 +127,7 @@ def report(a: argparse.Namespace) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sweep", type=Path, required=True, help="the comparison sweep's --out (its runs are read)")
-    ap.add_argument("--runs", type=Path, default=Path("/work/runs/flat_noise"))
+    ap.add_argument("--runs", type=Path, default=Path(__file__).resolve().parent.parent / "runs" / "flat_noise")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--pretrain-steps", type=int, default=300_000)
     ap.add_argument("--transfer-steps", type=int, default=200_000)

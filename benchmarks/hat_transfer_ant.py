@@ -299,7 +299,7 @@ there, mean ± half-range over seeds)
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--runs", type=Path, default=Path("/work/runs/hat_bench"))
+    ap.add_argument("--runs", type=Path, default=Path(__file__).resolve().parent.parent / "runs" / "hat_bench")
     ap.add_argument("--pretrain-steps", type=int, default=300_000)
     ap.add_argument("--transfer-steps", type=int, default=150_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])

@@ -9,7 +9,7 @@ action (stand still / lie still), so a curve can be read against what doing noth
 Resumable: a run directory that already holds a run is continued with ``--resume`` (it no-ops when complete),
 so killing this script and starting it again loses at most the updates since a run's last checkpoint.
 
-    nohup python benchmarks/tasks_learnability.py > /work/runs/learnability/log.txt 2>&1 &   # ~1 h here
+    nohup python benchmarks/tasks_learnability.py > runs/learnability.log 2>&1 &   # ~1 h here
     python benchmarks/tasks_learnability.py --summarize-only       # re-read the runs, train nothing
 
 Writes ``benchmarks/results/tasks_learnability.md`` (table), ``tasks_learnability.csv`` (every run's curve:
@@ -194,7 +194,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100_000, help="env steps per task")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tasks", nargs="+", default=None, help="task names (default: all of hatrl.envs.TASKS)")
-    ap.add_argument("--runs", default="/work/runs/learnability", help="where the run directories go")
+    ap.add_argument("--runs", default=str(HERE.parent / "runs" / "learnability"), help="where the run directories go")
     ap.add_argument("--window", type=int, default=5, help="updates averaged for the initial and final return")
     ap.add_argument("--ref-episodes", type=int, default=3, help="episodes per reference policy")
     ap.add_argument("--summarize-only", action="store_true", help="re-read existing runs, train nothing")

@@ -187,7 +187,7 @@ def test_parameter_groups_must_cover_and_be_disjoint():
 
 
 def test_direct_fused_adam_step_is_bit_identical_to_optimizer_step():
-    from hatrl.algos.ppo import _fast_adam_ok, adam_step
+    from hatrl.algos.kernels import adam_step, fast_adam_ok
 
     def make():
         torch.manual_seed(0)
@@ -197,7 +197,7 @@ def test_direct_fused_adam_step_is_bit_identical_to_optimizer_step():
     ref, fast = make(), make()
     o_ref = torch.optim.Adam(ref, lr=1e-2, eps=1e-5, fused=True)
     o_fast = torch.optim.Adam(fast, lr=1e-2, eps=1e-5, fused=True)
-    assert _fast_adam_ok(o_fast)
+    assert fast_adam_ok(o_fast)
     for step in range(6):
         for ps, opt, direct in ((ref, o_ref, False), (fast, o_fast, True)):
             for q in ps:
@@ -213,7 +213,7 @@ def test_direct_fused_adam_step_is_bit_identical_to_optimizer_step():
             assert torch.equal(a, b)
     assert str(o_ref.state_dict()) == str(o_fast.state_dict())
     o_ref.param_groups[0]["amsgrad"] = True  # options the direct call does not implement: opt.step() instead
-    assert not _fast_adam_ok(o_ref)
+    assert not fast_adam_ok(o_ref)
 
 
 @pytest.mark.parametrize("n_envs", [1, 2])
@@ -250,7 +250,7 @@ def test_training_vector_env_equals_gymnasiums_sync_env_except_for_the_info(n_en
 
 @pytest.mark.parametrize("max_norm", [0.05, 1e6])
 def test_grad_clipping_matches_torch(max_norm):
-    from hatrl.algos.ppo import _clip_grad_norm
+    from hatrl.algos.kernels import clip_grad_norm
 
     torch.manual_seed(0)
     a = [torch.nn.Parameter(torch.randn(s)) for s in ((5, 3), (3,), (2, 2))]
@@ -260,7 +260,7 @@ def test_grad_clipping_matches_torch(max_norm):
             q.grad = torch.randn(q.shape, generator=torch.Generator().manual_seed(q.numel()))
     a[2].grad = None  # a parameter without a gradient is skipped
     b[2].grad = None
-    norm = _clip_grad_norm(a, max_norm)
+    norm = clip_grad_norm(a, max_norm)
     ref = torch.nn.utils.clip_grad_norm_([q for q in b if q.grad is not None], max_norm)
     assert norm == pytest.approx(float(ref), rel=1e-6)
     for x, y in zip(a[:2], b[:2], strict=True):
@@ -295,3 +295,42 @@ def test_same_seed_same_parameters_in_processes_with_different_hash_seeds(tmp_pa
         runs.append(load_checkpoint(d)["engine"]["policy"])
     for other in runs[1:]:
         _assert_same_params(runs[0], other)
+
+
+def test_config_json_records_the_versions_and_every_resume_under_other_versions(tmp_path, monkeypatch):
+    import importlib.metadata as md
+    import json
+    import platform
+
+    from hatrl import runs
+
+    cfg = tiny_config(total_steps=64 * 2)
+    run = tmp_path / "r"
+    train(cfg, run, progress=False)
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["versions"] == {"python": platform.python_version(), "torch": md.version("torch"),
+                                "numpy": md.version("numpy"), "mujoco": md.version("mujoco"),
+                                "gymnasium": md.version("gymnasium")}
+    train(cfg, run, progress=False, resume=True)  # same versions: nothing recorded
+    assert "resumed_with" not in json.loads((run / "config.json").read_text())
+    other = {**meta["versions"], "mujoco": "9.9.9"}
+    monkeypatch.setattr(runs, "versions", lambda: other)
+    train(cfg, run, progress=False, resume=True)
+    meta2 = json.loads((run / "config.json").read_text())
+    assert meta2["versions"] == meta["versions"] and [r["versions"] for r in meta2["resumed_with"]] == [other]
+    assert meta2["config"] == meta["config"]
+
+
+def test_lean_vector_env_falls_back_to_gymnasiums_on_a_gymnasium_without_its_internals(tmp_path, monkeypatch):
+    from gymnasium.vector import SyncVectorEnv
+
+    from hatrl.vec import FinalObsSyncVectorEnv
+
+    cfg = tiny_config("hatrl/AntContinuousGoal-v0", total_steps=64 * 2, n_envs=2)
+    lean = load_checkpoint(train(cfg, tmp_path / "lean", progress=False))["engine"]["policy"]
+    monkeypatch.setattr(FinalObsSyncVectorEnv, "INTERNALS", (*FinalObsSyncVectorEnv.INTERNALS, "_gone_in_2027"))
+    envs = make_vector_env("hatrl/AntContinuousGoal-v0", 2, full_info=False)
+    assert type(envs) is SyncVectorEnv
+    envs.close()
+    plain = load_checkpoint(train(cfg, tmp_path / "plain", progress=False))["engine"]["policy"]
+    _assert_same_params(lean, plain)

@@ -86,7 +86,7 @@ def test_side_by_side_numpy_equals_each_mlp_and_follows_every_change(activation:
     a.layers[0].weight = torch.nn.Parameter(torch.zeros(32, 7))  # a new Parameter
     check()
     # the engine's optimizer step (fused Adam does not move version counters; adam_step moves them)
-    from hatrl.algos.ppo import adam_step
+    from hatrl.algos.kernels import adam_step
 
     params = [*a.parameters(), *b.parameters()]
     opt = torch.optim.Adam(params, lr=0.1, fused=True)

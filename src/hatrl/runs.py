@@ -1,7 +1,8 @@
 """Run directories: the one layout every hatrl tool reads and writes.
 
     RUN_DIR/
-      config.json     resolved config, hatrl version, git commit (when available), creation time
+      config.json     resolved config, hatrl version, git commit (when available), creation time, the versions of
+                      python, torch, numpy, mujoco and gymnasium (and of every resume made under other versions)
       progress.csv    one row per update, flushed as written
       events.*        TensorBoard, the same keys with namespaces (rollout/, train/, time/, <method>/)
       checkpoint.pt   written atomically (temporary file + rename): everything needed to resume bit-exactly
@@ -15,6 +16,7 @@ import io
 import json
 import math
 import os
+import platform
 import subprocess
 import threading
 import time
@@ -37,6 +39,23 @@ def git_commit() -> str | None:
         return out.stdout.strip() or None if out.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
         return None
+
+
+VERSIONED = ("torch", "numpy", "mujoco", "gymnasium")
+"""The packages whose versions every run records beside python's (what its numbers depend on)."""
+
+
+def versions() -> dict[str, str]:
+    """``{"python": ..., "torch": ..., "numpy": ..., "mujoco": ..., "gymnasium": ...}`` of this process."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in VERSIONED:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:  # pragma: no cover - all are dependencies
+            out[name] = "not installed"
+    return out
 
 
 def csv_key(key: str) -> str:
@@ -68,7 +87,7 @@ class RunDir:
         from hatrl import __version__
 
         meta = {"config": cfg.to_dict(), "hatrl_version": __version__, "git_commit": git_commit(),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "versions": versions()}
         atomic_write_text(path / CONFIG, json.dumps(meta, indent=2, sort_keys=True))
         return cls(path, cfg)
 
@@ -90,7 +109,20 @@ class RunDir:
         if diff:
             raise RunDirError(f"--resume: the config given differs from the one saved in {path / CONFIG}: "
                               + "; ".join(diff) + ". Resume with the same options, or start a new --out")
+        cls._record_resume_versions(path)
         return cls(path, cfg)
+
+    @staticmethod
+    def _record_resume_versions(path: Path) -> None:
+        """A resume under versions other than the run's last ones is appended to config.json's ``resumed_with``
+        (with the time), so the run says every set of versions it was made with (``hatrl report`` lists them)."""
+        meta = json.loads((path / CONFIG).read_text())
+        now = versions()
+        history = [meta.get("versions")] + [r["versions"] for r in meta.get("resumed_with", [])]
+        if history[-1] == now:
+            return
+        meta.setdefault("resumed_with", []).append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "versions": now})
+        atomic_write_text(path / CONFIG, json.dumps(meta, indent=2, sort_keys=True))
 
     # ---------------------------------------------------------------- progress
 

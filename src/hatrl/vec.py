@@ -54,8 +54,8 @@ class SnapshotWrapper(gym.Wrapper):
             env = env.env
         base = env
         snap: dict[str, Any] = {"layers": layers, "np_random": None, "mujoco": None, "extra": None}
-        if getattr(base, "_np_random", None) is not None:
-            snap["np_random"] = base._np_random.bit_generator.state
+        if hasattr(base, "np_random"):  # every Gymnasium env (the getter seeds one if the env was never reset)
+            snap["np_random"] = base.np_random.bit_generator.state
         if hasattr(base, "model") and hasattr(base, "data"):
             # The whole MjData, derived quantities and solver warm start included: envs read derived fields
             # (e.g. body xpos before a step) and mj_setState + mj_forward would not reproduce them bit for bit.
@@ -81,7 +81,7 @@ class SnapshotWrapper(gym.Wrapper):
         if snap["np_random"] is not None:
             rng = np.random.Generator(np.random.PCG64())
             rng.bit_generator.state = snap["np_random"]
-            base._np_random = rng
+            base.np_random = rng
         if snap["extra"] is not None:
             base.hatrl_set_state(snap["extra"])
         if snap["mujoco"] is not None:
@@ -112,10 +112,18 @@ class FinalObsSyncVectorEnv(SyncVectorEnv):
     there. Otherwise the same: the same envs, resets, observations, rewards and flags (tested against
     SyncVectorEnv); ``hatrl evaluate`` and rollouts, which read the task's info, use the full SyncVectorEnv."""
 
+    INTERNALS = ("_rewards", "_terminations", "_truncations", "_env_obs", "_observations", "_autoreset_envs",
+                 "_add_info")
+    """The SyncVectorEnv internals (Gymnasium 1.1-1.4) that :meth:`step` writes: where a Gymnasium lacks one,
+    :func:`make_vector_env` uses the plain SyncVectorEnv instead (slower, the same results)."""
+
     def __init__(self, env_fns: Any, **kwargs: Any) -> None:
         super().__init__(env_fns, **kwargs)
         if self.autoreset_mode != AutoresetMode.SAME_STEP:
             raise ValueError(f"FinalObsSyncVectorEnv implements SAME_STEP autoreset only, got {self.autoreset_mode}")
+        missing = [a for a in self.INTERNALS if not hasattr(self, a)]
+        if missing:
+            raise NotImplementedError(f"this Gymnasium's SyncVectorEnv has no {missing}")
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         infos: dict[str, Any] = {}
@@ -141,7 +149,10 @@ def make_vector_env(task: str, n_envs: int, vector: str = "sync",
     fns[0]().close()  # fail fast, in this process, on bad kwargs
     cls = AsyncVectorEnv if vector == "async" else (SyncVectorEnv if full_info else FinalObsSyncVectorEnv)
     # copy=False: the engine copies every observation into its buffers (normalization makes new arrays) anyway.
-    envs = cls(fns, autoreset_mode=AutoresetMode.SAME_STEP, copy=False)
+    try:
+        envs = cls(fns, autoreset_mode=AutoresetMode.SAME_STEP, copy=False)
+    except NotImplementedError:  # FinalObsSyncVectorEnv on a Gymnasium without its internals
+        envs = SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP, copy=False)
     if not isinstance(envs.single_action_space, gym.spaces.Box):
         envs.close()
         raise ConfigError(f"{task} has action space {envs.single_action_space}; hatrl methods need a Box "

@@ -212,3 +212,33 @@ def test_transfer_range_and_primitive_quality_claim_on_task_reward_and_show_the_
     assert "inconclusive | HAT > MCP from the most-trained primitives (3k) in task reward" in rep
     r = row(rep, "| AntContinuousGoal |", "| 3000 |", "| mcp (MCP) |")
     assert "| 6.0 [" in r and "| 3/3 |" in r  # the 3k stage on the source task: task reward 3, 6, 9
+
+
+def _set_versions(out, run_ids, versions):
+    import json
+    for rid in run_ids:
+        f = out / rid / "config.json"
+        meta = json.loads(f.read_text())
+        meta["versions"] = versions
+        f.write_text(json.dumps(meta))
+
+
+def test_report_states_the_versions_that_made_the_runs_and_says_when_they_differ(tmp_path):
+    from hatrl.analysis.report import versions_text
+
+    out = tmp_path / "res"
+    write_experiment(out, "comparison", [
+        {"panel": "TransAntContinuousGoal", "label": "HAT", "finals": [1.0, 2.0]},
+        {"panel": "TransAntContinuousGoal", "label": "MCP", "finals": [1.0, 2.0]},
+    ], seeds=2)
+    ids = sorted(str(p.parent.relative_to(out)) for p in out.rglob("config.json"))
+    a = {"python": "3.11.7", "torch": "2.13.0", "numpy": "2.4.6", "mujoco": "4.0.1", "gymnasium": "1.4.0"}
+    assert "4 runs recorded no versions" in versions_text(load_results(out))
+    _set_versions(out, ids, a)
+    text = versions_text(load_results(out))
+    assert text.startswith("Every run (4) was made with") and "mujoco 4.0.1" in text and "torch 2.13.0" in text
+    _set_versions(out, ids[:1], {**a, "mujoco": "4.1.0"})
+    text = versions_text(load_results(out))
+    assert "different versions" in text and "- 3 runs:" in text and "- 1 runs:" in text and "mujoco 4.1.0" in text
+    main(["report", str(out)])
+    assert "different versions" in (out / "report.md").read_text()

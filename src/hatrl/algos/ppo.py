@@ -22,9 +22,9 @@ import numpy as np
 import torch
 from gymnasium.vector import VectorEnv
 from torch import Tensor
-from torch.autograd.graph import increment_version
 
 from hatrl.algos.gae import compute_gae
+from hatrl.algos.kernels import adam_step, clip_grad_norm, clip_grad_norm_numpy, fast_adam_ok, gradient_buffer
 from hatrl.algos.losses import explained_variance, ppo_loss, ppo_loss_grads
 from hatrl.algos.schedules import Schedule
 from hatrl.config import TrainConfig
@@ -50,107 +50,6 @@ def _index_obs(obs: Any, idx: Any) -> Any:
     if isinstance(obs, dict):
         return {k: v[idx] for k, v in obs.items()}
     return obs[idx]
-
-
-@torch.no_grad()
-def _clip_grad_norm(params: list[torch.nn.Parameter], max_norm: float) -> float:
-    """Global-norm gradient clipping, as ``torch.nn.utils.clip_grad_norm_`` (gradients scaled by
-    ``max_norm / (norm + 1e-6)`` when that is below 1; the coefficient is computed in float64, so it can differ
-    from torch's float32 one in the last bit), with foreach kernels and none of its per-call checks; the norm is
-    read once (a CPU scalar) so an unclipped step skips the scaling. Returns the norm before clipping."""
-    grads = [q.grad for q in params if q.grad is not None]
-    if not grads:
-        return 0.0
-    norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
-    value = float(norm)
-    coef = max_norm / (value + 1e-6)
-    if coef < 1.0:
-        torch._foreach_mul_(grads, torch.tensor(coef, dtype=grads[0].dtype))
-    return value
-
-
-def _clip_grad_norm_numpy(segments: list[np.ndarray], max_norm: float) -> float:
-    """:func:`_clip_grad_norm` over gradients that live in the float32 ``segments`` of one buffer
-    (:func:`_gradient_buffer`): one numpy op per parameter group instead of torch's foreach kernels over every
-    parameter, ~75 us less per minibatch step of the flat policy (measured), a fifth of its numpy update."""
-    value = math.sqrt(sum(float(np.dot(s, s)) for s in segments))
-    coef = max_norm / (value + 1e-6)
-    if coef < 1.0:
-        for s in segments:
-            s *= np.float32(coef)
-    return value
-
-
-def _gradient_buffer(groups: dict[str, list[torch.nn.Parameter]], trainable: list[str]
-                     ) -> tuple[dict[torch.nn.Parameter, np.ndarray], list[np.ndarray]]:
-    """One zeroed float32 buffer for every parameter's gradient, group after group, for a policy's numpy
-    backward: ``({parameter: numpy view of its gradient}, [the training groups' stretches of the buffer])``.
-    The training groups' parameters get their views as ``.grad`` (what Adam steps); the frozen groups' gradients
-    are computed but never attached, so the frozen parameters stay untouched. Contiguous stretches make the
-    global norm and the clipping one numpy op per group (:func:`_clip_grad_norm_numpy`)."""
-    flat = torch.zeros(sum(q.numel() for ps in groups.values() for q in ps))
-    flat_np = flat.numpy()
-    views: dict[torch.nn.Parameter, np.ndarray] = {}
-    segments = []
-    off = 0
-    for g, ps in groups.items():
-        start = off
-        for q in ps:
-            view = flat[off:off + q.numel()].view(q.shape)
-            views[q] = view.numpy()
-            if g in trainable:
-                q.grad = view
-            off += q.numel()
-        if g in trainable:
-            segments.append(flat_np[start:off])
-    return views, segments
-
-
-def _fast_adam_ok(opt: torch.optim.Optimizer) -> bool:
-    """Whether :func:`adam_step` may skip ``opt.step()``: one fused CPU Adam group with plain options, no hooks."""
-    if type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1 or not hasattr(torch, "_fused_adam_"):
-        return False
-    g = opt.param_groups[0]
-    from torch.optim import optimizer as _opt_mod
-
-    hooks = (opt._optimizer_step_pre_hooks, opt._optimizer_step_post_hooks,
-             _opt_mod._global_optimizer_pre_hooks, _opt_mod._global_optimizer_post_hooks)
-    return (bool(g.get("fused")) and not g["amsgrad"] and not g["maximize"] and not g["capturable"]
-            and not g["differentiable"] and not g.get("decoupled_weight_decay", False)
-            and not isinstance(g["lr"], Tensor) and not any(hooks)
-            and all(q.device.type == "cpu" and q.dtype == torch.float32 for q in g["params"]))
-
-
-def adam_step(opt: torch.optim.Adam, params: list[torch.nn.Parameter], fast: bool) -> None:
-    """``opt.step()`` over ``params`` (those with a gradient; Adam skips the others), calling the fused kernel
-    directly when ``fast`` (see :func:`_fast_adam_ok`); then the stepped parameters' version counters move.
-
-    ``Optimizer.step`` wraps that one kernel in ~0.1 ms of Python per call (profiler records, hooks, state
-    initialization, grouping tensors by device): a tenth of a 64-sample minibatch step of the 64x64 MLPs here.
-    This is the same kernel with the same arguments and the optimizer's own state tensors, so the result is
-    bit-identical and ``opt.state_dict()`` is unchanged; a parameter without Adam state yet (its first step) goes
-    through ``opt.step()``, which initializes it (and steps every parameter of ``opt`` that has a gradient: the
-    caller keeps the others' ``.grad`` None, as :meth:`PPO.update` does for the frozen groups).
-
-    The fused kernel writes the parameters without bumping their version counters (as of torch 2.13), which
-    caches of the weights key on (:class:`~hatrl.policies.networks.SideBySideNumpy`), so they are bumped here."""
-    stepped = [q for q in params if q.grad is not None]
-    if not stepped:
-        return
-    if fast and all(opt.state.get(q) for q in stepped):
-        state = opt.state
-        sts = [state[q] for q in stepped]
-        g = opt.param_groups[0]
-        beta1, beta2 = g["betas"]
-        steps = [st["step"] for st in sts]
-        torch._foreach_add_(steps, 1)
-        torch._fused_adam_(stepped, [q.grad for q in stepped], [st["exp_avg"] for st in sts],
-                           [st["exp_avg_sq"] for st in sts], [], steps, amsgrad=False, lr=g["lr"], beta1=beta1,
-                           beta2=beta2, weight_decay=g["weight_decay"], eps=g["eps"], maximize=False,
-                           grad_scale=None, found_inf=None)
-    else:
-        opt.step()
-    increment_version(stepped)
 
 
 def _numpy_views(x: Any) -> Any:
@@ -205,8 +104,11 @@ class PPO:
         self._check_groups()
         # One Adam over every parameter: the schedule freezes groups by withholding their gradients (Adam skips a
         # parameter whose .grad is None). A single param group is one fused kernel per step; fused: ~20% faster.
-        self.optimizer = torch.optim.Adam([q for ps in self.groups.values() for q in ps], lr=self.p.lr,
-                                          eps=self.p.adam_eps, fused=True)
+        params = [q for ps in self.groups.values() for q in ps]
+        try:
+            self.optimizer = torch.optim.Adam(params, lr=self.p.lr, eps=self.p.adam_eps, fused=True)
+        except RuntimeError:  # a torch without the fused CPU kernel: the same update, foreach-implemented
+            self.optimizer = torch.optim.Adam(params, lr=self.p.lr, eps=self.p.adam_eps)
         self.obs_norm = obs_normalizer or ObsNormalizer(obs_shapes(envs.single_observation_space),
                                                         clip=self.p.clip_obs, enabled=self.p.norm_obs)
         self.rew_scaler = RewardScaler(self.n_envs, self.p.gamma, clip=self.p.clip_reward,
@@ -351,7 +253,7 @@ class PPO:
                 q.requires_grad_(g in trainable)
                 q.grad = None  # a frozen group keeps no stale gradient from an earlier phase for Adam to apply
         if use_numpy:
-            grads_np, segments = _gradient_buffer(self.groups, trainable)
+            grads_np, segments = gradient_buffer(self.groups, trainable)
         if p.anneal_lr:
             lr = p.lr * (1.0 - self.update_idx / max(self.cfg.num_updates, 1))
             for pg in self.optimizer.param_groups:
@@ -362,7 +264,7 @@ class PPO:
         n_mb = math.ceil(B / mb)
         sums: dict[str, list[Any]] = {}
         grad_norms: list[float] = []
-        fast_adam = _fast_adam_ok(self.optimizer)
+        fast_adam = fast_adam_ok(self.optimizer)
         stopped_early = False
         loss_kw = dict(clip_coef=p.clip_coef, clip_vloss=p.clip_vloss, vf_coef=p.vf_coef, ent_coef=p.ent_coef,
                        norm_adv=p.norm_adv)
@@ -396,8 +298,8 @@ class PPO:
                         bad = [k for k, v in metrics.items() if not math.isfinite(float(v))]
                         raise NonFiniteError(f"non-finite loss at update {self.update_idx + 1} "
                                              f"(non-finite terms: {', '.join(bad) or 'total'})")
-                    grad_norms.append(_clip_grad_norm_numpy(segments, p.max_grad_norm) if use_numpy
-                                      else _clip_grad_norm(train_params, p.max_grad_norm))
+                    grad_norms.append(clip_grad_norm_numpy(segments, p.max_grad_norm) if use_numpy
+                                      else clip_grad_norm(train_params, p.max_grad_norm))
                     adam_step(self.optimizer, train_params, fast_adam)
                     for k, v in metrics.items():
                         sums.setdefault(k, []).append(v)

@@ -324,6 +324,31 @@ def _sweep_status(out: Path) -> str:
             f"{len(st.get('failed', {}))} failed, {st.get('blocked', 0)} blocked, {st.get('pending', 0)} pending.")
 
 
+def versions_text(exps: list[Experiment]) -> str:
+    """Which package versions made the finished runs (transfers and pretrainings): one set, or each set with its
+    count when they differ, and how many runs recorded none (made before hatrl recorded them)."""
+    runs = {r.id: r for e in exps for s in e.series for r in (*s.runs.values(), *s.pretrain.values())}
+    if not runs:
+        return ""
+    counts: dict[tuple, int] = {}
+    for r in runs.values():
+        for v in r.versions:
+            counts[v] = counts.get(v, 0) + 1
+    unknown = sum(not r.versions for r in runs.values())
+
+    def fmt(v: tuple) -> str:
+        return ", ".join(f"{k} {ver}" for k, ver in v)
+
+    if len(counts) == 1 and not unknown:
+        return f"Every run ({len(runs)}) was made with {fmt(next(iter(counts)))}."
+    lines = [f"**The runs were made with different versions** ({len(runs)} runs; a run resumed under other "
+             "versions counts under each):" if len(counts) > 1 else f"Versions of the {len(runs)} runs:", ""]
+    lines += [f"- {n} runs: {fmt(v)}" for v, n in sorted(counts.items(), key=lambda kv: -kv[1])]
+    if unknown:
+        lines.append(f"- {unknown} runs recorded no versions (made before hatrl recorded them in config.json)")
+    return "\n".join(lines)
+
+
 def write_report(out: str | Path) -> Path:
     """Write ``out/report.md`` (and ``out/figures/``) from the results in ``out``; returns the report's path."""
     out = Path(out)
@@ -339,9 +364,9 @@ def write_report(out: str | Path) -> Path:
              "directory. Final return = mean episode return over the last 10% of a run's env steps; statistics "
              "across seeds: mean, IQM (interquartile mean) and 95% percentile-bootstrap CI of the mean. Only "
              "finished runs count.", ""]
-    status = _sweep_status(out)
-    if status:
-        lines += [status, ""]
+    for text in (_sweep_status(out), versions_text(exps)):
+        if text:
+            lines += [text, ""]
     lines += ["## Scales", "", "| experiment | figure | scale | seeds | pretraining | transfer |",
               "|---|---|---|---:|---:|---:|"]
     for e in exps:

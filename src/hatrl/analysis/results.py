@@ -34,6 +34,9 @@ class Run:
     env_steps: np.ndarray
     returns: np.ndarray
     """``episode_return_mean`` per update (NaN before the first episode ended)."""
+    versions: tuple[tuple[tuple[str, str], ...], ...] = ()
+    """Every set of package versions the run was made with (created, then each resume under other versions),
+    as sorted ``(package, version)`` pairs; empty for a run made before hatrl recorded them."""
 
     @property
     def budget(self) -> int:
@@ -57,11 +60,14 @@ def load_run(out: Path, run_id: str) -> Run | None:
     """The run ``run_id`` under ``out``; None when it has no config or no progress row yet."""
     d = out / run_id
     try:
-        cfg = json.loads((d / "config.json").read_text())["config"]
+        meta = json.loads((d / "config.json").read_text())
+        cfg = meta["config"]
         p = read_progress(d)
     except (OSError, ValueError, KeyError, json.JSONDecodeError):
         return None
-    return Run(run_id, cfg, p["env_steps"].astype(float), p["episode_return_mean"].astype(float))
+    sets = [meta.get("versions")] + [r.get("versions") for r in meta.get("resumed_with", [])]
+    return Run(run_id, cfg, p["env_steps"].astype(float), p["episode_return_mean"].astype(float),
+               tuple(tuple(sorted(v.items())) for v in sets if v))
 
 
 def load_rollout(out: Path, job_id: str) -> dict[str, Any] | None:

@@ -8,7 +8,8 @@ Networks (every size a keyword argument; two presets, :data:`PRESETS`):
 
 * **primitives** ``pi_i(a|s)``: a shared trunk and, per primitive, a branch ending in a mean and a log-std head.
   The k branches are one :class:`BatchedMLP` (one GEMM/``bmm`` per layer over all k), not a loop of k small
-  networks: on this CPU that is ~3x faster at minibatch 64 (FACTS.md). Log-stds are state dependent, as in MCP,
+  networks: about twice as fast at PPO's minibatch of 64, the same at a rollout's 2048
+  (``benchmarks/results/batched_primitives.md``). Log-stds are state dependent, as in MCP,
   but where MCP's output layer is linear they are squashed by ``tanh`` into ``[log_std_min, log_std_max]``, so
   that a maximized KL cannot collapse them.
 * **gating** ``w(s, g) in (0, 1)^k``: k sigmoid outputs (as MCP: not normalized; their sum sets the composite's

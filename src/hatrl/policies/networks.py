@@ -143,7 +143,7 @@ class SideBySideNumpy:
     about half of two passes (and the 128x128 block-diagonal product wastes only ~8k multiply-adds). The fused
     weights are copies, rebuilt when any parameter changed: a parameter is replaced, gets new storage, or is
     written in place (its version counter moves: ``load_state_dict``, re-initialization and optimizers do;
-    fused Adam does not as of torch 2.13, so :func:`hatrl.algos.ppo.adam_step` bumps it). The output is
+    fused Adam does not as of torch 2.13, so :func:`hatrl.algos.kernels.adam_step` bumps it). The output is
     ``[B, sum of out dims]``, the MLPs' outputs side by side; it agrees with their ``forward`` to float32
     rounding (the zero blocks add exact zeros, but the GEMM kernel differs).
 

@@ -70,8 +70,8 @@ class BatchedMLP(nn.Module):
     """k independent MLPs of one shape on one shared input: ``x [B, in] -> [k, B, out]``.
 
     One ``matmul``/``baddbmm`` per layer over all k members instead of a Python loop over k networks (the loop
-    costs ~3x more at minibatch 64 on this CPU, FACTS.md). Member ``i`` has weights ``weights[l][i]``
-    (``[in, out]``) and biases ``biases[l][i, 0]``; initialization per member matches
+    costs about twice as much at minibatch 64, ``benchmarks/results/batched_primitives.md``). Member ``i`` has
+    weights ``weights[l][i]`` (``[in, out]``) and biases ``biases[l][i, 0]``; initialization per member matches
     :func:`hatrl.policies.networks.mlp` (orthogonal, gain sqrt 2 on hidden layers, ``out_gain`` on the output,
     zero biases).
     """
