@@ -334,3 +334,40 @@ def test_lean_vector_env_falls_back_to_gymnasiums_on_a_gymnasium_without_its_int
     envs.close()
     plain = load_checkpoint(train(cfg, tmp_path / "plain", progress=False))["engine"]["policy"]
     _assert_same_params(lean, plain)
+
+
+def _evals(run):
+    import json
+    rows = [json.loads(ln) for ln in (run / "evals.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if k not in ("wall_s", "time")} for r in rows]
+
+
+@pytest.mark.parametrize("method", ["gaussian", "hat"])
+def test_periodic_evaluation_leaves_training_bit_identical_and_resumes_with_it(tmp_path, monkeypatch, method):
+    task = "hatrl/AntContinuousGoal-v0"
+    kw = dict(method=method, total_steps=64 * 5, checkpoint_every=2, env_kwargs={"max_episode_steps": 20})
+    plain = load_checkpoint(train(tiny_config(task, **kw), tmp_path / "plain", progress=False))
+    cfg = tiny_config(task, eval_every=2, eval_episodes=2, **kw)
+    full = train(cfg, tmp_path / "full", progress=False)
+    _assert_same_params(plain["engine"]["policy"], load_checkpoint(full)["engine"]["policy"])
+    evals = _evals(full)
+    assert [e["update"] for e in evals] == [2, 4, 5] and [e["env_steps"] for e in evals] == [128, 256, 320]
+    assert all(len(e["returns"]) == 2 and "goals_reached" in e["info_at_end_mean"]
+               and "reward_progress" in e["reward_terms_mean"] for e in evals)
+
+    calls = {"n": 0}
+    orig = PPO.iterate
+
+    def crash_after_three(self):
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return orig(self)
+
+    monkeypatch.setattr(PPO, "iterate", crash_after_three)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "cut", progress=False)
+    assert [e["update"] for e in _evals(tmp_path / "cut")] == [2]
+    monkeypatch.setattr(PPO, "iterate", orig)
+    train(cfg, tmp_path / "cut", progress=False, resume=True)
+    assert _evals(tmp_path / "cut") == evals

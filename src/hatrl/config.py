@@ -78,6 +78,9 @@ class TrainConfig:
     torch_threads: int = _f(1, "torch intra-op threads (1 is fastest for these small networks)")
     tensorboard: bool = _f(True, "write TensorBoard events beside progress.csv")
     init_from: str | None = _f(None, "run directory whose checkpoint initializes the policy (transfer)")
+    eval_every: int = _f(0, "every this many updates (and at the end), evaluate the deterministic policy on "
+                            "fresh episodes into evals.jsonl: the skill curve (0: never). Training is unchanged")
+    eval_episodes: int = _f(5, "episodes per periodic evaluation (--eval-every)")
     ppo: PPOConfig = field(default_factory=PPOConfig, metadata={"help": "PPO hyperparameters"})
 
     def __post_init__(self) -> None:
@@ -91,6 +94,10 @@ class TrainConfig:
             raise ConfigError(f"--vector must be 'sync' or 'async', got {self.vector!r}")
         if self.checkpoint_every <= 0:
             raise ConfigError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
+        if self.eval_every < 0:
+            raise ConfigError(f"--eval-every must be >= 0 (0: no periodic evaluation), got {self.eval_every}")
+        if self.eval_episodes <= 0:
+            raise ConfigError(f"--eval-episodes must be >= 1, got {self.eval_episodes}")
         if self.torch_threads <= 0:
             raise ConfigError(f"--torch-threads must be >= 1, got {self.torch_threads}")
         if self.ppo.minibatch_size > self.batch_size:

@@ -6,6 +6,8 @@
       progress.csv    one row per update, flushed as written
       events.*        TensorBoard, the same keys with namespaces (rollout/, train/, time/, <method>/)
       checkpoint.pt   written atomically (temporary file + rename): everything needed to resume bit-exactly
+      evals.jsonl     with --eval-every: one line per periodic evaluation of the deterministic policy during
+                      training (update, env_steps, return, the task's reward terms and measures)
       eval.json       from `hatrl evaluate` (eval_history.jsonl keeps every evaluation)
 """
 
@@ -28,7 +30,7 @@ import torch
 from hatrl.config import TrainConfig, config_diff
 from hatrl.errors import CheckpointError, RunDirError
 
-CONFIG, PROGRESS, CHECKPOINT = "config.json", "progress.csv", "checkpoint.pt"
+CONFIG, PROGRESS, CHECKPOINT, EVALS = "config.json", "progress.csv", "checkpoint.pt", "evals.jsonl"
 _NAMESPACES = ("rollout/", "train/", "time/")
 
 
@@ -166,6 +168,26 @@ class RunDir:
                 if isinstance(v, int | float) and not isinstance(v, bool) and k not in ("env_steps",):
                     if not (isinstance(v, float) and math.isnan(v)):
                         self._tb.add_scalar(k if "/" in k else f"rollout/{k}", v, step)
+
+    def open_evals(self, keep_updates: int) -> None:
+        """Drop the periodic evaluations past update ``keep_updates`` from evals.jsonl (a resumed run recomputes
+        those updates, and their evaluations with them: the same numbers, since training is bit-exact)."""
+        f = self.path / EVALS
+        if f.exists():
+            lines = [ln for ln in f.read_text().splitlines() if ln.strip()]
+            kept = [ln for ln in lines if json.loads(ln)["update"] <= keep_updates]
+            if len(kept) != len(lines):
+                atomic_write_text(f, "".join(ln + "\n" for ln in kept))
+
+    def log_eval(self, result: dict[str, Any]) -> None:
+        """Append one periodic evaluation to evals.jsonl (and its return and task measures to TensorBoard)."""
+        with open(self.path / EVALS, "a") as fh:
+            fh.write(json.dumps(result) + "\n")
+        if self._tb is not None:
+            step = int(result["env_steps"])
+            self._tb.add_scalar("eval/return_mean", result["return_mean"], step)
+            for k, v in {**result["reward_terms_mean"], **result["info_at_end_mean"]}.items():
+                self._tb.add_scalar(f"eval/{k}", v, step)
 
     def close(self) -> None:
         if self._csv_file is not None:

@@ -134,6 +134,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             print(f"{out}: already complete ({engine.update_idx}/{total} updates)", file=sys.stderr)
             return out
         run.open_progress(keep_updates=engine.update_idx)
+        run.open_evals(keep_updates=engine.update_idx)
         _loop(cfg, engine, run, total, progress)
     finally:
         if run is not None:
@@ -150,6 +151,7 @@ def _loop(cfg: TrainConfig, engine: PPO, run: RunDir, total: int, progress: bool
         bar = tqdm(total=total * cfg.batch_size, initial=engine.env_steps, unit="step", dynamic_ncols=True,
                    desc=Path(run.path).name, file=sys.stderr, mininterval=1.0)
     last_good = engine.update_idx if (run.path / CHECKPOINT).exists() else None
+    eval_envs = make_vector_env(cfg.task, 1, "sync", cfg.env_kwargs) if cfg.eval_every else None
     try:
         while engine.update_idx < total:
             try:
@@ -167,9 +169,31 @@ def _loop(cfg: TrainConfig, engine: PPO, run: RunDir, total: int, progress: bool
             if engine.update_idx % cfg.checkpoint_every == 0 or engine.update_idx == total:
                 run.save_checkpoint(checkpoint_payload(cfg, engine))
                 last_good = engine.update_idx
+            if eval_envs is not None and (engine.update_idx % cfg.eval_every == 0 or engine.update_idx == total):
+                run.log_eval({"update": engine.update_idx, "env_steps": engine.env_steps,
+                              **periodic_evaluation(engine, eval_envs, cfg.eval_episodes)})
     finally:
         if bar is not None:
             bar.close()
+        if eval_envs is not None:
+            eval_envs.close()
+
+
+def periodic_evaluation(engine: PPO, envs: Any, episodes: int) -> dict[str, Any]:
+    """:func:`run_episodes` of the training policy, deterministic, on ``envs`` (seeded 0 each time, so every
+    evaluation sees the same episodes), leaving training untouched: every random generator the engine draws
+    from (torch, numpy, python) is restored afterwards, and the normalizer is read, not updated."""
+    import random
+
+    states = (torch.get_rng_state(), np.random.get_state(), random.getstate())
+    was_training = engine.policy.training
+    try:
+        return run_episodes(engine, envs, episodes, seed=0, deterministic=True)
+    finally:
+        engine.policy.train(was_training)
+        torch.set_rng_state(states[0])
+        np.random.set_state(states[1])
+        random.setstate(states[2])
 
 
 def _scalar_info(info: dict[str, Any]) -> dict[str, float]:
@@ -221,6 +245,22 @@ def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0,
         st = ckpt["engine"]
         engine.policy.load_state_dict(st["policy"])
         engine.obs_norm.load_state_dict(st["obs_norm"])
+        result = run_episodes(engine, envs, episodes, seed, deterministic)
+    finally:
+        envs.close()
+    return {"task": cfg.task, "method": cfg.method, "episodes": episodes, "seed": seed,
+            "deterministic": deterministic, "env_steps_trained": st["counters"]["env_steps"], **result}
+
+
+def run_episodes(engine: PPO, envs: Any, episodes: int, seed: int, deterministic: bool) -> dict[str, Any]:
+    """``episodes`` episodes of ``engine``'s policy (its mean action when ``deterministic``) on the one-env
+    vector env ``envs``, reset with ``seed``, through the engine's observation normalizer (read only).
+
+    Returns ``return_mean``, ``return_std``, ``length_mean``, ``returns``, ``reward_terms_mean`` (per-episode
+    sums of the task's ``reward_*`` info terms, averaged), ``info_at_end_mean`` (the task's other numeric info at
+    each episode's last step, e.g. ``goals_reached``, averaged), ``wall_s`` and ``time``."""
+    t0 = time.perf_counter()
+    with torch.no_grad():
         policy = engine.policy.eval()
         raw, _ = envs.reset(seed=seed)
         state = policy.initial_state(1)
@@ -229,35 +269,28 @@ def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0,
         terms: list[dict[str, float]] = []  # per episode: sums of the task's reward_* info terms
         finals: list[dict[str, float]] = []  # per episode: the task's other numeric info at its last step
         ep_terms: dict[str, float] = {}
-        t0 = time.perf_counter()
-        with torch.no_grad():
-            while len(returns) < episodes:
-                obs = engine.obs_norm.normalize(raw)
-                o = {k: torch.from_numpy(v) for k, v in obs.items()} if isinstance(obs, dict) \
-                    else torch.from_numpy(obs)
-                step = policy.act(o, state, deterministic=deterministic)
-                a = np.clip(step.actions.numpy(), engine.act_low, engine.act_high)
-                raw, r, term, trunc, info = envs.step(a)
-                ep_ret += float(r[0])
-                ep_len += 1
-                end = term | trunc
-                step_info = _scalar_info(info["final_info"] if end[0] and "final_info" in info else info)
-                for k, v in step_info.items():
-                    if k.startswith("reward_"):
-                        ep_terms[k] = ep_terms.get(k, 0.0) + v
-                state = policy.reset_state(step.state, torch.from_numpy(end)) if step.state else step.state
-                if end[0]:
-                    returns.append(ep_ret)
-                    lengths.append(ep_len)
-                    terms.append(ep_terms)
-                    finals.append({k: v for k, v in step_info.items() if not k.startswith("reward_")})
-                    ep_ret, ep_len, ep_terms = 0.0, 0, {}
-    finally:
-        envs.close()
-    result = {"task": cfg.task, "method": cfg.method, "episodes": episodes, "seed": seed,
-              "deterministic": deterministic, "env_steps_trained": st["counters"]["env_steps"],
-              "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
-              "length_mean": float(np.mean(lengths)), "returns": returns,
-              "reward_terms_mean": _mean_dicts(terms), "info_at_end_mean": _mean_dicts(finals),
-              "wall_s": time.perf_counter() - t0, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    return result
+        while len(returns) < episodes:
+            obs = engine.obs_norm.normalize(raw)
+            o = {k: torch.from_numpy(v) for k, v in obs.items()} if isinstance(obs, dict) \
+                else torch.from_numpy(obs)
+            step = policy.act(o, state, deterministic=deterministic)
+            a = np.clip(step.actions.numpy(), engine.act_low, engine.act_high)
+            raw, r, term, trunc, info = envs.step(a)
+            ep_ret += float(r[0])
+            ep_len += 1
+            end = term | trunc
+            step_info = _scalar_info(info["final_info"] if end[0] and "final_info" in info else info)
+            for k, v in step_info.items():
+                if k.startswith("reward_"):
+                    ep_terms[k] = ep_terms.get(k, 0.0) + v
+            state = policy.reset_state(step.state, torch.from_numpy(end)) if step.state else step.state
+            if end[0]:
+                returns.append(ep_ret)
+                lengths.append(ep_len)
+                terms.append(ep_terms)
+                finals.append({k: v for k, v in step_info.items() if not k.startswith("reward_")})
+                ep_ret, ep_len, ep_terms = 0.0, 0, {}
+    return {"return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
+            "length_mean": float(np.mean(lengths)), "returns": returns,
+            "reward_terms_mean": _mean_dicts(terms), "info_at_end_mean": _mean_dicts(finals),
+            "wall_s": time.perf_counter() - t0, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}

@@ -216,3 +216,25 @@ def test_plane_slots_never_rise_above_the_window_surface_and_idle_slots_do_not_c
                 assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
     assert used["box"] + used["plane"] > 0
     assert (used["plane"] == 0) == u.ground_plane, used
+
+
+@pytest.mark.parametrize("name", ["WalkerTerrain", "WalkerHalfSlope", "HalfCheetahWall", "HalfCheetahTerrace"])
+def test_obstacles_passed_counts_the_obstacles_behind_the_torso(name):
+    import gymnasium as gym
+
+    env = gym.make(f"hatrl/{name}-v0")
+    _, info = env.reset(seed=4)
+    u = env.unwrapped
+    obstacles = u.terrain.obstacles
+    assert len(obstacles) >= 5 and np.all(np.diff(obstacles) > 0) and info["obstacles_passed"] == 0
+    for k in (0, 2):  # just short of obstacle k's end, then just past it
+        for x, expect in ((obstacles[k] - 0.01, k), (obstacles[k] + 0.01, k + 1)):
+            assert u.terrain.passed(x) == expect
+    # the terrain's draws are unchanged by the new field: a reset with the same seed gives the same terrain
+    state = u.terrain.state()
+    env.reset(seed=4)
+    for key, v in state.items():
+        np.testing.assert_array_equal(u.terrain.state()[key], v)
+    _, _, _, _, info = env.step(env.action_space.sample() * 0)
+    assert info["obstacles_passed"] == u.terrain.passed(info["x_position"])
+    env.close()

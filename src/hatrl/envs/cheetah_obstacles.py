@@ -104,7 +104,9 @@ class HalfCheetahWallEnv(_CheetahTerrainEnv, utils.EzPickle):
     reward = `reward_forward` + `reward_survive` + `reward_ctrl` (each in `info`):
     `reward_forward` = `forward_reward_weight` * dx/dt; `reward_survive` = `healthy_reward` while healthy
     (it offsets the control cost, so ending the episode by flipping is never the better deal);
-    `reward_ctrl` = -`ctrl_cost_weight` * sum(action²) (HalfCheetah-v5's 0.1).
+    `reward_ctrl` = -`ctrl_cost_weight` * sum(action²) (HalfCheetah-v5's 0.1). `info` also holds
+    `x_position`, `x_velocity`, `height_above_ground` and `obstacles_passed` (walls whose far face is behind
+    the torso: the task's skill measure).
 
     ## Arguments
     - `wall_spacing_range=(3, 5)`: distance between walls (m), from the paper.
@@ -208,6 +210,8 @@ class HalfCheetahTerraceEnv(_CheetahTerrainEnv, utils.EzPickle):
     (equal to the forward velocity up to v*, falling beyond, so it keeps the gradient of a forward reward at
     low speed and penalises overspeed, which makes the landings on the terraces violent);
     `reward_survive` = `healthy_reward` while healthy; `reward_ctrl` = -`ctrl_cost_weight` * sum(action²).
+    `info` also holds `x_position`, `x_velocity`, `height_above_ground` and `obstacles_passed` (terrace steps
+    behind the torso).
 
     ## Arguments
     - `platform_length_range=(2, 4)`: platform lengths (m), 2-4 body lengths: several terraces an episode.

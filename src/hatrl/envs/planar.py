@@ -412,7 +412,8 @@ class PlanarTerrainEnv(MujocoEnv):
         self._needs_upload = True
 
     def _get_reset_info(self) -> dict:
-        return {"x_position": self.torso_xz[0], "height_above_ground": self.height_above_ground}
+        return {"x_position": self.torso_xz[0], "height_above_ground": self.height_above_ground,
+                "obstacles_passed": self.terrain.passed(self.torso_xz[0])}
 
     def step(self, action: NDArray[np.float32]) -> tuple[dict, float, bool, bool, dict]:
         x_before = self._x_off + float(self.data.qpos[0])
@@ -427,7 +428,8 @@ class PlanarTerrainEnv(MujocoEnv):
         # terrain (the task itself would go on), hence truncation there, so learners bootstrap
         terminated = (not healthy and self._terminate_when_unhealthy) or x < self._x_range[0] + 1.0
         truncated = x > self._x_range[1] - self._lookahead[-1] - 1.0
-        info = {"x_position": x, "x_velocity": x_velocity, "height_above_ground": height, **terms}
+        info = {"x_position": x, "x_velocity": x_velocity, "height_above_ground": height,
+                "obstacles_passed": self.terrain.passed(x), **terms}
         if self.render_mode == "human":
             self.render()
         return obs, float(sum(terms.values())), bool(terminated), bool(truncated), info

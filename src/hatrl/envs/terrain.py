@@ -17,7 +17,7 @@ as a visual heightfield; the observation reads :meth:`Terrain.height_at`. Genera
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,6 +57,13 @@ class Terrain:
     boxes: NDArray[np.float64]
     """(n, 5) per box: centre x, centre z, half length, half thickness, pitch (rad, > 0 rising with x); sorted
     by x."""
+    obstacles: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """(k,) increasing: the x at which each obstacle (a sloped plane, a wall, a terrace step) counts as passed,
+    what the tasks report as ``obstacles_passed``."""
+
+    def passed(self, x: float) -> int:
+        """How many obstacles lie behind world x."""
+        return int(np.searchsorted(self.obstacles, x, side="right"))
 
     def height_at(self, xs: NDArray[np.float64] | float) -> NDArray[np.float64]:
         """Surface height at world x (at a vertical face, the value on its +x side; clamped at the ends)."""
@@ -69,19 +76,21 @@ class Terrain:
         return cx - reach, cx + reach
 
     def state(self) -> dict[str, NDArray[np.float64]]:
-        return {"px": self.px.copy(), "pz": self.pz.copy(), "boxes": self.boxes.copy()}
+        return {"px": self.px.copy(), "pz": self.pz.copy(), "boxes": self.boxes.copy(),
+                "obstacles": self.obstacles.copy()}
 
     @classmethod
     def from_state(cls, state: dict) -> Terrain:
         return cls(np.array(state["px"], dtype=np.float64), np.array(state["pz"], dtype=np.float64),
-                   np.array(state["boxes"], dtype=np.float64).reshape(-1, 5))
+                   np.array(state["boxes"], dtype=np.float64).reshape(-1, 5),
+                   np.array(state.get("obstacles", ()), dtype=np.float64))  # absent in older checkpoints
 
 
 class _Builder:
     """Accumulates surface segments left to right, with the box under each."""
 
     def __init__(self, x0: float, z0: float) -> None:
-        self.px, self.pz, self.boxes = [x0], [z0], []
+        self.px, self.pz, self.boxes, self.obstacles = [x0], [z0], [], []
 
     @property
     def end(self) -> tuple[float, float]:
@@ -109,7 +118,8 @@ class _Builder:
                            np.hypot(x1 - x0, z1 - z0) / 2, ht, pitch))
 
     def build(self) -> Terrain:
-        return Terrain(np.asarray(self.px), np.asarray(self.pz), np.asarray(self.boxes, dtype=np.float64))
+        return Terrain(np.asarray(self.px), np.asarray(self.pz), np.asarray(self.boxes, dtype=np.float64),
+                       np.asarray(self.obstacles, dtype=np.float64))
 
 
 def sloped_planes(
@@ -141,6 +151,7 @@ def sloped_planes(
             slope = -slope
         z1 = z0 + slope * run
         b.slab(x0 + run, z1)
+        b.obstacles.append(x0 + length)  # the plane and its ledge behind the robot
         if drops:
             b.column(x0 + length, z1, drop_range[1] + SLAB_THICKNESS)
             if abs(z1 - drop) <= limit:
@@ -161,17 +172,19 @@ def walls(
     """Flat ground at z=0 (a plane in the model, no boxes) with a wall every ~U(spacing_range) m, the first
     ~U(spacing_range) from x=0, each ``thickness`` thick and ~U(height_range) high (a box from 0.1 m below the
     ground up)."""
-    px, pz, boxes = [x_start], [0.0], []
+    px, pz, boxes, passed = [x_start], [0.0], [], []
     pos = rng.uniform(*spacing_range)
     while pos < x_end:
         h = rng.uniform(*height_range)
         px += [pos, pos, pos + thickness, pos + thickness]
         pz += [0.0, h, h, 0.0]
+        passed.append(pos + thickness)  # the wall's far face
         boxes.append((pos + thickness / 2, (h - 0.1) / 2, thickness / 2, (h + 0.1) / 2, 0.0))
         pos += rng.uniform(*spacing_range)
     px.append(max(x_end, px[-1]))
     pz.append(0.0)
-    return Terrain(np.asarray(px), np.asarray(pz), np.asarray(boxes, dtype=np.float64).reshape(-1, 5))
+    return Terrain(np.asarray(px), np.asarray(pz), np.asarray(boxes, dtype=np.float64).reshape(-1, 5),
+                   np.asarray(passed, dtype=np.float64))
 
 
 def terraces(
@@ -195,5 +208,6 @@ def terraces(
         step = rng.uniform(*step_range) * (1.0 if rng.uniform() < 0.5 else -1.0)
         if abs(b.end[1] + step) > limit:
             step = -step
+        b.obstacles.append(b.end[0])  # the step onto the next platform
         b.column(b.end[0] + rng.uniform(*length_range), b.end[1] + step, depth)
     return b.build()

@@ -54,6 +54,9 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
     - `reward_ctrl` = -`ctrl_cost_weight` * sum(action²).
     These are Walker2d-v5's terms and weights, so a flat-ground walker's scale carries over.
 
+    `info` also holds `x_position`, `x_velocity`, `height_above_ground` and `obstacles_passed`: how many of
+    the sloped planes (with their cliffs, on WalkerHalfSlope) end behind the torso, the task's skill measure.
+
     ## Starting State
     Walker2d-v5's standing pose at x=0 with U(±`reset_noise_scale`) noise on qpos and N(0, scale²) on qvel;
     the terrain is flat for x < `flat_start`.
