@@ -72,11 +72,11 @@ def test_hat_transfer_loads_primitives_reinitializes_gating_and_alternates(hat_s
                 assert torch.equal(before[k], after[k]), f"{k} moved while frozen ({phase} phase)"
         assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith(trained))
         assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("critic."))
-    # the state normalizer comes from the source run (then updated), the goal's restarts
+    # the state normalizer comes from the source run and stays frozen (a frozen group reads it in every phase);
+    # the goal's restarts and adapts while only the primitives are frozen (the first reset and the gating phases)
     end = load_checkpoint(out)["engine"]["obs_norm"]
-    seen = 1 + 64 * 4  # the first reset's observation and every step of the transfer
-    assert end["goal"]["count"] == pytest.approx(seen, abs=1e-3)
-    assert end["state"]["count"] == pytest.approx(src["obs_norm"]["state"]["count"] + seen, abs=1e-3)
+    assert end["goal"]["count"] == pytest.approx(1 + 64 * 2, abs=1e-3)
+    assert end["state"]["count"] == src["obs_norm"]["state"]["count"]
 
 
 def test_mcp_transfer_never_moves_primitives(hat_source, tmp_path, monkeypatch):

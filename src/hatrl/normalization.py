@@ -59,10 +59,12 @@ class ObsNormalizer:
     def _items(self, obs: Any) -> dict[str, np.ndarray]:
         return obs if self.is_dict else {"": obs}
 
-    def update(self, obs: Any) -> None:
+    def update(self, obs: Any, frozen: frozenset[str] = frozenset()) -> None:
+        """Fold ``obs`` into the statistics of every key but the ``frozen`` ones (``""`` for a Box space)."""
         if self.enabled:
             for k, v in self._items(obs).items():
-                self.stats[k].update(v)
+                if k not in frozen:
+                    self.stats[k].update(v)
 
     def normalize(self, obs: Any) -> Any:
         if not self.enabled:

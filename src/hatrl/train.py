@@ -62,7 +62,10 @@ def init_transfer(cfg: TrainConfig, engine: PPO) -> None:
     statistics are kept (the kept networks were trained on states normalized by them; changing them would change
     what those networks see), every other Dict key (the task information ``goal``, whose distribution is what the
     transfer changes) restarts unless the method's ``keep_goal_norm`` is set; a Box-observation task keeps all.
-    The reward scaler and Adam start fresh.
+    During the transfer a key's statistics stay fixed in every update that freezes a group reading it
+    (:meth:`~hatrl.algos.ppo.PPO.frozen_obs_keys`): MCP's and MLSH's state statistics never move, HAT's state
+    statistics never move and its goal statistics adapt in the gating phases. The reward scaler and Adam start
+    fresh.
     """
     src = Path(cfg.init_from)
     ckpt = check_transfer_source(cfg)

@@ -145,9 +145,20 @@ class PPO:
         torch.manual_seed(seed)
         self.envs.action_space.seed(seed)
         raw, _ = self.envs.reset(seed=seed)
-        self.obs_norm.update(raw)
+        self.obs_norm.update(raw, self.frozen_obs_keys())
         self.obs = self.obs_norm.normalize(raw)
         self.state = self.policy.initial_state(self.n_envs)
+
+    def frozen_obs_keys(self) -> frozenset[str]:
+        """The observation keys whose normalization statistics stay fixed in this update: those read by a group
+        the schedule freezes in it (:meth:`~hatrl.policies.base.Policy.group_inputs`), so a frozen group's
+        action distribution stays the same function of the raw state. ``""`` is a Box space's one key."""
+        trainable = self.schedule.trainable(self.update_idx, list(self.groups))
+        keys: set[str] = set()
+        for group, reads in self.policy.group_inputs().items():
+            if group not in trainable:
+                keys |= set(self.obs_norm.stats) if reads is None or not self.obs_norm.is_dict else set(reads)
+        return frozenset(keys)
 
     @torch.no_grad()
     def collect(self) -> dict[str, Any]:
@@ -162,6 +173,7 @@ class PPO:
         rewards = np.zeros((T, N), np.float32)
         terminated = np.zeros((T, N), bool)
         episode_end = np.zeros((T, N), bool)
+        frozen = self.frozen_obs_keys()
         extras: dict[str, Tensor] = {}
         states: dict[str, Tensor] = {}
         policy = self.policy
@@ -186,7 +198,7 @@ class PPO:
             self._track_episodes(r, end)
             rewards[t] = self.rew_scaler(r, end)
             terminated[t], episode_end[t] = term, end
-            self.obs_norm.update(raw_obs)
+            self.obs_norm.update(raw_obs, frozen)
             self.obs = self.obs_norm.normalize(raw_obs)
             state_next = step.state
             # Bootstrap truncated episodes from their true final observation (SAME_STEP autoreset).

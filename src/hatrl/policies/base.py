@@ -70,6 +70,16 @@ class Policy(nn.Module, ABC):
         A training schedule chooses which groups an update trains; the others stay bit-identical.
         """
 
+    def group_inputs(self) -> dict[str, tuple[str, ...] | None]:
+        """Which observation keys (of a Dict space) each parameter group reads; ``None``: every key (and the
+        whole observation of a Box space). Default: every group reads everything.
+
+        A frozen group must stay frozen *in function*: the same action distribution for the same raw state. So
+        the engine freezes a key's normalization statistics during every update in which a group that reads it
+        is frozen (e.g. the ``state`` statistics while MCP's primitives are frozen); the other keys' statistics
+        go on adapting to the new task."""
+        return {g: None for g in self.parameter_groups()}
+
     # ---- optional hooks, with the defaults a flat policy needs ----
 
     def initial_state(self, n: int) -> dict[str, Tensor]:

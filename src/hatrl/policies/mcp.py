@@ -415,6 +415,10 @@ class MCPPolicy(Policy):
         return {"primitives": list(self.primitives.parameters()), "gating": list(self.gating.parameters()),
                 "critic": list(self.critic.parameters())}
 
+    def group_inputs(self) -> dict[str, tuple[str, ...] | None]:
+        """The primitives read only the state (of a Dict observation); the gating and the critic read all."""
+        return {"primitives": (self.state_key,) if self._dict_obs else None, "gating": None, "critic": None}
+
     def auxiliary_loss(self, obs: Obs, ev: PolicyEval) -> tuple[Tensor, dict[str, Tensor]]:
         """HAT's ``-alpha * DR_bounded - beta * UR`` from :meth:`evaluate`'s extras, and detached metrics.
 

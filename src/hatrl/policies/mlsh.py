@@ -241,6 +241,11 @@ class MLSHPolicy(Policy):
                 "critic": list(self.critic.parameters()),
                 "master": [*self.master.parameters(), *self.master_critic.parameters()]}
 
+    def group_inputs(self) -> dict[str, tuple[str, ...] | None]:
+        """The sub-policies read only ``obs["state"]`` (of a Dict observation); the master and critic read all."""
+        return {"subpolicies": (self.state_key,) if self.state_key is not None else None, "critic": None,
+                "master": None}
+
     def reset_group(self, name: str) -> None:
         if name == "master":
             reinit_module(self.master)

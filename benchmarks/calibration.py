@@ -1,0 +1,234 @@
+"""Which task constants let PPO learn the skills within the budget? Skill curves of flat PPO and HAT pretraining.
+
+Each *candidate* is a source task with a set of constructor keywords (a calibration). Each (candidate, method,
+seed) trains ``hatrl train`` with ``--eval-every``, so its run directory holds the **skill curve**: the
+deterministic policy evaluated on 5 fresh episodes every ``--eval-every`` updates (``evals.jsonl``). The skill
+is the task's own measure, never the return (a survival bonus makes a standing robot score well):
+
+- ant: goals reached per 1000-step episode (``goals_reached`` at the episode's end);
+- walker and cheetah: obstacles passed per episode (``obstacles_passed``: sloped planes, walls) and the
+  distance (``x_position``).
+
+Methods: ``flat`` (``--method gaussian`` at the experiments' initial std 0.5,
+:data:`hatrl.experiments.specs.FLAT_LOG_STD_INIT`) and ``hat`` (HAT pretraining, default sizes, DR and UR on).
+Runs are resumable: a run directory that holds a run is continued with ``--resume`` (a finished one no-ops), so
+stopping this script and starting it again loses at most the updates since each run's last checkpoint.
+
+    nohup python benchmarks/calibration.py --candidates ant-pybullet --methods flat,hat --seeds 0,1 \\
+        --steps 1000000 --jobs 2 > runs/calibration.log 2>&1 &
+    python benchmarks/calibration.py --summarize-only      # re-read every run, train nothing
+
+Writes ``benchmarks/results/calibration.md`` (table: skill at fixed steps, mean and range over seeds),
+``calibration.csv`` (every evaluation of every run) and ``calibration.png`` (skill curves, one panel per task).
+Everything from the results file's "## Findings" heading on is kept when it is rewritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as dt
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+NAME = "calibration"
+FINDINGS = "## Findings"
+
+ANT = "hatrl/AntContinuousGoal-v0"
+CANDIDATES: dict[str, dict] = {
+    "ant-v5costs": {"task": ANT, "env_kwargs": {}},
+    "ant-pybullet": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0]}},
+    "ant-pybullet-progress3": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0],
+                                                           "progress_reward_weight": 3.0}},
+    "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
+    "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
+}
+"""The calibrations tried, by name: the task and its constructor keywords (the rest are the class defaults).
+``ant-v5costs``: today's ant (Gymnasium Ant-v5's costs). ``ant-pybullet``: the control cost and the healthy
+range of PyBullet's locomotion tasks, which the paper used (``WalkerBaseBulletEnv``: stall torque
+0.1·mean(a²), i.e. 0.0125·Σa² for 8 joints, plus an electricity cost; alive while the torso is above its
+lowest height, no upper bound) in MuJoCo's units: 0.05·Σa², a tenth of Ant-v5's, and no termination for a
+jump. ``ant-pybullet-progress3``: the same with progress towards the goal weighted 3x against survival."""
+
+METHODS = {"flat": ("gaussian", "flat"), "hat": ("hat", None)}
+"""Method key -> (``--method``, policy-kwargs preset): ``flat`` starts at the composite's initial std 0.5."""
+
+
+def skill_keys(task: str) -> tuple[str, str | None]:
+    """(the skill measure, a second measure) in ``info_at_end_mean`` for ``task``."""
+    return ("goals_reached", None) if "Ant" in task else ("obstacles_passed", "x_position")
+
+
+def run_dir(runs: Path, cand: str, method: str, seed: int) -> Path:
+    return runs / cand / method / f"seed{seed}"
+
+
+def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, out: Path) -> list[str]:
+    from hatrl.experiments.specs import FLAT_LOG_STD_INIT
+
+    c = CANDIDATES[cand]
+    m, preset = METHODS[method]
+    policy = {"log_std_init": FLAT_LOG_STD_INIT} if preset == "flat" else {}
+    cmd = [sys.executable, "-m", "hatrl.cli", "train", "--task", c["task"], "--method", m, "--steps", str(steps),
+           "--seed", str(seed), "--env-kwargs", json.dumps(c["env_kwargs"]), "--policy-kwargs", json.dumps(policy),
+           "--eval-every", str(eval_every), "--eval-episodes", "5", "--tensorboard", "false", "--quiet",
+           "--out", str(out)]
+    if (out / "config.json").exists():
+        cmd.append("--resume")
+    return cmd
+
+
+def run_one(cand: str, method: str, seed: int, steps: int, eval_every: int, runs: Path) -> str:
+    out = run_dir(runs, cand, method, seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    log = out.parent / f"seed{seed}.log"
+    with open(log, "a") as fh:
+        rc = subprocess.run(train_cmd(cand, method, seed, steps, eval_every, out), stdout=fh, stderr=fh,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"}).returncode
+    return f"{cand}/{method}/seed{seed}: exit {rc} after {time.time() - t0:.0f} s (log {log})"
+
+
+def read_evals(runs: Path) -> list[dict]:
+    """Every evaluation of every run under ``runs``: candidate, method, seed, env_steps, skill, second, return."""
+    rows = []
+    for f in sorted(runs.glob("*/*/seed*/evals.jsonl")):
+        cand, method, seed = f.parent.parent.parent.name, f.parent.parent.name, int(f.parent.name[4:])
+        cfg = json.loads((f.parent / "config.json").read_text())["config"]
+        key, second = skill_keys(cfg["task"])
+        for ln in f.read_text().splitlines():
+            e = json.loads(ln)
+            info = e["info_at_end_mean"]
+            rows.append({"candidate": cand, "method": method, "seed": seed, "task": cfg["task"],
+                         "env_steps": e["env_steps"], "skill": info.get(key, float("nan")),
+                         "second": info.get(second, float("nan")) if second else float("nan"),
+                         "return": e["return_mean"], "length": e["length_mean"],
+                         **{k: v for k, v in e["reward_terms_mean"].items()}})
+    return rows
+
+
+def _at(rows: list[dict], steps: int) -> float:
+    """A run's skill at the last evaluation at or before ``steps`` (NaN if it has not got there)."""
+    got = [r for r in rows if r["env_steps"] <= steps]
+    return got[-1]["skill"] if got and rows[-1]["env_steps"] >= steps * 0.98 else float("nan")
+
+
+def summarize(runs: Path, marks: list[int]) -> str:
+    rows = read_evals(runs)
+    RESULTS.mkdir(exist_ok=True)
+    cols = sorted({k for r in rows for k in r}, key=lambda k: (k.startswith("reward_"), k))
+    with open(RESULTS / f"{NAME}.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    groups: dict[tuple[str, str], dict[int, list[dict]]] = {}
+    for r in rows:
+        groups.setdefault((r["candidate"], r["method"]), {}).setdefault(r["seed"], []).append(r)
+    cpu = platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    head = " | ".join(f"skill @ {m / 1e6:g}M" for m in marks)
+    lines = [
+        "# Calibration: skill curves of flat PPO and HAT pretraining", "",
+        f"`python benchmarks/calibration.py --summarize-only` over `{runs}`; {cpu}, Python "
+        f"{platform.python_version()}; {dt.date.today().isoformat()}.", "",
+        "Skill = the deterministic policy's own task measure, mean over 5 evaluation episodes (seeded 0) at the "
+        "last evaluation at or before the given env steps: goals reached per 1000-step episode (ant), obstacles "
+        "passed (walker: sloped planes; cheetah: walls). Each cell: mean over seeds [min, max], then the seeds. "
+        "Last: the final evaluation's skill, return, length and reward terms (mean over seeds).", "",
+        f"| candidate | method | seeds | {head} | last: steps, skill, return, length | reward terms (last) |",
+        "|---|---|---:|" + "---:|" * len(marks) + "---|---|",
+    ]
+    for (cand, method), seeds in sorted(groups.items()):
+        cells = []
+        for m in marks:
+            v = [_at(rs, m) for rs in seeds.values()]
+            v = [x for x in v if not np.isnan(x)]
+            cells.append(f"{np.mean(v):.2f} [{min(v):.2f}, {max(v):.2f}] (n={len(v)})" if v else "–")
+        last = [rs[-1] for rs in seeds.values()]
+        terms = sorted(k for k in last[0] if k.startswith("reward_"))
+        tt = ", ".join(f"{k[7:]} {np.mean([r.get(k, np.nan) for r in last]):.0f}" for k in terms)
+        lines.append(f"| {cand} | {method} | {len(seeds)} | " + " | ".join(cells) + " | "
+                     f"{min(r['env_steps'] for r in last) / 1e6:.2f}M, "
+                     f"{np.mean([r['skill'] for r in last]):.2f}, {np.mean([r['return'] for r in last]):.0f}, "
+                     f"{np.mean([r['length'] for r in last]):.0f} | {tt} |")
+    lines += ["", f"Candidates (task keywords): " + "; ".join(
+        f"`{k}`: {CANDIDATES[k]['task']} {json.dumps(CANDIDATES[k]['env_kwargs'])}"
+        for k in sorted({c for c, _ in groups}) if k in CANDIDATES), "", f"![skill curves]({NAME}.png)", ""]
+    _plot(groups)
+    text = "\n".join(lines)
+    f = RESULTS / f"{NAME}.md"
+    old = f.read_text() if f.exists() else ""
+    keep = old[old.index(FINDINGS):] if FINDINGS in old else ""
+    f.write_text(text + "\n" + keep)
+    return text
+
+
+def _plot(groups: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({rs[0]["task"] for seeds in groups.values() for rs in seeds.values()})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 4), squeeze=False)
+    for ax, task in zip(axes[0], tasks, strict=True):
+        for (cand, method), seeds in sorted(groups.items()):
+            if next(iter(seeds.values()))[0]["task"] != task:
+                continue
+            line = None
+            for rs in seeds.values():
+                x = [r["env_steps"] / 1e6 for r in rs]
+                y = [r["skill"] for r in rs]
+                line = ax.plot(x, y, alpha=0.8, lw=1.2, ls="-" if method == "flat" else "--",
+                               color=line[0].get_color() if line else None,
+                               label=None if line else f"{cand} {method}")
+        ax.set_title(task.split("/")[-1])
+        ax.set_xlabel("env steps (M)")
+        ax.set_ylabel(skill_keys(task)[0].replace("_", " ") + " per episode")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(RESULTS / f"{NAME}.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--candidates", default="", help=f"comma-separated, of: {', '.join(CANDIDATES)}")
+    ap.add_argument("--methods", default="flat,hat", help="comma-separated, of: flat, hat")
+    ap.add_argument("--seeds", default="0", help="comma-separated seeds")
+    ap.add_argument("--steps", type=int, default=2_000_000)
+    ap.add_argument("--eval-every", type=int, default=25, help="updates of 2048 steps between evaluations")
+    ap.add_argument("--jobs", type=int, default=1, help="runs at once (one CPU core each)")
+    ap.add_argument("--runs", type=Path, default=HERE.parent / "runs" / NAME)
+    ap.add_argument("--marks", default="250000,500000,1000000,2000000", help="env steps tabulated")
+    ap.add_argument("--summarize-only", action="store_true")
+    a = ap.parse_args(argv)
+    if not a.summarize_only:
+        cands = [c for c in a.candidates.split(",") if c]
+        bad = [c for c in cands if c not in CANDIDATES] + [m for m in a.methods.split(",") if m not in METHODS]
+        if bad or not cands:
+            ap.error(f"unknown or missing --candidates/--methods {bad}: candidates are {', '.join(CANDIDATES)}")
+        jobs = [(c, m, int(s)) for c in cands for m in a.methods.split(",") for s in a.seeds.split(",")]
+        with ThreadPoolExecutor(a.jobs) as pool:
+            for msg in pool.map(lambda j: run_one(*j, a.steps, a.eval_every, a.runs), jobs):
+                print(msg, flush=True)
+    print(summarize(a.runs, [int(m) for m in a.marks.split(",")]))
+
+
+if __name__ == "__main__":
+    main()
