@@ -165,7 +165,7 @@ def summarize(runs: Path, marks: list[int]) -> str:
                      f"{min(r['env_steps'] for r in last) / 1e6:.2f}M, "
                      f"{np.mean([r['skill'] for r in last]):.2f}, {np.mean([r['return'] for r in last]):.0f}, "
                      f"{np.mean([r['length'] for r in last]):.0f} | {tt} |")
-    lines += ["", f"Candidates (task keywords): " + "; ".join(
+    lines += ["", "Candidates (task keywords): " + "; ".join(
         f"`{k}`: {CANDIDATES[k]['task']} {json.dumps(CANDIDATES[k]['env_kwargs'])}"
         for k in sorted({c for c, _ in groups}) if k in CANDIDATES), "", f"![skill curves]({NAME}.png)", ""]
     _plot(groups)
