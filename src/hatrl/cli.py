@@ -122,6 +122,11 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from hatrl.train import evaluate
 
+    if args.video:
+        from hatrl.video import FORMATS
+
+        if Path(args.video).suffix not in FORMATS:  # before the episodes run, not after
+            raise ConfigError(f"--video {args.video}: name the file .mp4 or .gif")
     res = evaluate(args.run_dir, episodes=args.episodes, seed=args.seed, deterministic=not args.stochastic)
     print(f"{res['task']} ({res['method']}, {res['env_steps_trained']} env steps): return "
           f"{res['return_mean']:.2f} ± {res['return_std']:.2f} over {res['episodes']} episodes "
@@ -130,7 +135,23 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                      ("at episode end", res["info_at_end_mean"])):
         if d:
             print(f"  {title}: " + ", ".join(f"{k} {v:.4g}" for k, v in d.items()))
+    if args.video:  # after eval.json is written: a renderer failure loses nothing of the evaluation
+        from hatrl.video import record_video
+
+        width, height = _size(args.video_size)
+        v = record_video(args.run_dir, args.video, episodes=args.video_episodes, max_steps=args.video_steps,
+                         fps=args.fps, width=width, height=height, seed=args.seed,
+                         deterministic=not args.stochastic, shadows=args.shadows)
+        print(f"wrote {v['path']}: {v['frames']} frames, {v['width']}x{v['height']} at {v['fps']} fps")
     return 0
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--video-size {text!r}: give WIDTHxHEIGHT in pixels, e.g. 480x360") from None
+    return w, h
 
 
 def _cmd_tasks(args: argparse.Namespace) -> int:
@@ -214,6 +235,14 @@ def make_parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int, default=10, help="episodes to run (default: 10)")
     e.add_argument("--seed", type=int, default=0, help="seed of the evaluation envs (default: 0)")
     e.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
+    v = e.add_argument_group("video (rendered headless: MUJOCO_GL=egl if unset)")
+    v.add_argument("--video", metavar="PATH", default=None,
+                   help="also render the policy's episodes (the same seeds) into PATH: .mp4 or .gif")
+    v.add_argument("--video-episodes", type=int, default=1, help="episodes in the video (default: 1)")
+    v.add_argument("--video-steps", type=int, default=None, help="cut each episode after this many steps")
+    v.add_argument("--fps", type=int, default=None, help="frame rate (default: real time, at most 50 for GIF)")
+    v.add_argument("--video-size", default="480x360", help="WIDTHxHEIGHT in pixels (default: 480x360)")
+    v.add_argument("--shadows", action="store_true", help="render shadows and reflections (~6x slower)")
     e.set_defaults(func=_cmd_evaluate)
 
     ta = sub.add_parser("tasks", help="list the registered tasks", description="List the hatrl tasks (spaces, "
@@ -241,6 +270,10 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = make_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "video", None) or getattr(args, "snapshot", None):
+        import os
+
+        os.environ.setdefault("MUJOCO_GL", "egl")  # headless GL, read when MuJoCo is first imported
     try:
         return int(args.func(args) or 0)
     except NonFiniteError as e:

@@ -136,7 +136,7 @@ def _camera(env: Any, family: str) -> dict[str, Any]:
     u = env.unwrapped
     base = {"type": mujoco.mjtCamera.mjCAMERA_FREE}
     if family == "ant":  # from behind and above (+x, its initial heading, points up the image)
-        pts = np.vstack([u.data.qpos[:2], _arc_points(u)[:, :2]])
+        pts = np.vstack([u.data.qpos[:2], arc_points(u)[:, :2]])
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         extent = hi - lo
         return {**base, "lookat": np.array([*(lo + hi) / 2, 0.0]), "azimuth": 0.0, "elevation": -60.0,
@@ -148,7 +148,7 @@ def _camera(env: Any, family: str) -> dict[str, Any]:
             "elevation": -8.0, "distance": distance}
 
 
-def _arc_points(u: Any, n: int = 24) -> NDArray[np.float64]:
+def arc_points(u: Any, n: int = 24) -> NDArray[np.float64]:
     """(n, 3) points on the ant's goal arc (where the next goal can be drawn), around the torso."""
     theta = np.linspace(*u.goal_arc, n)
     xy = u.data.qpos[:2] + u._goal_radius * np.stack([np.cos(theta), np.sin(theta)], axis=1)
@@ -174,7 +174,7 @@ def snapshot(task: Task, path: str | Path, *, width: int = 480, height: int = 32
         renderer.default_cam_config = _camera(env, task.family)  # applied when the viewer is made, just below
         viewer = renderer._get_viewer(env.render_mode)
         if task.family == "ant":
-            for p in _arc_points(u):
+            for p in arc_points(u):
                 viewer.add_marker(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=p, size=np.full(3, 0.07),
                                   rgba=np.array([1.0, 0.55, 0.55, 0.8]))
         frame = env.render()

@@ -1,0 +1,202 @@
+"""Watch a policy: a run's deterministic episodes rendered headless into an MP4 or a GIF.
+
+Locomotion is judged by watching it: a return of 950 can be an ant walking to its goals or an ant standing still.
+:func:`record_video` renders a run's policy with the task's tracking camera (it follows the torso), the ant's goal
+marker (the red disc) and its goal arc (pink spheres where the next goal can be drawn, around the torso), and
+draws the episode, the step, the return so far and the task's own measure (goals reached, or distance and
+obstacles passed) on every frame. MP4 goes through imageio's ffmpeg plugin (the ``imageio-ffmpeg`` wheel ships
+the binary), GIF through Pillow. Rendering is MuJoCo's offscreen OpenGL: headless machines need
+``MUJOCO_GL=egl`` (Mesa's EGL), which :func:`record_video` sets when nothing else is set.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hatrl.errors import ConfigError
+
+FORMATS = (".mp4", ".gif")
+"""The video containers :func:`record_video` writes, chosen by the file name's suffix."""
+
+
+class RenderError(ConfigError):
+    """MuJoCo could not render (no OpenGL context): the message says how to get one."""
+
+
+def _overlay(frame: np.ndarray, lines: list[str]) -> np.ndarray:
+    """``frame`` with ``lines`` of text in its top-left corner, white on a translucent dark box."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    img = Image.fromarray(frame).convert("RGBA")
+    layer = Image.new("RGBA", img.size, (0, 0, 0, 0))
+    draw = ImageDraw.Draw(layer)
+    size = max(10, img.size[1] // 24)
+    try:
+        font = ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1: a fixed bitmap font
+        font = ImageFont.load_default()
+    pad, step = 6, size + 4
+    width = max(draw.textlength(t, font=font) for t in lines) + 2 * pad
+    draw.rectangle([0, 0, width, pad * 2 + step * len(lines)], fill=(0, 0, 0, 140))
+    for i, t in enumerate(lines):
+        draw.text((pad, pad + i * step), t, fill=(255, 255, 255, 255), font=font)
+    return np.asarray(Image.alpha_composite(img, layer).convert("RGB"))
+
+
+def _measure(info: dict[str, Any], family: str) -> str:
+    if family == "ant":
+        return f"goals reached {int(info.get('goals_reached', 0))}"
+    return f"distance {float(info.get('x_position', 0.0)):.1f} m, obstacles {int(info.get('obstacles_passed', 0))}"
+
+
+def _writer(path: Path, fps: int) -> Any:
+    import imageio.v2 as imageio
+
+    if path.suffix == ".gif":
+        return imageio.get_writer(path, mode="I", duration=1000.0 / fps, loop=0)
+    try:
+        return imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=8)
+    except (ImportError, RuntimeError, ValueError) as e:  # no ffmpeg plugin
+        raise ConfigError(f"writing MP4 needs imageio's ffmpeg plugin ({e}): pip install imageio-ffmpeg, or "
+                          "name the video .gif") from e
+
+
+def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, max_steps: int | None = None,
+                 fps: int | None = None, width: int = 480, height: int = 360, seed: int = 0,
+                 deterministic: bool = True, shadows: bool = False) -> dict[str, Any]:
+    """Render ``episodes`` episodes (each cut at ``max_steps`` steps if given) of the policy of ``run_dir`` into
+    ``path`` (``.mp4`` or ``.gif``); returns ``{"path", "frames", "fps", "width", "height", "episodes"}``.
+
+    ``fps`` defaults to the task's real-time rate (1/dt: 20 for the ant, 125 for the walker and cheetah),
+    capped at 50 for GIFs (browsers slow down faster GIFs). The episodes are those of ``hatrl evaluate`` with
+    the same ``seed``. ``shadows`` False (default) turns MuJoCo's shadows and reflections off: software
+    rendering (Mesa's llvmpipe, what ``MUJOCO_GL=egl`` gives on a machine without a GPU) is then about 6x
+    faster per frame, and the robot is as easy to see. Raises :class:`RenderError` with a clear message when
+    MuJoCo cannot render."""
+    path = Path(path)
+    if path.suffix not in FORMATS:
+        raise ConfigError(f"--video {path}: name the file .mp4 or .gif")
+    if episodes < 1 or (max_steps is not None and max_steps < 1) or width < 16 or height < 16:
+        raise ConfigError("video episodes and steps must be >= 1, width and height >= 16 pixels")
+    os.environ.setdefault("MUJOCO_GL", "egl")  # read when mujoco is first imported: the CLI sets it earlier
+    import torch
+
+    from hatrl.envs import TASKS
+    from hatrl.runs import load_checkpoint, read_config
+    from hatrl.train import build
+
+    cfg = read_config(run_dir)
+    ckpt = load_checkpoint(run_dir)
+    family = next((t.family for t in TASKS.values() if t.id == cfg.task), "")
+    env_kwargs = {**cfg.env_kwargs, "render_mode": "rgb_array", "width": width, "height": height}
+    from dataclasses import replace
+
+    engine, envs = build(replace(cfg, env_kwargs=env_kwargs), n_envs=1, vector="sync")
+    env = envs.envs[0]
+    u = env.unwrapped
+    fps = fps or int(round(1.0 / u.dt))
+    if path.suffix == ".gif":
+        fps = min(fps, 50)
+    frames = 0
+    try:
+        engine.policy.load_state_dict(ckpt["engine"]["policy"])
+        engine.obs_norm.load_state_dict(ckpt["engine"]["obs_norm"])
+        policy = engine.policy.eval()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        writer = None
+        raw, _ = envs.reset(seed=seed)
+        state = policy.initial_state(1)
+        with torch.no_grad():
+            for ep in range(episodes):
+                ret, t, info = 0.0, 0, {}
+                while True:
+                    try:
+                        frame = _render(env, u, family, first=frames == 0, shadows=shadows)
+                    except Exception as e:  # GL context errors come as several types (mujoco.FatalError, ...)
+                        cause = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+                        _drop_quietly(e)
+                        raise RenderError(
+                            f"MuJoCo could not render ({cause}). On a machine without a display set "
+                            "MUJOCO_GL=egl (headless Mesa EGL; MUJOCO_GL=osmesa where OSMesa is installed)"
+                        ) from None
+                    if writer is None:
+                        writer = _writer(path, fps)
+                    writer.append_data(_overlay(frame, [
+                        f"{cfg.method} on {cfg.task.split('/')[-1]}  episode {ep + 1}/{episodes}",
+                        f"step {t}  return {ret:.0f}", _measure(info, family)]))
+                    frames += 1
+                    if max_steps is not None and t >= max_steps:
+                        break
+                    obs = engine.obs_norm.normalize(raw)
+                    o = {k: torch.from_numpy(v) for k, v in obs.items()} if isinstance(obs, dict) \
+                        else torch.from_numpy(obs)
+                    step = policy.act(o, state, deterministic=deterministic)
+                    a = np.clip(step.actions.numpy(), engine.act_low, engine.act_high)
+                    raw, r, term, trunc, vinfo = envs.step(a)
+                    ret += float(r[0])
+                    t += 1
+                    end = bool((term | trunc)[0])
+                    info = _info(vinfo["final_info"] if end and "final_info" in vinfo else vinfo)
+                    state = policy.reset_state(step.state, torch.from_numpy(term | trunc)) if step.state \
+                        else step.state
+                    if end:
+                        break
+                if max_steps is not None and not end:
+                    raw, _ = envs.reset()  # the next episode starts fresh, as an ended one would
+                    state = policy.initial_state(1)
+        if writer is not None:
+            writer.close()
+    except BaseException:
+        path.unlink(missing_ok=True)  # no half-written video left behind
+        raise
+    finally:
+        envs.close()
+    return {"path": str(path), "frames": frames, "fps": fps, "width": width, "height": height,
+            "episodes": episodes}
+
+
+def _drop_quietly(e: BaseException) -> None:
+    """Free what a failed GL context creation left half-built (held by ``e``'s traceback) now, without the
+    "Exception ignored in __del__" tracebacks its destructors would print at exit: one clear error line only."""
+    import gc
+
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _: None
+    try:
+        e.__traceback__ = None  # the last reference to the half-built objects, mostly: freed right here
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+
+
+def _render(env: Any, u: Any, family: str, *, first: bool, shadows: bool) -> np.ndarray:
+    """One frame: on the first, the renderer's shadows and reflections set; on the ant, the goal arc drawn
+    (markers last one frame)."""
+    import mujoco
+
+    from hatrl.envs.catalog import arc_points
+
+    if first or family == "ant":
+        viewer = u.mujoco_renderer._get_viewer("rgb_array")
+        if first and not shadows:
+            viewer.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            viewer.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        if family == "ant":
+            for p in arc_points(u):
+                viewer.add_marker(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=p, size=np.full(3, 0.07),
+                                  rgba=np.array([1.0, 0.55, 0.55, 0.8]))
+    return np.asarray(env.render(), dtype=np.uint8)
+
+
+def _info(info: dict[str, Any]) -> dict[str, Any]:
+    """Env 0's scalar entries of a vector env's info."""
+    out = {}
+    for k, v in info.items():
+        if not k.startswith("_") and isinstance(v, np.ndarray) and v.ndim == 1 and v.size:
+            out[k] = v[0]
+    return out

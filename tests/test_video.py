@@ -1,0 +1,63 @@
+"""`hatrl evaluate --video`: the video decodes with the frames and size asked for; clear errors, nothing lost."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from hatrl.cli import main
+from hatrl.train import train
+from tests.conftest import tiny_config
+
+pytest.importorskip("imageio")
+
+
+@pytest.fixture(scope="module")
+def ant_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("video") / "run"
+    train(tiny_config("hatrl/AntContinuousGoal-v0", total_steps=64), d, progress=False)
+    return d
+
+
+@pytest.mark.parametrize("name,size", [("clip.gif", (96, 64)), ("clip.mp4", (128, 96))])
+def test_video_decodes_with_the_expected_frames_and_size(ant_run, tmp_path, capsys, name, size):
+    import imageio.v2 as imageio
+
+    if name.endswith(".mp4"):
+        pytest.importorskip("imageio_ffmpeg")
+    out = tmp_path / name
+    code = main(["evaluate", str(ant_run), "--episodes", "1", "--video", str(out), "--video-steps", "6",
+                 "--video-episodes", "2", "--video-size", f"{size[0]}x{size[1]}"])
+    assert code == 0, capsys.readouterr().err
+    frames = imageio.mimread(out) if name.endswith(".gif") else [f for f in imageio.get_reader(out)]
+    # two episodes cut at 6 steps: the reset frame and one per step, 7 each (an ant does not fall in 6 steps)
+    assert len(frames) == 14
+    assert all(f.shape[:2] == (size[1], size[0]) for f in frames)
+    assert frames[0].std() > 5  # a rendered scene, not a blank frame
+    assert "wrote" in capsys.readouterr().out and (ant_run / "eval.json").exists()
+
+
+def test_bad_video_arguments_fail_before_the_evaluation(ant_run, tmp_path, capsys):
+    assert main(["evaluate", str(ant_run), "--video", str(tmp_path / "clip.avi")]) == 2
+    assert "name the file .mp4 or .gif" in capsys.readouterr().err
+    assert main(["evaluate", str(ant_run), "--episodes", "1", "--video", str(tmp_path / "c.gif"),
+                 "--video-size", "big"]) == 2
+    assert "WIDTHxHEIGHT" in capsys.readouterr().err
+    assert not (tmp_path / "clip.avi").exists() and not (tmp_path / "c.gif").exists()
+
+
+def test_without_a_renderer_one_clear_error_and_the_evaluation_is_kept(ant_run, tmp_path):
+    out = tmp_path / "clip.gif"
+    (ant_run / "eval.json").unlink(missing_ok=True)
+    env = {**os.environ, "MUJOCO_GL": "osmesa", "PYOPENGL_PLATFORM": "osmesa"}  # OSMesa is not installed here
+    proc = subprocess.run([sys.executable, "-m", "hatrl.cli", "evaluate", str(ant_run), "--episodes", "1",
+                           "--video", str(out)], capture_output=True, text=True, env=env, timeout=300)
+    if proc.returncode == 0:
+        pytest.skip("this machine has OSMesa: no failing renderer to test with")
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "MUJOCO_GL=egl" in lines[0], proc.stderr
+    assert (ant_run / "eval.json").exists() and not out.exists()
