@@ -50,6 +50,8 @@ CANDIDATES: dict[str, dict] = {
     "ant-pybullet": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0]}},
     "ant-pybullet-progress3": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0],
                                                            "progress_reward_weight": 3.0}},
+    "ant-progress": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0],
+                                                 "healthy_reward": 0.1}},
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
 }
@@ -58,7 +60,10 @@ CANDIDATES: dict[str, dict] = {
 range of PyBullet's locomotion tasks, which the paper used (``WalkerBaseBulletEnv``: stall torque
 0.1·mean(a²), i.e. 0.0125·Σa² for 8 joints, plus an electricity cost; alive while the torso is above its
 lowest height, no upper bound) in MuJoCo's units: 0.05·Σa², a tenth of Ant-v5's, and no termination for a
-jump. ``ant-pybullet-progress3``: the same with progress towards the goal weighted 3x against survival."""
+jump. ``ant-pybullet-progress3``: the same with progress towards the goal weighted 3x against survival.
+``ant-progress``: the same with a survival bonus of 0.1 instead of 1 per step, so that standing still earns little
+and progress towards the goal dominates the return (the goal-reaching ants of hierarchical RL, e.g. HIRO's, earn
+no survival bonus at all)."""
 
 METHODS = {"flat": ("gaussian", "flat"), "hat": ("hat", None)}
 """Method key -> (``--method``, policy-kwargs preset): ``flat`` starts at the composite's initial std 0.5."""
