@@ -33,8 +33,8 @@ def test_video_decodes_with_the_expected_frames_and_size(ant_run, tmp_path, caps
                  "--video-episodes", "2", "--video-size", f"{size[0]}x{size[1]}"])
     assert code == 0, capsys.readouterr().err
     frames = imageio.mimread(out) if name.endswith(".gif") else [f for f in imageio.get_reader(out)]
-    # two episodes cut at 6 steps: the reset frame and one per step, 7 each (an ant does not fall in 6 steps)
-    assert len(frames) == 14
+    # two episodes cut at 6 steps: a frame of the state before each step, 6 each (an ant does not fall in 6)
+    assert len(frames) == 12
     assert all(f.shape[:2] == (size[1], size[0]) for f in frames)
     assert frames[0].std() > 5  # a rendered scene, not a blank frame
     assert "wrote" in capsys.readouterr().out and (ant_run / "eval.json").exists()

@@ -6,6 +6,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -255,9 +256,14 @@ def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0,
             "deterministic": deterministic, "env_steps_trained": st["counters"]["env_steps"], **result}
 
 
-def run_episodes(engine: PPO, envs: Any, episodes: int, seed: int, deterministic: bool) -> dict[str, Any]:
+def run_episodes(engine: PPO, envs: Any, episodes: int, seed: int, deterministic: bool,
+                 max_steps: int | None = None, on_step: Callable[..., None] | None = None) -> dict[str, Any]:
     """``episodes`` episodes of ``engine``'s policy (its mean action when ``deterministic``) on the one-env
     vector env ``envs``, reset with ``seed``, through the engine's observation normalizer (read only).
+
+    ``max_steps`` cuts every episode after that many steps (the next starts from a reset). ``on_step(episode,
+    t, episode_return, info, end)`` is called at every episode's start (``t`` 0, ``info`` empty) and after every
+    step (``info``: env 0's scalar info; ``end``: the episode ended or was cut, and the env has already reset).
 
     Returns ``return_mean``, ``return_std``, ``length_mean``, ``returns``, ``reward_terms_mean`` (per-episode
     sums of the task's ``reward_*`` info terms, averaged), ``info_at_end_mean`` (the task's other numeric info at
@@ -272,6 +278,8 @@ def run_episodes(engine: PPO, envs: Any, episodes: int, seed: int, deterministic
         terms: list[dict[str, float]] = []  # per episode: sums of the task's reward_* info terms
         finals: list[dict[str, float]] = []  # per episode: the task's other numeric info at its last step
         ep_terms: dict[str, float] = {}
+        if on_step is not None:
+            on_step(0, 0, 0.0, {}, False)
         while len(returns) < episodes:
             obs = engine.obs_norm.normalize(raw)
             o = {k: torch.from_numpy(v) for k, v in obs.items()} if isinstance(obs, dict) \
@@ -286,13 +294,20 @@ def run_episodes(engine: PPO, envs: Any, episodes: int, seed: int, deterministic
             for k, v in step_info.items():
                 if k.startswith("reward_"):
                     ep_terms[k] = ep_terms.get(k, 0.0) + v
+            if max_steps is not None and ep_len >= max_steps and not end[0]:
+                raw, _ = envs.reset()  # cut: the next episode starts fresh, as after an end
+                end = np.ones_like(end)
             state = policy.reset_state(step.state, torch.from_numpy(end)) if step.state else step.state
+            if on_step is not None:
+                on_step(len(returns), ep_len, ep_ret, step_info, bool(end[0]))
             if end[0]:
                 returns.append(ep_ret)
                 lengths.append(ep_len)
                 terms.append(ep_terms)
                 finals.append({k: v for k, v in step_info.items() if not k.startswith("reward_")})
                 ep_ret, ep_len, ep_terms = 0.0, 0, {}
+                if on_step is not None and len(returns) < episodes:
+                    on_step(len(returns), 0, 0.0, {}, False)
     return {"return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
             "length_mean": float(np.mean(lengths)), "returns": returns,
             "reward_terms_mean": _mean_dicts(terms), "info_at_end_mean": _mean_dicts(finals),

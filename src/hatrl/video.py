@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -84,18 +85,15 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
     if episodes < 1 or (max_steps is not None and max_steps < 1) or width < 16 or height < 16:
         raise ConfigError("video episodes and steps must be >= 1, width and height >= 16 pixels")
     os.environ.setdefault("MUJOCO_GL", "egl")  # read when mujoco is first imported: the CLI sets it earlier
-    import torch
 
     from hatrl.envs import TASKS
     from hatrl.runs import load_checkpoint, read_config
-    from hatrl.train import build
+    from hatrl.train import build, run_episodes
 
     cfg = read_config(run_dir)
     ckpt = load_checkpoint(run_dir)
     family = next((t.family for t in TASKS.values() if t.id == cfg.task), "")
     env_kwargs = {**cfg.env_kwargs, "render_mode": "rgb_array", "width": width, "height": height}
-    from dataclasses import replace
-
     engine, envs = build(replace(cfg, env_kwargs=env_kwargs), n_envs=1, vector="sync")
     env = envs.envs[0]
     u = env.unwrapped
@@ -103,55 +101,37 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
     if path.suffix == ".gif":
         fps = min(fps, 50)
     frames = 0
+    writer = None
+
+    def frame(episode: int, t: int, ret: float, info: dict[str, Any], end: bool) -> None:
+        nonlocal writer, frames
+        if end:  # the env has reset already: the next frame is the next episode's first
+            return
+        try:
+            image = _render(env, u, family, first=frames == 0, shadows=shadows)
+        except Exception as e:  # GL context errors come as several types (mujoco.FatalError, ...)
+            cause = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+            _drop_quietly(e)
+            raise RenderError(f"MuJoCo could not render ({cause}). On a machine without a display set "
+                              "MUJOCO_GL=egl (headless Mesa EGL; MUJOCO_GL=osmesa where OSMesa is installed)"
+                              ) from None
+        if writer is None:
+            writer = _writer(path, fps)
+        writer.append_data(_overlay(image, [
+            f"{cfg.method} on {cfg.task.split('/')[-1]}  episode {episode + 1}/{episodes}",
+            f"step {t}  return {ret:.0f}", _measure(info, family)]))
+        frames += 1
+
     try:
         engine.policy.load_state_dict(ckpt["engine"]["policy"])
         engine.obs_norm.load_state_dict(ckpt["engine"]["obs_norm"])
-        policy = engine.policy.eval()
         path.parent.mkdir(parents=True, exist_ok=True)
-        writer = None
-        raw, _ = envs.reset(seed=seed)
-        state = policy.initial_state(1)
-        with torch.no_grad():
-            for ep in range(episodes):
-                ret, t, info = 0.0, 0, {}
-                while True:
-                    try:
-                        frame = _render(env, u, family, first=frames == 0, shadows=shadows)
-                    except Exception as e:  # GL context errors come as several types (mujoco.FatalError, ...)
-                        cause = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
-                        _drop_quietly(e)
-                        raise RenderError(
-                            f"MuJoCo could not render ({cause}). On a machine without a display set "
-                            "MUJOCO_GL=egl (headless Mesa EGL; MUJOCO_GL=osmesa where OSMesa is installed)"
-                        ) from None
-                    if writer is None:
-                        writer = _writer(path, fps)
-                    writer.append_data(_overlay(frame, [
-                        f"{cfg.method} on {cfg.task.split('/')[-1]}  episode {ep + 1}/{episodes}",
-                        f"step {t}  return {ret:.0f}", _measure(info, family)]))
-                    frames += 1
-                    if max_steps is not None and t >= max_steps:
-                        break
-                    obs = engine.obs_norm.normalize(raw)
-                    o = {k: torch.from_numpy(v) for k, v in obs.items()} if isinstance(obs, dict) \
-                        else torch.from_numpy(obs)
-                    step = policy.act(o, state, deterministic=deterministic)
-                    a = np.clip(step.actions.numpy(), engine.act_low, engine.act_high)
-                    raw, r, term, trunc, vinfo = envs.step(a)
-                    ret += float(r[0])
-                    t += 1
-                    end = bool((term | trunc)[0])
-                    info = _info(vinfo["final_info"] if end and "final_info" in vinfo else vinfo)
-                    state = policy.reset_state(step.state, torch.from_numpy(term | trunc)) if step.state \
-                        else step.state
-                    if end:
-                        break
-                if max_steps is not None and not end:
-                    raw, _ = envs.reset()  # the next episode starts fresh, as an ended one would
-                    state = policy.initial_state(1)
+        run_episodes(engine, envs, episodes, seed, deterministic, max_steps=max_steps, on_step=frame)
         if writer is not None:
             writer.close()
     except BaseException:
+        if writer is not None:
+            writer.close()
         path.unlink(missing_ok=True)  # no half-written video left behind
         raise
     finally:
@@ -191,12 +171,3 @@ def _render(env: Any, u: Any, family: str, *, first: bool, shadows: bool) -> np.
                 viewer.add_marker(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=p, size=np.full(3, 0.07),
                                   rgba=np.array([1.0, 0.55, 0.55, 0.8]))
     return np.asarray(env.render(), dtype=np.uint8)
-
-
-def _info(info: dict[str, Any]) -> dict[str, Any]:
-    """Env 0's scalar entries of a vector env's info."""
-    out = {}
-    for k, v in info.items():
-        if not k.startswith("_") and isinstance(v, np.ndarray) and v.ndim == 1 and v.size:
-            out[k] = v[0]
-    return out
