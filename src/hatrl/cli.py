@@ -1,7 +1,10 @@
 """The ``hatrl`` command: train, transfer, evaluate, tasks, methods, demo.
 
-Every user mistake ends in one line ``hatrl: error: ...`` on stderr and exit status 2 (no traceback);
-a training run that goes non-finite exits with status 3 and keeps its last good checkpoint.
+Every user mistake ends in one line ``hatrl: error: ...`` on stderr and exit status 2 (no traceback), and so does
+a file system that refuses a write (full, read-only: the line names the path); a training run that goes
+non-finite exits with status 3 and keeps its last good checkpoint. :func:`main` is the one place that formats
+them: the code below raises :class:`~hatrl.errors.HatrlError` (or lets an ``OSError`` through) and never prints
+an error itself.
 """
 
 from __future__ import annotations
@@ -16,11 +19,20 @@ from pathlib import Path
 from typing import Any
 
 from hatrl.config import PPOConfig, TrainConfig
-from hatrl.errors import ConfigError, HatrlError, NonFiniteError
+from hatrl.errors import ConfigError, HatrlError, NonFiniteError, UsageError, os_error_message
 
 # TrainConfig fields whose flag differs from the field name, and fields the CLI sets otherwise.
 _RENAMES = {"total_steps": "steps"}
 _SKIP = {"ppo", "init_from"}
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are a :class:`UsageError` (one line, pointing to ``--help``) instead of the
+    usage block and ``sys.exit``; :func:`main` prints it. Subcommand parsers are of this class too."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        command = self.prog.removeprefix("hatrl").strip()
+        raise UsageError(f"{command + ': ' if command else ''}{message} (see `{self.prog} --help`)")
 
 
 def _flag(name: str) -> str:
@@ -181,7 +193,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hatrl", description="Long-range policy transfer with hierarchical "
+    p = _Parser(prog="hatrl", description="Long-range policy transfer with hierarchical "
                                 "primitives (HAT, Tseng et al., AAAI 2021) on MuJoCo.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -238,16 +250,23 @@ def make_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = make_parser()
-    args = parser.parse_args(argv)
+    """Run the ``hatrl`` command; returns the exit status. Every error is formatted here, as one line."""
     try:
+        args = make_parser().parse_args(argv)
         return int(args.func(args) or 0)
     except NonFiniteError as e:
-        print(f"hatrl: error: {e}", file=sys.stderr)
+        print(f"hatrl: error: {_one_line(e)}", file=sys.stderr)
         return 3
     except HatrlError as e:
-        print(f"hatrl: error: {e}", file=sys.stderr)
+        print(f"hatrl: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except OSError as e:  # the file system refused (what hatrl writes itself raises a StorageError naming it)
+        print(f"hatrl: error: {_one_line(os_error_message(e, 'at'))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("hatrl: interrupted; continue with --resume", file=sys.stderr)
