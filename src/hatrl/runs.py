@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -24,9 +25,10 @@ from typing import Any
 import torch
 
 from hatrl.config import TrainConfig, config_diff
-from hatrl.errors import CheckpointError, RunDirError
+from hatrl.errors import CheckpointError, RunDirError, StorageError, os_error_message
 
-CONFIG, PROGRESS, CHECKPOINT = "config.json", "progress.csv", "checkpoint.pt"
+CONFIG, PROGRESS, CHECKPOINT, EVAL, EVAL_HISTORY = (
+    "config.json", "progress.csv", "checkpoint.pt", "eval.json", "eval_history.jsonl")
 _NAMESPACES = ("rollout/", "train/", "time/")
 
 
@@ -64,7 +66,10 @@ class RunDir:
         """A new run at ``path``; refuses an existing run or a non-empty directory (never overwrites)."""
         path = Path(path)
         cls.check_creatable(path)
-        path.mkdir(parents=True, exist_ok=True)
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise StorageError(os_error_message(e, "creating", path)) from e
         from hatrl import __version__
 
         meta = {"config": cfg.to_dict(), "hatrl_version": __version__, "git_commit": git_commit(),
@@ -76,6 +81,9 @@ class RunDir:
     def check_creatable(path: Path) -> None:
         """Raise unless ``path`` is absent or an empty directory."""
         path = Path(path)
+        if never_started(path):
+            raise RunDirError(f"{path} holds a run that stopped before its first checkpoint; pass --resume to "
+                              "start it over (with any options), or choose another --out")
         if (path / CONFIG).exists():
             raise RunDirError(f"{path} already holds a run; pass --resume to continue it, or choose another --out")
         if path.exists() and (not path.is_dir() or any(path.iterdir())):
@@ -83,8 +91,12 @@ class RunDir:
 
     @classmethod
     def open_resume(cls, path: str | Path, cfg: TrainConfig) -> RunDir:
-        """Reopen ``path`` to continue it; its saved config must equal ``cfg``."""
+        """Reopen ``path`` to continue it; its saved config must equal ``cfg``. A run that never reached its first
+        checkpoint has nothing to continue: it starts over with ``cfg``, whatever its saved config."""
         path = Path(path)
+        if never_started(path):
+            discard_unstarted(path)
+            return cls.create(path, cfg)
         saved = read_config(path)
         diff = config_diff(saved.to_dict(), cfg.to_dict())
         if diff:
@@ -126,8 +138,11 @@ class RunDir:
             self._columns = list(flat)
             self._writer = csv.DictWriter(self._csv_file, fieldnames=self._columns, extrasaction="ignore")
             self._writer.writeheader()
-        self._writer.writerow(flat)
-        self._csv_file.flush()
+        try:
+            self._writer.writerow(flat)
+            self._csv_file.flush()
+        except OSError as e:
+            raise StorageError(os_error_message(e, "writing", self.path / PROGRESS)) from e
         if self._tb is not None:
             step = int(row["env_steps"])
             for k, v in row.items():
@@ -156,22 +171,80 @@ def _tmp_path(path: Path) -> Path:
     return path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file, then rename it over ``path``: readers see the old or the new file,
-    never a torn one, and concurrent writers do not trip over each other's temporary file."""
+def write_atomic(path: Path, data: bytes | memoryview, fsync: bool = False) -> None:
+    """Write ``data`` to a temporary file (``fsync`` it), then rename it over ``path``: readers see the old or
+    the new file, never a torn one, and concurrent writers do not trip over each other's temporary file. When the
+    write fails (full disk, read-only file system) the temporary file is removed, ``path`` is left as it was, and
+    a :class:`StorageError` names ``path``."""
     tmp = _tmp_path(path)
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            if fsync:
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise StorageError(os_error_message(e, "writing", path)) from e
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """:func:`write_atomic` of ``text`` (UTF-8)."""
+    write_atomic(path, text.encode())
+
+
+def write_eval(path: Path, result: dict[str, Any]) -> None:
+    """Write an evaluation's ``result`` to ``path/eval.json`` and append it to ``path/eval_history.jsonl``."""
+    atomic_write_text(Path(path) / EVAL, json.dumps(result, indent=2))
+    try:
+        with open(Path(path) / EVAL_HISTORY, "a") as fh:
+            fh.write(json.dumps(result) + "\n")
+    except OSError as e:
+        raise StorageError(os_error_message(e, "writing", Path(path) / EVAL_HISTORY)) from e
 
 
 def save_atomic(obj: Any, path: Path) -> None:
-    """torch.save to a temporary file, fsync, then rename over ``path``: a kill never leaves a torn file."""
-    tmp = _tmp_path(path)
-    with open(tmp, "wb") as fh:
-        torch.save(obj, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    """torch.save, fsync, rename over ``path`` (:func:`write_atomic`): a kill never leaves a torn file. The
+    checkpoint is serialized in memory first, so a full disk is a plain OSError from the write (torch's own
+    writer turns it into ``unexpected pos``), and the temporary file goes with it."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    write_atomic(path, buf.getbuffer(), fsync=True)
+
+
+def check_writable(path: Path, what: str) -> None:
+    """Raise a :class:`StorageError` unless a file can be created in directory ``path`` (probed with a temporary
+    file: permissions, read-only mounts and root all answer truthfully), naming ``what`` would be written."""
+    probe = _tmp_path(Path(path) / ".write-probe")
+    try:
+        with open(probe, "x"):
+            pass
+        probe.unlink()
+    except OSError as e:
+        raise StorageError(os_error_message(e, "writing", Path(path) / what)) from e
+
+
+def never_started(path: Path) -> bool:
+    """Whether ``path`` holds a run that stopped before its first checkpoint (config.json, no checkpoint.pt)."""
+    return (Path(path) / CONFIG).exists() and not (Path(path) / CHECKPOINT).exists()
+
+
+def discard_unstarted(path: Path, remove_dir: bool = False) -> None:
+    """Remove what a run that stopped before its first checkpoint left in ``path`` (config.json, progress.csv,
+    TensorBoard events, temporary files: nothing worth keeping, and it would block the retry); the directory too
+    when ``remove_dir`` and nothing else is in it. Files hatrl did not write are left alone."""
+    path = Path(path)
+    if (path / CHECKPOINT).exists():
+        return
+    for f in path.iterdir():
+        if f.name in (CONFIG, PROGRESS) or f.name.startswith("events.out.tfevents.") or f.name.endswith(".tmp"):
+            with contextlib.suppress(OSError):
+                f.unlink()
+    if remove_dir:
+        with contextlib.suppress(OSError):
+            path.rmdir()
 
 
 def read_config(path: str | Path) -> TrainConfig:

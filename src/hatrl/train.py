@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -15,9 +14,9 @@ import torch
 
 from hatrl.algos.ppo import PPO
 from hatrl.config import TrainConfig
-from hatrl.errors import ConfigError, NonFiniteError
+from hatrl.errors import ConfigError, NonFiniteError, StorageError
 from hatrl.methods import get_method
-from hatrl.runs import CHECKPOINT, RunDir, load_checkpoint, read_config
+from hatrl.runs import CHECKPOINT, RunDir, check_writable, discard_unstarted, load_checkpoint, read_config, write_eval
 from hatrl.vec import make_vector_env
 
 
@@ -118,6 +117,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             check_transfer_source(cfg)  # fail before building anything when the source is unusable
     torch.set_num_threads(cfg.torch_threads)
     engine, envs = build(cfg, full_info=False)  # validates the task, method and kwargs before anything is written
+    made_dir = not out.exists()
     try:
         if resume and (out / CHECKPOINT).exists():
             engine.load_state_dict(load_checkpoint(out)["engine"])
@@ -127,7 +127,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             engine.reset(cfg.seed)
         if run is None:
             run = RunDir.create(out, cfg)
-        for stale in out.glob(CHECKPOINT + ".tmp*"):  # torn writes of a killed run
+        for stale in out.glob(CHECKPOINT + ".*.tmp"):  # torn writes of a killed run
             stale.unlink()
         total = cfg.num_updates
         if engine.update_idx >= total:
@@ -135,6 +135,11 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             return out
         run.open_progress(keep_updates=engine.update_idx)
         _loop(cfg, engine, run, total, progress)
+    except BaseException:
+        if run is not None:  # a run that dies before its first checkpoint leaves nothing to block the retry
+            run.close()
+            discard_unstarted(out, remove_dir=made_dir)
+        raise
     finally:
         if run is not None:
             run.close()
@@ -150,14 +155,17 @@ def _loop(cfg: TrainConfig, engine: PPO, run: RunDir, total: int, progress: bool
         bar = tqdm(total=total * cfg.batch_size, initial=engine.env_steps, unit="step", dynamic_ncols=True,
                    desc=Path(run.path).name, file=sys.stderr, mininterval=1.0)
     last_good = engine.update_idx if (run.path / CHECKPOINT).exists() else None
+
+    def kept() -> str:
+        return (f"the last good checkpoint (update {last_good}) is kept in {run.path / CHECKPOINT}"
+                if last_good is not None else "no checkpoint had been written yet")
+
     try:
         while engine.update_idx < total:
             try:
                 row = engine.iterate()
             except NonFiniteError as e:
-                kept = (f"the last good checkpoint (update {last_good}) is kept in {run.path / CHECKPOINT}"
-                        if last_good is not None else "no checkpoint had been written yet")
-                raise NonFiniteError(f"{e}; training stopped, {kept}") from None
+                raise NonFiniteError(f"{e}; training stopped, {kept()}") from None
             run.log(row)
             if bar is not None:
                 ret = row["rollout/episode_return_mean"]
@@ -165,7 +173,11 @@ def _loop(cfg: TrainConfig, engine: PPO, run: RunDir, total: int, progress: bool
                                 refresh=False)
                 bar.update(cfg.batch_size)
             if engine.update_idx % cfg.checkpoint_every == 0 or engine.update_idx == total:
-                run.save_checkpoint(checkpoint_payload(cfg, engine))
+                try:
+                    run.save_checkpoint(checkpoint_payload(cfg, engine))
+                except StorageError as e:
+                    resume = "; make room, then continue with --resume" if last_good is not None else ""
+                    raise StorageError(f"{e}; training stopped, {kept()}{resume}") from e
                 last_good = engine.update_idx
     finally:
         if bar is not None:
@@ -193,11 +205,11 @@ def _mean_dicts(rows: list[dict[str, float]]) -> dict[str, float]:
 def evaluate(run_dir: str | Path, episodes: int = 10, seed: int = 0,
              deterministic: bool = True) -> dict[str, Any]:
     """:func:`evaluate_policy`, then write the result to ``eval.json`` and append it to ``eval_history.jsonl``."""
-    result = evaluate_policy(run_dir, episodes, seed, deterministic)
     run_dir = Path(run_dir)
-    (run_dir / "eval.json").write_text(json.dumps(result, indent=2))
-    with open(run_dir / "eval_history.jsonl", "a") as fh:
-        fh.write(json.dumps(result) + "\n")
+    read_config(run_dir)  # a clear error for a directory that holds no run, before the write probe
+    check_writable(run_dir, "eval.json")  # before the episodes, not after them
+    result = evaluate_policy(run_dir, episodes, seed, deterministic)
+    write_eval(run_dir, result)
     return result
 
 
