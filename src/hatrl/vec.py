@@ -97,11 +97,38 @@ def env_factory(task: str, env_kwargs: dict[str, Any]) -> Callable[[], gym.Env]:
         try:
             # The passive checker re-validates spaces on the first steps only; check_env runs in the tests instead.
             env = gym.make(task, disable_env_checker=True, **env_kwargs)
-        except TypeError as e:
-            raise ConfigError(f"bad --env-kwargs for {task}: {e}") from e
+        except Exception as e:
+            raise _env_kwargs_error(task, env_kwargs, e, "") from e
         return SnapshotWrapper(env)
 
     return make
+
+
+def _env_kwargs_error(task: str, env_kwargs: dict[str, Any], e: Exception, when: str) -> Exception:
+    """The ConfigError for a task that fails with the user's ``env_kwargs`` (the task's own message, which says
+    what is wrong); ``e`` itself when there are none (a bug of the task, not a user mistake)."""
+    if not env_kwargs and not isinstance(e, TypeError):
+        return e
+    kind = "" if isinstance(e, TypeError | ValueError) else f"{type(e).__name__}: "
+    return ConfigError(f"bad --env-kwargs for {task}{when}: {kind}{e}")
+
+
+def probe_env(env: gym.Env, task: str, env_kwargs: dict[str, Any]) -> None:
+    """One reset and one step of a throwaway ``env`` (its own RNG: the run's envs are not touched), so that
+    kwargs a task accepts but cannot run with (a stock env takes any value and fails in its first step) are
+    one clear error before the run directory exists, not a traceback or a NaN reward after it."""
+    space = env.action_space
+    try:
+        obs, _ = env.reset(seed=0)
+        if isinstance(space, gym.spaces.Box):
+            action = np.clip(np.zeros(space.shape), space.low, space.high).astype(space.dtype)
+            obs, reward, *_ = env.step(action)
+            finite = np.isfinite(reward) and all(np.isfinite(np.asarray(v, dtype=float)).all()
+                                                 for v in (obs.values() if isinstance(obs, dict) else [obs]))
+            if not finite:
+                raise ValueError("the first step's observation or reward is not finite")
+    except Exception as e:
+        raise _env_kwargs_error(task, env_kwargs, e, " (its first reset and step)") from e
 
 
 class FinalObsSyncVectorEnv(SyncVectorEnv):
@@ -138,7 +165,11 @@ def make_vector_env(task: str, n_envs: int, vector: str = "sync",
     (training): the sync env's info holds only ``final_obs`` (:class:`FinalObsSyncVectorEnv`)."""
     check_task(task)
     fns = [env_factory(task, dict(env_kwargs or {})) for _ in range(n_envs)]
-    fns[0]().close()  # fail fast, in this process, on bad kwargs
+    probe = fns[0]()  # fail fast, in this process, on bad kwargs
+    try:
+        probe_env(probe, task, dict(env_kwargs or {}))
+    finally:
+        probe.close()
     cls = AsyncVectorEnv if vector == "async" else (SyncVectorEnv if full_info else FinalObsSyncVectorEnv)
     # copy=False: the engine copies every observation into its buffers (normalization makes new arrays) anyway.
     envs = cls(fns, autoreset_mode=AutoresetMode.SAME_STEP, copy=False)
