@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,6 +47,10 @@ class PPOConfig:
     clip_reward: float = _f(10.0, "clip scaled rewards to [-clip_reward, clip_reward]")
 
     def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # an inf or NaN passes the range tests below and poisons the update
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ConfigError(f"--{f.name.replace('_', '-')} must be a finite number, got {v!r}")
         positive = ["n_steps", "n_epochs", "minibatch_size", "lr", "clip_coef", "max_grad_norm", "adam_eps",
                     "clip_obs", "clip_reward"]
         for name in positive:

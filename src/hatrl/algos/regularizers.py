@@ -45,6 +45,7 @@ points, to be confirmed in real PPO pretraining):
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import torch
@@ -65,13 +66,18 @@ URMode = Literal["softmax", "normalized"]
 
 
 def check_coefficients(alpha: float, beta: float, kl_max: float | None) -> None:
-    """Raise a :class:`~hatrl.errors.ConfigError` that says how to fix an invalid coefficient."""
-    if not alpha >= 0:
-        raise ConfigError(f"alpha (the DR coefficient) must be >= 0, got {alpha!r}; use 0 to turn DR off")
-    if not beta >= 0:
-        raise ConfigError(f"beta (the UR coefficient) must be >= 0, got {beta!r}; use 0 to turn UR off")
-    if kl_max is not None and not kl_max > 0:
-        raise ConfigError(f"kl_max must be > 0 nats (or None for the unbounded KL), got {kl_max!r}")
+    """Raise a :class:`~hatrl.errors.ConfigError` that says how to fix an invalid coefficient (each a finite
+    number: a string, an infinity or NaN would only surface as a non-finite loss)."""
+    if not _finite_number(alpha) or not alpha >= 0:
+        raise ConfigError(f"alpha (the DR coefficient) must be a number >= 0, got {alpha!r}; use 0 to turn DR off")
+    if not _finite_number(beta) or not beta >= 0:
+        raise ConfigError(f"beta (the UR coefficient) must be a number >= 0, got {beta!r}; use 0 to turn UR off")
+    if kl_max is not None and (not _finite_number(kl_max) or not kl_max > 0):
+        raise ConfigError(f"kl_max must be a number > 0 nats (or None for the unbounded KL), got {kl_max!r}")
+
+
+def _finite_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def bounded_diversity(mu: Tensor, log_std: Tensor, kl_max: float | None = DEFAULT_KL_MAX

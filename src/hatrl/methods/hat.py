@@ -40,7 +40,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from hatrl.algos.regularizers import DEFAULT_KL_MAX
+from hatrl.algos.regularizers import DEFAULT_KL_MAX, check_coefficients
 from hatrl.algos.schedules import Alternating, Fixed, Schedule
 from hatrl.errors import ConfigError
 from hatrl.methods.registry import Method, register_method
@@ -59,6 +59,13 @@ def _mcp_policy(obs_space: gym.Space, act_space: gym.spaces.Box, policy_kwargs: 
     clash = set(reg) & set(policy_kwargs)
     if clash:
         raise ConfigError(f"give {sorted(clash)} in --method-kwargs, not --policy-kwargs")
+    if reg:  # pretraining: HAT's coefficients come from --method-kwargs, so their errors name it
+        try:
+            check_coefficients(reg.get("alpha", 0.0), reg.get("beta", 0.0), reg.get("kl_max"))
+            if reg.get("ur_mode", "softmax") not in ("softmax", "normalized"):
+                raise ConfigError(f"ur_mode must be 'softmax' or 'normalized', got {reg['ur_mode']!r}")
+        except ConfigError as e:
+            raise ConfigError(f"bad --method-kwargs for the HAT policy: {e}") from None
     try:
         return MCPPolicy(obs_space, act_space, **policy_kwargs, **reg)  # transfer: reg is empty, alpha = beta = 0
     except TypeError as e:
