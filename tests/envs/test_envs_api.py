@@ -153,3 +153,25 @@ def test_rgb_array_rendering_follows_the_terrain(env_id: str) -> None:
     env.reset(seed=1)  # a new terrain is re-uploaded to the open context
     assert env.render().shape == (96, 96, 3)
     env.close()
+
+
+@pytest.mark.parametrize("env_id", ALL_IDS)
+def test_non_finite_actions_are_an_error_and_out_of_range_ones_are_clipped(env_id: str) -> None:
+    """NaN/inf: a ValueError, not a MuJoCo warning and a NaN reward; a finite action outside the Box steps (and
+    costs) exactly as the clipped action, as the Action Space sections say."""
+    envs = [gym.make(env_id) for _ in range(2)]
+    for env in envs:
+        env.reset(seed=3)
+    n = envs[0].action_space.shape[0]
+    for bad in (np.nan, np.inf, -np.inf):
+        a = np.zeros(n, np.float32)
+        a[n // 2] = bad
+        with pytest.raises(ValueError, match="finite"):
+            envs[0].step(a)
+    big = np.linspace(-1e9, 1e9, n).astype(np.float32)
+    obs_big, r_big, *_, info_big = envs[0].step(big)
+    obs_clip, r_clip, *_, info_clip = envs[1].step(np.clip(big, -1.0, 1.0))
+    assert math.isfinite(r_big) and r_big == r_clip
+    assert all(np.array_equal(obs_big[k], obs_clip[k]) for k in obs_big)
+    assert {k: v for k, v in info_big.items() if k.startswith("reward_")} == \
+        {k: v for k, v in info_clip.items() if k.startswith("reward_")}

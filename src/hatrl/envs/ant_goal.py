@@ -12,7 +12,7 @@ from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from gymnasium.spaces import Dict
 from numpy.typing import NDArray
 
-from hatrl.envs.planar import ASSETS, OBS_LIMIT, obs_box
+from hatrl.envs.planar import ASSETS, OBS_LIMIT, ActionLimits, obs_box
 from hatrl.envs.terrain import check_range
 
 DEFAULT_CAMERA_CONFIG = {"type": mujoco.mjtCamera.mjCAMERA_TRACKING, "trackbodyid": 1,
@@ -33,7 +33,9 @@ class AntGoalEnv(MujocoEnv, utils.EzPickle):
     disc (a visual-only site) marks the current goal. Built on Gymnasium's `ant.xml`.
 
     ## Action Space
-    `Box(-1, 1, (8,), float32)`: torques (gear 150) on the hips and ankles, in Ant-v5's order.
+    `Box(-1, 1, (8,), float32)`: torques (gear 150) on the hips and ankles, in Ant-v5's order. An action outside
+    the box is clipped to it (the control cost is that of the clipped action); a NaN or infinite entry raises a
+    ValueError.
 
     ## Observation Space
     `Dict("state": Box(27,), "goal": Box(2,))`, float64, every entry clipped to ±`OBS_LIMIT` (1000).
@@ -143,6 +145,7 @@ class AntGoalEnv(MujocoEnv, utils.EzPickle):
                            default_camera_config=default_camera_config, **kwargs)
         self.metadata = {**type(self).metadata, "render_fps": int(np.round(1.0 / self.dt))}
         self._goal_site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "goal")
+        self._action_limits = ActionLimits(self.action_space)
         self.observation_space = Dict({
             "state": obs_box(self.model.nq - 2 + self.model.nv),
             "goal": obs_box(2),
@@ -195,6 +198,7 @@ class AntGoalEnv(MujocoEnv, utils.EzPickle):
                 "goals_reached": 0}
 
     def step(self, action: NDArray[np.float32]) -> tuple[dict, float, bool, bool, dict]:
+        action = self._action_limits(action)
         d_before = float(np.linalg.norm(self.goal - self.torso_xy))
         self.do_simulation(action, self.frame_skip)
         d_after = float(np.linalg.norm(self.goal - self.torso_xy))

@@ -25,7 +25,9 @@ DEFAULT_CAMERA_CONFIG = {"type": mujoco.mjtCamera.mjCAMERA_TRACKING, "trackbodyi
 
 _COMMON_DOC = """
     ## Action Space
-    `Box(-1, 1, (6,), float32)`: torques on bthigh, bshin, bfoot, fthigh, fshin, ffoot (HalfCheetah-v5's).
+    `Box(-1, 1, (6,), float32)`: torques on bthigh, bshin, bfoot, fthigh, fshin, ffoot (HalfCheetah-v5's). An
+    action outside the box is clipped to it (the control cost is that of the clipped action); a NaN or infinite
+    entry raises a ValueError.
 
     ## Starting State
     HalfCheetah-v5's pose at x=0 with U(±`reset_noise_scale`) noise on qpos and N(0, scale²) on qvel, on flat

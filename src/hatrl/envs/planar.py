@@ -52,6 +52,29 @@ def obs_box(n: int) -> Box:
     return Box(-OBS_LIMIT, OBS_LIMIT, shape=(n,), dtype=np.float64)
 
 
+class ActionLimits:
+    """What every hatrl task does with an action before simulating it: a NaN or infinite entry is a ValueError
+    (MuJoCo would only warn, and the reward would turn NaN), a finite one outside the action Box is clipped to it
+    (control cost included: MuJoCo clamps the control anyway, but a cost of a 1e9 action is -1e18).
+
+    In-range actions (every one the engine sends: it clips them) are returned as they are, checked on a Python
+    list: ~1.5 us, against ~6 us for ``np.clip`` on every step."""
+
+    def __init__(self, space: Box) -> None:
+        self.low, self.high = space.low, space.high
+        self._bounds = list(zip(space.low.tolist(), space.high.tolist(), strict=True))
+
+    def __call__(self, action: NDArray) -> NDArray:
+        a = np.asarray(action)
+        if a.shape != self.low.shape:  # MujocoEnv.do_simulation says what is wrong
+            return a
+        if all(lo <= v <= hi for v, (lo, hi) in zip(a.tolist(), self._bounds, strict=True)):  # NaN: False
+            return a
+        if not np.isfinite(a).all():
+            raise ValueError(f"the action must be finite, got {a.tolist()!r} (a diverged policy or a NaN input)")
+        return np.clip(a, self.low, self.high)
+
+
 def compile_planar_model(
     xml_file: str,
     *,
@@ -303,6 +326,7 @@ class PlanarTerrainEnv(MujocoEnv):
         MujocoEnv.__init__(self, path.join(ASSETS, self.xml_file), frame_skip, observation_space=None,
                            default_camera_config=default_camera_config, **kwargs)
         self.metadata = {**type(self).metadata, "render_fps": int(np.round(1.0 / self.dt))}
+        self._action_limits = ActionLimits(self.action_space)
         self.pool = BoxPool(self.model, window, planes=not self.ground_plane)
         self.visual = VisualHeightfield(self.model)
         self.terrain = Terrain(np.array(self._x_range), np.zeros(2), np.zeros((0, 5)))
@@ -415,6 +439,7 @@ class PlanarTerrainEnv(MujocoEnv):
         return {"x_position": self.torso_xz[0], "height_above_ground": self.height_above_ground}
 
     def step(self, action: NDArray[np.float32]) -> tuple[dict, float, bool, bool, dict]:
+        action = self._action_limits(action)
         x_before = self._x_off + float(self.data.qpos[0])
         self.pool.sync(x_before)  # a function of the state only: restored snapshots collide identically
         self.do_simulation(action, self.frame_skip)

@@ -36,7 +36,9 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
     drawn as a heightfield (`hatrl.envs.planar`). Built on Gymnasium's `walker2d_v5.xml`.
 
     ## Action Space
-    `Box(-1, 1, (6,), float32)`: torques (gear 100) on thigh, leg, foot (right), thigh, leg, foot (left).
+    `Box(-1, 1, (6,), float32)`: torques (gear 100) on thigh, leg, foot (right), thigh, leg, foot (left). An
+    action outside the box is clipped to it (the control cost is that of the clipped action); a NaN or infinite
+    entry raises a ValueError.
 
     ## Observation Space
     `Dict("state": Box(17,), "goal": Box(11,))`, float64, every entry clipped to ±`OBS_LIMIT` (1000).
