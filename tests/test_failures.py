@@ -1,0 +1,259 @@
+"""Every failure is one clear line, and nothing it leaves behind blocks the retry (issue 20): bad task kwargs,
+runs that die before their first checkpoint, read-only and full file systems, malformed command lines."""
+
+from __future__ import annotations
+
+import builtins
+import errno
+import io
+import json
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+from hatrl.cli import main
+from hatrl.config import TrainConfig
+from hatrl.runs import CHECKPOINT, RunDir, load_checkpoint
+
+TINY = ["--n-steps", "64", "--n-epochs", "2", "--minibatch-size", "32", "--checkpoint-every", "1", "--quiet",
+        "--tensorboard", "false"]
+
+
+def run_cli(args, capsys):
+    code = main([str(a) for a in args])
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def train_args(out, *extra, task="InvertedPendulum-v5", steps=256):
+    return ["train", "--task", task, "--steps", steps, "--out", out, *TINY, *extra]
+
+
+def assert_one_line(err: str, *needles: str) -> None:
+    assert err.count("\n") == 1 and err.startswith("hatrl: error: ") and "Traceback" not in err, err
+    for n in needles:
+        assert n in err, err
+
+
+# ---------------------------------------------------------------- task kwargs
+
+
+@pytest.mark.parametrize("task,kwargs,needle", [
+    ("hatrl/AntContinuousGoal-v0", '{"goal_radius": -1}', "goal_radius must be > 0"),
+    ("hatrl/AntContinuousGoal-v0", '{"goal_radius": NaN}', "goal_radius must be > 0"),
+    ("hatrl/AntContinuousGoal-v0", '{"goal_arc": [1]}', "goal_arc must be a pair"),
+    ("hatrl/WalkerTerrain-v0", '{"slope_range_deg": [20, 10]}', "slope_range_deg=[20, 10] is inverted"),
+    ("HalfCheetah-v5", '{"ctrl_cost_weight": "x"}', "first reset and step"),
+])
+def test_a_task_kwarg_it_cannot_run_with_is_one_line_and_leaves_no_directory(tmp_path, capsys, task, kwargs,
+                                                                             needle):
+    out = tmp_path / "run"
+    code, _, err = run_cli(train_args(out, "--env-kwargs", kwargs, task=task, steps=64), capsys)
+    assert code == 2
+    assert_one_line(err, f"bad --env-kwargs for {task}", needle)
+    assert not out.exists()
+
+
+def test_a_run_that_dies_before_its_first_checkpoint_leaves_nothing_that_blocks_the_retry(tmp_path, capsys,
+                                                                                          monkeypatch):
+    from hatrl.algos.ppo import PPO
+
+    out = tmp_path / "run"
+    real = PPO.iterate
+
+    def crash(self):
+        raise RuntimeError("a crash in the first update")
+
+    monkeypatch.setattr(PPO, "iterate", crash)
+    with pytest.raises(RuntimeError, match="first update"):
+        main([str(a) for a in train_args(out)])
+    assert not out.exists()
+    monkeypatch.setattr(PPO, "iterate", real)
+    code, _, err = run_cli(train_args(out), capsys)
+    assert code == 0, err
+
+
+def test_resume_starts_over_a_run_killed_before_its_first_checkpoint(tmp_path, capsys):
+    """What a kill -9 before the first checkpoint leaves (config.json, an empty progress.csv): the corrected
+    command without --resume says what to do, and with it starts over with the new options."""
+    out = tmp_path / "run"
+    bad = TrainConfig(task="HalfCheetah-v5", total_steps=2048, env_kwargs={"ctrl_cost_weight": "x"})
+    run = RunDir.create(out, bad)
+    run.open_progress(keep_updates=0)
+    run.close()
+    code, _, err = run_cli(train_args(out, task="HalfCheetah-v5", steps=128), capsys)
+    assert code == 2
+    assert_one_line(err, "stopped before its first checkpoint", "--resume")
+    code, _, err = run_cli(train_args(out, "--resume", task="HalfCheetah-v5", steps=128), capsys)
+    assert code == 0, err
+    saved = json.loads((out / "config.json").read_text())["config"]
+    assert saved["env_kwargs"] == {} and saved["total_steps"] == 128
+    assert load_checkpoint(out)["engine"]["counters"]["update_idx"] == 2
+
+
+# ---------------------------------------------------------------- file systems
+
+
+def _refusing(root: Path, err: int, real=builtins.open):
+    """An ``open`` that refuses (``err``) to write anything under ``root``, as a read-only mount does."""
+
+    def fake(file, mode="r", *args, **kwargs):
+        if isinstance(file, str | os.PathLike) and Path(file).is_relative_to(root) and set(mode) & set("wax+"):
+            raise OSError(err, os.strerror(err), str(file))
+        return real(file, mode, *args, **kwargs)
+
+    return fake
+
+
+def read_only(monkeypatch, root: Path) -> None:
+    """Make ``root`` behave as a read-only file system for this process (the tests run as root, for whom chmod
+    does not take write permission away)."""
+    fake = _refusing(root, errno.EROFS)
+    monkeypatch.setattr(builtins, "open", fake)
+    monkeypatch.setattr(io, "open", fake)  # pathlib's write_text
+    real_mkdir = os.mkdir
+
+    def mkdir(path, *args, **kwargs):
+        if Path(path).is_relative_to(root):
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+        return real_mkdir(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "mkdir", mkdir)
+
+
+def test_out_on_a_read_only_file_system_is_one_line_naming_the_path(tmp_path, capsys, monkeypatch):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    read_only(monkeypatch, ro)
+    code, _, err = run_cli(train_args(ro / "runs" / "a"), capsys)
+    assert code == 2
+    assert_one_line(err, "read-only file system", str(ro / "runs" / "a"))
+
+
+def test_evaluate_on_a_read_only_run_directory_fails_before_running_an_episode(tmp_path, capsys, monkeypatch):
+    import hatrl.train
+
+    run = tmp_path / "run"
+    assert run_cli(train_args(run), capsys)[0] == 0
+    ran = []
+    real = hatrl.train.evaluate_policy
+    monkeypatch.setattr(hatrl.train, "evaluate_policy", lambda *a, **k: ran.append(1) or real(*a, **k))
+    read_only(monkeypatch, run)
+    code, _, err = run_cli(["evaluate", run, "--episodes", "2"], capsys)
+    assert code == 2
+    assert_one_line(err, "read-only file system", str(run / "eval.json"))
+    assert not ran and not (run / "eval.json").exists()
+
+
+class SmallDisk:
+    """Every file opened for writing under ``root`` shares ``capacity`` bytes (what is already there counts):
+    a write that does not fit writes what fits, then raises ENOSPC, as a full disk does."""
+
+    def __init__(self, root: Path, capacity: int) -> None:
+        self.root, self.capacity, self.real = root, capacity, builtins.open
+
+    def used(self) -> int:
+        return sum(f.stat().st_size for f in self.root.rglob("*") if f.is_file())
+
+    def open(self, file, mode="r", *args, **kwargs):
+        fh = self.real(file, mode, *args, **kwargs)
+        if isinstance(file, str | os.PathLike) and Path(file).is_relative_to(self.root) and set(mode) & set("wax+"):
+            return _Limited(fh, self)
+        return fh
+
+
+class _Limited:
+    def __init__(self, fh, disk: SmallDisk) -> None:
+        self._fh, self._disk = fh, disk
+
+    def write(self, data):
+        self._fh.flush()
+        n = len(data.encode() if isinstance(data, str) else bytes(data))
+        room = self._disk.capacity - self._disk.used()
+        if n > room:
+            self._fh.write(data[:max(0, room)])
+            self._fh.flush()
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return self._fh.write(data)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._fh.close()
+
+    def __getattr__(self, name):
+        return getattr(self._fh, name)
+
+
+def test_a_disk_that_fills_during_a_run_is_one_line_and_the_last_checkpoint_survives(tmp_path, capsys,
+                                                                                     monkeypatch):
+    ref = tmp_path / "ref"  # the same run, two updates, on a roomy disk: what the survivor must hold
+    assert run_cli(train_args(ref, steps=128), capsys)[0] == 0
+    # an atomic write needs room for the old checkpoint and the new one: update 2's fits, update 3's (one more
+    # progress row on the disk) does not
+    row = len((ref / "progress.csv").read_text().splitlines()[-1]) + 1
+    room = sum(f.stat().st_size for f in ref.iterdir()) + (ref / CHECKPOINT).stat().st_size + row // 2
+    run = tmp_path / "disk" / "run"
+    run.parent.mkdir()
+    disk = SmallDisk(run.parent, room)
+    monkeypatch.setattr(builtins, "open", disk.open)
+    code, _, err = run_cli(train_args(run, steps=256), capsys)
+    assert code == 2
+    assert_one_line(err, f"no space left on device writing {run / CHECKPOINT}", "update 2", "--resume")
+    assert not list(run.glob("*.tmp")), "the temporary checkpoint must go (it keeps the disk full)"
+    kept, want = load_checkpoint(run)["engine"], load_checkpoint(ref)["engine"]
+    assert kept["counters"]["update_idx"] == 2
+    assert all(torch.equal(kept["policy"][k], want["policy"][k]) for k in want["policy"])
+    monkeypatch.setattr(builtins, "open", disk.real)  # room again: the run continues
+    code, _, err = run_cli(train_args(run, "--resume", steps=256), capsys)
+    assert code == 0, err
+    assert load_checkpoint(run)["engine"]["counters"]["update_idx"] == 4
+
+
+def test_a_full_disk_at_the_first_checkpoint_leaves_no_directory(tmp_path, capsys, monkeypatch):
+    root = tmp_path / "disk"
+    root.mkdir()
+    monkeypatch.setattr(builtins, "open", SmallDisk(root, 2000).open)
+    code, _, err = run_cli(train_args(root / "run"), capsys)
+    assert code == 2
+    assert_one_line(err, "no space left on device writing", str(root / "run"))
+    assert not (root / "run").exists()
+
+
+# ---------------------------------------------------------------- command lines
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["train", "--task", "InvertedPendulum-v5", "--steps", "1.5", "--out", "x"], "invalid int value: '1.5'"),
+    (["train", "--task", "InvertedPendulum-v5", "--env-kwargs", "{bad", "--out", "x"], "not valid JSON"),
+    (["train", "--task", "InvertedPendulum-v5", "--policy-kwargs", "[1]", "--out", "x"], "expected a JSON object"),
+    (["train", "--task", "InvertedPendulum-v5", "--no-such-flag", "--out", "x"], "unrecognized arguments"),
+    (["train", "--task", "InvertedPendulum-v5"], "the following arguments are required: --out"),
+    (["evaluate"], "the following arguments are required: run_dir"),
+    (["nonsense"], "invalid choice: 'nonsense'"),
+    ([], "the following arguments are required: COMMAND"),
+])
+def test_a_command_line_argparse_refuses_is_one_line_pointing_to_help(tmp_path, capsys, monkeypatch, args, needle):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run_cli(args, capsys)
+    assert code == 2 and not out
+    assert_one_line(err, needle, "--help`")
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("kwargs,needle", [
+    ('{"alpha": "x"}', "alpha (the DR coefficient) must be a number >= 0, got 'x'"),
+    ('{"beta": Infinity}', "beta (the UR coefficient) must be a number >= 0, got inf"),
+    ('{"kl_max": null, "alpha": -1}', "alpha"),
+    ('{"ur_mode": 3}', "ur_mode must be"),
+])
+def test_bad_method_kwargs_are_named_as_method_kwargs(tmp_path, capsys, kwargs, needle):
+    out = tmp_path / "run"
+    code, _, err = run_cli(train_args(out, "--method", "hat", "--method-kwargs", kwargs,
+                                      task="hatrl/AntContinuousGoal-v0", steps=64), capsys)
+    assert code == 2
+    assert_one_line(err, "bad --method-kwargs", needle)
+    assert "--policy-kwargs" not in err and not out.exists()
