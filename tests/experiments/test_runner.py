@@ -22,7 +22,7 @@ from hatrl.cli import main
 from hatrl.experiments import specs
 from hatrl.experiments.backends import LocalBackend
 from hatrl.experiments.jobs import plan
-from hatrl.experiments.runner import LiveView, Sweep
+from hatrl.experiments.runner import LiveView, Sweep, read_status
 from hatrl.experiments.suite import run_experiments
 from hatrl.experiments.work import BUSY, execute, is_finished, job_lock
 
@@ -137,11 +137,25 @@ def test_a_sweep_killed_with_sigkill_and_rerun_ends_complete_without_running_a_f
         running = {e["job"] for e in ev if e["event"] == "running"} - done
         return bool(done) and any(len(updates(out / j)) >= 2 for j in running if (out / j / "progress.csv").exists())
 
-    _kill_when(proc, some_done_some_midway)
+    def status_says_running() -> bool:  # and the live sweep is not taken for dead
+        st = read_status(out)
+        return some_done_some_midway() and st is not None and st["state"] == "running" and bool(st["running"])
+
+    _kill_when(proc, status_says_running)
     proc.wait()
     t_kill = time.time()
     time.sleep(0.5)  # workers die with the sweep (PR_SET_PDEATHSIG)
     finished_before = {e["job"] for e in events(out) if e["event"] == "done"}
+    # the first reader sees that the sweep is gone and repairs the status and the job records (kill -9 left them
+    # saying "running")
+    stale = json.loads((out / "sweep" / "status.json").read_text())
+    assert stale["state"] == "running" and stale["running"] and stale["pid"] == proc.pid
+    st = read_status(out)
+    assert st["state"] == "dead" and st["running"] == [] and f"pid {proc.pid}" in st["note"]
+    assert set(st["interrupted"]) >= {r["job"] for r in stale["running"]}
+    assert json.loads((out / "sweep" / "status.json").read_text()) == st
+    records = [json.loads(f.read_text()) for f in (out / "sweep" / "jobs").glob("*.json")]
+    assert records and not [r["id"] for r in records if r["status"] == "running"]
     graph, _ = plan([slow_experiment()], SLOW_SCALE)
     assert finished_before and len(finished_before) < len(graph)
     buf = io.StringIO()
@@ -156,6 +170,7 @@ def test_a_sweep_killed_with_sigkill_and_rerun_ends_complete_without_running_a_f
     assert not restarted & finished_before
     for job in graph.jobs.values():  # exactly the full set of results: every update once
         assert updates(out / job.id) == list(range(1, job.config["total_steps"] // 64 + 1)), job.id
+    assert read_status(out)["state"] == "finished" and read_status(out)["running"] == []
 
 
 SIGINT_SCRIPT = """
@@ -189,6 +204,8 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path):
     assert proc.wait(timeout=30) == 130
     stopped = {e["job"] for e in events(out) if e["event"] == "interrupted"}
     assert len(stopped) == 2
+    st = json.loads((out / "sweep" / "status.json").read_text())  # says so itself, no repair needed
+    assert st["state"] == "interrupted" and st["running"] == [] and set(st["interrupted"]) == stopped
     sizes = {j: (out / j / "progress.csv").stat().st_size for j in stopped}
     time.sleep(1.0)
     assert sizes == {j: (out / j / "progress.csv").stat().st_size for j in stopped}  # no worker goes on writing

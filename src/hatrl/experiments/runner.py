@@ -18,12 +18,18 @@
   methods, and the slowest chains do not start last.
 * **Live view.** Jobs done / running / failed / pending, throughput measured from the runs' progress.csv files
   and the ETA it implies (per method: a HAT update costs ~4x a flat one); also written to ``sweep/status.json``
-  for ``watch cat``.
+  for ``watch cat``, with the sweep's ``state`` (``running``, then ``finished`` or ``interrupted``) and the
+  ``pid`` and ``host`` of the process that writes it. A sweep killed with SIGKILL cannot say it stopped: its
+  file says ``running`` until :func:`read_status` (which the next sweep into the directory calls first) sees
+  the process gone and repairs it to ``dead`` (the jobs it was running: ``interrupted``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import socket
 import sys
 import time
 from dataclasses import dataclass, field
@@ -37,6 +43,56 @@ from hatrl.experiments.work import BUSY, is_finished, is_locked, last_update, sa
 from hatrl.runs import atomic_write_text
 
 BUSY_RETRY_S = 5.0
+STALE_AFTER_S = 300.0
+"""A status written on another host (a shared file system) with no update for this long is stale: its writer
+refreshes it every few seconds while it runs, and its pid cannot be checked from here."""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def read_status(out: Path) -> dict[str, Any] | None:
+    """``out/sweep/status.json`` as it is true now (None when there is none): a ``running`` status whose sweep
+    process is gone (its pid is dead on this host; on another host, no update for :data:`STALE_AFTER_S`) is
+    repaired, in the file too, to ``state: dead``, its running jobs moved to ``interrupted`` (their records
+    in ``sweep/jobs/`` as well). Rerunning the sweep resumes them."""
+    d = sweep_dir(Path(out))
+    try:
+        st = json.loads((d / "status.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if not isinstance(st, dict) or st.get("state", "running") != "running":
+        return st
+    pid, host = st.get("pid"), st.get("host")
+    if host == socket.gethostname() and isinstance(pid, int):
+        dead = not _alive(pid)
+    else:  # another host, or a file from before pids were recorded: judge by its age
+        dead = time.time() - float(st.get("updated", 0.0)) > STALE_AFTER_S
+    if not dead:
+        return st
+    stopped = {r["job"] for r in st.get("running", [])}
+    with contextlib.suppress(OSError, json.JSONDecodeError):  # a read-only copy is still reported truthfully
+        # the records too, of the jobs started after the last status write as well; a job whose lock is held is
+        # running, in another sweep into this directory
+        for f in sorted((d / "jobs").glob("*.json")):
+            rec = json.loads(f.read_text())
+            if rec.get("status") == "running" and not is_locked(Path(out), rec["id"]):
+                stopped.add(rec["id"])
+                rec["status"] = "interrupted"
+                atomic_write_text(f, json.dumps(rec, indent=1))
+    st.update(state="dead", running=[], interrupted=sorted(stopped),
+              note=f"the sweep process (pid {pid} on {host}) stopped without a word (killed?); "
+                   "rerun the command to resume")
+    with contextlib.suppress(OSError):
+        atomic_write_text(d / "status.json", json.dumps(st, indent=1))
+    return st
 
 
 @dataclass
@@ -198,7 +254,8 @@ class Sweep:
             job = self.graph.jobs[j]
             frac = 1.0 - self._remaining_steps(job) / job.steps if job.steps else 0.0
             run_info.append({"job": j, "fraction": round(frac, 3)})
-        return {"sweep": self.name, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "total": len(self.graph),
+        return {"sweep": self.name, "state": "running", "pid": os.getpid(), "host": socket.gethostname(),
+                "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "updated": time.time(), "total": len(self.graph),
                 "done": len(done), "running": run_info, "failed": failed, "blocked": len(blocked),
                 "pending": len(pending), "steps_per_s": None if rate != rate else round(rate, 1),
                 "remaining_steps": remaining, "eta_s": None if eta != eta else round(eta)}
@@ -256,6 +313,7 @@ class Sweep:
     # ---------------------------------------------------------------- the loop
 
     def run(self) -> SweepResult:
+        read_status(self.out)  # a killed sweep's status and job records say so before this one overwrites them
         res = SweepResult()
         jobs = self.graph.jobs
         done: set[str] = set()
@@ -346,6 +404,8 @@ class Sweep:
                                             f"{len(down)} dependent jobs blocked): {err}")
                 if time.time() - last_status >= 2.0 or not (pending or running):
                     snap = self.snapshot(done, running, failed, blocked, pending)
+                    if not (pending or running):
+                        snap["state"] = "finished"
                     self._write_status(snap)
                     self.view.status(self._status_line(snap), force=not (pending or running))
                     last_status = time.time()
@@ -355,6 +415,8 @@ class Sweep:
             self.backend.shutdown()
             for jid in running:
                 self._record(jobs[jid], "interrupted")
+            snap = self.snapshot(done, set(), failed, blocked, sorted(set(pending) | running))
+            self._write_status({**snap, "state": "interrupted", "interrupted": sorted(running)})
         finally:
             self.view.close()
         res.done = [j for j in jobs if j in done]

@@ -139,18 +139,19 @@ def mark_done(out: Path, job: Job) -> None:
     atomic_write_text(f, stamp)
 
 
-def is_locked(out: Path, job: Job) -> bool:
-    """Whether another process holds ``job``'s lock now (the scheduler checks before starting a worker)."""
+def is_locked(out: Path, job: Job | str) -> bool:
+    """Whether another process holds the lock of ``job`` (or job id) now (the scheduler checks before starting a
+    worker)."""
     with job_lock(out, job) as got:
         return not got
 
 
 @contextlib.contextmanager
-def job_lock(out: Path, job: Job) -> Iterator[bool]:
+def job_lock(out: Path, job: Job | str) -> Iterator[bool]:
     """Hold the job's lock file for the block; yields False (without blocking) if another process holds it."""
     locks = sweep_dir(out) / "locks"
     locks.mkdir(parents=True, exist_ok=True)
-    with open(locks / (safe_name(job.id) + ".lock"), "w") as fh:
+    with open(locks / (safe_name(job if isinstance(job, str) else job.id) + ".lock"), "w") as fh:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
