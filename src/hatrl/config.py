@@ -90,6 +90,8 @@ class TrainConfig:
             raise ConfigError("--task is required, e.g. --task HalfCheetah-v5 (see `hatrl tasks`)")
         if self.total_steps <= 0:
             raise ConfigError(f"--steps must be > 0, got {self.total_steps}")
+        if not 0 <= self.seed < 2**32:  # numpy's seed range
+            raise ConfigError(f"--seed must lie in [0, 2**32), got {self.seed}")
         if self.n_envs <= 0:
             raise ConfigError(f"--n-envs must be >= 1, got {self.n_envs}")
         if self.vector not in ("sync", "async"):

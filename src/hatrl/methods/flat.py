@@ -17,7 +17,7 @@ def _gaussian_policy(obs_space: gym.Space, act_space: gym.spaces.Box, policy_kwa
                      method_kwargs: dict[str, Any]) -> Policy:
     try:
         return GaussianPolicy(obs_space, act_space, **policy_kwargs)
-    except TypeError as e:
+    except (TypeError, ValueError) as e:
         raise ConfigError(f"bad --policy-kwargs for the gaussian policy: {e}") from e
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -215,8 +216,11 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int | None, activation: str
         out_gain: float = 1.0) -> MLP:
     """An MLP with orthogonal init (gain sqrt(2) on hidden layers, ``out_gain`` on the output), as in
     CleanRL/SB3 PPO. ``out_dim=None`` ends with the last hidden activation (a trunk)."""
-    if activation not in ACTIVATIONS:
+    if not isinstance(activation, str) or activation not in ACTIVATIONS:
         raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+    if (not isinstance(hidden, Sequence) or isinstance(hidden, str)
+            or not all(isinstance(h, numbers.Integral) and not isinstance(h, bool) and h >= 1 for h in hidden)):
+        raise ValueError(f"hidden layer sizes must be a list of positive integers like [64, 64], got {hidden!r}")
     sizes = [in_dim, *hidden] + ([] if out_dim is None else [out_dim])
     return MLP(sizes, activation, None if out_dim is None else out_gain)
 
