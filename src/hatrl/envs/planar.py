@@ -58,17 +58,19 @@ class ActionLimits:
     (control cost included: MuJoCo clamps the control anyway, but a cost of a 1e9 action is -1e18).
 
     In-range actions (every one the engine sends: it clips them) are returned as they are, checked on a Python
-    list: ~1.5 us, against ~6 us for ``np.clip`` on every step."""
+    list against the tightest bounds (min, max, sum: ~1 us, against ~6 us for ``np.clip`` on every step)."""
 
     def __init__(self, space: Box) -> None:
         self.low, self.high = space.low, space.high
-        self._bounds = list(zip(space.low.tolist(), space.high.tolist(), strict=True))
+        self._lo, self._hi = float(space.low.max()), float(space.high.min())
 
     def __call__(self, action: NDArray) -> NDArray:
         a = np.asarray(action)
-        if a.shape != self.low.shape:  # MujocoEnv.do_simulation says what is wrong
+        if a.shape != self.low.shape or not a.size:  # MujocoEnv.do_simulation says what is wrong
             return a
-        if all(lo <= v <= hi for v, (lo, hi) in zip(a.tolist(), self._bounds, strict=True)):  # NaN: False
+        values = a.tolist()
+        total = sum(values)  # NaN if any entry is (min and max may step over a NaN)
+        if self._lo <= min(values) and max(values) <= self._hi and total == total:
             return a
         if not np.isfinite(a).all():
             raise ValueError(f"the action must be finite, got {a.tolist()!r} (a diverged policy or a NaN input)")
