@@ -213,10 +213,11 @@ def test_a_disk_that_fills_during_a_run_is_one_line_and_the_last_checkpoint_surv
     assert load_checkpoint(run)["engine"]["counters"]["update_idx"] == 4
 
 
-def test_a_full_disk_at_the_first_checkpoint_leaves_no_directory(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("capacity", [10, 2000])  # full at config.json, at the first checkpoint
+def test_a_disk_full_before_the_first_checkpoint_leaves_no_directory(tmp_path, capsys, monkeypatch, capacity):
     root = tmp_path / "disk"
     root.mkdir()
-    monkeypatch.setattr(builtins, "open", SmallDisk(root, 2000).open)
+    monkeypatch.setattr(builtins, "open", SmallDisk(root, capacity).open)
     code, _, err = run_cli(train_args(root / "run"), capsys)
     assert code == 2
     assert_one_line(err, "no space left on device writing", str(root / "run"))

@@ -91,12 +91,8 @@ class RunDir:
 
     @classmethod
     def open_resume(cls, path: str | Path, cfg: TrainConfig) -> RunDir:
-        """Reopen ``path`` to continue it; its saved config must equal ``cfg``. A run that never reached its first
-        checkpoint has nothing to continue: it starts over with ``cfg``, whatever its saved config."""
+        """Reopen ``path`` to continue it; its saved config must equal ``cfg``."""
         path = Path(path)
-        if never_started(path):
-            discard_unstarted(path)
-            return cls.create(path, cfg)
         saved = read_config(path)
         diff = config_diff(saved.to_dict(), cfg.to_dict())
         if diff:
@@ -231,20 +227,23 @@ def never_started(path: Path) -> bool:
     return (Path(path) / CONFIG).exists() and not (Path(path) / CHECKPOINT).exists()
 
 
-def discard_unstarted(path: Path, remove_dir: bool = False) -> None:
+def discard_unstarted(path: Path, remove_dir: bool = False) -> bool:
     """Remove what a run that stopped before its first checkpoint left in ``path`` (config.json, progress.csv,
     TensorBoard events, temporary files: nothing worth keeping, and it would block the retry); the directory too
-    when ``remove_dir`` and nothing else is in it. Files hatrl did not write are left alone."""
+    when ``remove_dir`` and nothing else is in it. Files hatrl did not write are left alone. Returns whether
+    ``path`` held such a run."""
     path = Path(path)
-    if (path / CHECKPOINT).exists():
-        return
-    for f in path.iterdir():
+    if not path.is_dir() or (path / CHECKPOINT).exists():
+        return False
+    held = (path / CONFIG).exists()
+    for f in path.iterdir() if held else ():
         if f.name in (CONFIG, PROGRESS) or f.name.startswith("events.out.tfevents.") or f.name.endswith(".tmp"):
             with contextlib.suppress(OSError):
                 f.unlink()
     if remove_dir:
         with contextlib.suppress(OSError):
-            path.rmdir()
+            path.rmdir()  # only if empty
+    return held
 
 
 def read_config(path: str | Path) -> TrainConfig:

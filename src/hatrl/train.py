@@ -107,6 +107,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     """Train ``cfg`` into run directory ``out`` (or continue it with ``resume``). Returns the run path."""
     out = Path(out)
     run: RunDir | None = None
+    if resume and discard_unstarted(out):  # killed before its first checkpoint: nothing to continue, start over
+        resume = False
     if resume:
         run = RunDir.open_resume(out, cfg)
     else:
@@ -135,10 +137,10 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             return out
         run.open_progress(keep_updates=engine.update_idx)
         _loop(cfg, engine, run, total, progress)
-    except BaseException:
-        if run is not None:  # a run that dies before its first checkpoint leaves nothing to block the retry
+    except BaseException:  # a run that dies before its first checkpoint leaves nothing to block the retry
+        if run is not None:
             run.close()
-            discard_unstarted(out, remove_dir=made_dir)
+        discard_unstarted(out, remove_dir=made_dir)
         raise
     finally:
         if run is not None:
