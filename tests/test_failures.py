@@ -258,3 +258,56 @@ def test_bad_method_kwargs_are_named_as_method_kwargs(tmp_path, capsys, kwargs, 
     assert code == 2
     assert_one_line(err, "bad --method-kwargs", needle)
     assert "--policy-kwargs" not in err and not out.exists()
+
+
+def _can_mount() -> bool:
+    import shutil
+    import subprocess
+
+    return shutil.which("unshare") is not None and subprocess.run(
+        ["unshare", "-rm", "true"], capture_output=True).returncode == 0
+
+
+REAL_DISKS = """
+set -u
+H="{exe}"; A="--task InvertedPendulum-v5 --n-steps 64 --n-epochs 2 --minibatch-size 32 --checkpoint-every 1 --quiet \
+--tensorboard false"
+mount -t tmpfs -o size=1m tmpfs {ro}
+$H train $A --steps 64 --out {ro}/run > /dev/null 2>&1 || exit 9
+mount -o remount,ro {ro}
+$H train $A --steps 64 --out {ro}/new 2> {log}/out.err; echo $? > {log}/out.rc
+$H evaluate {ro}/run --episodes 1 2> {log}/eval.err; echo $? > {log}/eval.rc
+mount -t tmpfs -o size=400k tmpfs {small}
+$H train $A --steps 6400 --out {small}/run 2> {log}/full.err; echo $? > {log}/full.rc
+ls {small}/run > {log}/full.ls
+cp {small}/run/checkpoint.pt {log}/survivor.pt
+"""
+
+
+@pytest.mark.skipif(not _can_mount(), reason="needs `unshare -rm` (user and mount namespaces) to mount a tmpfs")
+def test_real_read_only_and_full_tmpfs_mounts(tmp_path):
+    """The same failures on real mounts (in a private mount namespace): a read-only tmpfs and a 400 KB one that
+    holds one InvertedPendulum checkpoint but not a second beside it."""
+    import subprocess
+    import sys
+
+    ro, small, log = tmp_path / "ro", tmp_path / "small", tmp_path / "log"
+    for d in (ro, small, log):
+        d.mkdir()
+    script = REAL_DISKS.format(exe=Path(sys.executable).parent / "hatrl", ro=ro, small=small, log=log)
+    res = subprocess.run(["unshare", "-rm", "bash", "-c", script], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    lines = {k: [ln for ln in (log / f"{k}.err").read_text().splitlines() if "settotalmass" not in ln and ln]
+             for k in ("out", "eval", "full")}  # (MuJoCo's own deprecation warning, printed by C code)
+    for k in lines:
+        assert (log / f"{k}.rc").read_text().strip() == "2" and len(lines[k]) == 1, lines[k]
+    assert lines["out"][0] == f"hatrl: error: read-only file system creating {ro / 'new'}"
+    assert lines["eval"][0] == f"hatrl: error: read-only file system writing {ro / 'run' / 'eval.json'}"
+    assert lines["full"][0].startswith(f"hatrl: error: no space left on device writing {small / 'run' / CHECKPOINT}")
+    assert "the last good checkpoint (update" in lines["full"][0]
+    assert not [n for n in (log / "full.ls").read_text().split() if n.endswith(".tmp")]
+    assert load_checkpoint_file(log / "survivor.pt")["engine"]["counters"]["update_idx"] >= 1
+
+
+def load_checkpoint_file(f: Path) -> dict:
+    return torch.load(f, map_location="cpu", weights_only=False)
