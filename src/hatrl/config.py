@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,6 +47,10 @@ class PPOConfig:
     clip_reward: float = _f(10.0, "clip scaled rewards to [-clip_reward, clip_reward]")
 
     def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # an inf or NaN passes the range tests below and poisons the update
+            v = getattr(self, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ConfigError(f"--{f.name.replace('_', '-')} must be a finite number, got {v!r}")
         positive = ["n_steps", "n_epochs", "minibatch_size", "lr", "clip_coef", "max_grad_norm", "adam_eps",
                     "clip_obs", "clip_reward"]
         for name in positive:
@@ -88,6 +93,8 @@ class TrainConfig:
             raise ConfigError("--task is required, e.g. --task HalfCheetah-v5 (see `hatrl tasks`)")
         if self.total_steps <= 0:
             raise ConfigError(f"--steps must be > 0, got {self.total_steps}")
+        if not 0 <= self.seed < 2**32:  # numpy's seed range
+            raise ConfigError(f"--seed must lie in [0, 2**32), got {self.seed}")
         if self.n_envs <= 0:
             raise ConfigError(f"--n-envs must be >= 1, got {self.n_envs}")
         if self.vector not in ("sync", "async"):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -16,9 +15,9 @@ import torch
 
 from hatrl.algos.ppo import PPO
 from hatrl.config import TrainConfig
-from hatrl.errors import ConfigError, NonFiniteError
+from hatrl.errors import ConfigError, NonFiniteError, StorageError
 from hatrl.methods import get_method
-from hatrl.runs import CHECKPOINT, RunDir, load_checkpoint, read_config
+from hatrl.runs import CHECKPOINT, RunDir, check_writable, discard_unstarted, load_checkpoint, read_config, write_eval
 from hatrl.vec import make_vector_env
 
 
@@ -112,6 +111,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     """Train ``cfg`` into run directory ``out`` (or continue it with ``resume``). Returns the run path."""
     out = Path(out)
     run: RunDir | None = None
+    if resume and discard_unstarted(out):  # killed before its first checkpoint: nothing to continue, start over
+        resume = False
     if resume:
         run = RunDir.open_resume(out, cfg)
     else:
@@ -122,6 +123,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             check_transfer_source(cfg)  # fail before building anything when the source is unusable
     torch.set_num_threads(cfg.torch_threads)
     engine, envs = build(cfg, full_info=False)  # validates the task, method and kwargs before anything is written
+    made_dir = not out.exists()
     try:
         if resume and (out / CHECKPOINT).exists():
             engine.load_state_dict(load_checkpoint(out)["engine"])
@@ -131,7 +133,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             engine.reset(cfg.seed)
         if run is None:
             run = RunDir.create(out, cfg)
-        for stale in out.glob(CHECKPOINT + ".tmp*"):  # torn writes of a killed run
+        for stale in out.glob(CHECKPOINT + ".*.tmp"):  # torn writes of a killed run
             stale.unlink()
         total = cfg.num_updates
         if engine.update_idx >= total:
@@ -140,6 +142,11 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         run.open_progress(keep_updates=engine.update_idx)
         run.open_evals(keep_updates=engine.update_idx)
         _loop(cfg, engine, run, total, progress)
+    except BaseException:  # a run that dies before its first checkpoint leaves nothing to block the retry
+        if run is not None:
+            run.close()
+        discard_unstarted(out, remove_dir=made_dir)
+        raise
     finally:
         if run is not None:
             run.close()
@@ -156,14 +163,17 @@ def _loop(cfg: TrainConfig, engine: PPO, run: RunDir, total: int, progress: bool
                    desc=Path(run.path).name, file=sys.stderr, mininterval=1.0)
     last_good = engine.update_idx if (run.path / CHECKPOINT).exists() else None
     eval_envs = make_vector_env(cfg.task, 1, "sync", cfg.env_kwargs) if cfg.eval_every else None
+
+    def kept() -> str:
+        return (f"the last good checkpoint (update {last_good}) is kept in {run.path / CHECKPOINT}"
+                if last_good is not None else "no checkpoint had been written yet")
+
     try:
         while engine.update_idx < total:
             try:
                 row = engine.iterate()
             except NonFiniteError as e:
-                kept = (f"the last good checkpoint (update {last_good}) is kept in {run.path / CHECKPOINT}"
-                        if last_good is not None else "no checkpoint had been written yet")
-                raise NonFiniteError(f"{e}; training stopped, {kept}") from None
+                raise NonFiniteError(f"{e}; training stopped, {kept()}") from None
             run.log(row)
             if bar is not None:
                 ret = row["rollout/episode_return_mean"]
@@ -171,7 +181,11 @@ def _loop(cfg: TrainConfig, engine: PPO, run: RunDir, total: int, progress: bool
                                 refresh=False)
                 bar.update(cfg.batch_size)
             if engine.update_idx % cfg.checkpoint_every == 0 or engine.update_idx == total:
-                run.save_checkpoint(checkpoint_payload(cfg, engine))
+                try:
+                    run.save_checkpoint(checkpoint_payload(cfg, engine))
+                except StorageError as e:
+                    resume = "; make room, then continue with --resume" if last_good is not None else ""
+                    raise StorageError(f"{e}; training stopped, {kept()}{resume}") from e
                 last_good = engine.update_idx
             if eval_envs is not None and (engine.update_idx % cfg.eval_every == 0 or engine.update_idx == total):
                 run.log_eval({"update": engine.update_idx, "env_steps": engine.env_steps,
@@ -221,11 +235,11 @@ def _mean_dicts(rows: list[dict[str, float]]) -> dict[str, float]:
 def evaluate(run_dir: str | Path, episodes: int = 10, seed: int = 0,
              deterministic: bool = True) -> dict[str, Any]:
     """:func:`evaluate_policy`, then write the result to ``eval.json`` and append it to ``eval_history.jsonl``."""
-    result = evaluate_policy(run_dir, episodes, seed, deterministic)
     run_dir = Path(run_dir)
-    (run_dir / "eval.json").write_text(json.dumps(result, indent=2))
-    with open(run_dir / "eval_history.jsonl", "a") as fh:
-        fh.write(json.dumps(result) + "\n")
+    read_config(run_dir)  # a clear error for a directory that holds no run, before the write probe
+    check_writable(run_dir, "eval.json")  # before the episodes, not after them
+    result = evaluate_policy(run_dir, episodes, seed, deterministic)
+    write_eval(run_dir, result)
     return result
 
 
