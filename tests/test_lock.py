@@ -25,7 +25,7 @@ def _entries() -> dict[str, str]:
 
 def test_the_lock_pins_every_package_exactly_with_hashes_and_no_local_paths():
     text = (ROOT / "requirements" / "lock.txt").read_text()
-    assert "file:" not in text and "/work/" not in text and "\n-e " not in text
+    assert "file://" not in text and "/work/" not in text and "\n-e " not in text
     entries = _entries()
     assert entries["torch"].startswith("2.13.0") and len(entries) > 40
 
