@@ -52,6 +52,11 @@ CANDIDATES: dict[str, dict] = {
                                                            "progress_reward_weight": 3.0}},
     "ant-progress": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0],
                                                  "healthy_reward": 0.1}},
+    "ant-p3-zoo": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0],
+                                               "progress_reward_weight": 3.0},
+                   "ppo": {"n_steps": 512, "minibatch_size": 32, "lr": 2e-5, "gamma": 0.98, "gae_lambda": 0.8,
+                           "clip_coef": 0.1, "max_grad_norm": 0.6, "vf_coef": 0.677},
+                   "flat": {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0}},
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
 }
@@ -63,7 +68,12 @@ lowest height, no upper bound) in MuJoCo's units: 0.05·Σa², a tenth of Ant-v5
 jump. ``ant-pybullet-progress3``: the same with progress towards the goal weighted 3x against survival.
 ``ant-progress``: the same with a survival bonus of 0.1 instead of 1 per step, so that standing still earns little
 and progress towards the goal dominates the return (the goal-reaching ants of hierarchical RL, e.g. HIRO's, earn
-no survival bonus at all)."""
+no survival bonus at all). ``ant-p3-zoo``: ``ant-pybullet-progress3`` with the PPO settings that
+rl-baselines3-zoo tuned for Ant (lr 2e-5, 512 steps per update, minibatch 32, gamma 0.98, lambda 0.8, clip 0.1;
+flat policy 256x256 ReLU, initial std exp(-2)): the default PPO's policy std collapses on the ant (entropy 5.8 ->
+-4 in 700k steps) while approx-KL per update climbs past 0.1.
+
+A candidate may also set ``ppo`` (PPO flags, every method) and ``flat`` (the flat policy's kwargs)."""
 
 METHODS = {"flat": ("gaussian", "flat"), "hat": ("hat", None)}
 """Method key -> (``--method``, policy-kwargs preset): ``flat`` starts at the composite's initial std 0.5."""
@@ -83,11 +93,14 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
 
     c = CANDIDATES[cand]
     m, preset = METHODS[method]
-    policy = {"log_std_init": FLAT_LOG_STD_INIT} if preset == "flat" else {}
+    policy = {"log_std_init": FLAT_LOG_STD_INIT, **c.get("flat", {})} if preset == "flat" else {}
+    ppo = [a for k, v in c.get("ppo", {}).items() for a in (f"--{k.replace('_', '-')}", str(v))]
+    # evaluations every eval_every updates of the default 2048 steps, whatever the candidate's rollout length
+    every = max(1, eval_every * 2048 // int(c.get("ppo", {}).get("n_steps", 2048)))
     cmd = [sys.executable, "-m", "hatrl.cli", "train", "--task", c["task"], "--method", m, "--steps", str(steps),
            "--seed", str(seed), "--env-kwargs", json.dumps(c["env_kwargs"]), "--policy-kwargs", json.dumps(policy),
-           "--eval-every", str(eval_every), "--eval-episodes", "5", "--tensorboard", "false", "--quiet",
-           "--out", str(out)]
+           "--eval-every", str(every), "--eval-episodes", "5", "--tensorboard", "false", "--quiet",
+           *ppo, "--out", str(out)]
     if (out / "config.json").exists():
         cmd.append("--resume")
     return cmd
@@ -217,7 +230,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--methods", default="flat,hat", help="comma-separated, of: flat, hat")
     ap.add_argument("--seeds", default="0", help="comma-separated seeds")
     ap.add_argument("--steps", type=int, default=2_000_000)
-    ap.add_argument("--eval-every", type=int, default=25, help="updates of 2048 steps between evaluations")
+    ap.add_argument("--eval-every", type=int, default=25, help="evaluations every this many x 2048 env steps")
     ap.add_argument("--jobs", type=int, default=1, help="runs at once (one CPU core each)")
     ap.add_argument("--runs", type=Path, default=HERE.parent / "runs" / NAME)
     ap.add_argument("--marks", default="250000,500000,1000000,2000000", help="env steps tabulated")

@@ -184,3 +184,23 @@ def test_console_script_help_and_tasks():
     assert res.returncode == 0 and "train" in res.stdout and "evaluate" in res.stdout
     res = subprocess.run([str(exe), "train", "--out", "/nonexistent/x"], capture_output=True, text=True)
     assert res.returncode == 2 and "--task is required" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_evaluate_on_another_task_measures_the_transfer_gap_and_keeps_eval_json(tmp_path, capsys):
+    import json
+
+    run = tmp_path / "ant"
+    assert main(["train", "--task", "hatrl/AntContinuousGoal-v0", "--steps", "64", "--n-steps", "64",
+                 "--minibatch-size", "32", "--quiet", "--tensorboard", "false", "--out", str(run)]) == 0
+    assert main(["evaluate", str(run), "--episodes", "1"]) == 0
+    own = (run / "eval.json").read_text()
+    assert main(["evaluate", str(run), "--episodes", "1", "--task", "hatrl/TransAntContinuousGoal-v0",
+                 "--env-kwargs", '{"max_episode_steps": 30}']) == 0
+    other = json.loads((run / "eval-TransAntContinuousGoal-v0.json").read_text())
+    assert other["task"] == "hatrl/TransAntContinuousGoal-v0" and other["length_mean"] <= 30
+    assert (run / "eval.json").read_text() == own  # the run's own evaluation untouched
+    capsys.readouterr()
+    assert main(["evaluate", str(run), "--task", "hatrl/WalkerTerrain-v0"]) == 2  # another robot
+    assert "other observation or action spaces" in capsys.readouterr().err
+    assert main(["evaluate", str(run), "--env-kwargs", "{}"]) == 2
+    assert "--env-kwargs needs --task" in capsys.readouterr().err

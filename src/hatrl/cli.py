@@ -139,10 +139,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
         if Path(args.video).suffix not in FORMATS:  # before the episodes run, not after
             raise ConfigError(f"--video {args.video}: name the file .mp4 or .gif")
-    res = evaluate(args.run_dir, episodes=args.episodes, seed=args.seed, deterministic=not args.stochastic)
+    if args.env_kwargs is not None and args.task is None:
+        raise ConfigError("--env-kwargs needs --task (the run's own task keeps its own keywords)")
+    env_kwargs = args.env_kwargs
+    res = evaluate(args.run_dir, episodes=args.episodes, seed=args.seed, deterministic=not args.stochastic,
+                   task=args.task, env_kwargs=env_kwargs)
+    from hatrl.runs import eval_file
+
     print(f"{res['task']} ({res['method']}, {res['env_steps_trained']} env steps): return "
           f"{res['return_mean']:.2f} ± {res['return_std']:.2f} over {res['episodes']} episodes "
-          f"(mean length {res['length_mean']:.0f}); wrote {Path(args.run_dir) / 'eval.json'}")
+          f"(mean length {res['length_mean']:.0f}); wrote {Path(args.run_dir) / eval_file(args.task)}")
     for title, d in (("reward terms per episode", res["reward_terms_mean"]),
                      ("at episode end", res["info_at_end_mean"])):
         if d:
@@ -247,6 +253,9 @@ def make_parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int, default=10, help="episodes to run (default: 10)")
     e.add_argument("--seed", type=int, default=0, help="seed of the evaluation envs (default: 0)")
     e.add_argument("--stochastic", action="store_true", help="sample actions instead of the mean")
+    e.add_argument("--task", default=None, help="evaluate on this task instead of the run's (same robot and "
+                   "observations, e.g. a pretraining on its transfer task); writes eval-<Name>.json")
+    e.add_argument("--env-kwargs", type=_json_dict, default=None, help="JSON keywords of --task (default: none)")
     v = e.add_argument_group("video (rendered headless: MUJOCO_GL=egl if unset)")
     v.add_argument("--video", metavar="PATH", default=None,
                    help="also render the policy's episodes (the same seeds) into PATH: .mp4 or .gif")

@@ -245,9 +245,14 @@ def atomic_write_text(path: Path, text: str) -> None:
     write_atomic(path, text.encode())
 
 
-def write_eval(path: Path, result: dict[str, Any]) -> None:
-    """Write an evaluation's ``result`` to ``path/eval.json`` and append it to ``path/eval_history.jsonl``."""
-    atomic_write_text(Path(path) / EVAL, json.dumps(result, indent=2))
+def eval_file(task: str | None = None) -> str:
+    """``eval.json``, or for an evaluation on another task than the run's, ``eval-<Name>.json``."""
+    return EVAL if task is None else f"eval-{task.split('/')[-1]}.json"
+
+
+def write_eval(path: Path, result: dict[str, Any], name: str = EVAL) -> None:
+    """Write an evaluation's ``result`` to ``path/name`` and append it to ``path/eval_history.jsonl``."""
+    atomic_write_text(Path(path) / name, json.dumps(result, indent=2))
     try:
         with open(Path(path) / EVAL_HISTORY, "a") as fh:
             fh.write(json.dumps(result) + "\n")

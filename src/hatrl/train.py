@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -17,7 +18,16 @@ from hatrl.algos.ppo import PPO
 from hatrl.config import TrainConfig
 from hatrl.errors import ConfigError, NonFiniteError, StorageError
 from hatrl.methods import get_method
-from hatrl.runs import CHECKPOINT, RunDir, check_writable, discard_unstarted, load_checkpoint, read_config, write_eval
+from hatrl.runs import (
+    CHECKPOINT,
+    RunDir,
+    check_writable,
+    discard_unstarted,
+    eval_file,
+    load_checkpoint,
+    read_config,
+    write_eval,
+)
 from hatrl.vec import make_vector_env
 
 
@@ -232,21 +242,25 @@ def _mean_dicts(rows: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.mean([r[k] for r in rows if k in r])) for k in keys}
 
 
-def evaluate(run_dir: str | Path, episodes: int = 10, seed: int = 0,
-             deterministic: bool = True) -> dict[str, Any]:
-    """:func:`evaluate_policy`, then write the result to ``eval.json`` and append it to ``eval_history.jsonl``."""
+def evaluate(run_dir: str | Path, episodes: int = 10, seed: int = 0, deterministic: bool = True,
+             task: str | None = None, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """:func:`evaluate_policy`, then write the result to ``eval.json`` (``eval-<Name>.json`` for another
+    ``task``) and append it to ``eval_history.jsonl``."""
     run_dir = Path(run_dir)
     read_config(run_dir)  # a clear error for a directory that holds no run, before the write probe
-    check_writable(run_dir, "eval.json")  # before the episodes, not after them
-    result = evaluate_policy(run_dir, episodes, seed, deterministic)
-    write_eval(run_dir, result)
+    name = eval_file(task)
+    check_writable(run_dir, name)  # before the episodes, not after them
+    result = evaluate_policy(run_dir, episodes, seed, deterministic, task=task, env_kwargs=env_kwargs)
+    write_eval(run_dir, result, name)
     return result
 
 
-def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0,
-                    deterministic: bool = True) -> dict[str, Any]:
+def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0, deterministic: bool = True,
+                    task: str | None = None, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run ``episodes`` episodes of the run's policy (mean action unless not ``deterministic``) with its frozen
-    observation normalizer; writes nothing.
+    observation normalizer; writes nothing. ``task`` (with ``env_kwargs``, default none) evaluates it on another
+    task with the same observation and action spaces instead, e.g. a pretrained policy on its transfer task
+    (how large the transfer gap is).
 
     Besides the returns, the result holds the task's own measures where its ``info`` has numeric scalars:
     ``reward_terms_mean`` (per-episode sums of the ``reward_*`` terms, e.g. progress vs healthy bonus) and
@@ -257,10 +271,16 @@ def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0,
     run_dir = Path(run_dir)
     cfg = read_config(run_dir)
     ckpt = load_checkpoint(run_dir)
+    if task is not None:
+        cfg = dataclasses.replace(cfg, task=task, env_kwargs=dict(env_kwargs or {}))
     torch.set_num_threads(cfg.torch_threads)
     engine, envs = build(cfg, n_envs=1, vector="sync")
     try:
         st = ckpt["engine"]
+        if ckpt["observation_space"] != envs.single_observation_space or \
+                ckpt["action_space"] != envs.single_action_space:
+            raise ConfigError(f"{cfg.task} has other observation or action spaces than the run's task: its policy "
+                              "cannot act there (evaluate on a task of the same robot and observations)")
         engine.policy.load_state_dict(st["policy"])
         engine.obs_norm.load_state_dict(st["obs_norm"])
         result = run_episodes(engine, envs, episodes, seed, deterministic)
