@@ -20,7 +20,7 @@ from typing import Any, Protocol
 
 from hatrl.errors import ConfigError
 from hatrl.experiments.jobs import Job
-from hatrl.experiments.work import execute, execute_logged, safe_name, sweep_dir
+from hatrl.experiments.work import execute, execute_logged, results_id, safe_name, sweep_dir
 from hatrl.runs import atomic_write_text
 
 Outcome = dict[str, Any]
@@ -150,10 +150,17 @@ class RayBackend:
     """Jobs as Ray tasks (``num_cpus=1`` each: one torch thread, one env, as locally).
 
     ``address``: ``None`` starts (or reuses) a local Ray instance; ``auto`` joins the cluster this machine belongs
-    to; ``ray://host:10001`` connects through Ray Client. Every worker writes to ``out``, which must be the same
-    path on the driver and on every node (a shared filesystem), as the driver reads results to skip finished
-    jobs, to measure progress and to write the report. Ray's own retries are off: the scheduler retries, records
-    errors and blocks dependents the same way as locally.
+    to; ``HOST:PORT`` the cluster whose head is there; ``ray://host:10001`` connects through Ray Client. Every
+    worker writes to ``out``, which must be the same path on the driver and on every node (a shared filesystem),
+    as the driver reads results to skip finished jobs, to measure progress and to write the report, and a job
+    resumed on another node needs its checkpoint. A task first checks that its node sees ``out`` (the driver's
+    :func:`~hatrl.experiments.work.results_id`) and fails with a one-line error otherwise, instead of training
+    from scratch on that node's own disk.
+
+    Ray's own retries are off: the scheduler retries, records errors and blocks dependents the same way as
+    locally. A task whose node died (:class:`ray.exceptions.NodeDiedError`: the raylet was killed, the machine
+    was preempted) ends with ``lost`` set in its outcome: the scheduler resubmits it without counting it as a
+    failure, and it resumes from its checkpoint on a node that is alive.
     """
 
     def __init__(self, out: Path, address: str | None, workers: int | None) -> None:
@@ -168,12 +175,13 @@ class RayBackend:
             except (ConnectionError, ValueError, RuntimeError) as e:
                 raise ConfigError(f"cannot connect to Ray at {address or 'a new local instance'}: {e}") from e
         self.out = out
+        self._id = results_id(out)
         self.slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._remote = ray.remote(num_cpus=1, max_retries=0)(execute_logged)
         self._refs: dict[Any, str] = {}
 
     def submit(self, job: Job) -> None:
-        self._refs[self._remote.remote(job.to_dict(), str(self.out))] = job.id
+        self._refs[self._remote.remote(job.to_dict(), str(self.out), self._id)] = job.id
 
     def wait(self, timeout: float) -> list[tuple[str, Outcome]]:
         if not self._refs:
@@ -185,7 +193,10 @@ class RayBackend:
             jid = self._refs.pop(ref)
             try:
                 res = self._ray.get(ref)
-            except Exception as e:  # the worker died (node lost, OOM) or Ray failed: a failed attempt
+            except self._ray.exceptions.NodeDiedError as e:  # not the job's doing: run it again elsewhere
+                why = str(e).split(". This can happen")[0]  # the node's address and id, without Ray's advice
+                res = {"status": "failed", "error": f"node lost: NodeDiedError: {why}", "wall_s": 0.0, "lost": True}
+            except Exception as e:  # the worker died (OOM kill, segfault) or Ray failed: a failed attempt
                 res = {"status": "failed", "error": f"Ray task failed: {type(e).__name__}: {e}", "wall_s": 0.0}
             ended.append((jid, res))
         return ended

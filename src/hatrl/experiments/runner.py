@@ -13,6 +13,10 @@
   (not after a :class:`~hatrl.errors.HatrlError`: a bad config or a diverged run fails the same way again);
   the jobs that need it are then reported *blocked*. The sweep's result (and the CLI's exit status) says whether
   everything finished. A rerun tries failed jobs again.
+* **Lost nodes** (Ray). A job whose node died under it is not a failure of the job: it is recorded *lost* (event
+  ``lost``, listed in ``status.json``'s ``lost``) and resubmitted at once, without using a retry, up to
+  :data:`LOST_RETRIES` times; the new attempt resumes from the run's checkpoint on a live node (its ``done``
+  event says from which update: ``resumed_from``).
 * **Order.** Seed by seed, and within a seed the job heading the longest chain of work first (a HAT pretraining
   before a flat one, a pretraining before the Scratch runs): an interrupted sweep leaves complete seeds across
   methods, and the slowest chains do not start last.
@@ -37,6 +41,9 @@ from hatrl.experiments.work import BUSY, is_finished, is_locked, last_update, sa
 from hatrl.runs import atomic_write_text
 
 BUSY_RETRY_S = 5.0
+LOST_RETRIES = 3
+"""Attempts of one job that may lose their node before it counts as failed (a job that brings its node down,
+e.g. by exhausting its memory, must not loop)."""
 
 
 @dataclass
@@ -126,6 +133,7 @@ class Sweep:
         self._progress: dict[str, int] = {}  # job -> updates done (last poll)
         self._steps_done = 0  # env steps finished in this sweep by ended jobs
         self._work: dict[str, list[float]] = {}  # method -> [env steps, wall seconds] of ended attempts
+        self._lost: list[dict[str, Any]] = []  # attempts that lost their node in this sweep
         self._t0 = time.time()
 
     # ---------------------------------------------------------------- records
@@ -142,6 +150,8 @@ class Sweep:
             rec["attempts"] = rec.get("attempts", 0) + 1
         if outcome is not None:
             rec["wall_s"] = outcome.get("wall_s")
+            if outcome.get("resumed_from"):
+                rec["resumed_from"] = outcome["resumed_from"]
             if outcome.get("cpu_s") is not None:
                 rec["cpu_s"] = outcome["cpu_s"]
             if outcome.get("status") == "failed":
@@ -155,6 +165,8 @@ class Sweep:
                 ev["attempt"] = attempt
             if outcome and outcome.get("error"):
                 ev["error"] = outcome["error"]
+            if outcome and outcome.get("resumed_from"):
+                ev["resumed_from"] = outcome["resumed_from"]
             fh.write(json.dumps(ev) + "\n")
 
     # ---------------------------------------------------------------- progress
@@ -200,7 +212,7 @@ class Sweep:
             run_info.append({"job": j, "fraction": round(frac, 3)})
         return {"sweep": self.name, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "total": len(self.graph),
                 "done": len(done), "running": run_info, "failed": failed, "blocked": len(blocked),
-                "pending": len(pending), "steps_per_s": None if rate != rate else round(rate, 1),
+                "lost": self._lost, "pending": len(pending), "steps_per_s": None if rate != rate else round(rate, 1),
                 "remaining_steps": remaining, "eta_s": None if eta != eta else round(eta)}
 
     def _method(self, job: Job) -> str:
@@ -245,7 +257,9 @@ class Sweep:
         rate = snap["steps_per_s"]
         running = ", ".join(f"{r['job'].removeprefix('runs/')} {100 * r['fraction']:.0f}%" for r in snap["running"])
         return (f"{self.name}: {snap['done']}/{snap['total']} done, {len(snap['running'])} running, "
-                f"{len(snap['failed'])} failed, {snap['blocked']} blocked, {snap['pending']} pending | "
+                f"{len(snap['failed'])} failed, {snap['blocked']} blocked, "
+                + (f"{len(snap['lost'])} lost to dead nodes, " if snap["lost"] else "")
+                + f"{snap['pending']} pending | "
                 f"{'?' if rate is None else f'{rate:.0f}'} steps/s | "
                 f"ETA {_fmt_duration(snap['eta_s'] if snap['eta_s'] is not None else float('nan'))}"
                 + (f" | {running}" if running else ""))
@@ -272,6 +286,7 @@ class Sweep:
         failed: dict[str, str] = {}
         blocked: set[str] = set()
         attempts: dict[str, int] = {}
+        lost: dict[str, int] = {}  # job -> attempts that lost their node (not counted as retries)
         not_before: dict[str, float] = {}
         waiting: set[str] = set()
         last_status = 0.0
@@ -318,11 +333,24 @@ class Sweep:
                         self._steps_done += self._remaining_from_start(job)
                         self._account(job)
                         self._record(job, "done", attempts[jid], outcome)
-                        self.view.event(f"done    {jid} ({_fmt_duration(outcome.get('wall_s') or 0.0)})")
+                        resumed = f", resumed from update {outcome['resumed_from']}" if outcome.get("resumed_from") \
+                            else ""
+                        self.view.event(f"done    {jid} ({_fmt_duration(outcome.get('wall_s') or 0.0)}{resumed})")
                     elif status == BUSY:  # locked between our check and the worker's start (the job's record
                         # says "running": it is, in the other sweep, which records its end)
                         attempts[jid] -= 1
                         not_before[jid] = time.time() + BUSY_RETRY_S
+                        self._insert(pending, jid)
+                    elif outcome.get("lost") and lost.get(jid, 0) < LOST_RETRIES:
+                        lost[jid] = lost.get(jid, 0) + 1
+                        self._poll_progress([jid])
+                        self._steps_done += self._remaining_from_start(job)
+                        self._account(job)
+                        self._record(job, "lost", attempts[jid], outcome)
+                        self._lost.append({"job": jid, "attempt": attempts[jid], "error": outcome.get("error")})
+                        self.view.event(f"LOST    {jid} (attempt {attempts[jid]}; resubmitted, it resumes from its "
+                                        f"checkpoint): {outcome.get('error')}")
+                        self._started.pop(jid, None)
                         self._insert(pending, jid)
                     else:
                         err = outcome.get("error") or "unknown error"
@@ -330,7 +358,7 @@ class Sweep:
                         self._steps_done += self._remaining_from_start(job)
                         self._account(job)
                         self._record(job, "failed", attempts[jid], outcome)
-                        if attempts[jid] <= self.retries and outcome.get("retry", True):
+                        if attempts[jid] - lost.get(jid, 0) <= self.retries and outcome.get("retry", True):
                             self.view.event(f"FAILED  {jid} (attempt {attempts[jid]}, will retry): {err}")
                             self._started.pop(jid, None)
                             self._insert(pending, jid)

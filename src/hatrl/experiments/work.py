@@ -6,6 +6,8 @@ Everything a job writes lies under the results directory, so a cluster needs onl
     <out>/sweep/logs/<job>.log         the job's stdout/stderr, every attempt appended
     <out>/sweep/locks/<job>.lock       held (``flock``) while the job runs: two sweeps never run one job at once
     <out>/sweep/done/<job>.stamp       the verified-complete checkpoint's mtime and size (skips reloading it)
+    <out>/sweep/results-id             a random id the Ray driver writes: a node that does not see it does not see
+                                       the results directory (:func:`check_results_dir`)
 
 Finished is decided from the results themselves, not from a sweep's bookkeeping: a run is finished when its
 checkpoint holds every update of its config; a rollout when its ``rollout.json`` exists (written atomically).
@@ -21,9 +23,11 @@ import json
 import os
 import resource
 import shutil
+import socket
 import sys
 import time
 import traceback
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -34,6 +38,7 @@ from hatrl.experiments.jobs import Job
 from hatrl.runs import CHECKPOINT, CONFIG, PROGRESS, RunDir, atomic_write_text, read_config
 
 ROLLOUT_FILE = "rollout.json"
+RESULTS_ID = "results-id"
 BUSY = "busy"
 """Outcome status of a job whose lock another process holds (another sweep runs it): not a failure."""
 
@@ -176,19 +181,26 @@ def _resume_config(cfg: TrainConfig, run: Path) -> TrainConfig:
     return cfg
 
 
-def _train(job: Job, out: Path) -> None:
+def _train(job: Job, out: Path) -> int:
+    """Train ``job``'s run to completion; returns the update it resumed from (0: it started afresh)."""
     from hatrl.train import train
 
     run = out / job.id
     cfg = job.train_config(out)
+    existed = (run / CONFIG).exists()
     if job.kind == "extend":
         _stage_from(job, out, cfg)
     if (run / CONFIG).exists():
+        start = max(0, checkpoint_updates(run)) if existed else 0  # a stage just made starts, not resumes
+        if start:
+            print(f"resuming {job.id} from its checkpoint at update {start}/{cfg.num_updates}", flush=True)
         train(_resume_config(cfg, run), run, resume=True, progress=False)
+        return start
     else:
         if run.exists() and not any(run.iterdir()):
             run.rmdir()
         train(cfg, run, resume=False, progress=False)
+    return 0
 
 
 def _stage_from(job: Job, out: Path, cfg: TrainConfig) -> None:
@@ -237,18 +249,24 @@ def _cpu_s() -> float:
 
 def execute(job: Job, out: Path) -> dict[str, Any]:
     """Run ``job`` to completion under its lock; never raises: returns ``{"status": "done" | "failed" | "busy",
-    "error", "traceback", "wall_s", "cpu_s"}``. A job already finished returns done at once (idempotent)."""
+    "error", "traceback", "wall_s", "cpu_s", "resumed_from"}`` (``resumed_from``: the checkpoint's update an
+    interrupted run went on from). A job already finished returns done at once (idempotent)."""
     t0, c0 = time.time(), _cpu_s()
     with job_lock(out, job) as got:
         if not got:
             return {"status": BUSY, "error": "locked by another process", "wall_s": 0.0}
         try:
+            start = 0
             if not is_finished(job, out):
-                _train(job, out) if job.kind in ("train", "extend") else _rollout(job, out)
+                if job.kind in ("train", "extend"):
+                    start = _train(job, out)
+                else:
+                    _rollout(job, out)
             if not is_finished(job, out):
                 raise RuntimeError(f"{job.id} returned but its results are incomplete")
             mark_done(out, job)
-            return {"status": "done", "wall_s": time.time() - t0, "cpu_s": _cpu_s() - c0}
+            res = {"status": "done", "wall_s": time.time() - t0, "cpu_s": _cpu_s() - c0}
+            return res | ({"resumed_from": start} if start else {})
         except BaseException as e:  # noqa: BLE001 (a worker reports every failure, KeyboardInterrupt included)
             tb = traceback.format_exc()
             print(tb, file=sys.stderr, flush=True)
@@ -258,10 +276,40 @@ def execute(job: Job, out: Path) -> dict[str, Any]:
                     "wall_s": time.time() - t0, "retry": not isinstance(e, HatrlError)}
 
 
-def execute_logged(job_dict: dict[str, Any], out: str) -> dict[str, Any]:
+def results_id(out: Path) -> str:
+    """The results directory's id (:data:`RESULTS_ID`), written on first use; the Ray driver calls it."""
+    f = sweep_dir(out) / RESULTS_ID
+    with contextlib.suppress(OSError):
+        return f.read_text().strip()
+    f.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(f, uuid.uuid4().hex)  # two drivers at once: the last rename wins, and both read it back
+    return f.read_text().strip()
+
+
+def check_results_dir(out: Path, expected_id: str) -> None:
+    """Raise a one-line :class:`RunDirError` unless this process sees the driver's results directory ``out``
+    (its id is ``expected_id``): a node without the shared filesystem would otherwise create ``out`` on its own
+    disk and train every job from scratch there, out of the driver's sight."""
+    try:
+        found = (sweep_dir(out) / RESULTS_ID).read_text().strip()
+    except OSError:
+        found = None
+    if found != expected_id:
+        what = "does not exist" if not out.exists() else "is not the driver's results directory"
+        raise RunDirError(f"{out} {what} on node {socket.gethostname()}: every node must see the results directory "
+                          "at the same path (mount the shared filesystem there; README, 'Paper scale')")
+
+
+def execute_logged(job_dict: dict[str, Any], out: str, expected_id: str | None = None) -> dict[str, Any]:
     """:func:`execute` with the job's stdout/stderr appended to its log file (Ray's entry point: Python-level
-    redirection, since a Ray worker process runs many tasks)."""
+    redirection, since a Ray worker process runs many tasks). With ``expected_id`` (the driver's
+    :func:`results_id`) it first checks that this node sees the results directory, and creates nothing when not."""
     job, root = Job.from_dict(job_dict), Path(out)
+    if expected_id is not None:
+        try:
+            check_results_dir(root, expected_id)
+        except RunDirError as e:
+            return {"status": "failed", "error": f"RunDirError: {e}", "wall_s": 0.0, "retry": False}
     log = sweep_dir(root) / "logs" / (safe_name(job.id) + ".log")
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as fh, contextlib.redirect_stdout(fh), contextlib.redirect_stderr(fh):
