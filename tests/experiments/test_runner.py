@@ -8,6 +8,7 @@ import json
 import multiprocessing as mp
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -292,8 +293,44 @@ def test_ray_backend_runs_the_same_sweep(tmp_path):
             assert is_finished(job, out)
         again = Sweep(graph, out, RayBackend(out, None, None)).run()
         assert sorted(again.skipped) == sorted(graph.jobs)
+
+        # a node that does not see the results directory (no shared filesystem there): the job fails at once, with
+        # the path and the fix, and creates nothing on that node (simulated: the directory goes after the driver
+        # wrote its id; the sweep's own records come back)
+        lonely = tmp_path / "lonely"
+        be = RayBackend(lonely, None, None)
+        shutil.rmtree(lonely, ignore_errors=True)
+        job = next(j for j in graph.jobs.values() if "scratch" in j.id)
+        graph.jobs = {job.id: job}
+        res = Sweep(graph, lonely, be, retries=2).run()
+        err = res.failed[job.id]
+        assert err.startswith(f"RunDirError: {lonely} is not the driver's results directory on node ")
+        assert "mount the shared filesystem" in err
+        assert "\n" not in err and not (lonely / job.id).exists()
+        assert not (lonely / "sweep" / "logs" / (job.id.replace("/", "__") + ".log")).exists()
+        assert [e["event"] for e in events(lonely)] == ["running", "failed"]  # not retried: it would fail again
     finally:
         ray.shutdown()
+
+
+def test_a_job_on_a_node_without_the_results_directory_fails_with_the_path_and_the_fix(tmp_path):
+    from hatrl.experiments.work import execute_logged, results_id
+
+    graph, _ = plan([toy_experiment()], dataclasses.replace(TOY_SCALE, seeds=1))
+    job = next(j for j in graph.jobs.values() if "scratch" in j.id)
+    out = tmp_path / "res"
+    rid = results_id(out)
+    assert results_id(out) == rid and len(rid) == 32  # written once, then read
+    missing = tmp_path / "not-mounted"
+    res = execute_logged(job.to_dict(), str(missing), rid)
+    assert res["status"] == "failed" and res["retry"] is False and not missing.exists()
+    assert res["error"].startswith(f"RunDirError: {missing} does not exist on node ") and "\n" not in res["error"]
+    other = tmp_path / "other"  # a directory at that path, but another one (a node's stale local copy)
+    results_id(other)
+    res = execute_logged(job.to_dict(), str(other), rid)
+    assert f"{other} is not the driver's results directory on node " in res["error"]
+    assert not (other / job.id).exists() and not (other / "sweep" / "logs").exists()
+    assert execute_logged(job.to_dict(), str(out), rid)["status"] == "done"
 
 
 def test_a_user_error_is_not_retried(tmp_path):
