@@ -7,6 +7,7 @@ import contextlib
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -26,6 +27,7 @@ from hatrl.experiments.jobs import plan
 from hatrl.experiments.runner import Sweep
 
 ray = pytest.importorskip("ray")
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="finds the cluster's processes in /proc")
 
 HERE = Path(__file__).resolve().parent
 # Ray replaces 127.0.0.1 by this machine's outward address wherever it meets it (`ray start --node-ip-address`,
@@ -163,6 +165,7 @@ def cluster() -> Iterator[Cluster]:
         yield c
     finally:
         c.stop()
+        shutil.rmtree(root, ignore_errors=True)
 
 
 def events(out: Path) -> list[dict]:
@@ -251,15 +254,16 @@ def test_a_sweep_survives_losing_a_node_mid_job_and_its_results_equal_a_sweep_th
 
     # the records say what happened
     ev = [e for e in events(out) if e["job"] == jid]
-    assert [(e["event"], e["attempt"]) for e in ev] == [("running", 1), ("lost", 1), ("running", 2), ("done", 2)]
+    seq = [(e["event"], e["attempt"]) for e in ev]  # ("running", 2) twice if the lost worker held its lock a while
+    assert seq[:2] == [("running", 1), ("lost", 1)] and set(seq[2:-1]) == {("running", 2)} and seq[-1] == ("done", 2)
     assert ev[1]["error"].startswith("node lost: NodeDiedError") and "127.0.0.1" in ev[1]["error"]
-    assert ev[3]["resumed_from"] >= n_kill  # resumed from its checkpoint, not from scratch
+    assert ev[-1]["resumed_from"] >= n_kill  # resumed from its checkpoint, not from scratch
     status = json.loads((out / "sweep" / "status.json").read_text())
     assert status["done"] == len(graph) and [(x["job"], x["attempt"]) for x in status["lost"]] == [(jid, 1)]
     rec = json.loads((out / "sweep" / "jobs" / (jid.replace("/", "__") + ".json")).read_text())
-    assert rec["status"] == "done" and rec["attempts"] == 2 and rec["resumed_from"] == ev[3]["resumed_from"]
+    assert rec["status"] == "done" and rec["attempts"] == 2 and rec["resumed_from"] == ev[-1]["resumed_from"]
     assert [e["attempt"] for e in rec["errors"]] == [1] and rec["errors"][0]["error"] == ev[1]["error"]
-    assert f"LOST    {jid} (attempt 1; resubmitted" in text and f"resumed from update {ev[3]['resumed_from']}" in text
+    assert f"LOST    {jid} (attempt 1; resubmitted" in text and f"resumed from update {ev[-1]['resumed_from']}" in text
     assert all(e["event"] in ("running", "done") for e in events(out) if e["job"] != jid)
 
     # every job's results equal a sweep's that lost nothing (local workers), update for update
