@@ -261,7 +261,8 @@ def test_a_sweep_survives_losing_a_node_mid_job_and_its_results_equal_a_sweep_th
     status = json.loads((out / "sweep" / "status.json").read_text())
     assert status["done"] == len(graph) and [(x["job"], x["attempt"]) for x in status["lost"]] == [(jid, 1)]
     rec = json.loads((out / "sweep" / "jobs" / (jid.replace("/", "__") + ".json")).read_text())
-    assert rec["status"] == "done" and rec["attempts"] == 2 and rec["resumed_from"] == ev[-1]["resumed_from"]
+    assert rec["status"] == "done" and rec["attempts"] == sum(e == "running" for e, _ in seq)
+    assert rec["resumed_from"] == ev[-1]["resumed_from"]
     assert [e["attempt"] for e in rec["errors"]] == [1] and rec["errors"][0]["error"] == ev[1]["error"]
     assert f"LOST    {jid} (attempt 1; resubmitted" in text and f"resumed from update {ev[-1]['resumed_from']}" in text
     assert all(e["event"] in ("running", "done") for e in events(out) if e["job"] != jid)

@@ -333,6 +333,50 @@ def test_a_job_on_a_node_without_the_results_directory_fails_with_the_path_and_t
     assert execute_logged(job.to_dict(), str(out), rid)["status"] == "done"
 
 
+class LosingBackend(LocalBackend):
+    """Local workers, but the first ``n`` attempts of every job lose their node at once (what the Ray backend
+    reports for a NodeDiedError)."""
+
+    LOST = {"status": "failed", "error": "node lost: NodeDiedError: Node IP: 10.0.0.2", "wall_s": 0.0, "lost": True}
+
+    def __init__(self, out: Path, workers: int, n: int) -> None:
+        super().__init__(out, workers)
+        self.n, self.lost, self.dying = n, {}, []
+
+    def submit(self, job) -> None:
+        if self.lost.get(job.id, 0) < self.n:
+            self.lost[job.id] = self.lost.get(job.id, 0) + 1
+            self.dying.append(job.id)
+        else:
+            super().submit(job)
+
+    def wait(self, timeout):
+        ended, self.dying = [(jid, dict(self.LOST)) for jid in self.dying], []
+        return ended + super().wait(0.0 if ended else timeout)
+
+
+def test_a_job_whose_node_died_is_resubmitted_without_using_a_retry_and_recorded_lost(tmp_path):
+    from hatrl.experiments.runner import LOST_RETRIES
+
+    graph, _ = plan([toy_experiment()], dataclasses.replace(TOY_SCALE, seeds=1))
+    job = next(j for j in graph.jobs.values() if "scratch" in j.id)
+    graph.jobs = {job.id: job}
+    buf = io.StringIO()
+    res = Sweep(graph, tmp_path / "a", LosingBackend(tmp_path / "a", 1, 1), retries=0,
+                view=LiveView(stream=buf, plain_every=0.0)).run()
+    assert res.ok and res.done == [job.id]
+    assert [(e["event"], e["attempt"]) for e in events(tmp_path / "a")] == [("running", 1), ("lost", 1),
+                                                                          ("running", 2), ("done", 2)]
+    status = json.loads((tmp_path / "a" / "sweep" / "status.json").read_text())
+    assert status["lost"] == [{"job": job.id, "attempt": 1, "error": "node lost: NodeDiedError: Node IP: 10.0.0.2"}]
+    assert f"LOST    {job.id} (attempt 1; resubmitted" in buf.getvalue() and "1 lost to dead nodes" in buf.getvalue()
+    # a job that loses its node every time (one that brings its node down) fails in the end, and retries count
+    res = Sweep(graph, tmp_path / "b", LosingBackend(tmp_path / "b", 1, 10**9), retries=1).run()
+    assert res.failed[job.id].startswith("node lost")
+    assert [e["event"] for e in events(tmp_path / "b")].count("lost") == LOST_RETRIES
+    assert [e["event"] for e in events(tmp_path / "b")].count("failed") == 2  # then 1 + --retries attempts
+
+
 def test_a_user_error_is_not_retried(tmp_path):
     exp = toy_experiment(source="hatrl_test/Counter-v0", target="hatrl_test/DictCounter-v0")  # obs sizes differ
     graph, _ = plan([exp], dataclasses.replace(TOY_SCALE, seeds=1))
