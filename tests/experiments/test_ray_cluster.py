@@ -49,7 +49,7 @@ TIMEOUT_S = 150.0
 """Hard bound on the whole test (cluster start, both sweeps, the loss and its detection)."""
 
 PENDULUM = "Pendulum-v1"  # Ray workers are not forked from the test: a task every process has registered
-FAULT_SCALE = dataclasses.replace(TOY_SCALE, seeds=1, pretrain_steps=64 * 40, transfer_steps=64 * 30)
+FAULT_SCALE = dataclasses.replace(TOY_SCALE, seeds=1, pretrain_steps=64 * 30, transfer_steps=64 * 20)
 
 
 def fault_experiment():

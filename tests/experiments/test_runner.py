@@ -406,7 +406,8 @@ def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destin
     out = tmp_path / "res"
     for rel, text in {"experiments/comparison.json": "{}", "runs/a/seed0/config.json": "{}",
                       "runs/a/seed0/progress.csv": "update\n1\n", "runs/a/seed0/checkpoint.pt": "x" * 100,
-                      "sweep/status.json": "{}", "sweep/locks/a.lock": "", "sweep/logs/a.log": "log",
+                      "sweep/status.json": "{}", "sweep/results-id": "0" * 32, "sweep/locks/a.lock": "",
+                      "sweep/logs/a.log": "log",
                       "sweep/outcomes/a.json": "{}", "report.md": "# r", "figures/f.png": "png"}.items():
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
         (out / rel).write_text(text)

@@ -277,12 +277,16 @@ def execute(job: Job, out: Path) -> dict[str, Any]:
 
 
 def results_id(out: Path) -> str:
-    """The results directory's id (:data:`RESULTS_ID`), written on first use; the Ray driver calls it."""
+    """The results directory's id (:data:`RESULTS_ID`), made on first use; the Ray driver calls it."""
     f = sweep_dir(out) / RESULTS_ID
-    with contextlib.suppress(OSError):
-        return f.read_text().strip()
-    f.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(f, uuid.uuid4().hex)  # two drivers at once: the last rename wins, and both read it back
+    if not f.exists():
+        f.parent.mkdir(parents=True, exist_ok=True)
+        rid = uuid.uuid4().hex
+        tmp = f.with_name(f"{f.name}.{rid}.tmp")
+        tmp.write_text(rid)
+        with contextlib.suppress(FileExistsError):  # two drivers at once: the first link wins, both read it
+            os.link(tmp, f)  # complete when it appears, and never replaced (a rename would change a live id)
+        tmp.unlink()
     return f.read_text().strip()
 
 
@@ -296,8 +300,9 @@ def check_results_dir(out: Path, expected_id: str) -> None:
         found = None
     if found != expected_id:
         what = "does not exist" if not out.exists() else "is not the driver's results directory"
-        raise RunDirError(f"{out} {what} on node {socket.gethostname()}: every node must see the results directory "
-                          "at the same path (mount the shared filesystem there; README, 'Paper scale')")
+        raise RunDirError(f"{out} {what} on node {socket.gethostname()}: every node must see the results "
+                          "directory at the same path (mount the shared filesystem there: README, 'Paper scale on "
+                          "a Ray cluster')")
 
 
 def execute_logged(job_dict: dict[str, Any], out: str, expected_id: str | None = None) -> dict[str, Any]:
