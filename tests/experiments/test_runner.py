@@ -8,6 +8,7 @@ import json
 import multiprocessing as mp
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -309,8 +310,88 @@ def test_ray_backend_runs_the_same_sweep(tmp_path):
             assert is_finished(job, out)
         again = Sweep(graph, out, RayBackend(out, None, None)).run()
         assert sorted(again.skipped) == sorted(graph.jobs)
+
+        # a node that does not see the results directory (no shared filesystem there): the job fails at once, with
+        # the path and the fix, and creates nothing on that node (simulated: the directory goes after the driver
+        # wrote its id; the sweep's own records come back)
+        lonely = tmp_path / "lonely"
+        be = RayBackend(lonely, None, None)
+        shutil.rmtree(lonely, ignore_errors=True)
+        job = next(j for j in graph.jobs.values() if "scratch" in j.id)
+        graph.jobs = {job.id: job}
+        res = Sweep(graph, lonely, be, retries=2).run()
+        err = res.failed[job.id]
+        assert err.startswith(f"RunDirError: {lonely} is not the driver's results directory on node ")
+        assert "mount the shared filesystem" in err
+        assert "\n" not in err and not (lonely / job.id).exists()
+        assert not (lonely / "sweep" / "logs" / (job.id.replace("/", "__") + ".log")).exists()
+        assert [e["event"] for e in events(lonely)] == ["running", "failed"]  # not retried: it would fail again
     finally:
         ray.shutdown()
+
+
+def test_a_job_on_a_node_without_the_results_directory_fails_with_the_path_and_the_fix(tmp_path):
+    from hatrl.experiments.work import execute_logged, results_id
+
+    graph, _ = plan([toy_experiment()], dataclasses.replace(TOY_SCALE, seeds=1))
+    job = next(j for j in graph.jobs.values() if "scratch" in j.id)
+    out = tmp_path / "res"
+    rid = results_id(out)
+    assert results_id(out) == rid and len(rid) == 32  # written once, then read
+    missing = tmp_path / "not-mounted"
+    res = execute_logged(job.to_dict(), str(missing), rid)
+    assert res["status"] == "failed" and res["retry"] is False and not missing.exists()
+    assert res["error"].startswith(f"RunDirError: {missing} does not exist on node ") and "\n" not in res["error"]
+    other = tmp_path / "other"  # a directory at that path, but another one (a node's stale local copy)
+    results_id(other)
+    res = execute_logged(job.to_dict(), str(other), rid)
+    assert f"{other} is not the driver's results directory on node " in res["error"]
+    assert not (other / job.id).exists() and not (other / "sweep" / "logs").exists()
+    assert execute_logged(job.to_dict(), str(out), rid)["status"] == "done"
+
+
+class LosingBackend(LocalBackend):
+    """Local workers, but the first ``n`` attempts of every job lose their node at once (what the Ray backend
+    reports for a NodeDiedError)."""
+
+    LOST = {"status": "failed", "error": "node lost: NodeDiedError: Node IP: 10.0.0.2", "wall_s": 0.0, "lost": True}
+
+    def __init__(self, out: Path, workers: int, n: int) -> None:
+        super().__init__(out, workers)
+        self.n, self.lost, self.dying = n, {}, []
+
+    def submit(self, job) -> None:
+        if self.lost.get(job.id, 0) < self.n:
+            self.lost[job.id] = self.lost.get(job.id, 0) + 1
+            self.dying.append(job.id)
+        else:
+            super().submit(job)
+
+    def wait(self, timeout):
+        ended, self.dying = [(jid, dict(self.LOST)) for jid in self.dying], []
+        return ended + super().wait(0.0 if ended else timeout)
+
+
+def test_a_job_whose_node_died_is_resubmitted_without_using_a_retry_and_recorded_lost(tmp_path):
+    from hatrl.experiments.runner import LOST_RETRIES
+
+    graph, _ = plan([toy_experiment()], dataclasses.replace(TOY_SCALE, seeds=1))
+    job = next(j for j in graph.jobs.values() if "scratch" in j.id)
+    graph.jobs = {job.id: job}
+    buf = io.StringIO()
+    res = Sweep(graph, tmp_path / "a", LosingBackend(tmp_path / "a", 1, 1), retries=0,
+                view=LiveView(stream=buf, plain_every=0.0)).run()
+    assert res.ok and res.done == [job.id]
+    assert [(e["event"], e["attempt"]) for e in events(tmp_path / "a")] == [("running", 1), ("lost", 1),
+                                                                          ("running", 2), ("done", 2)]
+    status = json.loads((tmp_path / "a" / "sweep" / "status.json").read_text())
+    assert status["lost"] == [{"job": job.id, "attempt": 1, "error": "node lost: NodeDiedError: Node IP: 10.0.0.2"}]
+    assert f"LOST    {job.id} (attempt 1; resubmitted" in buf.getvalue() and "1 lost to dead nodes" in buf.getvalue()
+    # a job that loses its node every time (one that brings its node down) fails in the end, and retries count
+    res = Sweep(graph, tmp_path / "b", LosingBackend(tmp_path / "b", 1, 10**9), retries=1).run()
+    assert res.failed[job.id].startswith("node lost")
+    assert [e["event"] for e in events(tmp_path / "b")].count("lost") == LOST_RETRIES
+    assert [e["event"] for e in events(tmp_path / "b")].count("failed") == 2  # then 1 + --retries attempts
 
 
 def test_a_user_error_is_not_retried(tmp_path):
@@ -342,7 +423,8 @@ def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destin
     out = tmp_path / "res"
     for rel, text in {"experiments/comparison.json": "{}", "runs/a/seed0/config.json": "{}",
                       "runs/a/seed0/progress.csv": "update\n1\n", "runs/a/seed0/checkpoint.pt": "x" * 100,
-                      "sweep/status.json": "{}", "sweep/locks/a.lock": "", "sweep/logs/a.log": "log",
+                      "sweep/status.json": "{}", "sweep/results-id": "0" * 32, "sweep/locks/a.lock": "",
+                      "sweep/logs/a.log": "log",
                       "sweep/outcomes/a.json": "{}", "report.md": "# r", "figures/f.png": "png"}.items():
         (out / rel).parent.mkdir(parents=True, exist_ok=True)
         (out / rel).write_text(text)
