@@ -29,6 +29,7 @@ import argparse
 import csv
 import datetime as dt
 import json
+import math
 import os
 import platform
 import subprocess
@@ -56,7 +57,10 @@ CANDIDATES: dict[str, dict] = {
                                                "progress_reward_weight": 3.0},
                    "ppo": {"n_steps": 512, "minibatch_size": 32, "lr": 2e-5, "gamma": 0.98, "gae_lambda": 0.8,
                            "clip_coef": 0.1, "max_grad_norm": 0.6, "vf_coef": 0.677},
-                   "flat": {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0}},
+                   "flat": {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0},
+                   # the composite's initial std the flat policy's, exp(-2): 8 primitives at w = 1/2 make a
+                   # precision 4 / sigma^2, so each primitive starts at log-std -2 + ln(4) / 2
+                   "hat": {"log_std_init": round(-2.0 + math.log(4.0) / 2, 3)}},
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
 }
@@ -73,7 +77,8 @@ rl-baselines3-zoo tuned for Ant (lr 2e-5, 512 steps per update, minibatch 32, ga
 flat policy 256x256 ReLU, initial std exp(-2)): the default PPO's policy std collapses on the ant (entropy 5.8 ->
 -4 in 700k steps) while approx-KL per update climbs past 0.1.
 
-A candidate may also set ``ppo`` (PPO flags, every method) and ``flat`` (the flat policy's kwargs)."""
+A candidate may also set ``ppo`` (PPO flags, every method), ``flat`` (the flat policy's kwargs) and ``hat`` (the
+composite's)."""
 
 METHODS = {"flat": ("gaussian", "flat"), "hat": ("hat", None)}
 """Method key -> (``--method``, policy-kwargs preset): ``flat`` starts at the composite's initial std 0.5."""
@@ -93,7 +98,7 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
 
     c = CANDIDATES[cand]
     m, preset = METHODS[method]
-    policy = {"log_std_init": FLAT_LOG_STD_INIT, **c.get("flat", {})} if preset == "flat" else {}
+    policy = {"log_std_init": FLAT_LOG_STD_INIT, **c.get("flat", {})} if preset == "flat" else c.get("hat", {})
     ppo = [a for k, v in c.get("ppo", {}).items() for a in (f"--{k.replace('_', '-')}", str(v))]
     # evaluations every eval_every updates of the default 2048 steps, whatever the candidate's rollout length
     every = max(1, eval_every * 2048 // int(c.get("ppo", {}).get("n_steps", 2048)))
@@ -183,9 +188,13 @@ def summarize(runs: Path, marks: list[int]) -> str:
                      f"{min(r['env_steps'] for r in last) / 1e6:.2f}M, "
                      f"{np.mean([r['skill'] for r in last]):.2f}, {np.mean([r['return'] for r in last]):.0f}, "
                      f"{np.mean([r['length'] for r in last]):.0f} | {tt} |")
-    lines += ["", "Candidates (task keywords): " + "; ".join(
-        f"`{k}`: {CANDIDATES[k]['task']} {json.dumps(CANDIDATES[k]['env_kwargs'])}"
-        for k in sorted({c for c, _ in groups}) if k in CANDIDATES), "", f"![skill curves]({NAME}.png)", ""]
+    lines += ["", "Candidates (task keywords; PPO and flat-policy settings where not the defaults):", ""]
+    lines += [f"- `{k}`: {CANDIDATES[k]['task']} {json.dumps(CANDIDATES[k]['env_kwargs'])}"
+              + (f"; PPO {json.dumps(CANDIDATES[k]['ppo'])}" if "ppo" in CANDIDATES[k] else "")
+              + (f"; flat {json.dumps(CANDIDATES[k]['flat'])}" if "flat" in CANDIDATES[k] else "")
+              + (f"; HAT {json.dumps(CANDIDATES[k]['hat'])}" if "hat" in CANDIDATES[k] else "")
+              for k in sorted({c for c, _ in groups}) if k in CANDIDATES]
+    lines += ["", f"![skill curves]({NAME}.png)", ""]
     _plot(groups)
     text = "\n".join(lines)
     f = RESULTS / f"{NAME}.md"

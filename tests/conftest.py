@@ -80,3 +80,24 @@ def tiny_config(task: str = "InvertedPendulum-v5", **kw) -> TrainConfig:
 @pytest.fixture
 def tiny():
     return tiny_config
+
+
+def train_interrupted(cfg: TrainConfig, out, monkeypatch, after: int) -> None:
+    """Train ``cfg`` into ``out`` and stop it as a kill between checkpoints would, after ``after`` updates (a
+    KeyboardInterrupt out of the next one); the engine is restored afterwards, so ``--resume`` runs normally."""
+    from hatrl.algos.ppo import PPO
+    from hatrl.train import train
+
+    calls = {"n": 0}
+    orig = PPO.iterate
+
+    def crash(self):
+        if calls["n"] == after:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return orig(self)
+
+    monkeypatch.setattr(PPO, "iterate", crash)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, out, progress=False)
+    monkeypatch.setattr(PPO, "iterate", orig)

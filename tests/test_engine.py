@@ -17,7 +17,7 @@ from hatrl.errors import NonFiniteError
 from hatrl.runs import load_checkpoint
 from hatrl.train import build, train
 from hatrl.vec import make_vector_env, restore_envs, snapshot_envs
-from tests.conftest import tiny_config
+from tests.conftest import tiny_config, train_interrupted
 
 
 def _params(sd):
@@ -46,19 +46,7 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch, task, n_envs):
     cfg = tiny_config(task, total_steps=64 * n_envs * 6, n_envs=n_envs, checkpoint_every=2)
     full = train(cfg, tmp_path / "full", progress=False)
 
-    calls = {"n": 0}
-    orig = PPO.iterate
-
-    def crash_after_three(self):
-        if calls["n"] == 3:
-            raise KeyboardInterrupt  # stands in for a kill between checkpoints
-        calls["n"] += 1
-        return orig(self)
-
-    monkeypatch.setattr(PPO, "iterate", crash_after_three)
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "cut", progress=False)
-    monkeypatch.setattr(PPO, "iterate", orig)
+    train_interrupted(cfg, tmp_path / "cut", monkeypatch, after=3)
     assert load_checkpoint(tmp_path / "cut")["engine"]["counters"]["update_idx"] == 2
     train(cfg, tmp_path / "cut", resume=True, progress=False)
 
@@ -355,19 +343,7 @@ def test_periodic_evaluation_leaves_training_bit_identical_and_resumes_with_it(t
     assert all(len(e["returns"]) == 2 and "goals_reached" in e["info_at_end_mean"]
                and "reward_progress" in e["reward_terms_mean"] for e in evals)
 
-    calls = {"n": 0}
-    orig = PPO.iterate
-
-    def crash_after_three(self):
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        calls["n"] += 1
-        return orig(self)
-
-    monkeypatch.setattr(PPO, "iterate", crash_after_three)
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "cut", progress=False)
+    train_interrupted(cfg, tmp_path / "cut", monkeypatch, after=3)
     assert [e["update"] for e in _evals(tmp_path / "cut")] == [2]
-    monkeypatch.setattr(PPO, "iterate", orig)
     train(cfg, tmp_path / "cut", progress=False, resume=True)
     assert _evals(tmp_path / "cut") == evals

@@ -16,7 +16,7 @@ from hatrl.methods.mlsh import MLSHSchedule
 from hatrl.policies.mlsh import MLSHPolicy
 from hatrl.runs import load_checkpoint
 from hatrl.train import build, init_transfer, train
-from tests.conftest import tiny_config
+from tests.conftest import tiny_config, train_interrupted
 
 TINY = ["--n-steps", "64", "--n-epochs", "2", "--minibatch-size", "32", "--checkpoint-every", "1", "--quiet",
         "--tensorboard", "false"]
@@ -214,24 +214,11 @@ def test_cli_train_and_transfer_end_to_end(tmp_path, capsys):
 
 def test_resume_across_a_master_reset_equals_uninterrupted(tmp_path, monkeypatch):
     """Stop after 3 of 6 updates (checkpoints every 2; update 3 resets the master), resume: identical."""
-    from hatrl.algos.ppo import PPO
 
     cfg = tiny_config("hatrl_test/DictCounter-v0", method="mlsh", n_envs=2, total_steps=64 * 2 * 6,
                       checkpoint_every=2, method_kwargs={"warmup_updates": 1, "joint_updates": 2})
     full = train(cfg, tmp_path / "full", progress=False)
-    calls = {"n": 0}
-    orig = PPO.iterate
-
-    def crash_after_three(self):
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        calls["n"] += 1
-        return orig(self)
-
-    monkeypatch.setattr(PPO, "iterate", crash_after_three)
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "cut", progress=False)
-    monkeypatch.setattr(PPO, "iterate", orig)
+    train_interrupted(cfg, tmp_path / "cut", monkeypatch, after=3)
     train(cfg, tmp_path / "cut", resume=True, progress=False)
     a, b = load_checkpoint(full)["engine"], load_checkpoint(tmp_path / "cut")["engine"]
     assert all(torch.equal(a["policy"][k], b["policy"][k]) for k in a["policy"])

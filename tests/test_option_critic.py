@@ -15,7 +15,7 @@ from hatrl.cli import main
 from hatrl.policies.option_critic import BatchedMLP, OptionCriticPolicy, sample_categorical
 from hatrl.runs import load_checkpoint
 from hatrl.train import build
-from tests.conftest import tiny_config
+from tests.conftest import tiny_config, train_interrupted
 
 OBS = gym.spaces.Dict({"state": gym.spaces.Box(-np.inf, np.inf, (3,)), "goal": gym.spaces.Box(-np.inf, np.inf, (2,))})
 ACT = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -227,25 +227,12 @@ def test_cli_pretrain_then_transfer_finetunes_every_group(tmp_path, capsys):
 
 def test_resume_equals_uninterrupted(tmp_path, monkeypatch):
     """The running options are part of the checkpoint: a resumed run continues them bit-exactly."""
-    from hatrl.algos.ppo import PPO
     from hatrl.train import train
 
     cfg = tiny_config("hatrl_test/DictCounter-v0", method="option-critic", n_envs=2, total_steps=64 * 2 * 4,
                       checkpoint_every=2)
     full = train(cfg, tmp_path / "full", progress=False)
-    calls = {"n": 0}
-    orig = PPO.iterate
-
-    def crash_after_three(self):
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        calls["n"] += 1
-        return orig(self)
-
-    monkeypatch.setattr(PPO, "iterate", crash_after_three)
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "cut", progress=False)
-    monkeypatch.setattr(PPO, "iterate", orig)
+    train_interrupted(cfg, tmp_path / "cut", monkeypatch, after=3)
     train(cfg, tmp_path / "cut", resume=True, progress=False)
     a, b = load_checkpoint(full)["engine"], load_checkpoint(tmp_path / "cut")["engine"]
     assert all(torch.equal(a["policy"][k], b["policy"][k]) for k in a["policy"])

@@ -10,7 +10,7 @@ from hatrl.cli import main
 from hatrl.config import TrainConfig
 from hatrl.runs import load_checkpoint
 from hatrl.train import train
-from tests.conftest import tiny_config
+from tests.conftest import tiny_config, train_interrupted
 
 
 @pytest.fixture(scope="module")
@@ -78,22 +78,10 @@ def test_transfer_errors_are_clear_and_write_nothing(source_run, tmp_path, capsy
 
 
 def test_transfer_resume_equals_uninterrupted(source_run, tmp_path, monkeypatch):
-    from hatrl.algos.ppo import PPO
 
     cfg = _transfer_cfg(source_run, total_steps=64 * 4, checkpoint_every=1)
     full = load_checkpoint(train(cfg, tmp_path / "full", progress=False))["engine"]["policy"]
-    orig, n = PPO.iterate, {"k": 0}
-
-    def stop_after_two(self):
-        if n["k"] == 2:
-            raise KeyboardInterrupt
-        n["k"] += 1
-        return orig(self)
-
-    monkeypatch.setattr(PPO, "iterate", stop_after_two)
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg, tmp_path / "cut", progress=False)
-    monkeypatch.setattr(PPO, "iterate", orig)
+    train_interrupted(cfg, tmp_path / "cut", monkeypatch, after=2)
     train(cfg, tmp_path / "cut", resume=True, progress=False)
     cut = load_checkpoint(tmp_path / "cut")["engine"]["policy"]
     for k in full:
