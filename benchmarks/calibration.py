@@ -166,7 +166,7 @@ def summarize(runs: Path, marks: list[int]) -> str:
     head = " | ".join(f"skill @ {m / 1e6:g}M" for m in marks)
     lines = [
         "# Calibration: skill curves of flat PPO and HAT pretraining", "",
-        f"`python benchmarks/calibration.py --summarize-only` over `{runs}`; {cpu}, Python "
+        f"`python benchmarks/calibration.py --summarize-only` over `{_shown(runs)}`; {cpu}, Python "
         f"{platform.python_version()}; {dt.date.today().isoformat()}.", "",
         "Skill = the deterministic policy's own task measure, mean over 5 evaluation episodes (seeded 0) at the "
         "last evaluation at or before the given env steps: goals reached per 1000-step episode (ant), obstacles "
@@ -202,6 +202,14 @@ def summarize(runs: Path, marks: list[int]) -> str:
     keep = old[old.index(FINDINGS):] if FINDINGS in old else ""
     f.write_text(text + "\n" + keep)
     return text
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the repository when inside it (what a reader of the results file can find)."""
+    try:
+        return str(path.resolve().relative_to(HERE.parent))
+    except ValueError:
+        return str(path)
 
 
 def _plot(groups: dict) -> None:

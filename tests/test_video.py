@@ -61,3 +61,21 @@ def test_without_a_renderer_one_clear_error_and_the_evaluation_is_kept(ant_run, 
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "MUJOCO_GL=egl" in lines[0], proc.stderr
     assert (ant_run / "eval.json").exists() and not out.exists()
+
+
+def test_the_camera_follows_the_robot():
+    import gymnasium as gym
+
+    from hatrl.video import _render
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    env = gym.make("hatrl/AntContinuousGoal-v0", render_mode="rgb_array", width=32, height=32)
+    env.reset(seed=0)
+    u = env.unwrapped
+    qpos = u.data.qpos.copy()
+    qpos[:2] += (7.0, -3.0)  # the ant far from where the camera started
+    u.set_state(qpos, u.data.qvel)
+    _render(env, u, "ant", first=True, shadows=False)
+    viewer = u.mujoco_renderer._get_viewer("rgb_array")
+    assert viewer.cam.lookat[:2] == pytest.approx(u.data.xpos[1][:2])
+    env.close()

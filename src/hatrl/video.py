@@ -155,19 +155,22 @@ def _drop_quietly(e: BaseException) -> None:
 
 
 def _render(env: Any, u: Any, family: str, *, first: bool, shadows: bool) -> np.ndarray:
-    """One frame: on the first, the renderer's shadows and reflections set; on the ant, the goal arc drawn
-    (markers last one frame)."""
+    """One frame, the camera aimed at the robot: on the first, the renderer's shadows and reflections set; on the
+    ant, the goal arc drawn (markers last one frame)."""
     import mujoco
 
     from hatrl.envs.catalog import arc_points
 
-    if first or family == "ant":
-        viewer = u.mujoco_renderer._get_viewer("rgb_array")
-        if first and not shadows:
-            viewer.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-            viewer.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        if family == "ant":
-            for p in arc_points(u):
-                viewer.add_marker(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=p, size=np.full(3, 0.07),
-                                  rgba=np.array([1.0, 0.55, 0.55, 0.8]))
+    renderer = u.mujoco_renderer
+    viewer = renderer._get_viewer("rgb_array")
+    if first and not shadows:
+        viewer.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        viewer.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+    # follow the robot: Gymnasium's offscreen viewer turns a tracking camera into a free one at every render
+    # (camera_id -1), so the free camera is re-aimed at the tracked body before each frame instead
+    viewer.cam.lookat[:] = u.data.xpos[int(renderer.default_cam_config.get("trackbodyid", 1))]
+    if family == "ant":
+        for p in arc_points(u):
+            viewer.add_marker(type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=p, size=np.full(3, 0.07),
+                              rgba=np.array([1.0, 0.55, 0.55, 0.8]))
     return np.asarray(env.render(), dtype=np.uint8)
