@@ -201,8 +201,13 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path):
     while not two_running_with_progress():
         assert time.time() - t0 < 60, "the sweep never got going"
         time.sleep(0.05)
+    seen = [(e["event"], e["job"].rsplit("/", 3)[-3:], round(e["time"] - t0, 2)) for e in events(out)]
+    t_int = time.time() - t0
     os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the whole foreground group, workers included
-    assert proc.wait(timeout=30) == 130
+    code = proc.wait(timeout=30)
+    # (a diagnosis for a rare failure under heavy load: the sweep ran on to the end after the Ctrl-C)
+    assert code == 130, (f"exit {code}; Ctrl-C at {t_int:.2f} s after the events {seen}; events after it: "
+                         f"{[(e['event'], round(e['time'] - t0, 2)) for e in events(out)][len(seen):]}")
     stopped = {e["job"] for e in events(out) if e["event"] == "interrupted"}
     assert len(stopped) == 2
     st = json.loads((out / "sweep" / "status.json").read_text())  # says so itself, no repair needed
