@@ -46,6 +46,13 @@ NAME = "calibration"
 FINDINGS = "## Findings"
 
 ANT = "hatrl/AntContinuousGoal-v0"
+_ZOO_TASK = {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0], "progress_reward_weight": 3.0}
+_ZOO = {"task": ANT, "env_kwargs": _ZOO_TASK,
+        "ppo": {"n_steps": 512, "minibatch_size": 32, "lr": 2e-5, "gamma": 0.98, "gae_lambda": 0.8, "clip_coef": 0.1,
+                "max_grad_norm": 0.6, "vf_coef": 0.677},
+        "flat": {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0},
+        "hat": {"log_std_init": round(-2.0 + math.log(4.0) / 2, 3)}}
+
 CANDIDATES: dict[str, dict] = {
     "ant-v5costs": {"task": ANT, "env_kwargs": {}},
     "ant-pybullet": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0]}},
@@ -61,6 +68,14 @@ CANDIDATES: dict[str, dict] = {
                    # the composite's initial std the flat policy's, exp(-2): 8 primitives at w = 1/2 make a
                    # precision 4 / sigma^2, so each primitive starts at log-std -2 + ln(4) / 2
                    "hat": {"log_std_init": round(-2.0 + math.log(4.0) / 2, 3)}},
+    # HAT-lag diagnosis on ant-p3-zoo's task and PPO (the flat runs are ant-p3-zoo's): without DR and UR
+    "ant-p3-zoo-nodr": {**_ZOO, "hat_method": {"alpha": 0.0, "beta": 0.0}},
+    # state-independent primitive stds (parameters, as the flat policy's), the flat policy's critic
+    "ant-p3-zoo-pstd": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False, "critic_hidden": [256, 256],
+                                         "critic_activation": "relu"}},
+    # the ant's calibrated PPO and flat policy on the other two pairs, their tasks as they are
+    "walker-zoo": {**_ZOO, "task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
+    "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
 }
@@ -78,7 +93,7 @@ flat policy 256x256 ReLU, initial std exp(-2)): the default PPO's policy std col
 -4 in 700k steps) while approx-KL per update climbs past 0.1.
 
 A candidate may also set ``ppo`` (PPO flags, every method), ``flat`` (the flat policy's kwargs) and ``hat`` (the
-composite's)."""
+composite's) and ``hat_method`` (HAT's ``--method-kwargs``: alpha, beta, kl_max, ...)."""
 
 METHODS = {"flat": ("gaussian", "flat"), "hat": ("hat", None)}
 """Method key -> (``--method``, policy-kwargs preset): ``flat`` starts at the composite's initial std 0.5."""
@@ -102,6 +117,8 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
     ppo = [a for k, v in c.get("ppo", {}).items() for a in (f"--{k.replace('_', '-')}", str(v))]
     # evaluations every eval_every updates of the default 2048 steps, whatever the candidate's rollout length
     every = max(1, eval_every * 2048 // int(c.get("ppo", {}).get("n_steps", 2048)))
+    if preset != "flat" and c.get("hat_method"):
+        ppo += ["--method-kwargs", json.dumps(c["hat_method"])]
     cmd = [sys.executable, "-m", "hatrl.cli", "train", "--task", c["task"], "--method", m, "--steps", str(steps),
            "--seed", str(seed), "--env-kwargs", json.dumps(c["env_kwargs"]), "--policy-kwargs", json.dumps(policy),
            "--eval-every", str(every), "--eval-episodes", "5", "--tensorboard", "false", "--quiet",
@@ -193,6 +210,7 @@ def summarize(runs: Path, marks: list[int]) -> str:
               + (f"; PPO {json.dumps(CANDIDATES[k]['ppo'])}" if "ppo" in CANDIDATES[k] else "")
               + (f"; flat {json.dumps(CANDIDATES[k]['flat'])}" if "flat" in CANDIDATES[k] else "")
               + (f"; HAT {json.dumps(CANDIDATES[k]['hat'])}" if "hat" in CANDIDATES[k] else "")
+              + (f"; HAT method {json.dumps(CANDIDATES[k]['hat_method'])}" if "hat_method" in CANDIDATES[k] else "")
               for k in sorted({c for c, _ in groups}) if k in CANDIDATES]
     lines += ["", f"![skill curves]({NAME}.png)", ""]
     _plot(groups)

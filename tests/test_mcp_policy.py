@@ -59,8 +59,9 @@ def test_default_and_mcp_presets() -> None:
         assert torch.allclose(log_std, torch.zeros_like(log_std), atol=0.05)
 
 
-def test_log_prob_and_entropy_match_a_normal_reference() -> None:
-    p = make()
+@pytest.mark.parametrize("state_dependent_std", [True, False])
+def test_log_prob_and_entropy_match_a_normal_reference(state_dependent_std: bool) -> None:
+    p = make(state_dependent_std=state_dependent_std, log_std_init=-0.7)
     obs = batch()
     step = p.act(obs, {})
     ev = p.evaluate(obs, step.actions, step.extras)
@@ -120,6 +121,32 @@ def test_log_std_stays_in_bounds_and_weights_underflow_safely() -> None:
     ev.log_prob.mean().backward()
     assert all(torch.isfinite(q.grad).all() for q in p.parameters() if q.grad is not None)
     assert ev.entropy.max().item() <= A * (COMPOSITE_MAX_LOG_STD + 0.5 * (1 + np.log(2 * np.pi))) + 1e-4
+
+
+def test_state_independent_stds_are_parameters_of_the_primitives() -> None:
+    """``state_dependent_std=False``: one log-std per primitive and dimension, the same at every state, starting
+    at ``log_std_init``, inside the bounds, trained (and frozen, and transferred) with the primitives."""
+    p = make(state_dependent_std=False, log_std_init=-1.5, log_std_min=-3.0, log_std_max=0.5)
+    mu, log_std = p.primitive_params(batch()["state"])
+    assert log_std.shape == mu.shape == (B, K, A)
+    torch.testing.assert_close(log_std, torch.full_like(log_std, -1.5))
+    assert p.primitives["branch"].biases[-1].shape[-1] == A  # the branch outputs the means only
+    assert any(q is p.primitives["log_std"].pre for q in p.parameter_groups()["primitives"])
+    obs = batch()
+    step = p.act(obs, {})
+    p.evaluate(obs, step.actions, step.extras).log_prob.sum().backward()
+    assert torch.count_nonzero(p.primitives["log_std"].pre.grad) == K * A
+    for push in (-1e4, 1e4):
+        with torch.no_grad():
+            p.primitives["log_std"].pre.fill_(push)
+        assert torch.all(p.primitive_params(obs["state"])[1].abs() <= 3.0)
+    other = make(1, state_dependent_std=False, log_std_init=-1.5, log_std_min=-3.0, log_std_max=0.5)
+    other.load_primitives(p.state_dict())
+    assert torch.equal(other.primitives["log_std"].pre, p.primitives["log_std"].pre)
+    with pytest.raises(ValueError, match="state_dependent_std"):
+        make(log_std_min=-3.0, log_std_max=0.5).load_primitives(p.state_dict())
+    with pytest.raises(ValueError, match="state_dependent_std"):
+        make(state_dependent_std="no")  # type: ignore[arg-type]
 
 
 def test_parameter_groups_are_disjoint_and_cover_everything() -> None:
@@ -292,6 +319,7 @@ def test_reset_group_touches_only_that_group(group: str) -> None:
     {"gating_state_hidden": (), "gating_goal_hidden": (), "primitive_branch": ()},  # the default preset's shape
     {"activation": "tanh", "composite_log_std_max": None},
     {"activation": "elu"},
+    {"state_dependent_std": False, "log_std_init": -1.3},
 ])
 def test_act_without_grad_runs_numpy_and_equals_the_torch_path(kw: dict) -> None:
     p = make(3, **kw)

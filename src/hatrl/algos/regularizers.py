@@ -181,21 +181,30 @@ class _BatchDR(torch.autograd.Function):
         c = g_dr / ctx.norm
         r = s * d
         g_m = (r * u.unsqueeze(0)).sum(1) - u * r.sum(0)
+        if not ctx.needs_input_grad[1]:  # DR through the means only (``std_grad=False``)
+            return g_m * c, None, None, None
         g_l = v * (s * u.unsqueeze(0)).sum(1) - s.sum(1) + s.sum(0) - 2.0 * (s * q).sum(0)
         return g_m * c, g_l * c, None, None
 
 
 def diversity_loss(mu: Tensor, log_std: Tensor, *, alpha: float = DEFAULT_ALPHA,
-                   kl_max: float | None = DEFAULT_KL_MAX) -> tuple[Tensor, dict[str, Tensor]]:
+                   kl_max: float | None = DEFAULT_KL_MAX, std_grad: bool = True
+                   ) -> tuple[Tensor, dict[str, Tensor]]:
     """``-alpha * DR_bounded`` (scalar) and detached metrics; see the module docstring for the bound.
 
     ``mu``, ``log_std``: ``[B, k, A]``. With ``alpha == 0`` the loss is a constant 0 (no graph is built) and
-    the metrics are still computed, so MCP pretraining logs the same diagnostics.
+    the metrics are still computed, so MCP pretraining logs the same diagnostics. ``std_grad=False``: DR's
+    gradient reaches the means only (the stds count in the KL's value as constants), so that diversity is
+    bought by distinct means and never by distinct stds (see the module docstring).
 
     Metrics: ``hat/pairwise_kl`` (unbounded mean pairwise KL), ``hat/dr`` (bounded), ``hat/dr_above_bound``
     (fraction of per-dimension terms past ``kl_max``), ``hat/dr_loss``.
     """
     check_coefficients(alpha, 0.0, kl_max)
+    if not isinstance(std_grad, bool):
+        raise ConfigError(f"dr_std_grad must be true or false, got {std_grad!r}")
+    if not std_grad:
+        log_std = log_std.detach()
     with torch.set_grad_enabled(torch.is_grad_enabled() and alpha > 0):
         dr, raw, above = _diversity(mu, log_std, kl_max, per_state=False, raw_grad=False)
     loss = -alpha * dr if alpha > 0 else mu.new_zeros(())
@@ -227,12 +236,14 @@ def utilization_loss(w: Tensor, *, beta: float = DEFAULT_BETA, mode: URMode = "s
 
 def hat_regularizer_loss(mu: Tensor, log_std: Tensor, w: Tensor, *, alpha: float = DEFAULT_ALPHA,
                          beta: float = DEFAULT_BETA, kl_max: float | None = DEFAULT_KL_MAX,
-                         ur_mode: URMode = "softmax") -> tuple[Tensor, dict[str, Tensor]]:
+                         ur_mode: URMode = "softmax", dr_std_grad: bool = True
+                         ) -> tuple[Tensor, dict[str, Tensor]]:
     """HAT's pretraining term ``-alpha * DR_bounded - beta * UR`` (scalar) and the metrics of both.
 
     ``mu``, ``log_std``: primitives ``[B, k, A]``; ``w``: gating weights ``[B, k]``. ``alpha = beta = 0``
-    (MCP's own pretraining) returns a constant zero loss with the same metrics.
+    (MCP's own pretraining) returns a constant zero loss with the same metrics. ``dr_std_grad``: see
+    :func:`diversity_loss`'s ``std_grad``.
     """
-    dr_loss, dr_metrics = diversity_loss(mu, log_std, alpha=alpha, kl_max=kl_max)
+    dr_loss, dr_metrics = diversity_loss(mu, log_std, alpha=alpha, kl_max=kl_max, std_grad=dr_std_grad)
     ur_loss, ur_metrics = utilization_loss(w, beta=beta, mode=ur_mode)
     return dr_loss + ur_loss, {**dr_metrics, **ur_metrics}

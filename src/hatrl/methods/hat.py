@@ -48,14 +48,16 @@ from hatrl.policies.base import Policy
 from hatrl.policies.mcp import MCPPolicy
 
 # alpha and beta: see hatrl.algos.regularizers for the scale argument (alpha * DR <= 0.16 at the bound).
-HAT_PRETRAIN_KWARGS = {"alpha": 0.01, "beta": 0.01, "kl_max": DEFAULT_KL_MAX, "ur_mode": "softmax"}
+HAT_PRETRAIN_KWARGS = {"alpha": 0.01, "beta": 0.01, "kl_max": DEFAULT_KL_MAX, "ur_mode": "softmax",
+                      "dr_std_grad": True}
 HAT_TRANSFER_KWARGS = {"period": 5, "keep_critic": False, "keep_goal_norm": False}
 MCP_TRANSFER_KWARGS = {"keep_critic": False, "keep_goal_norm": False}
 
 
 def _mcp_policy(obs_space: gym.Space, act_space: gym.spaces.Box, policy_kwargs: dict[str, Any],
                 method_kwargs: dict[str, Any]) -> Policy:
-    reg = {k: method_kwargs[k] for k in ("alpha", "beta", "kl_max", "ur_mode") if k in method_kwargs}
+    reg = {k: method_kwargs[k] for k in ("alpha", "beta", "kl_max", "ur_mode", "dr_std_grad")
+           if k in method_kwargs}
     clash = set(reg) & set(policy_kwargs)
     if clash:
         raise ConfigError(f"give {sorted(clash)} in --method-kwargs, not --policy-kwargs")
@@ -64,6 +66,8 @@ def _mcp_policy(obs_space: gym.Space, act_space: gym.spaces.Box, policy_kwargs: 
             check_coefficients(reg.get("alpha", 0.0), reg.get("beta", 0.0), reg.get("kl_max"))
             if reg.get("ur_mode", "softmax") not in ("softmax", "normalized"):
                 raise ConfigError(f"ur_mode must be 'softmax' or 'normalized', got {reg['ur_mode']!r}")
+            if not isinstance(reg.get("dr_std_grad", True), bool):
+                raise ConfigError(f"dr_std_grad must be true or false, got {reg['dr_std_grad']!r}")
         except ConfigError as e:
             raise ConfigError(f"bad --method-kwargs for the HAT policy: {e}") from None
     try:

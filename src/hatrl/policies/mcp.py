@@ -209,13 +209,16 @@ class MCPPolicy(Policy):
         log_std_min, log_std_max: bounds of every primitive's log-std. ``-4`` (std 0.018, ~1% of a ``[-1, 1]``
             action box: as precise as a primitive needs) to ``1`` (std 2.7: as broad as exploration needs). The
             bound is what keeps a maximized KL from collapsing a std to 0.
+        state_dependent_std: whether each primitive's log-std is a function of the state (an output of its
+            branch, as MCP's) or one parameter per primitive and action dimension (as the flat baseline's).
         log_std_init: every primitive's initial log-std (0: unit std, as the flat baseline; with 8 weights at
             0.5 the composite then starts at std 0.5).
         composite_log_std_max: cap on the composite's log-std when all gates close
             (:data:`hatrl.distributions.COMPOSITE_MAX_LOG_STD`; ``None``: no cap).
         mean_init_gain: orthogonal gain of the primitives' output layer (0.01: near-zero initial means, the PPO
             practice of Andrychowicz et al. 2021).
-        alpha, beta, kl_max, ur_mode: HAT's regularizer coefficients, see :mod:`hatrl.algos.regularizers`.
+        alpha, beta, kl_max, ur_mode, dr_std_grad: HAT's regularizer settings, see
+            :mod:`hatrl.algos.regularizers` (``dr_std_grad``: whether DR's gradient reaches the stds).
             ``alpha = beta = 0`` (the default) is MCP's own pretraining, and the setting for transfer (J_RL
             only). Plain attributes: a schedule may change them between phases.
         state_key, goal_key: the Dict keys.
@@ -230,7 +233,9 @@ class MCPPolicy(Policy):
                  log_std_max: float = 1.0, log_std_init: float = 0.0,
                  composite_log_std_max: float | None = COMPOSITE_MAX_LOG_STD, mean_init_gain: float = 0.01,
                  alpha: float = 0.0, beta: float = 0.0, kl_max: float | None = DEFAULT_KL_MAX,
-                 ur_mode: URMode = "softmax", state_key: str = "state", goal_key: str = "goal") -> None:
+                 ur_mode: URMode = "softmax", dr_std_grad: bool = True, state_dependent_std: bool = True,
+                 state_key: str = "state",
+                 goal_key: str = "goal") -> None:
         super().__init__()
         if preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
@@ -267,12 +272,19 @@ class MCPPolicy(Policy):
         self.composite_log_std_max = composite_log_std_max
         self.activation_name = activation
         self.alpha, self.beta, self.kl_max, self.ur_mode = float(alpha), float(beta), kl_max, ur_mode
+        self.dr_std_grad = dr_std_grad
 
+        if not isinstance(state_dependent_std, bool):
+            raise ValueError(f"state_dependent_std must be true or false, got {state_dependent_std!r}")
+        self.state_dependent_std = state_dependent_std
         trunk = mlp(self.state_dim, primitive_trunk, None, activation)
-        branch = BatchedMLP(k, _out_dim(trunk, self.state_dim), primitive_branch, 2 * self.action_dim,
-                            activation, out_gain=mean_init_gain)
+        branch = BatchedMLP(k, _out_dim(trunk, self.state_dim), primitive_branch,
+                            (2 if state_dependent_std else 1) * self.action_dim, activation, out_gain=mean_init_gain)
         self.primitives = nn.ModuleDict({"trunk": trunk, "branch": branch})
-        # The log-std head's bias starts where tanh-squashing gives log_std_init (zero pre-activation otherwise).
+        if not state_dependent_std:  # one pre-tanh log-std per primitive and action dimension
+            self.primitives["log_std"] = _PrimitiveLogStd(k, self.action_dim)
+        # The log-std head's bias (or the state-independent log-std's pre-activation) starts where tanh-squashing
+        # gives log_std_init.
         frac = (log_std_init - log_std_min) / (log_std_max - log_std_min)
         self._log_std_bias = math.atanh(2.0 * frac - 1.0)
         self._init_log_std_bias()
@@ -296,7 +308,10 @@ class MCPPolicy(Policy):
 
     def _init_log_std_bias(self) -> None:
         with torch.no_grad():
-            self.primitives["branch"].biases[-1][..., self.action_dim:] = self._log_std_bias
+            if self.state_dependent_std:
+                self.primitives["branch"].biases[-1][..., self.action_dim:] = self._log_std_bias
+            else:
+                self.primitives["log_std"].pre.fill_(self._log_std_bias)
 
     def _split(self, obs: Obs) -> tuple[Tensor, Tensor | None]:
         """``(state [B, S], goal [B, G] or None)``."""
@@ -317,7 +332,11 @@ class MCPPolicy(Policy):
         a = self.action_dim
         # tanh keeps log-std in the open interval (min, max) with a nonzero gradient everywhere.
         half = 0.5 * (self.log_std_max - self.log_std_min)
-        log_std = torch.tanh(out[:, a:]) * half + (self.log_std_min + half)
+        if self.state_dependent_std:
+            log_std = torch.tanh(out[:, a:]) * half + (self.log_std_min + half)
+        else:  # [k, A, 1] broadcast over the batch: the same [k, A, B] layout
+            log_std = (torch.tanh(self.primitives["log_std"].pre) * half + (self.log_std_min + half)).expand(
+                -1, -1, out.shape[-1])
         return out[:, :a].permute(2, 0, 1), log_std.permute(2, 0, 1)
 
     def gating_logits(self, s: Tensor, g: Tensor | None, sg: Tensor | None = None) -> Tensor:
@@ -352,7 +371,11 @@ class MCPPolicy(Policy):
         out = self.primitives["branch"].forward_numpy(self.primitives["trunk"].forward_numpy(s))  # [k, B, 2A]
         a = self.action_dim
         half = 0.5 * (self.log_std_max - self.log_std_min)
-        mu, prim_log_std = out[..., :a], np.tanh(out[..., a:]) * half + (self.log_std_min + half)
+        if self.state_dependent_std:
+            mu, prim_log_std = out[..., :a], np.tanh(out[..., a:]) * half + (self.log_std_min + half)
+        else:  # [k, 1, A], broadcast over the batch
+            pre = self.primitives["log_std"].pre.detach().numpy().transpose(0, 2, 1)
+            mu, prim_log_std = out, np.tanh(pre) * half + (self.log_std_min + half)
         gating = self.gating
         if g is None:
             logits = gating["head"].forward_numpy(gating["state"].forward_numpy(s))
@@ -432,7 +455,8 @@ class MCPPolicy(Policy):
             raise KeyError(f"auxiliary_loss needs MCPPolicy.evaluate's extras; missing {sorted(missing)}")
         mu, log_std = ev.extras["prim_mean"], ev.extras["prim_log_std"]
         loss, metrics = hat_regularizer_loss(mu, log_std, ev.extras["weights"], alpha=self.alpha, beta=self.beta,
-                                             kl_max=self.kl_max, ur_mode=self.ur_mode)
+                                             kl_max=self.kl_max, ur_mode=self.ur_mode,
+                                             dr_std_grad=self.dr_std_grad)
         with torch.no_grad():  # what a runaway DR would show first: stds at a bound, means leaving the box
             metrics["hat/log_std_min"] = log_std.min()
             metrics["hat/log_std_max"] = log_std.max()
@@ -508,8 +532,8 @@ class MCPPolicy(Policy):
             if name not in theirs or theirs[name].shape != v.shape:
                 shape = tuple(theirs[name].shape) if name in theirs else "missing"
                 raise ValueError(f"primitive parameter {name} is {shape} in the source run, {tuple(v.shape)} "
-                                 "here: build the policy with the source run's primitive_trunk and "
-                                 "primitive_branch")
+                                 "here: build the policy with the source run's primitive_trunk, "
+                                 "primitive_branch and state_dependent_std")
         if bounds is not None and not torch.equal(bounds.cpu(), self.primitive_log_std_bounds.cpu()):
             raise ValueError(f"the source primitives' log-std bounds are {bounds.tolist()}, this policy's "
                              f"{self.primitive_log_std_bounds.tolist()}: build it with the source run's "
@@ -539,7 +563,16 @@ def _primitive_dims(sd: Mapping[str, Tensor]) -> tuple[int, int, int]:
     """``(state_dim, action_dim, k)`` of a primitives state dict (trunk first, then the batched branch)."""
     first = next(iter(sd.values()))
     branch = [k for k in sd if k.startswith("branch.biases.")]
-    last_bias = sd[max(branch, key=lambda k: int(k.rsplit(".", 1)[1]))]  # [k, 1, 2A]
+    last_bias = sd[max(branch, key=lambda k: int(k.rsplit(".", 1)[1]))]  # [k, 1, 2A] ([k, 1, A]: log_std.pre)
     # A trunk Linear weight is [out, in]; with no trunk, the first tensor is the branch's [in, k, out].
     state_dim = first.shape[1] if first.dim() == 2 else first.shape[0]
-    return int(state_dim), int(last_bias.shape[-1]) // 2, int(last_bias.shape[0])
+    per_primitive = 1 if "log_std.pre" in sd else 2
+    return int(state_dim), int(last_bias.shape[-1]) // per_primitive, int(last_bias.shape[0])
+
+
+class _PrimitiveLogStd(nn.Module):
+    """State-independent primitive log-stds: ``pre [k, A, 1]``, squashed by ``tanh`` into the bounds."""
+
+    def __init__(self, k: int, action_dim: int) -> None:
+        super().__init__()
+        self.pre = nn.Parameter(torch.zeros(k, action_dim, 1))
