@@ -17,9 +17,11 @@ stopping this script and starting it again loses at most the updates since each 
     nohup python benchmarks/calibration.py --candidates ant-pybullet --methods flat,hat --seeds 0,1 \\
         --steps 1000000 --jobs 2 > runs/calibration.log 2>&1 &
     python benchmarks/calibration.py --summarize-only      # re-read every run, train nothing
+    python benchmarks/calibration.py --gap --candidates ant-p3-zoo   # finished runs on their transfer task
 
 Writes ``benchmarks/results/calibration.md`` (table: skill at fixed steps, mean and range over seeds),
-``calibration.csv`` (every evaluation of every run) and ``calibration.png`` (skill curves, one panel per task).
+``calibration.csv`` (every evaluation of every run) and ``calibration.png`` (skill curves, one panel per task);
+``--gap`` writes ``calibration_gap.md``.
 Everything from the results file's "## Findings" heading on is kept when it is rewritten.
 """
 
@@ -46,6 +48,10 @@ NAME = "calibration"
 FINDINGS = "## Findings"
 
 ANT = "hatrl/AntContinuousGoal-v0"
+TARGETS = {ANT: "hatrl/TransAntContinuousGoal-v0", "hatrl/WalkerTerrain-v0": "hatrl/WalkerHalfSlope-v0",
+           "hatrl/HalfCheetahWall-v0": "hatrl/HalfCheetahTerrace-v0"}
+"""Each source task's transfer task (the paper's pairs): the gap check evaluates a source-trained policy on it."""
+GAP_EPISODES = 10
 _ZOO_TASK = {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0], "progress_reward_weight": 3.0}
 _ZOO = {"task": ANT, "env_kwargs": _ZOO_TASK,
         "ppo": {"n_steps": 512, "minibatch_size": 32, "lr": 2e-5, "gamma": 0.98, "gae_lambda": 0.8, "clip_coef": 0.1,
@@ -259,6 +265,49 @@ def _plot(groups: dict) -> None:
     plt.close(fig)
 
 
+def transfer_gap(runs: Path, cands: list[str]) -> str:
+    """The transfer gap: every finished run's final deterministic policy, ``GAP_EPISODES`` episodes on its source
+    task and on its transfer task (:data:`TARGETS`, the candidate's keywords), with ``hatrl evaluate`` (its
+    ``eval.json`` / ``eval-<Task>.json``, reused when already written for the run's last checkpoint). Writes
+    ``calibration_gap.md``; the issue asks that the source-trained policy do clearly worse on the target."""
+    lines = ["# Transfer gap: source-trained policies on their transfer task", "",
+             f"`python benchmarks/calibration.py --gap --candidates ...`: the final deterministic policy of each run, "
+             f"{GAP_EPISODES} episodes (seeds 0-{GAP_EPISODES - 1}) on the source task and on the transfer task, "
+             "with the candidate's task keywords. Skill as in `calibration.md`.", "",
+             "| candidate | method | seed | env steps | source task | skill on source | transfer task | "
+             "skill on transfer | return source / transfer |", "|---|---|---:|---:|---|---:|---|---:|---|"]
+    for cand in cands:
+        c = CANDIDATES[cand]
+        for d in sorted((runs / cand).glob("*/seed*")):
+            if not (d / "checkpoint.pt").exists():
+                continue
+            key, _ = skill_keys(c["task"])
+            res = []
+            for task in (c["task"], TARGETS[c["task"]]):
+                name = "eval.json" if task == c["task"] else f"eval-{task.split('/')[-1]}.json"
+                f = d / name
+                fresh = f.exists() and f.stat().st_mtime >= (d / "checkpoint.pt").stat().st_mtime
+                if not fresh or json.loads(f.read_text()).get("episodes") != GAP_EPISODES:
+                    cmd = [sys.executable, "-m", "hatrl.cli", "evaluate", str(d), "--episodes", str(GAP_EPISODES)]
+                    if task != c["task"]:
+                        cmd += ["--task", task, "--env-kwargs", json.dumps(c["env_kwargs"])]
+                    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL,
+                                   env={**os.environ, "OMP_NUM_THREADS": "1"})
+                res.append(json.loads(f.read_text()))
+            src, tgt = res
+            steps = src.get("env_steps_trained", "?")
+            lines.append(f"| {cand} | {d.parent.name} | {d.name[4:]} | {steps} | {c['task'].split('/')[-1]} | "
+                         f"{_end(src, key):.2f} | {TARGETS[c['task']].split('/')[-1]} | {_end(tgt, key):.2f} | "
+                         f"{src['return_mean']:.0f} / {tgt['return_mean']:.0f} |")
+    text = "\n".join(lines) + "\n"
+    (RESULTS / f"{NAME}_gap.md").write_text(text)
+    return text
+
+
+def _end(ev: dict, key: str) -> float:
+    return float(ev.get("info_at_end_mean", {}).get(key, float("nan")))
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--candidates", default="", help=f"comma-separated, of: {', '.join(CANDIDATES)}")
@@ -270,7 +319,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--runs", type=Path, default=HERE.parent / "runs" / NAME)
     ap.add_argument("--marks", default="250000,500000,1000000,2000000", help="env steps tabulated")
     ap.add_argument("--summarize-only", action="store_true")
+    ap.add_argument("--gap", action="store_true", help="evaluate the candidates' finished runs on their transfer "
+                    "tasks (calibration_gap.md); train nothing")
     a = ap.parse_args(argv)
+    if a.gap:
+        cands = [c for c in a.candidates.split(",") if c]
+        bad = [c for c in cands if c not in CANDIDATES]
+        if bad or not cands:
+            ap.error(f"unknown or missing --candidates {bad}: candidates are {', '.join(CANDIDATES)}")
+        print(transfer_gap(a.runs, cands))
+        return
     if not a.summarize_only:
         cands = [c for c in a.candidates.split(",") if c]
         bad = [c for c in cands if c not in CANDIDATES] + [m for m in a.methods.split(",") if m not in METHODS]
