@@ -79,6 +79,22 @@ CANDIDATES: dict[str, dict] = {
     # state-independent primitive stds (parameters, as the flat policy's), the flat policy's critic
     "ant-p3-zoo-pstd": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False, "critic_hidden": [256, 256],
                                          "critic_activation": "relu"}},
+    # the same without DR and UR (MCP's pretraining): is it DR that holds the composite back?
+    "ant-p3-zoo-pstd-nodr": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False,
+                                              "critic_hidden": [256, 256], "critic_activation": "relu"},
+                             "hat_method": {"alpha": 0.0, "beta": 0.0}},
+    # DR bounded at 0.25 nats per pair and dimension (2 per pair of 8-dim primitives) instead of 2.0 (16)
+    "ant-p3-zoo-pstd-kl025": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False,
+                                               "critic_hidden": [256, 256], "critic_activation": "relu"},
+                              "hat_method": {"kl_max": 0.25}},
+    # gates starting near 1 (0.95): the composite's noise can no longer shrink by opening them, only through
+    # the primitives' log-stds (the composite's initial std still exp(-2): log-std -2 + ln(8 * 0.95) / 2)
+    "ant-p3-zoo-pstd-kl025-w095": {**_ZOO, "hat": {"log_std_init": round(-2.0 + math.log(8 * 0.95) / 2, 3),
+                                                    "state_dependent_std": False, "gating_init_weight": 0.95,
+                                                    "critic_hidden": [256, 256], "critic_activation": "relu"},
+                                   "hat_method": {"kl_max": 0.25}},
+    # the zoo's PPO on the ant as it is (Ant-v5's costs): does the ant need its reward recalibrated at all?
+    "ant-v5costs-zoo": {**_ZOO, "env_kwargs": {}},
     # the ant's calibrated PPO and flat policy on the other two pairs, their tasks as they are
     "walker-zoo": {**_ZOO, "task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},

@@ -149,6 +149,21 @@ def test_state_independent_stds_are_parameters_of_the_primitives() -> None:
         make(state_dependent_std="no")  # type: ignore[arg-type]
 
 
+def test_gates_start_at_gating_init_weight_and_a_reset_restores_it() -> None:
+    p = make(gating_init_weight=0.9)
+    obs = batch()
+    w = p.act(obs, {}).extras["weights"]
+    assert torch.allclose(w, torch.full_like(w, 0.9), atol=0.02)
+    with torch.no_grad():
+        linear_layers(p.gating["head"])[-1].bias.fill_(5.0)
+    p.reset_gating(generator_seed=0)
+    torch.testing.assert_close(p.act(obs, {}).extras["weights"], w, atol=0.02, rtol=0)
+    assert torch.count_nonzero(linear_layers(make().gating["head"])[-1].bias) == 0  # the default: sigmoid(0)
+    for bad in (0.0, 1.0, "0.5"):
+        with pytest.raises(ValueError, match="gating_init_weight"):
+            make(gating_init_weight=bad)
+
+
 def test_parameter_groups_are_disjoint_and_cover_everything() -> None:
     p = make()
     groups = p.parameter_groups()

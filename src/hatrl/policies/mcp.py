@@ -211,6 +211,10 @@ class MCPPolicy(Policy):
             bound is what keeps a maximized KL from collapsing a std to 0.
         state_dependent_std: whether each primitive's log-std is a function of the state (an output of its
             branch, as MCP's) or one parameter per primitive and action dimension (as the flat baseline's).
+        gating_init_weight: every gate's initial weight (the head's output bias is its logit; 0.5: MCP's
+            sigmoid(0)). The composite's precision is ``sum_i w_i / sigma_i^2``, so gates that start below 1 can
+            shrink the composite's noise by opening, much faster than a log-std parameter moves; gates that start
+            near 1 leave the noise to the primitives' log-stds.
         log_std_init: every primitive's initial log-std (0: unit std, as the flat baseline; with 8 weights at
             0.5 the composite then starts at std 0.5).
         composite_log_std_max: cap on the composite's log-std when all gates close
@@ -234,6 +238,7 @@ class MCPPolicy(Policy):
                  composite_log_std_max: float | None = COMPOSITE_MAX_LOG_STD, mean_init_gain: float = 0.01,
                  alpha: float = 0.0, beta: float = 0.0, kl_max: float | None = DEFAULT_KL_MAX,
                  ur_mode: URMode = "softmax", dr_std_grad: bool = True, state_dependent_std: bool = True,
+                 gating_init_weight: float = 0.5,
                  state_key: str = "state",
                  goal_key: str = "goal") -> None:
         super().__init__()
@@ -298,6 +303,11 @@ class MCPPolicy(Policy):
         # out_gain 0.01: logits start near 0, i.e. every w near 0.5, every primitive used alike.
         gating["head"] = mlp(head_in, gating_hidden, k, activation, out_gain=0.01)
         self.gating = nn.ModuleDict(gating)
+        if not (isinstance(gating_init_weight, int | float) and 0.0 < gating_init_weight < 1.0):
+            raise ValueError(f"gating_init_weight must lie in (0, 1) (every gate's initial sigmoid output), got "
+                             f"{gating_init_weight!r}")
+        self.gating_init_weight = float(gating_init_weight)
+        self._init_gating_bias()
 
         self.critic = mlp(self.state_dim + self.goal_dim, critic_hidden, 1, critic_activation, out_gain=1.0)
         self._gating_reads_concat = bool(self.goal_dim) and not gating_state_hidden and not gating_goal_hidden
@@ -305,6 +315,12 @@ class MCPPolicy(Policy):
         self._entropy_const = 0.5 * (1.0 + LOG_2PI) * self.action_dim  # entropy = sum(log_std) + this
 
     # ---- the networks ----
+
+    def _init_gating_bias(self) -> None:
+        """The gating head's output bias at ``logit(gating_init_weight)`` (0 for the default 1/2)."""
+        w0 = self.gating_init_weight
+        with torch.no_grad():
+            linear_layers(self.gating["head"])[-1].bias.fill_(math.log(w0 / (1.0 - w0)))
 
     def _init_log_std_bias(self) -> None:
         with torch.no_grad():
@@ -488,6 +504,7 @@ class MCPPolicy(Policy):
         if "goal" in self.gating:
             _reinit_mlp_(self.gating["goal"], None, gen)
         _reinit_mlp_(self.gating["head"], 0.01, gen)
+        self._init_gating_bias()
 
     def reset_group(self, name: str) -> None:
         """Re-initialize group ``name`` in place (the engine's hook; it also drops the group's Adam state)."""
