@@ -133,13 +133,13 @@ def test_out_on_a_read_only_file_system_is_one_line_naming_the_path(tmp_path, ca
 
 
 def test_evaluate_on_a_read_only_run_directory_fails_before_running_an_episode(tmp_path, capsys, monkeypatch):
-    import hatrl.train
+    import hatrl.evaluation
 
     run = tmp_path / "run"
     assert run_cli(train_args(run), capsys)[0] == 0
     ran = []
-    real = hatrl.train.evaluate_policy
-    monkeypatch.setattr(hatrl.train, "evaluate_policy", lambda *a, **k: ran.append(1) or real(*a, **k))
+    real = hatrl.evaluation.evaluate_policy
+    monkeypatch.setattr(hatrl.evaluation, "evaluate_policy", lambda *a, **k: ran.append(1) or real(*a, **k))
     read_only(monkeypatch, run)
     code, _, err = run_cli(["evaluate", run, "--episodes", "2"], capsys)
     assert code == 2

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from hatrl.train import build, init_transfer, train
+from hatrl.train import build, train
+from hatrl.transfer import init_transfer
 from tests.conftest import tiny_config
 
 SMALL = {"primitive_trunk": [16], "primitive_branch": [8], "gating_state_hidden": [8], "gating_goal_hidden": [8],

@@ -8,7 +8,8 @@ import torch
 from hatrl.algos.ppo import PPO
 from hatrl.cli import main
 from hatrl.config import TrainConfig
-from hatrl.runs import load_checkpoint
+from hatrl.errors import RunDirError
+from hatrl.runs import load_checkpoint, read_config
 from hatrl.train import train
 from tests.conftest import tiny_config
 
@@ -131,3 +132,39 @@ def test_keep_critic_loads_the_critic(hat_source, tmp_path, monkeypatch):
     for k, v in src.items():
         if k.startswith("critic."):
             assert torch.equal(snaps[0][1][k], v), k
+
+
+def test_the_api_and_the_cli_set_up_a_transfer_alike(hat_source, tmp_path, capsys):
+    """Given no policy kwargs, ``train()`` and ``hatrl transfer`` both build the source run's networks (the kept
+    primitives need them), record them, and train the same numbers; a later resume through either agrees."""
+    from dataclasses import replace
+
+    cfg = replace(_transfer(hat_source, tmp_path / "api", updates=2), policy_kwargs={})
+    api = train(cfg, tmp_path / "api", progress=False)
+    code = main([str(a) for a in ("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0",
+                                  "--method", "hat", "--out", tmp_path / "cli", "--steps", 128, "--n-steps", 64,
+                                  "--n-epochs", 2, "--minibatch-size", 32, "--seed", 3, "--checkpoint-every", 1,
+                                  "--tensorboard", "false", "--quiet")])
+    assert code == 0, capsys.readouterr().err
+    configs = [read_config(d) for d in (api, tmp_path / "cli")]
+    assert configs[0].policy_kwargs == configs[1].policy_kwargs == SMALL
+    assert configs[0].to_dict() == {**configs[1].to_dict(), "init_from": configs[0].init_from}
+    a, b = (load_checkpoint(d)["engine"]["policy"] for d in (api, tmp_path / "cli"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    longer = replace(cfg, total_steps=64 * 3)
+    with pytest.raises(RunDirError, match="total_steps: 128"):  # the policy kwargs resolve as they did
+        train(longer, api, resume=True, progress=False)
+    train(cfg, api, resume=True, progress=False)  # the same config: already complete, nothing to refuse
+
+
+def test_transfer_policy_kwargs_given_are_kept(hat_source, tmp_path):
+    """Given policy kwargs are the transfer's own (here the same sizes, and another gating initialization)."""
+    from hatrl.transfer import transfer_config
+
+    cfg = _transfer(hat_source, tmp_path / "g")
+    assert transfer_config(cfg) is cfg
+    from dataclasses import replace
+
+    assert transfer_config(replace(cfg, policy_kwargs={})).policy_kwargs == SMALL
+    scratch = tiny_config("hatrl_test/DictCounter-v0", method="hat")
+    assert transfer_config(scratch) is scratch

@@ -15,7 +15,8 @@ from hatrl.cli import main
 from hatrl.methods.mlsh import MLSHSchedule
 from hatrl.policies.mlsh import MLSHPolicy
 from hatrl.runs import load_checkpoint
-from hatrl.train import build, init_transfer, train
+from hatrl.train import build, train
+from hatrl.transfer import init_transfer
 from tests.conftest import tiny_config, train_interrupted
 
 TINY = ["--n-steps", "64", "--n-epochs", "2", "--minibatch-size", "32", "--checkpoint-every", "1", "--quiet",

@@ -120,7 +120,7 @@ def test_dr_through_the_means_only_leaves_the_stds_alone() -> None:
     torch.testing.assert_close(g_mu, ref, rtol=1e-10, atol=1e-12)
     assert torch.count_nonzero(g_mu) > 0
     with pytest.raises(ConfigError, match="dr_std_grad"):
-        diversity_loss(mu, log_std, std_grad="no")  # type: ignore[arg-type]
+        diversity_loss(mu, log_std, alpha=0.3, std_grad="no")  # type: ignore[arg-type]
 
 
 def test_utilization_by_hand() -> None:
@@ -169,4 +169,25 @@ def test_single_primitive_has_no_pairs() -> None:
 @pytest.mark.parametrize("kw", [{"alpha": -1.0}, {"beta": -0.1}, {"kl_max": 0.0}, {"ur_mode": "max"}])
 def test_invalid_coefficients_say_how_to_fix(kw: dict) -> None:
     with pytest.raises(ConfigError):
-        hat_regularizer_loss(torch.zeros(2, 3, 1), torch.zeros(2, 3, 1), torch.rand(2, 3), **kw)
+        hat_regularizer_loss(torch.zeros(2, 3, 1), torch.zeros(2, 3, 1), torch.rand(2, 3),
+                             **{"alpha": 0.1, "beta": 0.1, **kw})
+
+
+def test_the_coefficients_are_the_callers_and_the_settings_defaults_defined_once() -> None:
+    """The pure losses take no HAT coefficient by default (the method chooses it: hatrl.methods.hat); the
+    settings of the terms have one definition each, which the policy and the method read."""
+    import inspect
+
+    from hatrl.algos import regularizers as reg
+    from hatrl.methods.hat import HAT_PRETRAIN_KWARGS
+    from hatrl.policies.mcp import MCPPolicy
+
+    with pytest.raises(TypeError, match="alpha"):
+        hat_regularizer_loss(torch.zeros(2, 3, 1), torch.zeros(2, 3, 1), torch.rand(2, 3), beta=0.1)
+    params = inspect.signature(MCPPolicy).parameters
+    for name, const in (("kl_max", reg.DEFAULT_KL_MAX), ("ur_mode", reg.DEFAULT_UR_MODE),
+                        ("dr_std_grad", reg.DEFAULT_DR_STD_GRAD)):
+        assert params[name].default == const == HAT_PRETRAIN_KWARGS[name], name
+    assert params["alpha"].default == params["beta"].default == 0.0  # off: MCP's objective
+    with pytest.raises(ConfigError, match="ur_mode"):
+        reg.check_settings(**{**HAT_PRETRAIN_KWARGS, "ur_mode": "max"})

@@ -118,21 +118,14 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
             raise ConfigError("--period and --method-kwargs '{\"period\": ...}' disagree; give one")
         mk["period"] = args.period
     args.method_kwargs = mk
-    if args.policy_kwargs is None:  # the kept networks must be built exactly as in the source run
-        from hatrl.methods import get_method
-        from hatrl.runs import read_config
-
-        src = read_config(args.source)
-        if src.method in get_method(args.method, transfer=True).transfer_from:
-            args.policy_kwargs = dict(src.policy_kwargs)
-    cfg = _train_config(args, init_from=str(Path(args.source)))
+    cfg = _train_config(args, init_from=str(Path(args.source)))  # train() takes the source's policy kwargs
     out = train(cfg, args.out, resume=args.resume, progress=not args.quiet)
     print(f"run directory: {out}")
     return 0
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from hatrl.train import evaluate
+    from hatrl.evaluation import evaluate
 
     if args.video:
         from hatrl.video import FORMATS
@@ -204,7 +197,7 @@ def _cmd_methods(args: argparse.Namespace) -> int:
 
     for m in METHODS.values():
         print(f"{m.name:14s} {m.summary}")
-        if m.train:
+        if m.from_scratch:
             kw = ", ".join(f"{k}={v!r}" for k, v in m.method_kwargs.items()) or "-"
             print(f"{'':14s} hatrl train --method-kwargs: {kw}")
         if m.transfer_init is not None:

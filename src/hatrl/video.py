@@ -87,8 +87,9 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
     os.environ.setdefault("MUJOCO_GL", "egl")  # read when mujoco is first imported: the CLI sets it earlier
 
     from hatrl.envs import TASKS
+    from hatrl.evaluation import run_episodes
     from hatrl.runs import load_checkpoint, read_config
-    from hatrl.train import build, run_episodes
+    from hatrl.train import build
 
     cfg = read_config(run_dir)
     ckpt = load_checkpoint(run_dir)

@@ -28,19 +28,21 @@ their lower bound. With the reflection, terms past the bound push back and the r
 Per *pair* and per *dimension* (not on the mean) so that one pair or one dimension flying apart cannot pay for
 the others staying together; below the bound every gradient is the exact KL's.
 
-Defaults (the paper's supplementary, which would hold its values, is not public; these are reasoned starting
-points, to be confirmed in real PPO pretraining):
+Settings. ``alpha`` and ``beta`` have no default here: they are the method's choice (HAT's values and why:
+:mod:`hatrl.methods.hat`; MCP's pretraining is ``alpha = beta = 0``). The settings of the terms themselves are
+defined once, here:
 
-* ``kl_max = 2.0`` nats per action dimension: two equal-std Gaussians whose means are 2 std apart have a per-
-  dimension KL of 2 (``(2 sigma)^2 / (2 sigma^2)``): clearly distinct behaviours, yet with the stds PPO
+* :data:`DEFAULT_KL_MAX` ``= 2.0`` nats per action dimension: two equal-std Gaussians whose means are 2 std apart
+  have a per-dimension KL of 2 (``(2 sigma)^2 / (2 sigma^2)``): clearly distinct behaviours, yet with the stds PPO
   reaches on MuJoCo (``sigma ~ 0.1-0.5``) their means stay inside the ``[-1, 1]`` action box. Past it DR would
-  only push means out of the box or collapse stds.
-* ``alpha = 0.01``: at the bound, DR is ``kl_max * A`` (16 for ``A = 8``), so ``alpha * DR <= 0.16``, the size
-  of PPO's clipped surrogate with normalized advantages; DR shapes pretraining without overriding the return.
-* ``beta = 0.01``: the same scale as the usual PPO entropy bonus. Note that the ``softmax`` of weights in
-  ``(0, 1)`` keeps UR within ``0.13`` nats of ``log k`` (:func:`hatrl.distributions.softmax_entropy`), so
-  its gradient is weak; ``ur_mode="normalized"`` (entropy of ``w / sum w``, range ``[0, log k]``) is offered
-  as a stronger alternative, but the default follows the issue's definition.
+  only push means out of the box or collapse stds. (The paper's supplementary, which would hold its value, is
+  not public.)
+* :data:`DEFAULT_UR_MODE` ``= "softmax"``: UR is the entropy of ``softmax(w)``, the paper's definition. The
+  ``softmax`` of weights in ``(0, 1)`` keeps UR within ``0.13`` nats of ``log k``
+  (:func:`hatrl.distributions.softmax_entropy`), so its gradient is weak; ``"normalized"`` (entropy of
+  ``w / sum w``, range ``[0, log k]``) is offered as a stronger alternative.
+* :data:`DEFAULT_DR_STD_GRAD` ``= True``: DR's gradient reaches the means and the stds, as the KL's does;
+  ``False`` makes diversity be bought by distinct means only.
 """
 
 from __future__ import annotations
@@ -59,10 +61,13 @@ from hatrl.distributions import (
 )
 from hatrl.errors import ConfigError
 
-DEFAULT_ALPHA = 0.01
-DEFAULT_BETA = 0.01
-DEFAULT_KL_MAX = 2.0  # nats, per primitive pair and action dimension (where DR is reflected)
 URMode = Literal["softmax", "normalized"]
+DEFAULT_KL_MAX = 2.0
+"""Nats, per primitive pair and action dimension: where DR is reflected (see the module docstring)."""
+DEFAULT_UR_MODE: URMode = "softmax"
+"""UR as the entropy of ``softmax(w)``, the paper's definition (see the module docstring)."""
+DEFAULT_DR_STD_GRAD = True
+"""DR's gradient reaches the primitives' stds too, as the KL's does (see the module docstring)."""
 
 
 def check_coefficients(alpha: float, beta: float, kl_max: float | None) -> None:
@@ -74,6 +79,23 @@ def check_coefficients(alpha: float, beta: float, kl_max: float | None) -> None:
         raise ConfigError(f"beta (the UR coefficient) must be a number >= 0, got {beta!r}; use 0 to turn UR off")
     if kl_max is not None and (not _finite_number(kl_max) or not kl_max > 0):
         raise ConfigError(f"kl_max must be a number > 0 nats (or None for the unbounded KL), got {kl_max!r}")
+
+
+def check_settings(*, alpha: float, beta: float, kl_max: float | None, ur_mode: str, dr_std_grad: bool) -> None:
+    """:func:`check_coefficients`, and ``ur_mode`` and ``dr_std_grad``: a ConfigError that says what is allowed."""
+    check_coefficients(alpha, beta, kl_max)
+    _check_ur_mode(ur_mode)
+    _check_std_grad(dr_std_grad)
+
+
+def _check_ur_mode(mode: object) -> None:
+    if mode not in ("softmax", "normalized"):
+        raise ConfigError(f"ur_mode must be 'softmax' or 'normalized', got {mode!r}")
+
+
+def _check_std_grad(std_grad: object) -> None:
+    if not isinstance(std_grad, bool):
+        raise ConfigError(f"dr_std_grad must be true or false, got {std_grad!r}")
 
 
 def _finite_number(v: object) -> bool:
@@ -187,9 +209,8 @@ class _BatchDR(torch.autograd.Function):
         return g_m * c, g_l * c, None, None
 
 
-def diversity_loss(mu: Tensor, log_std: Tensor, *, alpha: float = DEFAULT_ALPHA,
-                   kl_max: float | None = DEFAULT_KL_MAX, std_grad: bool = True
-                   ) -> tuple[Tensor, dict[str, Tensor]]:
+def diversity_loss(mu: Tensor, log_std: Tensor, *, alpha: float, kl_max: float | None = DEFAULT_KL_MAX,
+                   std_grad: bool = DEFAULT_DR_STD_GRAD) -> tuple[Tensor, dict[str, Tensor]]:
     """``-alpha * DR_bounded`` (scalar) and detached metrics; see the module docstring for the bound.
 
     ``mu``, ``log_std``: ``[B, k, A]``. With ``alpha == 0`` the loss is a constant 0 (no graph is built) and
@@ -201,8 +222,7 @@ def diversity_loss(mu: Tensor, log_std: Tensor, *, alpha: float = DEFAULT_ALPHA,
     (fraction of per-dimension terms past ``kl_max``), ``hat/dr_loss``.
     """
     check_coefficients(alpha, 0.0, kl_max)
-    if not isinstance(std_grad, bool):
-        raise ConfigError(f"dr_std_grad must be true or false, got {std_grad!r}")
+    _check_std_grad(std_grad)
     if not std_grad:
         log_std = log_std.detach()
     with torch.set_grad_enabled(torch.is_grad_enabled() and alpha > 0):
@@ -212,21 +232,20 @@ def diversity_loss(mu: Tensor, log_std: Tensor, *, alpha: float = DEFAULT_ALPHA,
                   "hat/dr_above_bound": above, "hat/dr_loss": loss.detach()}
 
 
-def utilization_loss(w: Tensor, *, beta: float = DEFAULT_BETA, mode: URMode = "softmax"
+def utilization_loss(w: Tensor, *, beta: float, mode: URMode = DEFAULT_UR_MODE
                      ) -> tuple[Tensor, dict[str, Tensor]]:
     """``-beta * UR`` (scalar) and detached metrics.
 
     Args:
         w: gating weights ``[B, k]`` (sigmoid outputs in ``(0, 1)``).
         beta: UR coefficient (0: constant zero loss, metrics still computed).
-        mode: ``"softmax"`` (UR = entropy of ``softmax(w)``, the issue's definition) or ``"normalized"``
+        mode: ``"softmax"`` (UR = entropy of ``softmax(w)``, the paper's definition) or ``"normalized"``
             (entropy of ``w / sum w``).
 
     Metrics: ``hat/ur`` (UR), ``hat/ur_loss``.
     """
     check_coefficients(0.0, beta, None)
-    if mode not in ("softmax", "normalized"):
-        raise ConfigError(f"ur_mode must be 'softmax' or 'normalized', got {mode!r}")
+    _check_ur_mode(mode)
     entropy = softmax_entropy if mode == "softmax" else normalized_entropy
     with torch.set_grad_enabled(torch.is_grad_enabled() and beta > 0):
         ur = entropy(w).mean()
@@ -234,10 +253,9 @@ def utilization_loss(w: Tensor, *, beta: float = DEFAULT_BETA, mode: URMode = "s
     return loss, {"hat/ur": ur.detach(), "hat/ur_loss": loss.detach()}
 
 
-def hat_regularizer_loss(mu: Tensor, log_std: Tensor, w: Tensor, *, alpha: float = DEFAULT_ALPHA,
-                         beta: float = DEFAULT_BETA, kl_max: float | None = DEFAULT_KL_MAX,
-                         ur_mode: URMode = "softmax", dr_std_grad: bool = True
-                         ) -> tuple[Tensor, dict[str, Tensor]]:
+def hat_regularizer_loss(mu: Tensor, log_std: Tensor, w: Tensor, *, alpha: float, beta: float,
+                         kl_max: float | None = DEFAULT_KL_MAX, ur_mode: URMode = DEFAULT_UR_MODE,
+                         dr_std_grad: bool = DEFAULT_DR_STD_GRAD) -> tuple[Tensor, dict[str, Tensor]]:
     """HAT's pretraining term ``-alpha * DR_bounded - beta * UR`` (scalar) and the metrics of both.
 
     ``mu``, ``log_std``: primitives ``[B, k, A]``; ``w``: gating weights ``[B, k]``. ``alpha = beta = 0``

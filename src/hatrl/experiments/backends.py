@@ -78,7 +78,7 @@ def _warm_imports() -> None:
     import torch
 
     import hatrl.methods  # noqa: F401
-    import hatrl.train  # noqa: F401
+    import hatrl.train  # noqa: F401  (and hatrl.evaluation, hatrl.transfer: it imports them)
 
     torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=1e-3)
 

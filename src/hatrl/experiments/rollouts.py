@@ -64,8 +64,8 @@ class SavedPolicy:
 
 
 def evaluation(run_dir: str | Path, episodes: int = 5, seed: int = 0) -> dict[str, Any]:
-    """:func:`hatrl.train.evaluate_policy` of the run, deterministic; the run directory is not written to."""
-    from hatrl.train import evaluate_policy
+    """:func:`hatrl.evaluation.evaluate_policy` of the run, deterministic; the run directory is not written to."""
+    from hatrl.evaluation import evaluate_policy
 
     return evaluate_policy(run_dir, episodes=episodes, seed=seed, deterministic=True)
 

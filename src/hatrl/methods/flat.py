@@ -75,5 +75,5 @@ register_method(Method(
     transfer_schedule=lambda kw: Schedule(),
     transfer_init=load_all,
     transfer_from=("gaussian", "finetune"),
-    train=False,
+    from_scratch=False,
 ))

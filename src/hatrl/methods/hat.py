@@ -1,37 +1,57 @@
-"""HAT and MCP: the multiplicative composite policy (:class:`~hatrl.policies.mcp.MCPPolicy`) with its
-pretraining and transfer schedules.
+"""HAT and MCP, the methods: where each piece of HAT lives, its defaults, and its pretraining and transfer.
+
+HAT (Tseng et al., AAAI 2021) is three things, and MCP (Peng et al. 2019) shares the first:
+
+* **the policy**: MCP's multiplicative composite of k Gaussian primitives under a gating network,
+  :class:`~hatrl.policies.mcp.MCPPolicy` (one class for both methods: they differ in the objective and the
+  transfer, not in the network);
+* **the pretraining objective** ``J_RL + alpha * DR + beta * UR``: the regularizers are pure losses in
+  :mod:`hatrl.algos.regularizers`, with the bound on DR and its reasons; HAT's coefficients are defined here;
+* **the transfer**: the alternation of gating-only and primitives-only updates, a
+  :class:`~hatrl.algos.schedules.Alternating` schedule built here.
 
 Pretraining (``hatrl train``) trains every group end to end:
 
-* ``hat``: J_RL + alpha * DR + beta * UR (Tseng et al., AAAI 2021);
-* ``mcp``: J_RL only (MCP's own pretraining, Peng et al. 2019).
+* ``hat``: J_RL + alpha * DR + beta * UR, with :data:`HAT_PRETRAIN_KWARGS`;
+* ``mcp``: J_RL only (alpha = beta = 0, MCP's own pretraining).
 
-Transfer (``hatrl transfer --from RUN``) keeps the source run's primitives and its state normalizer, builds a
-fresh gating network phi and a fresh critic, and optimizes J_RL only:
+Both log the composite's diagnostics under ``hat/`` in ``progress.csv`` (``hat/dr``, ``hat/ur``,
+``hat/weight_<i>``, ...; :meth:`MCPPolicy.auxiliary_loss` and :meth:`MCPPolicy.rollout_diagnostics` list
+them): an MCP run measures DR and UR without optimizing
+them, so the two methods' primitives compare on the same columns. The keys keep the ``hat/`` name that existing
+run directories and the readers of their ``progress.csv`` use.
+
+Transfer (``hatrl transfer --from RUN``, or :func:`hatrl.train.train` with ``init_from``) keeps the source run's
+primitives and its state normalizer, builds a fresh gating network phi and a fresh critic, and optimizes J_RL
+only:
 
 * ``hat``: alternates — ``period`` updates train the gating (primitives frozen), then ``period`` updates train the
   primitives (gating frozen), and so on, starting with the gating;
 * ``mcp``: the primitives stay frozen throughout; gating and critic train (the MCP baseline).
 
-Choices the paper leaves open, and why:
+Defaults, and why (the paper's supplementary, which would hold its values, is not public):
 
+* ``alpha = 0.01`` (:data:`DEFAULT_ALPHA`): at the bound, DR is ``kl_max * A`` (16 for ``A = 8``), so
+  ``alpha * DR <= 0.16``, the size of PPO's clipped surrogate with normalized advantages; DR shapes pretraining
+  without overriding the return.
+* ``beta = 0.01`` (:data:`DEFAULT_BETA`): the same scale as the usual PPO entropy bonus (UR is an entropy).
+* ``kl_max``, ``ur_mode``, ``dr_std_grad``: the regularizers' own defaults (:mod:`hatrl.algos.regularizers`).
 * **What P counts**: PPO *updates* (one rollout of ``n_steps`` per env and its ``n_epochs`` of minibatch steps).
   A phase must see fresh on-policy data; switching groups inside one update's epochs would mix two objectives on
   one batch. Default ``period = 5``: 10 updates (20k env steps) per gating+primitives cycle, ~49 cycles in the
-  paper's 1M transfer steps and ~7 at the quick scale; the paper reports HAT insensitive to P (Fig. 5), which
-  the ``period`` experiment measures (quick scale, ant pair: P = 1, 5, 20 end at 958, 936, 916, within 4%:
-  ``results/quick/report.md``).
+  paper's 1M transfer steps and ~7 at the quick scale. The paper reports HAT insensitive to P (Fig. 5), which
+  the ``period`` experiment measures (``results/quick/report.md``).
 * **The critic is re-initialized on transfer** (``keep_critic=False``): it predicts the source task's returns, of
   another reward and goal distribution; a stale critic gives confidently wrong advantages at the start, a fresh
-  one (small, 64x64) fits within a few updates. ``keep_critic=True`` loads it instead: measured on the ant pair
-  (``benchmarks/results/hat_transfer_ant.md``, 1 seed) 954 vs 951 with a fresh critic, no reason to change.
+  one (small, 64x64) fits within a few updates. ``keep_critic=True`` loads it instead; it measured no better
+  (``benchmarks/results/hat_transfer_ant.md``).
 * **The critic trains in both phases**: it must follow the policy whichever group changes it; freezing it for a
   phase would make that phase's advantages stale.
 * **The goal statistics of the observation normalizer restart** (``keep_goal_norm=False``): the goal distribution
   is exactly what the transfer changes (goals behind instead of in front), so the source's statistics would
-  map the new goals far from 0, into the clip range (measured: keeping them, 927 vs 951, 1 seed; same file).
-  The state statistics are kept
-  (:func:`hatrl.train.init_transfer`): the primitives were trained on states normalized by them.
+  map the new goals far from 0, into the clip range; keeping them measured worse (same file). The state
+  statistics are kept (:func:`~hatrl.methods.registry.keep_state_stats`): the primitives were trained on states
+  normalized by them.
 """
 
 from __future__ import annotations
@@ -40,34 +60,39 @@ from typing import Any
 
 import gymnasium as gym
 
-from hatrl.algos.regularizers import DEFAULT_KL_MAX, check_coefficients
+from hatrl.algos.regularizers import DEFAULT_DR_STD_GRAD, DEFAULT_KL_MAX, DEFAULT_UR_MODE, check_settings
 from hatrl.algos.schedules import Alternating, Fixed, Schedule
 from hatrl.errors import ConfigError
-from hatrl.methods.registry import Method, register_method
+from hatrl.methods.registry import Method, keep_state_stats, register_method
 from hatrl.policies.base import Policy
 from hatrl.policies.mcp import MCPPolicy
 
-# alpha and beta: see hatrl.algos.regularizers for the scale argument (alpha * DR <= 0.16 at the bound).
-HAT_PRETRAIN_KWARGS = {"alpha": 0.01, "beta": 0.01, "kl_max": DEFAULT_KL_MAX, "ur_mode": "softmax",
-                      "dr_std_grad": True}
-HAT_TRANSFER_KWARGS = {"period": 5, "keep_critic": False, "keep_goal_norm": False}
+DEFAULT_ALPHA = 0.01
+"""HAT's DR coefficient (see the module docstring: ``alpha * DR <= 0.16`` at the bound)."""
+DEFAULT_BETA = 0.01
+"""HAT's UR coefficient (see the module docstring: the scale of PPO's entropy bonus)."""
+DEFAULT_PERIOD = 5
+"""PPO updates per phase of HAT's transfer alternation (see the module docstring)."""
+
+HAT_PRETRAIN_KWARGS = {"alpha": DEFAULT_ALPHA, "beta": DEFAULT_BETA, "kl_max": DEFAULT_KL_MAX,
+                       "ur_mode": DEFAULT_UR_MODE, "dr_std_grad": DEFAULT_DR_STD_GRAD}
+"""``hatrl train --method hat --method-kwargs`` and their defaults."""
 MCP_TRANSFER_KWARGS = {"keep_critic": False, "keep_goal_norm": False}
+"""``hatrl transfer --method mcp --method-kwargs`` and their defaults (see the module docstring)."""
+HAT_TRANSFER_KWARGS = {"period": DEFAULT_PERIOD, **MCP_TRANSFER_KWARGS}
+"""``hatrl transfer --method hat --method-kwargs``: MCP's, and the alternation ``period``."""
+_REGULARIZER_KWARGS = tuple(HAT_PRETRAIN_KWARGS)
 
 
 def _mcp_policy(obs_space: gym.Space, act_space: gym.spaces.Box, policy_kwargs: dict[str, Any],
                 method_kwargs: dict[str, Any]) -> Policy:
-    reg = {k: method_kwargs[k] for k in ("alpha", "beta", "kl_max", "ur_mode", "dr_std_grad")
-           if k in method_kwargs}
+    reg = {k: method_kwargs[k] for k in _REGULARIZER_KWARGS if k in method_kwargs}
     clash = set(reg) & set(policy_kwargs)
     if clash:
         raise ConfigError(f"give {sorted(clash)} in --method-kwargs, not --policy-kwargs")
     if reg:  # pretraining: HAT's coefficients come from --method-kwargs, so their errors name it
         try:
-            check_coefficients(reg.get("alpha", 0.0), reg.get("beta", 0.0), reg.get("kl_max"))
-            if reg.get("ur_mode", "softmax") not in ("softmax", "normalized"):
-                raise ConfigError(f"ur_mode must be 'softmax' or 'normalized', got {reg['ur_mode']!r}")
-            if not isinstance(reg.get("dr_std_grad", True), bool):
-                raise ConfigError(f"dr_std_grad must be true or false, got {reg['dr_std_grad']!r}")
+            check_settings(**{**HAT_PRETRAIN_KWARGS, **reg})
         except ConfigError as e:
             raise ConfigError(f"bad --method-kwargs for the HAT policy: {e}") from None
     try:
@@ -92,6 +117,11 @@ def _init_from_primitives(policy: Policy, source: dict[str, Any], kwargs: dict[s
         policy.critic.load_state_dict(critic)
 
 
+def _obs_stats(kwargs: dict[str, Any], keys: frozenset[str]) -> set[str]:
+    """The state statistics, and with ``keep_goal_norm`` the goal's too (see the module docstring)."""
+    return set(keys) if kwargs["keep_goal_norm"] else keep_state_stats(kwargs, keys)
+
+
 def _hat_transfer_schedule(kw: dict[str, Any]) -> Schedule:
     period = kw["period"]
     if not isinstance(period, int) or isinstance(period, bool) or period < 1:
@@ -110,6 +140,7 @@ register_method(Method(
     transfer_kwargs=HAT_TRANSFER_KWARGS,
     transfer_schedule=_hat_transfer_schedule,
     transfer_init=_init_from_primitives,
+    transfer_obs_stats=_obs_stats,
     transfer_from=("hat", "mcp"),
 ))
 
@@ -123,5 +154,6 @@ register_method(Method(
     transfer_kwargs=MCP_TRANSFER_KWARGS,
     transfer_schedule=lambda kw: Fixed(("gating", "critic")),
     transfer_init=_init_from_primitives,
+    transfer_obs_stats=_obs_stats,
     transfer_from=("mcp", "hat"),
 ))

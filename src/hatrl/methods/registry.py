@@ -18,6 +18,15 @@ ScheduleFactory = Callable[[dict[str, Any]], Schedule]
 # (target policy, source policy state_dict, method kwargs) -> None; loads what the method keeps, re-initializes
 # the rest, and raises ValueError (with the reason) when the source cannot initialize the target.
 TransferInit = Callable[[Policy, dict[str, Any], dict[str, Any]], None]
+# (method kwargs, the target's observation-normalizer keys) -> the keys whose statistics come from the source run.
+TransferObsStats = Callable[[dict[str, Any], frozenset[str]], set[str]]
+
+
+def keep_state_stats(kwargs: dict[str, Any], keys: frozenset[str]) -> set[str]:
+    """The default :attr:`Method.transfer_obs_stats`: the ``state`` statistics are kept (the kept networks were
+    trained on states normalized by them; changing them would change what those networks see), every other key
+    (the task information ``goal``, whose distribution is what a transfer changes) restarts."""
+    return {"state"} & keys
 
 
 @dataclass(frozen=True)
@@ -33,8 +42,15 @@ class Method:
         transfer_kwargs: the keys ``--method-kwargs`` accepts for ``hatrl transfer``, with their defaults.
         transfer_schedule: ``method_kwargs -> Schedule`` for ``hatrl transfer``; None: no transfer variant.
         transfer_init: how a transfer initializes the policy from the source run's parameters.
+        transfer_obs_stats: which observation-normalizer keys of a Dict observation a transfer takes from the
+            source run (:func:`keep_state_stats` unless the method says otherwise); a Box observation keeps its
+            statistics.
         transfer_from: the methods whose runs this method can transfer from.
-        train: False for transfer-only methods (e.g. finetune, which is gaussian's transfer).
+        from_scratch: False for transfer-only methods (``hatrl train`` refuses them; e.g. finetune, which is
+            gaussian's transfer).
+
+    :func:`hatrl.train.train` calls the transfer hooks (through :func:`hatrl.transfer.init_transfer`), so the
+    Python API and ``hatrl transfer`` do the same.
     """
 
     name: str
@@ -45,8 +61,9 @@ class Method:
     transfer_kwargs: dict[str, Any] = field(default_factory=dict)
     transfer_schedule: ScheduleFactory | None = None
     transfer_init: TransferInit | None = None
+    transfer_obs_stats: TransferObsStats = keep_state_stats
     transfer_from: tuple[str, ...] = ()
-    train: bool = True
+    from_scratch: bool = True
 
     def resolve_kwargs(self, given: dict[str, Any], transfer: bool = False) -> dict[str, Any]:
         """``given`` over the defaults of the phase; unknown keys are a ConfigError naming the accepted ones."""
@@ -79,8 +96,8 @@ def get_method(name: str, transfer: bool = False) -> Method:
     if transfer and m.transfer_init is None:
         ok = sorted(k for k, v in METHODS.items() if v.transfer_init is not None)
         raise ConfigError(f"--method {name!r} has no transfer variant; `hatrl transfer` takes: {', '.join(ok)}")
-    if not transfer and not m.train:
-        ok = sorted(k for k, v in METHODS.items() if v.train)
+    if not transfer and not m.from_scratch:
+        ok = sorted(k for k, v in METHODS.items() if v.from_scratch)
         raise ConfigError(f"--method {name!r} is transfer-only (use `hatrl transfer`); `hatrl train` takes: "
                           f"{', '.join(ok)}")
     return m

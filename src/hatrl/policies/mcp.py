@@ -49,7 +49,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from hatrl.algos.regularizers import (
+    DEFAULT_DR_STD_GRAD,
     DEFAULT_KL_MAX,
+    DEFAULT_UR_MODE,
     URMode,
     check_coefficients,
     hat_regularizer_loss,
@@ -218,9 +220,11 @@ class MCPPolicy(Policy):
         mean_init_gain: orthogonal gain of the primitives' output layer (0.01: near-zero initial means, the PPO
             practice of Andrychowicz et al. 2021).
         alpha, beta, kl_max, ur_mode, dr_std_grad: HAT's regularizer settings, see
-            :mod:`hatrl.algos.regularizers` (``dr_std_grad``: whether DR's gradient reaches the stds).
-            ``alpha = beta = 0`` (the default) is MCP's own pretraining, and the setting for transfer (J_RL
-            only). Plain attributes: a schedule may change them between phases.
+            :mod:`hatrl.algos.regularizers` (``dr_std_grad``: whether DR's gradient reaches the stds; the
+            defaults of ``kl_max``, ``ur_mode`` and ``dr_std_grad`` are defined there). ``alpha = beta = 0``
+            (the default: the regularizers off) is MCP's own pretraining, and the setting for transfer (J_RL
+            only); HAT's values are the ``hat`` method's (:mod:`hatrl.methods.hat`). Plain attributes: a
+            schedule may change them between phases.
         state_key, goal_key: the Dict keys.
     """
 
@@ -233,7 +237,8 @@ class MCPPolicy(Policy):
                  log_std_max: float = 1.0, log_std_init: float = 0.0,
                  composite_log_std_max: float | None = COMPOSITE_MAX_LOG_STD, mean_init_gain: float = 0.01,
                  alpha: float = 0.0, beta: float = 0.0, kl_max: float | None = DEFAULT_KL_MAX,
-                 ur_mode: URMode = "softmax", dr_std_grad: bool = True, state_dependent_std: bool = True,
+                 ur_mode: URMode = DEFAULT_UR_MODE, dr_std_grad: bool = DEFAULT_DR_STD_GRAD,
+                 state_dependent_std: bool = True,
                  state_key: str = "state",
                  goal_key: str = "goal") -> None:
         super().__init__()
