@@ -36,8 +36,8 @@ import numpy as np
 import torch
 
 from hatrl.algos.regularizers import DEFAULT_KL_MAX, bounded_diversity
-from hatrl.methods.hat import DEFAULT_ALPHA, DEFAULT_BETA
 from hatrl.distributions import off_diagonal_mean, pairwise_kl_per_dim
+from hatrl.methods.hat import DEFAULT_ALPHA, DEFAULT_BETA
 from hatrl.policies.mcp import MCPPolicy
 
 S, G, A = 27, 2, 8
