@@ -11,6 +11,9 @@ import numpy as np
 
 N_STEPS = 100
 UPDATES = 20
+KEYS = {"HAT": "hat", "MCP": "mcp", "Finetune": "finetune", "Scratch": "scratch", "Option-Critic": "option-critic",
+        "MLSH": "mlsh", "HAT w/o DR": "hat-no-dr", "HAT w/o UR": "hat-no-ur", "HAT w/o DR, UR": "hat-no-dr-ur"}
+"""An arm's method key from its label, unless it gives one ("method"); "HAT P=5" and the like are ``hat``."""
 
 
 def write_run(out: Path, run_id: str, returns: list[float] | np.ndarray, task: str = "hatrl/Toy-v0",
@@ -36,7 +39,8 @@ def flat_then(final: float, n: int = UPDATES) -> list[float]:
 
 def write_experiment(out: Path, name: str, arms: list[dict], seeds: int) -> None:
     """Manifest + runs. Each arm: {"panel", "label", "finals": [per seed], "x"?, "rollouts"?: {kind: [per seed]},
-    "source"?, "pretrain_finals"?: [per seed] (a pretraining run per seed on ``source``), "pretrain_method"?}."""
+    "source"?, "pretrain_finals"?: [per seed] (a pretraining run per seed on ``source``), "pretrain_method"?,
+    "method"? (the key; default from the label, :data:`KEYS`)}."""
     series = []
     for a in arms:
         seeds_map = {}
@@ -56,7 +60,8 @@ def write_experiment(out: Path, name: str, arms: list[dict], seeds: int) -> None
                 pid = f"runs/pretrain/{a['source']}/{a['label'].lower()}/{a.get('x', '')}/seed{s}"
                 write_run(out, pid, flat_then(a["pretrain_finals"][s]))
             seeds_map[str(s)] = {"run": rid, "pretrain": pid, "rollouts": ro}
-        series.append({"panel": a["panel"], "label": a["label"], "method": a["label"].lower(),
+        key = a.get("method", KEYS.get(a["label"], a["label"].split(" P=")[0].lower()))
+        series.append({"panel": a["panel"], "label": a["label"], "method": key,
                        "pretrain_method": a.get("pretrain_method", a["label"].lower()) if a.get("source") else None,
                        "transfer_method": None,
                        "source": a.get("source"),

@@ -85,7 +85,7 @@ def test_unfinished_runs_do_not_count(results):
     cfg = (results / run / "config.json").read_text().replace('"total_steps": 500', '"total_steps": 2000')
     (results / run / "config.json").write_text(cfg)  # ...of a 20-update budget: unfinished
     exp = next(e for e in load_results(results) if e.name == "comparison")
-    s = exp.find("TransAntContinuousGoal", "Finetune")
+    s = exp.find("TransAntContinuousGoal", "finetune")
     assert sorted(s.runs) == [1, 2] and s.planned == 3 and s.finals().mean == pytest.approx(50.0)
 
 
@@ -242,3 +242,65 @@ def test_report_states_the_versions_that_made_the_runs_and_says_when_they_differ
     assert "different versions" in text and "- 3 runs:" in text and "- 1 runs:" in text and "mujoco 4.1.0" in text
     main(["report", str(out)])
     assert "different versions" in (out / "report.md").read_text()
+
+
+def test_claims_find_their_series_by_method_key_not_by_legend_label(tmp_path):
+    """Relabelled series (a legend in another wording) still make every claim: claims name method keys."""
+    out = tmp_path / "res"
+    write_experiment(out, "comparison", [
+        {"panel": "TransAntContinuousGoal", "label": "HAT (ours)", "method": "hat", "finals": HAT},
+        {"panel": "TransAntContinuousGoal", "label": "Flat, finetuned", "method": "finetune", "finals": FT},
+    ], seeds=3)
+    assert main(["report", str(out)]) == 0
+    assert "holds | HAT > Flat, finetuned on TransAntContinuousGoal" in (out / "report.md").read_text()
+
+
+def test_a_claimed_series_the_results_lack_is_listed_as_not_run(tmp_path):
+    """transfer-range run without Finetune: its claims stay in the checklist, marked not run, naming the key."""
+    out = tmp_path / "res"
+    write_experiment(out, "transfer-range", [
+        {"panel": f"AntArc{i}", "label": lab, "x": float(i), "finals": [100.0 + i, 101.0 + i, 99.0 + i]}
+        for i in (1, 4) for lab in ("HAT", "MCP")], seeds=3)
+    write_experiment(out, "trajectories", [
+        {"panel": "AntArc3", "label": "HAT", "x": 1000.0, "finals": [1.0, 1.0],
+         "rollouts": {"goal": [{"episodes": [], "reached_fraction": 0.0, "min_distance_mean": 4.0}] * 2}}],
+        seeds=2)
+    assert main(["report", str(out)]) == 0
+    rep = (out / "report.md").read_text()
+    assert "not run | MCP falls below Finetune on arc 4 (AntArc4) | no Finetune (`finetune`) series" in rep
+    assert "inconclusive | HAT > MCP on arc 4" in rep
+    assert "not run | HAT gets nearer the arc-3 goal than MCP after 1k transfer steps (min distance) | no MCP " \
+           "(`mcp`) series" in rep
+
+
+def test_a_claim_naming_an_unknown_key_and_an_unknown_experiment_fail_loudly(tmp_path, capsys):
+    from hatrl.analysis import report
+
+    with pytest.raises(KeyError, match="'HAT'.*no method has"):
+        report._label("HAT")  # a legend label is no key
+    out = tmp_path / "res"
+    write_experiment(out, "comparision", [{"panel": "P", "label": "HAT", "finals": [1.0, 2.0]}], seeds=2)
+    assert main(["report", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no report section for: comparision" in err and "remove them" in err, err
+
+
+def test_ablation_manifests_from_before_variant_keys_still_make_every_claim(tmp_path):
+    """results/quick's ablation manifest records every variant as method ``hat``; the labels give the keys."""
+    import json
+
+    out = tmp_path / "res"
+    rw = {"samples": [{"w": [0.5] * 8, "xy": [[0, 0], [0.5 * k, k]]} for k in range(3)], "spread": 1.0}
+    write_experiment(out, "ablation", [
+        {"panel": "AntContinuousGoal (random w)", "label": lab, "target": None, "finals": [1.0, 1.0],
+         "method": "hat", "rollouts": {"random-weights": [{**rw, "spread": s} for s in spreads]}}
+        for lab, spreads in (("HAT", [3.0, 3.2]), ("HAT w/o DR", [0.5, 0.7]), ("HAT w/o DR, UR", [0.4, 0.6]))],
+        seeds=2)
+    assert {s["method"] for s in json.loads((out / "experiments" / "ablation.json").read_text())["series"]} \
+        == {"hat"}
+    exp = load_results(out)[0]
+    assert [s.method for s in exp.series] == ["hat", "hat-no-dr", "hat-no-dr-ur"]
+    assert main(["report", str(out)]) == 0
+    rep = (out / "report.md").read_text()
+    assert "holds | DR diversifies the primitives: random-w spread HAT > HAT w/o DR |" in rep
+    assert "holds | DR diversifies the primitives: random-w spread HAT > HAT w/o DR, UR |" in rep

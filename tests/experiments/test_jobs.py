@@ -8,7 +8,7 @@ from toy import TOY_SCALE, toy_experiment
 from hatrl.cli import main
 from hatrl.errors import ConfigError
 from hatrl.experiments.jobs import Job, JobGraph, kwargs_tag, plan
-from hatrl.experiments.specs import EXPERIMENTS, METHODS, fmt_steps, get_experiments, get_scale
+from hatrl.experiments.specs import EXPERIMENTS, PAPER_METHODS, fmt_steps, get_experiments, get_scale
 
 CORE = ("hat", "mcp", "finetune", "scratch")  # registered by the committed methods
 
@@ -90,7 +90,7 @@ def test_every_method_spec_maps_to_registered_methods_or_is_skippable():
     from hatrl.methods import METHODS as REGISTERED
 
     for key in CORE:
-        m = METHODS[key]
+        m = PAPER_METHODS[key]
         assert m.transfer in REGISTERED and (m.pretrain is None or m.pretrain in REGISTERED)
 
 
@@ -140,7 +140,7 @@ def test_every_method_of_the_experiments_starts_at_the_composites_action_noise()
     obs = {k: torch.as_tensor(np.stack([sp.sample() for _ in range(n)]), dtype=torch.float32).clamp(-3, 3)
            for k, sp in obs_space.spaces.items()}
     stds = {}
-    for key, spec in METHODS.items():
+    for key, spec in PAPER_METHODS.items():
         name = spec.pretrain or spec.transfer
         if name not in REGISTERED:
             continue
@@ -158,13 +158,13 @@ def test_every_method_of_the_experiments_starts_at_the_composites_action_noise()
 def test_policy_kwargs_of_a_spec_reach_its_runs_and_name_them():
     graph, _ = plan(get_experiments("comparison"), get_scale("quick"), methods=CORE,
                     tasks=("TransAntContinuousGoal",))
-    tag = f"-log_std_init{METHODS['finetune'].policy_kwargs['log_std_init']:g}"
+    tag = f"-log_std_init{PAPER_METHODS['finetune'].policy_kwargs['log_std_init']:g}"
     pre = graph.jobs[f"runs/pretrain/AntContinuousGoal/gaussian{tag}/300k/seed0"]
     scratch = graph.jobs[f"runs/scratch/TransAntContinuousGoal/gaussian{tag}/200k/seed0"]
     fine = next(j for j in graph.jobs.values() if j.init_from == pre.id)
     assert f"from-AntContinuousGoal.gaussian{tag}.300k" in fine.id
     for j in (pre, scratch, fine):
-        assert j.config["policy_kwargs"] == {"log_std_init": METHODS["finetune"].policy_kwargs["log_std_init"]}
+        assert j.config["policy_kwargs"] == {"log_std_init": PAPER_METHODS["finetune"].policy_kwargs["log_std_init"]}
     hat = graph.jobs["runs/pretrain/AntContinuousGoal/hat/300k/seed0"]  # unchanged ids: nothing to tag
     assert hat.config["policy_kwargs"] == {}
 

@@ -452,11 +452,11 @@ def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destin
 def test_a_transfer_arm_evaluates_its_final_and_its_pretrained_policy(tmp_path):
     """The comparison's arms evaluate the final policy on the target and the pretrained one on the source task
     (``evaluate-source``); the report tabulates both."""
-    from hatrl.experiments.specs import METHODS, Experiment, _transfer_arm
+    from hatrl.experiments.specs import PAPER_METHODS, Experiment, _transfer_arm
 
     counter = "hatrl_test/Counter-v0"
     exp = Experiment("comparison", "Fig. T", "toy", "toy comparison",
-                     lambda s, _m: [_transfer_arm(METHODS["finetune"], counter, counter, s, panel="Counter")],
+                     lambda s, _m: [_transfer_arm(PAPER_METHODS["finetune"], counter, counter, s, panel="Counter")],
                      ("finetune",))
     out = tmp_path / "res"
     graph, _ = plan([exp], TOY_SCALE)

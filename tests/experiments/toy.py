@@ -12,7 +12,7 @@ from pathlib import Path
 
 import gymnasium as gym
 
-from hatrl.experiments.specs import METHODS, Arm, Experiment, Rollout, Scale
+from hatrl.experiments.specs import PAPER_METHODS, Arm, Experiment, Rollout, Scale
 
 
 def _load_conftest():
@@ -77,7 +77,7 @@ def toy_experiment(source: str = "hatrl_test/Counter-v0", target: str = "hatrl_t
 
     def arms(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
         # without the specs' policy kwargs, so the ids the runner's tests name stay short
-        ft, sc = (replace(METHODS[k], policy_kwargs={}) for k in ("finetune", "scratch"))
+        ft, sc = (replace(PAPER_METHODS[k], policy_kwargs={}) for k in ("finetune", "scratch"))
         out = [Arm("A", "Scratch", sc, None, target, s.pretrain_steps, s.transfer_steps),
                Arm("A", "Finetune", ft, source, target, s.pretrain_steps, s.transfer_steps),
                Arm("B", "Finetune", ft, source, target, s.pretrain_steps, s.transfer_steps + 64)]

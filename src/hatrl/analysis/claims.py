@@ -9,6 +9,8 @@ Each claim compares summaries across seeds (:class:`~hatrl.analysis.stats.Summar
   :data:`INSENSITIVE_MIN` of the best mean; it is **reversed** when some P's CI lies entirely below the best's
   (a detectable sensitivity), **inconclusive** otherwise (no separation, but a mean that far below).
 * With fewer than 2 seeds on a side a CI means nothing: **insufficient data**.
+* A claim about a series the results directory does not hold (its experiment ran without that method) is
+  **not run**: it stays in the checklist, so no claim of the paper drops out of the report unseen.
 """
 
 from __future__ import annotations
@@ -17,10 +19,10 @@ from dataclasses import dataclass
 
 from hatrl.analysis.stats import Summary
 
-HOLDS, INCONCLUSIVE, REVERSED, NO_DATA = "holds", "inconclusive", "reversed", "insufficient data"
+HOLDS, INCONCLUSIVE, REVERSED, NO_DATA, NOT_RUN = "holds", "inconclusive", "reversed", "insufficient data", "not run"
 MIN_SEEDS = 2
 INSENSITIVE_MIN = 0.8
-MARK = {HOLDS: "✅", INCONCLUSIVE: "❔", REVERSED: "❌", NO_DATA: "⏳"}
+MARK = {HOLDS: "✅", INCONCLUSIVE: "❔", REVERSED: "❌", NO_DATA: "⏳", NOT_RUN: "➖"}
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,9 @@
 and the paper's claims as a checklist evaluated from the data. Reads result files only (never trains).
 
 Each experiment has one function below that turns its series into figures, table rows and claims, so what is
-claimed for an experiment sits next to how it is measured.
+claimed for an experiment sits next to how it is measured. A claim names its series by the paper method's key
+(:data:`hatrl.experiments.specs.PAPER_METHODS`, :data:`~hatrl.experiments.specs.ABLATION_VARIANTS`), never by a
+legend label; a key no method has is an error, and a claim whose series the results lack is listed as **not run**.
 """
 
 from __future__ import annotations
@@ -16,10 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from hatrl.analysis import figures as fg
-from hatrl.analysis.claims import MARK, Claim, greater, insensitive
-from hatrl.analysis.results import Experiment, Series, load_results
+from hatrl.analysis.claims import MARK, NOT_RUN, Claim, Verdict, greater, insensitive
+from hatrl.analysis.results import ExperimentResults, Series, load_results
 from hatrl.analysis.stats import Summary
 from hatrl.errors import ConfigError
+from hatrl.experiments.specs import ABLATION_VARIANTS, PAPER_METHODS
+
+KNOWN_METHODS = {m.key: m for m in (*PAPER_METHODS.values(), *ABLATION_VARIANTS)}
+"""Every key a claim may name."""
 
 
 @dataclass
@@ -131,24 +137,63 @@ def _result_tables(sec: Section, series: list[Series], x_name: str | None = None
     sec.tables += [tb for tb in tables if tb]
 
 
-def _task_claim(exp: Experiment, sec: Section, sa: Series | None, sb: Series | None, text: str, name_a: str,
+def _label(key: str) -> str:
+    """The paper's name of method key ``key``; a key no method has is a bug in a claim below, so it raises."""
+    if key not in KNOWN_METHODS:
+        raise KeyError(f"a report claim names the method key {key!r}, which no method has; the keys are "
+                       f"{', '.join(KNOWN_METHODS)} (hatrl.experiments.specs)")
+    return KNOWN_METHODS[key].label
+
+
+def _not_run(exp: ExperimentResults, text: str, keys: list[str]) -> Claim:
+    what = " and ".join(f"{_label(k)} (`{k}`)" for k in keys)
+    return Claim(exp.name, text, Verdict(NOT_RUN, f"no {what} series in these results: `{exp.name}` ran "
+                                                  "without it"))
+
+
+def _task_claim(exp: ExperimentResults, sec: Section, sa: Series, sb: Series, text: str, name_a: str,
                 name_b: str) -> None:
     """The claim "sa > sb" on the task reward of their deterministic evaluations, where both have them."""
-    if sa is None or sb is None or not sa.rollouts.get("evaluate") or not sb.rollouts.get("evaluate"):
+    if not sa.rollouts.get("evaluate") or not sb.rollouts.get("evaluate"):
         return
     sec.claims.append(Claim(exp.name, text, greater(eval_summaries(sa)["task reward"],
                                                     eval_summaries(sb)["task reward"], name_a, name_b)))
+
+
+def _claims(exp: ExperimentResults, sec: Section, a: tuple[str, Series | None], b: tuple[str, Series | None], text: str,
+            names: tuple[str, str] | None = None, task_text: str | None = None) -> None:
+    """The claim "A > B" on the final return, and on the task reward of the deterministic evaluations (``task_text``,
+    default ``text`` + "in task reward"); ``a`` and ``b`` are ``(method key, its series or None)``. A series
+    missing: the claim is listed as not run."""
+    (key_a, sa), (key_b, sb) = a, b
+    name_a, name_b = names or (_label(key_a), _label(key_b))
+    if sa is None or sb is None:
+        sec.claims.append(_not_run(exp, text, [k for k, s in (a, b) if s is None]))
+        return
+    sec.claims.append(Claim(exp.name, text, greater(sa.finals(), sb.finals(), name_a, name_b)))
+    _task_claim(exp, sec, sa, sb, task_text or f"{text} in task reward (deterministic evaluation)", name_a, name_b)
+
+
+def _vs(exp: ExperimentResults, sec: Section, panel: str | None, key_a: str, key_b: str, text: str,
+        x: float | None = None) -> None:
+    """:func:`_claims` for the series of method keys ``key_a`` and ``key_b`` in ``panel`` (at ``x``)."""
+    _claims(exp, sec, (key_a, exp.find(panel, _check(key_a), x)), (key_b, exp.find(panel, _check(key_b), x)), text)
+
+
+def _check(key: str) -> str:
+    _label(key)
+    return key
 
 
 def _fig(sec: Section, caption: str, paths: list[Path]) -> None:
     sec.figures.append((caption, paths[0]))
 
 
-def _panels(exp: Experiment) -> list[tuple[str, list[Series]]]:
+def _panels(exp: ExperimentResults) -> list[tuple[str, list[Series]]]:
     return [(p, [s for s in exp.series if s.panel == p]) for p in exp.panels()]
 
 
-def _pretraining_panels(exp: Experiment) -> list[tuple[str, list[Series]]]:
+def _pretraining_panels(exp: ExperimentResults) -> list[tuple[str, list[Series]]]:
     """One panel per source task, one series per distinct pretraining (Scratch has none)."""
     out: dict[str, dict[str, Series]] = {}
     for s in exp.series:
@@ -158,23 +203,9 @@ def _pretraining_panels(exp: Experiment) -> list[tuple[str, list[Series]]]:
     return [(src, list(d.values())) for src, d in out.items()]
 
 
-def _claims(exp: Experiment, sec: Section, sa: Series | None, sb: Series | None, text: str, name_a: str,
-            name_b: str) -> None:
-    """The claim "sa > sb" on the final return, and on the task reward of the deterministic evaluations."""
-    if sa is None or sb is None:
-        return
-    sec.claims.append(Claim(exp.name, text, greater(sa.finals(), sb.finals(), name_a, name_b)))
-    _task_claim(exp, sec, sa, sb, f"{text} in task reward (deterministic evaluation)", name_a, name_b)
-
-
-def _vs_both(exp: Experiment, sec: Section, panel: str, a: str, b: str, text: str) -> None:
-    """:func:`_claims` for the series labelled ``a`` and ``b`` in ``panel``."""
-    _claims(exp, sec, exp.find(panel, a), exp.find(panel, b), text, a, b)
-
-
 # ------------------------------------------------------------------------------------------------ experiments
 
-def comparison(exp: Experiment, fig_dir: Path) -> Section:
+def comparison(exp: ExperimentResults, fig_dir: Path) -> Section:
     sec = Section()
     panels = _panels(exp)
     _fig(sec, "Learning curves on the target tasks (min-max band over seeds, as the paper)",
@@ -188,12 +219,12 @@ def comparison(exp: Experiment, fig_dir: Path) -> Section:
     _result_tables(sec, exp.series, sources=[s for _, ss in pre for s in ss])
     for panel, series in panels:
         for s in series:
-            if s.label != "HAT":
-                _vs_both(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel}")
+            if s.method != "hat":
+                _vs(exp, sec, panel, "hat", s.method, f"HAT > {s.label} on {panel}")
     return sec
 
 
-def transfer_range(exp: Experiment, fig_dir: Path) -> Section:
+def transfer_range(exp: ExperimentResults, fig_dir: Path) -> Section:
     sec = Section()
     arcs = {s.x: s.panel for s in exp.series if s.x is not None}
     _fig(sec, "Final return vs transfer arc (farther from the pretraining arc to the right)",
@@ -206,24 +237,22 @@ def transfer_range(exp: Experiment, fig_dir: Path) -> Section:
         return sec
     lo, hi = int(min(arcs)), int(max(arcs))
     near, far = arcs[min(arcs)], arcs[max(arcs)]
-    _vs_both(exp, sec, far, "Finetune", "MCP", f"MCP falls below Finetune on arc {hi} ({far})")
+    _vs(exp, sec, far, "finetune", "mcp", f"MCP falls below Finetune on arc {hi} ({far})")
     for x in sorted(arcs):
-        _vs_both(exp, sec, arcs[x], "HAT", "MCP", f"HAT > MCP on arc {int(x)} ({arcs[x]})")
+        _vs(exp, sec, arcs[x], "hat", "mcp", f"HAT > MCP on arc {int(x)} ({arcs[x]})")
     # "HAT stays on top across the range": HAT against every other method on the farthest arc (MCP is compared
     # on every arc above)
     for s in exp.series:
-        if s.panel == far and s.label not in ("HAT", "MCP"):
-            _vs_both(exp, sec, far, "HAT", s.label, f"HAT > {s.label} on arc {hi} ({far})")
-    a, b = exp.find(near, "MCP"), exp.find(far, "MCP")
-    if far != near and a is not None and b is not None:
-        sec.claims.append(Claim(exp.name, f"MCP's return falls from arc {lo} to arc {hi}",
-                                greater(a.finals(), b.finals(), f"MCP {near}", f"MCP {far}")))
-        _task_claim(exp, sec, a, b, f"MCP's task reward falls from arc {lo} to arc {hi} (deterministic evaluation)",
-                    f"MCP {near}", f"MCP {far}")
+        if s.panel == far and s.method not in ("hat", "mcp"):
+            _vs(exp, sec, far, "hat", s.method, f"HAT > {s.label} on arc {hi} ({far})")
+    if far != near:
+        _claims(exp, sec, ("mcp", exp.find(near, "mcp")), ("mcp", exp.find(far, "mcp")),
+                f"MCP's return falls from arc {lo} to arc {hi}", names=(f"MCP {near}", f"MCP {far}"),
+                task_text=f"MCP's task reward falls from arc {lo} to arc {hi} (deterministic evaluation)")
     return sec
 
 
-def period(exp: Experiment, fig_dir: Path) -> Section:
+def period(exp: ExperimentResults, fig_dir: Path) -> Section:
     sec = Section()
     panels = _panels(exp)
     _fig(sec, "Final return normalized by the best P of each task",
@@ -236,7 +265,7 @@ def period(exp: Experiment, fig_dir: Path) -> Section:
     return sec
 
 
-def ablation(exp: Experiment, fig_dir: Path) -> Section:
+def ablation(exp: ExperimentResults, fig_dir: Path) -> Section:
     sec = Section()
     curves = [(p, ss) for p, ss in _panels(exp) if any(s.spec.get("target") for s in ss)]
     rw = [s for s in exp.series if s.spec.get("target") is None]
@@ -249,24 +278,26 @@ def ablation(exp: Experiment, fig_dir: Path) -> Section:
         _result_tables(sec, transfers, sources=transfers)  # each variant's own pretraining on the source task
         for panel, ss in curves:
             for s in ss:
-                if s.label != "HAT":
-                    _vs_both(exp, sec, panel, "HAT", s.label, f"HAT > {s.label} on {panel}")
+                if s.method != "hat":
+                    _vs(exp, sec, panel, "hat", s.method, f"HAT > {s.label} on {panel}")
     if rw:
         _fig(sec, "Pretrained primitives under random gating weights w ~ U(0,1)^k (one color per w)",
              fg.plot_random_weights(rw, fig_dir / "ablation_random_weights"))
-        spreads = {s.label: Summary.of([r["spread"] for r in s.rollouts.get("random-weights", {}).values()])
+        spreads = {s.method: Summary.of([r["spread"] for r in s.rollouts.get("random-weights", {}).values()])
                    for s in rw}
         rows = ["| pretraining | spread of final xy (m): mean | 95% CI | seeds |", "|---|---:|---|---:|"]
-        rows += [f"| {k} | {v.mean:.2f} | [{v.ci_lo:.2f}, {v.ci_hi:.2f}] | {v.n} |" for k, v in spreads.items()]
+        rows += [f"| {s.label} | {v.mean:.2f} | [{v.ci_lo:.2f}, {v.ci_hi:.2f}] | {v.n} |"
+                 for s, v in ((s, spreads[s.method]) for s in rw)]
         sec.tables.append("\n".join(rows))
-        for other in ("HAT w/o DR", "HAT w/o DR, UR"):
-            if "HAT" in spreads and other in spreads:
-                sec.claims.append(Claim(exp.name, f"DR diversifies the primitives: random-w spread HAT > {other}",
-                                        greater(spreads["HAT"], spreads[other], "HAT", other)))
+        for other in ("hat-no-dr", "hat-no-dr-ur"):
+            text = f"DR diversifies the primitives: random-w spread HAT > {_label(other)}"
+            missing = [k for k in ("hat", other) if k not in spreads]
+            sec.claims.append(_not_run(exp, text, missing) if missing else Claim(
+                exp.name, text, greater(spreads["hat"], spreads[other], _label("hat"), _label(other))))
     return sec
 
 
-def primitive_quality(exp: Experiment, fig_dir: Path) -> Section:
+def primitive_quality(exp: ExperimentResults, fig_dir: Path) -> Section:
     sec = Section()
     _fig(sec, "Transfer return vs the pretraining steps of the primitives it starts from",
          fg.plot_final_vs_x(exp.series, fig_dir / "primitive_quality", "pretraining env steps",
@@ -279,13 +310,11 @@ def primitive_quality(exp: Experiment, fig_dir: Path) -> Section:
              fg.plot_curves([("pretraining", last)], fig_dir / "primitive_quality_pretraining", runs="pretrain"))
     _result_tables(sec, exp.series, x_name="pretrain steps", sources=exp.series)  # each stage: the x axis's quality
     for x, which in ((stages[0], "least"), (stages[-1], "most")) if stages else ():
-        a = next((s for s in exp.series if s.label == "HAT" and s.x == x), None)
-        b = next((s for s in exp.series if s.label == "MCP" and s.x == x), None)
-        _claims(exp, sec, a, b, f"HAT > MCP from the {which}-trained primitives ({_steps(x)})", "HAT", "MCP")
+        _vs(exp, sec, None, "hat", "mcp", f"HAT > MCP from the {which}-trained primitives ({_steps(x)})", x=x)
     return sec
 
 
-def trajectories(exp: Experiment, fig_dir: Path) -> Section:
+def trajectories(exp: ExperimentResults, fig_dir: Path) -> Section:
     sec = Section()
     _fig(sec, "Torso xy toward the fixed goal (star) at points of the transfer; first seed bold",
          fg.plot_goal_trajectories(exp.series, fig_dir / "trajectories"))
@@ -295,21 +324,22 @@ def trajectories(exp: Experiment, fig_dir: Path) -> Section:
     for s in exp.series:
         ro = s.rollouts.get("goal", {})
         d = Summary.of([r["min_distance_mean"] for r in ro.values()])
-        dist[(s.label, s.x)] = d
+        dist[(s.method, s.x)] = d
         reached = np.mean([r["reached_fraction"] for r in ro.values()]) if ro else float("nan")
         rows.append(f"| {s.label} | {_steps(s.x)} | {d.mean:.2f} | [{d.ci_lo:.2f}, {d.ci_hi:.2f}] | "
                     f"{reached:.0%} | {d.n}/{s.planned} |")
     sec.tables.append("\n".join(rows))
     xs = sorted({s.x for s in exp.series if s.x is not None})
-    if xs and ("HAT", xs[-1]) in dist and ("MCP", xs[-1]) in dist:
-        sec.claims.append(Claim(exp.name, f"HAT gets nearer the arc-3 goal than MCP after {_steps(xs[-1])} "
-                                "transfer steps (min distance)",
-                                greater(dist[("HAT", xs[-1])], dist[("MCP", xs[-1])], "HAT", "MCP",
-                                        higher_is_better=False)))
+    if xs:
+        text = f"HAT gets nearer the arc-3 goal than MCP after {_steps(xs[-1])} transfer steps (min distance)"
+        missing = [k for k in ("hat", "mcp") if (k, xs[-1]) not in dist]
+        sec.claims.append(_not_run(exp, text, missing) if missing else Claim(
+            exp.name, text, greater(dist[("hat", xs[-1])], dist[("mcp", xs[-1])], "HAT", "MCP",
+                                    higher_is_better=False)))
     return sec
 
 
-SECTIONS: dict[str, Callable[[Experiment, Path], Section]] = {
+SECTIONS: dict[str, Callable[[ExperimentResults, Path], Section]] = {
     "comparison": comparison, "transfer-range": transfer_range, "period": period, "ablation": ablation,
     "primitive-quality": primitive_quality, "trajectories": trajectories,
 }
@@ -324,7 +354,7 @@ def _sweep_status(out: Path) -> str:
             f"{len(st.get('failed', {}))} failed, {st.get('blocked', 0)} blocked, {st.get('pending', 0)} pending.")
 
 
-def versions_text(exps: list[Experiment]) -> str:
+def versions_text(exps: list[ExperimentResults]) -> str:
     """Which package versions made the finished runs (transfers and pretrainings): one set, or each set with its
     count when they differ, and how many runs recorded none (made before hatrl recorded them)."""
     runs = {r.id: r for e in exps for s in e.series for r in (*s.runs.values(), *s.pretrain.values())}
@@ -357,7 +387,12 @@ def write_report(out: str | Path) -> Path:
                           "`hatrl experiment NAME --out DIR` first")
     exps = load_results(out)
     fig_dir = out / "figures"
-    sections = [(e, SECTIONS.get(e.name, comparison)(e, fig_dir)) for e in exps]
+    unknown = [e.name for e in exps if e.name not in SECTIONS]
+    if unknown:
+        raise ConfigError(f"{out / 'experiments'} holds manifests of experiments this hatrl has no report section "
+                          f"for: {', '.join(unknown)} (it knows {', '.join(SECTIONS)}); remove them, or report "
+                          "with the hatrl version that wrote them")
+    sections = [(e, SECTIONS[e.name](e, fig_dir)) for e in exps]
     claims = [c for _, s in sections for c in s.claims]
     lines = [f"# hatrl results: `{out.name}`", "",
              f"Written by `hatrl report` on {time.strftime('%Y-%m-%d %H:%M')} from the result files in this "

@@ -23,6 +23,11 @@ from hatrl.analysis.curves import read_progress
 from hatrl.analysis.stats import Summary
 
 FINAL_FRACTION = 0.1
+LEGACY_ABLATION_KEYS = {"HAT": "hat", "HAT w/o DR": "hat-no-dr", "HAT w/o UR": "hat-no-ur",
+                        "HAT w/o DR, UR": "hat-no-dr-ur"}
+"""Manifests written before the ablation's variants had keys of their own (``results/quick``) record every variant
+as ``hat``; their labels, which were these, give the keys
+(:data:`hatrl.experiments.specs.ABLATION_VARIANTS`)."""
 
 
 @dataclass
@@ -84,7 +89,9 @@ class Series:
     experiment: str
     panel: str
     label: str
+    """The legend label (display only: the report finds series by ``method`` and ``x``)."""
     method: str
+    """The paper method's key (:data:`hatrl.experiments.specs.PAPER_METHODS`, or an ablation variant's)."""
     x: float | None
     spec: dict[str, Any]
     planned: int
@@ -103,8 +110,9 @@ class Series:
 
 
 @dataclass
-class Experiment:
-    """An experiment's manifest and its series."""
+class ExperimentResults:
+    """An experiment's manifest and its series, as read from a results directory (its plan is
+    :class:`hatrl.experiments.specs.Experiment`)."""
 
     name: str
     figure: str
@@ -116,11 +124,13 @@ class Experiment:
     def panels(self) -> list[str]:
         return list(dict.fromkeys(s.panel for s in self.series))
 
-    def find(self, panel: str, label: str) -> Series | None:
-        return next((s for s in self.series if s.panel == panel and s.label == label), None)
+    def find(self, panel: str | None, method: str, x: float | None = None) -> Series | None:
+        """The series of method key ``method`` in ``panel`` (any panel: None) at ``x`` (any: None), if planned."""
+        return next((s for s in self.series if s.method == method and panel in (None, s.panel)
+                     and x in (None, s.x)), None)
 
 
-def load_results(out: str | Path) -> list[Experiment]:
+def load_results(out: str | Path) -> list[ExperimentResults]:
     """Every experiment in ``out`` (by its manifest), with finished runs only: a half-done run would bias a
     final return and shorten a curve, so it waits for the sweep."""
     out = Path(out)
@@ -139,8 +149,10 @@ def load_results(out: str | Path) -> list[Experiment]:
         m = json.loads(f.read_text())
         series = []
         for s in m["series"]:
-            ser = Series(m["experiment"], s["panel"], s["label"], s["method"], s.get("x"), s,
-                         planned=len(s["seeds"]))
+            key = s["method"]
+            if m["experiment"] == "ablation" and key == "hat":
+                key = LEGACY_ABLATION_KEYS.get(s["label"], key)
+            ser = Series(m["experiment"], s["panel"], s["label"], key, s.get("x"), s, planned=len(s["seeds"]))
             for seed, ids in s["seeds"].items():
                 r, p = run(ids["run"]), run(ids.get("pretrain"))
                 if r is not None:
@@ -152,7 +164,7 @@ def load_results(out: str | Path) -> list[Experiment]:
                     if ro is not None:
                         ser.rollouts.setdefault(kind, {})[int(seed)] = ro
             series.append(ser)
-        exps.append(Experiment(m["experiment"], m.get("figure", ""), m.get("title", m["experiment"]),
+        exps.append(ExperimentResults(m["experiment"], m.get("figure", ""), m.get("title", m["experiment"]),
                                m.get("description", ""), m.get("scale", {}), series))
     order = ["comparison", "transfer-range", "period", "ablation", "primitive-quality", "trajectories"]
     exps.sort(key=lambda e: order.index(e.name) if e.name in order else len(order))

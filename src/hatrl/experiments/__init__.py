@@ -39,8 +39,8 @@ Nothing here imports a method's module: methods are looked up by name in the reg
 
 from hatrl.experiments.jobs import Job, JobGraph, plan
 from hatrl.experiments.runner import Sweep, SweepResult
-from hatrl.experiments.specs import EXPERIMENTS, METHODS, SCALES, Scale
+from hatrl.experiments.specs import EXPERIMENTS, PAPER_METHODS, SCALES, Scale
 from hatrl.experiments.suite import run_experiments
 
-__all__ = ["EXPERIMENTS", "METHODS", "SCALES", "Job", "JobGraph", "Scale", "Sweep", "SweepResult", "plan",
+__all__ = ["EXPERIMENTS", "PAPER_METHODS", "SCALES", "Job", "JobGraph", "Scale", "Sweep", "SweepResult", "plan",
            "run_experiments"]

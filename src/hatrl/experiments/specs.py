@@ -142,7 +142,9 @@ class MethodSpec:
     """One of the paper's methods as hatrl methods: what pretrains on the source, what trains on the target."""
 
     key: str
-    """Short name used in job ids and ``--methods`` (hat, mcp, finetune, scratch, option-critic, mlsh)."""
+    """The method's key: ``--methods`` takes it, manifests record it and the report's claims name series by it
+    (hat, mcp, finetune, scratch, option-critic, mlsh; the ablation's variants: :data:`ABLATION_VARIANTS`).
+    Job ids are named by the hatrl methods instead, so equal runs are shared across keys."""
     label: str
     """The paper's name, for legends and tables."""
     pretrain: str | None
@@ -168,7 +170,7 @@ experiments start every method at the same std; ``hatrl train`` keeps the SB3 de
 
 _FLAT = {"log_std_init": FLAT_LOG_STD_INIT}
 
-METHODS: dict[str, MethodSpec] = {m.key: m for m in (
+PAPER_METHODS: dict[str, MethodSpec] = {m.key: m for m in (
     MethodSpec("hat", "HAT", "hat", "hat"),
     MethodSpec("mcp", "MCP", "mcp", "mcp"),
     MethodSpec("finetune", "Finetune", "gaussian", "finetune", policy_kwargs=_FLAT),
@@ -257,18 +259,18 @@ def _transfer_arm(m: MethodSpec, source: str, target: str, s: Scale, panel: str,
 
 
 def _comparison(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
-    return [_transfer_arm(METHODS[k], src, tgt, s, panel=tgt) for src, tgt in s.comparison_pairs for k in methods]
+    return [_transfer_arm(PAPER_METHODS[k], src, tgt, s, panel=tgt) for src, tgt in s.comparison_pairs for k in methods]
 
 
 def _transfer_range(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
-    return [_transfer_arm(METHODS[k], ARC_SOURCE, arc, s, panel=arc, x=float(i))
+    return [_transfer_arm(PAPER_METHODS[k], ARC_SOURCE, arc, s, panel=arc, x=float(i))
             for i, arc in enumerate(ARCS, start=1) for k in methods]
 
 
 def _period(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
     if "hat" not in methods:
         return []
-    hat = METHODS["hat"]
+    hat = PAPER_METHODS["hat"]
     arms = []
     for src, tgt in s.period_pairs:
         for p in s.periods:
@@ -277,14 +279,17 @@ def _period(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
     return arms
 
 
-ABLATION_VARIANTS: tuple[tuple[str, dict[str, Any], str], ...] = (
-    ("HAT", {}, "hat"),
-    ("HAT w/o DR", {"alpha": 0.0}, "hat"),
-    ("HAT w/o UR", {"beta": 0.0}, "hat"),
+ABLATION_VARIANTS: tuple[MethodSpec, ...] = (
+    PAPER_METHODS["hat"],
+    MethodSpec("hat-no-dr", "HAT w/o DR", "hat", "hat", pretrain_kwargs={"alpha": 0.0}),
+    MethodSpec("hat-no-ur", "HAT w/o UR", "hat", "hat", pretrain_kwargs={"beta": 0.0}),
     # alpha = beta = 0 is exactly MCP's pretraining (same policy, same J_RL), so the mcp run is reused.
-    ("HAT w/o DR, UR", {}, "mcp"),
+    MethodSpec("hat-no-dr-ur", "HAT w/o DR, UR", "mcp", "hat"),
 )
-"""(label, pretraining kwargs, pretraining method) of the ablation; every variant transfers with HAT."""
+"""The ablation's pretraining variants, each with a key of its own (the report's claims name them by it); every
+variant transfers with HAT."""
+RANDOM_WEIGHT_VARIANTS = ("hat", "hat-no-dr", "hat-no-dr-ur")
+"""The ablation's variants whose primitives are rolled out under random gating weights on the ant."""
 
 
 def _ablation(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
@@ -292,36 +297,35 @@ def _ablation(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
         return []
     arms = []
     src, tgt = WALKER_PAIR
-    for label, kw, pre in ABLATION_VARIANTS:
-        m = MethodSpec("hat", label, pre, "hat", pretrain_kwargs=kw)
-        arms.append(_transfer_arm(m, src, tgt, s, panel=tgt, label=label))
+    for m in ABLATION_VARIANTS:
+        arms.append(_transfer_arm(m, src, tgt, s, panel=tgt))
     rw = Rollout("random-weights", of="pretrain",
                  params={"samples": s.random_weight_samples, "steps": s.random_weight_steps})
     src = ANT_PAIR[0]
-    for label, kw, pre in ABLATION_VARIANTS[:2] + ABLATION_VARIANTS[3:]:
-        m = MethodSpec("hat", label, pre, None, pretrain_kwargs=kw)
-        arms.append(Arm(panel=f"{src} (random w)", label=label, method=m, source=src, target=None,
-                        pretrain_steps=s.pretrain_steps, transfer_steps=0, rollouts=(rw,)))
+    for m in ABLATION_VARIANTS:
+        if m.key in RANDOM_WEIGHT_VARIANTS:
+            arms.append(Arm(panel=f"{src} (random w)", label=m.label, method=replace(m, transfer=None), source=src,
+                            target=None, pretrain_steps=s.pretrain_steps, transfer_steps=0, rollouts=(rw,)))
     return arms
 
 
 def _primitive_quality(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
     src, tgt = ANT_PAIR
-    return [Arm(panel=tgt, label=METHODS[k].label, method=METHODS[k], source=src, target=tgt,
+    return [Arm(panel=tgt, label=PAPER_METHODS[k].label, method=PAPER_METHODS[k], source=src, target=tgt,
                 pretrain_steps=b, transfer_steps=s.transfer_steps, x=float(b), pretrain_chain=s.quality_stages,
-                rollouts=_evaluations(METHODS[k], s))
+                rollouts=_evaluations(PAPER_METHODS[k], s))
             for k in methods for b in s.quality_stages]
 
 
 def _trajectories(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
     goal = Rollout("goal", params={"theta": TRAJECTORY_THETA, "episodes": s.trajectory_episodes})
-    return [Arm(panel=TRAJECTORY_ARC, label=METHODS[k].label, method=METHODS[k], source=ARC_SOURCE,
+    return [Arm(panel=TRAJECTORY_ARC, label=PAPER_METHODS[k].label, method=PAPER_METHODS[k], source=ARC_SOURCE,
                 target=TRAJECTORY_ARC, pretrain_steps=s.pretrain_steps, transfer_steps=b, x=float(b),
                 transfer_chain=s.trajectory_stages, rollouts=(goal,))
             for k in methods for b in s.trajectory_stages]
 
 
-ALL_METHODS = tuple(METHODS)
+ALL_METHODS = tuple(PAPER_METHODS)
 EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
     Experiment("comparison", "Fig. 4", "Transfer on the three task pairs",
                "Every method pretrained on the source task and transferred to the target (Scratch trains on the "
@@ -371,9 +375,9 @@ def select_methods(exp: Experiment, methods: tuple[str, ...] | None) -> tuple[st
     """The experiment's methods, restricted to ``methods`` when given (unknown keys are an error)."""
     if methods is None:
         return exp.methods
-    unknown = set(methods) - set(METHODS)
+    unknown = set(methods) - set(PAPER_METHODS)
     if unknown:
-        raise ConfigError(f"unknown --methods {sorted(unknown)}; choose from: {', '.join(METHODS)}")
+        raise ConfigError(f"unknown --methods {sorted(unknown)}; choose from: {', '.join(PAPER_METHODS)}")
     return tuple(m for m in exp.methods if m in methods)
 
 
