@@ -146,7 +146,7 @@ n_steps {ppo.n_steps}, {ppo.n_epochs} epochs, minibatch {ppo.minibatch_size} (th
 policy; one warm-up update each, then {args.rounds} rounds of one update per policy, alternated in a rotating order
 in one process. Cost = (rollout + update) thread CPU time / env steps of the update (env simulation, policy,
 normalizers, GAE, optimizer: everything a training step costs); the ratio is per round against that round's
-Gaussian update, median and min-max over rounds. Target (issue 4): composite (k = 8) at most 1.4x the Gaussian.
+Gaussian update, median and min-max over rounds. Target: composite (k = 8) at most 1.4x the Gaussian.
 
 Default sizes (`MCPPolicy()`, `preset="default"`): {_sizes(DEFAULT_SIZES)}. MCP sizes (`preset="mcp"`):
 {_sizes(MCP_SIZES)}. Critic 64x64 tanh in both (the Gaussian's).{extra}

@@ -7,7 +7,7 @@ need), each as a share of one 1000-step episode's step time under random actions
 
 Table 2, per task: env step time under random actions (through ``gym.make``, wrappers included, resets excluded)
 against its Gymnasium counterpart (Ant-v5, Walker2d-v5, HalfCheetah-v5), the two alternating every 100 steps in
-one process; the issue's bar is a ratio <= 1.25. Measured twice for the terrain tasks: from the reset state, and
+one process; the bar is a ratio <= 1.25. Measured twice for the terrain tasks: from the reset state, and
 "spread" with every episode moved to a random place along the terrain (random actions alone never get past the
 flat start, where the collision is one plane; a walking policy spends its time over slopes, ledges, walls).
 

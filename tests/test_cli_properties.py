@@ -1,5 +1,5 @@
 """Property: whatever value a user gives a config field or a task keyword, ``hatrl train`` either trains or fails
-with one line on stderr (exit 2; 3 for a run that diverges) and leaves no directory behind (issue 20).
+with one line on stderr (exit 2; 3 for a run that diverges) and leaves no directory behind.
 
 The values are what hostile users type: NaN, infinities, negatives, zero, huge and tiny numbers, wrong types,
 wrong lengths, empty strings. Sizes are kept small (a huge --steps or network is a valid, merely slow request),

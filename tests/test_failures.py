@@ -1,4 +1,4 @@
-"""Every failure is one clear line, and nothing it leaves behind blocks the retry (issue 20): bad task kwargs,
+"""Every failure is one clear line, and nothing it leaves behind blocks the retry: bad task kwargs,
 runs that die before their first checkpoint, read-only and full file systems, malformed command lines."""
 
 from __future__ import annotations

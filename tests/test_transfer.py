@@ -93,7 +93,7 @@ def test_finetune_maps_state_columns_when_the_goal_size_differs(tmp_path):
     import numpy as np
     from gymnasium import spaces
 
-    from hatrl.methods.flat import load_all
+    from hatrl.methods.flat import load_every_parameter
     from hatrl.policies.gaussian import GaussianPolicy
 
     act = spaces.Box(-1, 1, (2,), np.float32)
@@ -101,7 +101,7 @@ def test_finetune_maps_state_columns_when_the_goal_size_differs(tmp_path):
     src = GaussianPolicy(spaces.Dict({"state": box(3), "goal": box(4)}), act)
     tgt = GaussianPolicy(spaces.Dict({"state": box(3), "goal": box(5)}), act)
     fresh = {k: v.clone() for k, v in tgt.state_dict().items()}
-    load_all(tgt, src.state_dict(), {})
+    load_every_parameter(tgt, src.state_dict(), {})
     g_t, g_s = tgt.obs_dims["goal"], src.obs_dims["goal"]
     for net in ("mean_net", "critic"):
         k = f"{net}.layers.0.weight"
@@ -115,14 +115,14 @@ def test_finetune_maps_state_columns_when_the_goal_size_differs(tmp_path):
         assert torch.equal(tgt.state_dict()[f"{net}.layers.1.weight"], src.state_dict()[f"{net}.layers.1.weight"])
     other = GaussianPolicy(spaces.Dict({"state": box(3), "goal": box(4)}), spaces.Box(-1, 1, (3,), np.float32))
     with pytest.raises(ValueError, match="sizes differ"):
-        load_all(other, src.state_dict(), {})  # the state sizes are checked before, in init_transfer
+        load_every_parameter(other, src.state_dict(), {})  # the state sizes are checked before, in init_transfer
 
 
 def test_option_critic_finetune_maps_state_columns_of_its_batched_first_layers():
     import numpy as np
     from gymnasium import spaces
 
-    from hatrl.methods.flat import load_all
+    from hatrl.methods.flat import load_every_parameter
     from hatrl.policies.option_critic import OptionCriticPolicy
 
     act = spaces.Box(-1, 1, (2,), np.float32)
@@ -132,7 +132,7 @@ def test_option_critic_finetune_maps_state_columns_of_its_batched_first_layers()
     torch.manual_seed(1)
     tgt = OptionCriticPolicy(spaces.Dict({"state": box(3), "goal": box(5)}), act, hidden=(8,))
     fresh = {k: v.clone() for k, v in tgt.state_dict().items()}
-    load_all(tgt, src.state_dict(), {})
+    load_every_parameter(tgt, src.state_dict(), {})
     mine, theirs = tgt.state_dict(), src.state_dict()
     first = [k for k in mine if mine[k].shape != theirs[k].shape]
     assert {"option_means.weights.0", "terminations.weights.0"} <= set(first) and len(first) == 4

@@ -21,14 +21,13 @@ from hatrl.errors import ConfigError
 from hatrl.experiments.specs import ANT_PAIR, EXPERIMENTS, SCALES, Scale
 
 DEMO_TRANSFER_STEPS = 100_000
-"""Transfer and Scratch budget (48 PPO updates of 2048 steps: HAT's alternation, P = 5, gets ~5 cycles).
-
-Time: the two workers run HAT's chain (pretraining, transfer) and MCP's chain plus Scratch. Their jobs recorded
-267 + 128 and 256 + 123 + 77 CPU seconds (2026-12-13, this machine), so on an otherwise idle 2-core machine the
-demo takes ~8 minutes (the longest chain, 456 s, plus start-up and the report)."""
+"""Transfer and Scratch budget (48 PPO updates of 2048 steps: HAT's alternation, P = 5, gets ~5 cycles): small
+enough that the two workers (HAT's chain; MCP's chain and Scratch) finish within minutes on an idle 2-core
+machine (the measurement: ``benchmarks/results/experiment_costs.md``)."""
 DEMO_PRETRAIN_FACTOR = 2
 """Pretraining budget = this times the transfer budget."""
 DEMO_METHODS = ("hat", "mcp", "scratch")
+"""Keys of :data:`hatrl.experiments.specs.PAPER_METHODS`: HAT, the baseline it extends, and no transfer at all."""
 
 
 def demo_scale(steps: int | None = None) -> Scale:
@@ -43,22 +42,14 @@ def demo_scale(steps: int | None = None) -> Scale:
 def run_demo(out: Path, steps: int | None = None, quiet: bool = False) -> int:
     """Run (or resume) the demo sweep into ``out``, write its report; print where it is. Returns the exit status."""
     from hatrl.experiments.suite import run_experiments
-    from hatrl.methods import METHODS
 
-    methods = tuple(m for m in DEMO_METHODS if _registered(m, METHODS))
     scale = demo_scale(steps)
-    print(f"demo: {', '.join(methods)} on {ANT_PAIR[0]} -> {ANT_PAIR[1]}: pretraining {scale.pretrain_steps:,}, "
+    print(f"demo: {', '.join(DEMO_METHODS)} on {ANT_PAIR[0]} -> {ANT_PAIR[1]}: pretraining {scale.pretrain_steps:,}, "
           f"transfer {scale.transfer_steps:,} env steps, 1 seed, 2 workers -> {out}", file=sys.stderr)
-    res = run_experiments([EXPERIMENTS["comparison"]], scale, out, workers=2, methods=methods, quiet=quiet)
+    res = run_experiments([EXPERIMENTS["comparison"]], scale, out, workers=2, methods=DEMO_METHODS,
+                          quiet=quiet)
     assert res is not None
     report = Path(out).resolve() / "report.md"
     print(f"demo: report {report}\ndemo: figures {report.parent / 'figures'}")
     return 0 if res.ok else 1
 
-
-def _registered(key: str, registry: dict) -> bool:
-    """Whether the hatrl methods behind the paper's method ``key`` are registered (the demo runs what exists)."""
-    from hatrl.experiments.specs import METHODS as PAPER
-
-    m = PAPER[key]
-    return all(name in registry for name in (m.pretrain, m.transfer) if name is not None)

@@ -18,26 +18,20 @@ Option-Critic  ``option-critic``           ``option-critic``
 MLSH           ``mlsh``                    ``mlsh`` (sub-policies frozen)
 =============  ==========================  ===================================================
 
-Budgets (see :data:`SCALES`), and why. Costs are ``hatrl experiment NAME --dry-run`` estimates from the
-throughput measured on this machine (:data:`THROUGHPUT`, CPU time per env step: flat PPO ~2380 env steps/s per
-core, the HAT/MCP composite ~940-980, option-critic ~680, MLSH ~740):
+Budgets (see :data:`SCALES`), and why. What each scale costs (``hatrl experiment NAME --dry-run`` estimates from
+:data:`THROUGHPUT`) is in ``benchmarks/results/experiment_costs.md``.
 
 * ``paper``: 10 seeds and 1M transfer env steps, as the paper. **Pretraining 5M env steps** per run: the
   supplementary that would hold the paper's pretraining budget is not public. Flat PPO at these settings is still
   improving on the ant at 1M steps and flattens within a few million; the 8-primitive composite learns more
   slowly (more parameters, one gate per primitive), and primitives that have not converged would confound every
   transfer comparison (primitive quality is itself an experiment, with stages 0.5M, 1M, 2M, 5M from barely
-  walking to converged). 5x the transfer budget is the margin; it is also most of the cost: the whole paper
-  scale is ~560 CPU-hours (2120 jobs, 1070 of them short evaluation and rollout jobs; 1.96G env steps, 64% of
-  them pretraining), ~9 h on 64 Ray workers.
-* ``quick``: what this 2-core machine does. **3 seeds** (the fewest for which a bootstrap CI means anything),
-  **300k pretraining, 200k transfer** env steps (97 PPO updates; HAT's P = 5 alternation gets ~10 cycles).
-  The comparison on the ant pair (66 jobs with the evaluations) is ~2.3 CPU-hours, ~1.2 h on 2 workers,
-  within the 2 h budget with room for what the table leaves out (start-up, checkpoints, two workers never
-  scaling perfectly on two cores: the demo's jobs recorded ~5% more CPU seconds than the table gives). The three
-  pairs take ~3.5 h, and every experiment together (534 jobs, shared pretrainings run once) ~16 CPU-hours, ~8 h
-  on this machine. The period
-  sweep runs on the ant pair only at this scale (P = 1, 5, 20).
+  walking to converged). 5x the transfer budget is the margin; it is also most of the cost (pretraining is most
+  of the env steps): a cluster's job (``--backend ray``).
+* ``quick``: what a 2-core machine does. **3 seeds** (the fewest for which a bootstrap CI means anything),
+  **300k pretraining, 200k transfer** env steps (97 PPO updates; HAT's P = 5 alternation gets ~10 cycles): the
+  comparison on the ant pair fits in about an hour on 2 workers, every experiment together (shared pretrainings
+  run once) in a night. The period sweep runs on the ant pair only at this scale (P = 1, 5, 20).
 """
 
 from __future__ import annotations
@@ -98,15 +92,10 @@ THROUGHPUT: dict[str, float] = {
     "gaussian": 2380.0, "finetune": 2380.0, "hat": 940.0, "mcp": 980.0, "option-critic": 680.0, "mlsh": 740.0,
     "rollout": 1500.0,
 }
-"""Env steps per second of one job (one worker, one torch thread) on the ant, by hatrl method: CPU time per env
-step (so a shared machine's load does not enter) measured on this project's 2-core machine (torch 2.13 CPU).
-gaussian, hat, mcp: ``benchmarks/results/hat_cost.md`` of 2026-12-14 (AntContinuousGoal, the default sizes; the
-flat policy's update with its closed-form numpy gradient, the composite of 8 primitives on a 256-256 trunk with
-a 256-256 gating through autograd: ~2.5x the flat 64x64 MLP per step); option-critic, mlsh: measured on
-2026-12-13 on the same task, when the same machine gave the composite 750 (so they are on the slow side). The
-walker and cheetah tasks are within 10%. Used for the job order (longest chains first), ``--dry-run``'s cost
-estimate and the ETA of methods not measured yet; the live view's ETA otherwise uses the rates measured during
-the sweep."""
+"""Env steps per CPU second of one job (one worker, one torch thread) on the ant, by hatrl method (CPU time, so
+a shared machine's load does not enter); where each figure was measured: ``benchmarks/results/experiment_costs.md``.
+Used for the job order (longest chains first), ``--dry-run``'s cost estimate and the ETA of methods not measured
+yet; the live view's ETA otherwise uses the rates measured during the sweep."""
 
 ANT_PAIR = ("AntContinuousGoal", "TransAntContinuousGoal")
 WALKER_PAIR = ("WalkerTerrain", "WalkerHalfSlope")
@@ -165,8 +154,8 @@ MCP's composite starts from 8 primitives of std 1 under gates w = sigmoid(0) = 0
 sum(w / sigma^2) = 4, i.e. std 0.5; SB3/CleanRL's flat default is std 1 (``log_std_init`` 0). The comparison must
 not turn on the initial noise: on the ant tasks unit noise costs more control penalty than the survival bonus
 earns, and the flat baselines at std 1 learned to end episodes early (quick scale, TransAntContinuousGoal:
-Finetune -5 and Scratch 1 at std 1 vs 961 and 612 at std 0.5, ``benchmarks/results/flat_noise_ant.md``). So the
-experiments start every method at the same std; ``hatrl train`` keeps the SB3 default for a flat policy."""
+``benchmarks/results/flat_noise_ant.md``). So the experiments start every method at the same std; ``hatrl train``
+keeps the SB3 default for a flat policy."""
 
 _FLAT = {"log_std_init": FLAT_LOG_STD_INIT}
 
@@ -178,7 +167,10 @@ PAPER_METHODS: dict[str, MethodSpec] = {m.key: m for m in (
     MethodSpec("option-critic", "Option-Critic", "option-critic", "option-critic", policy_kwargs=_FLAT),
     MethodSpec("mlsh", "MLSH", "mlsh", "mlsh", policy_kwargs=_FLAT),
 )}
-"""The paper's methods, in the order of its figures; all start at the same action noise (:data:`FLAT_LOG_STD_INIT`)."""
+"""The paper's methods by key, in the order of its figures; all start at the same action noise
+(:data:`FLAT_LOG_STD_INIT`). Not :data:`hatrl.methods.METHODS`, the registry of hatrl methods (``--method``):
+each paper method is a pretraining and a transfer method of that registry (the table in the module docstring).
+The key ``finetune`` is the paper's Finetune baseline, the hatrl method ``finetune`` its transfer half."""
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Flat Gaussian methods: ``gaussian`` (PPO from scratch: the Scratch baseline) and ``finetune`` (its transfer)."""
+"""Flat Gaussian methods: ``gaussian`` (PPO from scratch: the Scratch baseline) and ``finetune`` (its transfer,
+every parameter trained: with a ``gaussian`` pretraining, the paper's Finetune baseline)."""
 
 from __future__ import annotations
 
@@ -21,8 +22,8 @@ def _gaussian_policy(obs_space: gym.Space, act_space: gym.spaces.Box, policy_kwa
         raise ConfigError(f"bad --policy-kwargs for the gaussian policy: {e}") from e
 
 
-def load_all(policy: Policy, source: dict[str, Any], kwargs: dict[str, Any]) -> None:
-    """Finetune: every parameter starts from the source run.
+def load_every_parameter(policy: Policy, source: dict[str, Any], kwargs: dict[str, Any]) -> None:
+    """Every parameter starts from the source run (the transfer of ``finetune`` and ``option-critic``).
 
     Where only the size of the task information differs (e.g. the terrace's goal carries the target speed, the walls'
     does not), the first layer of each network keeps the source's columns for the ``state`` and starts the goal's
@@ -73,7 +74,7 @@ register_method(Method(
     make_policy=_gaussian_policy,
     make_schedule=lambda kw: Schedule(),
     transfer_schedule=lambda kw: Schedule(),
-    transfer_init=load_all,
+    transfer_init=load_every_parameter,
     transfer_from=("gaussian", "finetune"),
     from_scratch=False,
 ))

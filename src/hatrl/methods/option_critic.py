@@ -2,7 +2,7 @@
 
 Pretraining (``hatrl train --method option-critic``) trains every group; transfer (``hatrl transfer --method
 option-critic --from RUN``) starts every parameter from an ``option-critic`` run and trains them all on the new
-task, the paper's protocol for this baseline (pretrain, then finetune). The policy and its losses:
+task, the paper's protocol for this baseline (pretrain, then train everything on the target). The policy and its losses:
 :mod:`hatrl.policies.option_critic`.
 """
 
@@ -14,7 +14,7 @@ import gymnasium as gym
 
 from hatrl.algos.schedules import Schedule
 from hatrl.errors import ConfigError
-from hatrl.methods.flat import load_all
+from hatrl.methods.flat import load_every_parameter
 from hatrl.methods.registry import Method, register_method
 from hatrl.policies.base import Policy
 from hatrl.policies.option_critic import OptionCriticPolicy
@@ -40,12 +40,12 @@ def _policy(obs_space: gym.Space, act_space: gym.spaces.Box, policy_kwargs: dict
 register_method(Method(
     name="option-critic",
     summary="option-critic for continuous actions (PPOC: k Gaussian options, sigmoid terminations, "
-            "deliberation cost); transfer finetunes everything",
+            "deliberation cost); transfer trains every parameter from the source run",
     make_policy=_policy,
     make_schedule=lambda kw: Schedule(),
     method_kwargs=METHOD_KWARGS,
     transfer_kwargs=METHOD_KWARGS,
     transfer_schedule=lambda kw: Schedule(),
-    transfer_init=load_all,
+    transfer_init=load_every_parameter,
     transfer_from=("option-critic",),
 ))

@@ -8,7 +8,7 @@ Networks (every size a keyword argument; two presets, :data:`PRESETS`):
 
 * **primitives** ``pi_i(a|s)``: a shared trunk and, per primitive, a branch ending in a mean and a log-std head.
   The k branches are one :class:`BatchedMLP` (one GEMM/``bmm`` per layer over all k), not a loop of k small
-  networks: about twice as fast at PPO's minibatch of 64, the same at a rollout's 2048
+  networks: faster at PPO's minibatch size, where per-op dispatch dominates, and no slower at a rollout's
   (``benchmarks/results/batched_primitives.md``). Log-stds are state dependent, as in MCP,
   but where MCP's output layer is linear they are squashed by ``tanh`` into ``[log_std_min, log_std_max]``, so
   that a maximized KL cannot collapse them.
@@ -21,11 +21,10 @@ Networks (every size a keyword argument; two presets, :data:`PRESETS`):
 Sizes. ``preset="mcp"`` is MCP's architecture (its Fig. 3): trunk ``512 -> 256``, a ``256`` branch per primitive;
 gating encoders ``512 -> 256`` for the state and for the goal, concatenated, ``256``. The default preset is
 smaller: trunk ``256 -> 256``, each primitive's branch just its linear output layer (so every primitive is a
-linear map of 256 shared features), gating one ``256 -> 256`` MLP on ``(s, g)``. Measured on AntContinuousGoal
-pretraining (HAT, 2 seeds, 300k steps, ``benchmarks/results/hat_transfer_ant.md``): the default's area under the
-learning curve is 1.03x the MCP sizes' (final return 918 vs 934) at about half the training cost per step
-(``benchmarks/results/hat_cost.md``); 64- and 128-wide networks are cheaper but learned clearly slower (0.70x,
-0.84x).
+linear map of 256 shared features), gating one ``256 -> 256`` MLP on ``(s, g)``: in HAT pretraining on
+AntContinuousGoal it learned as fast as the MCP sizes (``benchmarks/results/hat_transfer_ant.md``) at about half
+their training cost per step (``benchmarks/results/hat_cost.md``), while 64- and 128-wide networks, cheaper
+still, learned clearly slower (the same files).
 
 Cost. The policy computes primitive-major (``[k, A, B]`` blocks; the ``[B, k, A]`` tensors it returns are
 views), the layout :mod:`hatrl.distributions` reduces over ``k`` in, and the training loss's DR has a hand-

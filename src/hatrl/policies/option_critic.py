@@ -6,10 +6,10 @@ PPOC: Klissarov, Bacon, Harb & Precup, "Learnings Options End-to-End for Continu
 (``OC_agent.py``, ``PPOC_agent.py``; 4 options, 64x64 networks, termination regularizer 0.01, entropy 0.01).
 
 Why PPOC and not the paper's actor-critic option-critic: every method of this project is the same PPO update
-over different policies (GUIDE.md: one engine), so Scratch, Finetune, MCP, HAT and this baseline differ in the
-policy only, not in the optimizer, batch sizes or normalization. The option-critic gradients are kept; PPO's
-clipped surrogate replaces the plain likelihood-ratio step for the intra-option policies and the policy over
-options.
+over different policies (one engine, :mod:`hatrl.algos.ppo`), so Scratch, Finetune, MCP, HAT and this baseline
+differ in the policy only, not in the optimizer, batch sizes or normalization. The option-critic gradients are
+kept; PPO's clipped surrogate replaces the plain likelihood-ratio step for the intra-option policies and the
+policy over options.
 
 The call-and-return execution (per env, per step ``t`` in state ``s_t``, with ``o_{t-1}`` the running option):
 
@@ -144,7 +144,7 @@ def gather_rows(x: Tensor, index: Tensor) -> Tensor:
 class OptionCriticPolicy(Policy):
     """k options, each a Gaussian intra-option policy and a sigmoid termination, a softmax policy over options
     and an option-value critic ``Q(s, o)``. Every network reads the whole observation (state and goal
-    concatenated): option-critic has no state/goal split, and its transfer finetunes everything.
+    concatenated): option-critic has no state/goal split, and its transfer trains every parameter.
 
     Networks (DAC's ``OptionGaussianActorCriticNet`` layout: separate bodies per option and per role), each
     ``hidden`` (64x64) with ``activation`` (tanh, as the flat baseline):
