@@ -34,7 +34,8 @@ import numpy as np
 
 import hatrl
 from hatrl.envs import TASKS
-from hatrl.envs.planar import PlanarTerrainEnv, compile_planar_model
+from hatrl.envs.collision import compile_planar_model
+from hatrl.envs.planar import PlanarTerrainEnv
 
 RESULTS = Path(__file__).resolve().parent / "results" / "terrain_reset.md"
 COUNTERPART = {"ant": "Ant-v5", "walker": "Walker2d-v5", "cheetah": "HalfCheetah-v5"}

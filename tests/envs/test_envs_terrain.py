@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from envtools import TERRAIN_IDS
 
-from hatrl.envs.planar import TERRAIN_GROUP
+from hatrl.envs.collision import TERRAIN_GROUP
 
 
 def _ray_heights(u, xs: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from gymnasium.spaces import Dict
 from numpy.typing import NDArray
 
-from hatrl.envs.planar import ASSETS, OBS_LIMIT, ActionLimits, obs_box
+from hatrl.envs.common import ASSETS, OBS_LIMIT, ActionLimits, obs_box
 from hatrl.envs.terrain import check_range
 
 DEFAULT_CAMERA_CONFIG = {"type": mujoco.mjtCamera.mjCAMERA_TRACKING, "trackbodyid": 1,

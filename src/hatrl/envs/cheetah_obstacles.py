@@ -93,7 +93,7 @@ class HalfCheetahWallEnv(_CheetahTerrainEnv, utils.EzPickle):
     every ~U(`wall_spacing_range`) metres, each `wall_thickness` thick and ~U(`wall_height_range`) high, drawn
     at every reset from `self.np_random` (`reset(seed=s)` reproduces them). It has to climb or jump over.
     The walls are MuJoCo boxes on the stock ground plane, loaded around the cheetah before each step and drawn
-    as a heightfield (`hatrl.envs.planar`); exact vertical faces. Built on Gymnasium's `half_cheetah.xml`.
+    as a heightfield (`hatrl.envs.collision`); exact vertical faces. Built on Gymnasium's `half_cheetah.xml`.
     """ + _COMMON_DOC + r"""
     ## Observation Space
     `Dict("state": Box(17,), "goal": Box(16,))`, float64, every entry clipped to ±`OBS_LIMIT` (1000).
@@ -198,7 +198,7 @@ class HalfCheetahTerraceEnv(_CheetahTerrainEnv, utils.EzPickle):
     speed ~U(`target_speed_range`) drawn per episode. It has to jump or climb up, and step down without
     tumbling. Terrain and target speed come from `self.np_random` at every reset (`reset(seed=s)` reproduces
     them). Each platform is a MuJoCo box column (exact vertical steps), loaded around the cheetah before each
-    step and drawn as a heightfield (`hatrl.envs.planar`).
+    step and drawn as a heightfield (`hatrl.envs.collision`).
     """ + _COMMON_DOC + r"""
     ## Observation Space
     `Dict("state": Box(17,), "goal": Box(17,))`, float64, every entry clipped to ±`OBS_LIMIT` (1000).

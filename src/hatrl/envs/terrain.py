@@ -9,7 +9,7 @@ A :class:`Terrain` is two things that describe the same solid:
   generators below arrange them so that nothing pokes above it and no hole opens below it that a body could
   reach from above. Boxes are only as deep as that needs: MuJoCo's capsule-box test costs more for big boxes.
 
-``hatrl.envs.planar`` loads the boxes into the model (a few at a time, around the robot) and draws the polyline
+``hatrl.envs.collision`` loads the boxes into the model (a few at a time, around the robot) and draws the polyline
 as a visual heightfield; the observation reads :meth:`Terrain.height_at`. Generators draw everything from the
 ``np.random.Generator`` they are given (the env's ``np_random``), so a seeded reset reproduces the terrain.
 """

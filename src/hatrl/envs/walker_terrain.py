@@ -33,7 +33,7 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
     by a vertical cliff of that height. The terrain is drawn at every reset from `self.np_random`, so
     `reset(seed=s)` reproduces it; it is solid as MuJoCo boxes (tilted slabs under the planes, columns under
     flats and ledges), of which the few around the walker are loaded into the model before each step, and
-    drawn as a heightfield (`hatrl.envs.planar`). Built on Gymnasium's `walker2d_v5.xml`.
+    drawn as a heightfield (`hatrl.envs.collision`). Built on Gymnasium's `walker2d_v5.xml`.
 
     ## Action Space
     `Box(-1, 1, (6,), float32)`: torques (gear 100) on thigh, leg, foot (right), thigh, leg, foot (left). An
