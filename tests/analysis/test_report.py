@@ -282,7 +282,7 @@ def test_a_claim_naming_an_unknown_key_and_an_unknown_experiment_fail_loudly(tmp
     write_experiment(out, "comparision", [{"panel": "P", "label": "HAT", "finals": [1.0, 2.0]}], seeds=2)
     assert main(["report", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "no report section for: comparision" in err and "remove them" in err, err
+    assert "no report section: comparision (section 'comparision')" in err and "Experiment(section=" in err, err
 
 
 def test_ablation_manifests_from_before_variant_keys_still_make_every_claim(tmp_path):

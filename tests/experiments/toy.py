@@ -86,7 +86,8 @@ def toy_experiment(source: str = "hatrl_test/Counter-v0", target: str = "hatrl_t
                         pretrain_chain=s.quality_stages) for b in s.quality_stages]
         return out
 
-    return Experiment(name, "Fig. T", "toy", "a toy experiment", arms, ("finetune", "scratch"))
+    return Experiment(name, "Fig. T", "toy", "a toy experiment", arms, ("finetune", "scratch"),
+                      section="comparison")
 
 
 def slow_experiment() -> Experiment:

@@ -387,12 +387,12 @@ def write_report(out: str | Path) -> Path:
                           "`hatrl experiment NAME --out DIR` first")
     exps = load_results(out)
     fig_dir = out / "figures"
-    unknown = [e.name for e in exps if e.name not in SECTIONS]
+    unknown = [f"{e.name} (section {e.section!r})" for e in exps if e.section not in SECTIONS]
     if unknown:
-        raise ConfigError(f"{out / 'experiments'} holds manifests of experiments this hatrl has no report section "
-                          f"for: {', '.join(unknown)} (it knows {', '.join(SECTIONS)}); remove them, or report "
-                          "with the hatrl version that wrote them")
-    sections = [(e, SECTIONS[e.name](e, fig_dir)) for e in exps]
+        raise ConfigError(f"{out / 'experiments'} holds manifests of experiments with no report section: "
+                          f"{', '.join(unknown)}; the sections are {', '.join(SECTIONS)}: remove them, or plan "
+                          "them with Experiment(section=...)")
+    sections = [(e, SECTIONS[e.section](e, fig_dir)) for e in exps]
     claims = [c for _, s in sections for c in s.claims]
     lines = [f"# hatrl results: `{out.name}`", "",
              f"Written by `hatrl report` on {time.strftime('%Y-%m-%d %H:%M')} from the result files in this "

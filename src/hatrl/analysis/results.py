@@ -120,6 +120,8 @@ class ExperimentResults:
     description: str
     scale: dict[str, Any]
     series: list[Series]
+    section: str = ""
+    """The report section that renders it (the manifest's ``section``; manifests without one: the name)."""
 
     def panels(self) -> list[str]:
         return list(dict.fromkeys(s.panel for s in self.series))
@@ -165,7 +167,8 @@ def load_results(out: str | Path) -> list[ExperimentResults]:
                         ser.rollouts.setdefault(kind, {})[int(seed)] = ro
             series.append(ser)
         exps.append(ExperimentResults(m["experiment"], m.get("figure", ""), m.get("title", m["experiment"]),
-                               m.get("description", ""), m.get("scale", {}), series))
+                               m.get("description", ""), m.get("scale", {}), series,
+                               m.get("section", m["experiment"])))
     order = ["comparison", "transfer-range", "period", "ablation", "primitive-quality", "trajectories"]
     exps.sort(key=lambda e: order.index(e.name) if e.name in order else len(order))
     return exps

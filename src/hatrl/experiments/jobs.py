@@ -282,7 +282,8 @@ def plan(experiments: list[Experiment], scale: Scale, methods: tuple[str, ...] |
                            "source": arm.source, "target": arm.target, "x": arm.x,
                            "pretrain_steps": arm.pretrain_steps, "transfer_steps": arm.transfer_steps,
                            "seeds": seeds})
-        manifests.append({"experiment": exp.name, "figure": exp.figure, "title": exp.title,
+        manifests.append({"experiment": exp.name, "section": exp.section or exp.name, "figure": exp.figure,
+                          "title": exp.title,
                           "description": exp.description, "scale": dataclasses.asdict(scale),
                           "series": series})
     return graph, manifests

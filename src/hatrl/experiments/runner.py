@@ -172,6 +172,26 @@ class LiveView:
             self.stream.flush()
 
 
+@dataclass
+class _State:
+    """Where a sweep's loop stands (job ids)."""
+
+    pending: list[str] = field(default_factory=list)
+    """Not started (or back for a retry), in priority order."""
+    done: set[str] = field(default_factory=set)
+    running: set[str] = field(default_factory=set)
+    failed: dict[str, str] = field(default_factory=dict)
+    """Given up on, with the last error."""
+    blocked: set[str] = field(default_factory=set)
+    attempts: dict[str, int] = field(default_factory=dict)
+    lost: dict[str, int] = field(default_factory=dict)
+    """Attempts that lost their node (not counted as retries)."""
+    not_before: dict[str, float] = field(default_factory=dict)
+    """When a job another sweep holds may be tried again."""
+    waiting: set[str] = field(default_factory=set)
+    """Jobs another sweep holds, said once."""
+
+
 class Sweep:
     """Run ``graph`` under results directory ``out`` on ``backend``."""
 
@@ -329,130 +349,148 @@ class Sweep:
     # ---------------------------------------------------------------- the loop
 
     def run(self) -> SweepResult:
+        """Run every unfinished job: start what is ready, handle what ended, publish the status; until nothing is
+        pending or running, or Ctrl-C (the running jobs stop, and a rerun resumes them)."""
         read_status(self.out)  # a killed sweep's status and job records say so before this one overwrites them
         res = SweepResult()
+        st = self._skip_finished(res)
+        last_status = 0.0
+        try:
+            while st.pending or st.running:
+                self._start_ready(st, res)
+                for jid, outcome in self.backend.wait(self.poll_s):
+                    self._ended(st, jid, outcome)
+                if time.time() - last_status >= 2.0 or not (st.pending or st.running):
+                    self._publish(st)
+                    last_status = time.time()
+        except KeyboardInterrupt:
+            res.interrupted = True
+            self._stop(st)
+        finally:
+            self.view.close()
+        res.done = [j for j in self.graph.jobs if j in st.done]
+        res.failed = st.failed
+        res.blocked = sorted(st.blocked)
+        return res
+
+    def _skip_finished(self, res: SweepResult) -> _State:
+        """The loop's state at the start: finished jobs done (and skipped), the rest pending in priority order."""
         jobs = self.graph.jobs
-        done: set[str] = set()
+        st = _State()
         for jid, job in jobs.items():
             if is_finished(job, self.out):
-                done.add(jid)
+                st.done.add(jid)
                 res.skipped.append(jid)
             elif job.kind != "rollout":
                 self._progress[jid] = last_update(self.out / jid)
         if res.skipped:
             self.view.event(f"{self.name}: {len(res.skipped)}/{len(jobs)} jobs already finished, skipped")
-        pending = sorted((j for j in jobs if j not in done), key=lambda j: self._priority[j])
-        running: set[str] = set()
-        failed: dict[str, str] = {}
-        blocked: set[str] = set()
-        attempts: dict[str, int] = {}
-        lost: dict[str, int] = {}  # job -> attempts that lost their node (not counted as retries)
-        not_before: dict[str, float] = {}
-        waiting: set[str] = set()
-        last_status = 0.0
-        try:
-            while pending or running:
-                now = time.time()
-                free = self.backend.slots - len(running)
-                for jid in list(pending):
-                    if free <= 0:
-                        break
-                    job = jobs[jid]
-                    if not_before.get(jid, 0) > now or not all(d in done for d in job.deps):
-                        continue
-                    if is_locked(self.out, job):  # another sweep into this directory is running it
-                        if jid not in waiting:
-                            waiting.add(jid)
-                            self.view.event(f"waiting {jid}: another sweep is running it")
-                        not_before[jid] = now + BUSY_RETRY_S
-                        continue
-                    if is_finished(job, self.out):  # another sweep into this directory finished it meanwhile
-                        pending.remove(jid)
-                        done.add(jid)
-                        res.skipped.append(jid)
-                        self.view.event(f"skipped {jid}: another sweep finished it")
-                        continue
-                    pending.remove(jid)
-                    attempts[jid] = attempts.get(jid, 0) + 1
-                    # an extend job's run starts from the copied previous stage: that is not this sweep's work
-                    self._started[jid] = (now, max(self._progress.get(jid, 0), self._base_updates(job)))
-                    self._record(job, "running", attempts[jid])
-                    self.backend.submit(job)
-                    running.add(jid)
-                    free -= 1
-                if not running and pending and not any(not_before.get(j, 0) > now for j in pending):
-                    # nothing can start (should not happen: failures block their dependents)
-                    raise RuntimeError(f"sweep stalled with pending jobs {pending[:3]}...")
-                for jid, outcome in self.backend.wait(self.poll_s):
-                    running.discard(jid)
-                    job = jobs[jid]
-                    status = outcome.get("status")
-                    if status == "done":
-                        done.add(jid)
-                        self._poll_progress([jid])
-                        self._steps_done += self._remaining_from_start(job)
-                        self._account(job)
-                        self._record(job, "done", attempts[jid], outcome)
-                        resumed = f", resumed from update {outcome['resumed_from']}" if outcome.get("resumed_from") \
-                            else ""
-                        self.view.event(f"done    {jid} ({_fmt_duration(outcome.get('wall_s') or 0.0)}{resumed})")
-                    elif status == BUSY:  # locked between our check and the worker's start (the job's record
-                        # says "running": it is, in the other sweep, which records its end)
-                        attempts[jid] -= 1
-                        not_before[jid] = time.time() + BUSY_RETRY_S
-                        self._insert(pending, jid)
-                    elif outcome.get("lost") and lost.get(jid, 0) < LOST_RETRIES:
-                        lost[jid] = lost.get(jid, 0) + 1
-                        self._poll_progress([jid])
-                        self._steps_done += self._remaining_from_start(job)
-                        self._account(job)
-                        self._record(job, "lost", attempts[jid], outcome)
-                        self._lost.append({"job": jid, "attempt": attempts[jid], "error": outcome.get("error")})
-                        self.view.event(f"LOST    {jid} (attempt {attempts[jid]}; resubmitted, it resumes from its "
-                                        f"checkpoint): {outcome.get('error')}")
-                        self._started.pop(jid, None)
-                        self._insert(pending, jid)
-                    else:
-                        err = outcome.get("error") or "unknown error"
-                        self._poll_progress([jid])
-                        self._steps_done += self._remaining_from_start(job)
-                        self._account(job)
-                        self._record(job, "failed", attempts[jid], outcome)
-                        if attempts[jid] - lost.get(jid, 0) <= self.retries and outcome.get("retry", True):
-                            self.view.event(f"FAILED  {jid} (attempt {attempts[jid]}, will retry): {err}")
-                            self._started.pop(jid, None)
-                            self._insert(pending, jid)
-                        else:
-                            failed[jid] = err
-                            down = self.graph.downstream(jid)
-                            blocked |= down
-                            for b in down:
-                                if b in pending:
-                                    pending.remove(b)
-                                    self._record(jobs[b], "blocked")
-                            self.view.event(f"FAILED  {jid} (attempt {attempts[jid]}, giving up; "
-                                            f"{len(down)} dependent jobs blocked): {err}")
-                if time.time() - last_status >= 2.0 or not (pending or running):
-                    snap = self.snapshot(done, running, failed, blocked, pending)
-                    if not (pending or running):
-                        snap["state"] = "finished"
-                    self._write_status(snap)
-                    self.view.status(self._status_line(snap), force=not (pending or running))
-                    last_status = time.time()
-        except KeyboardInterrupt:
-            res.interrupted = True
-            self.view.event(f"{self.name}: interrupted; stopping {len(running)} running jobs (rerun to resume)")
-            self.backend.shutdown()
-            for jid in running:
-                self._record(jobs[jid], "interrupted")
-            snap = self.snapshot(done, set(), failed, blocked, sorted(set(pending) | running))
-            self._write_status({**snap, "state": "interrupted", "interrupted": sorted(running)})
-        finally:
-            self.view.close()
-        res.done = [j for j in jobs if j in done]
-        res.failed = failed
-        res.blocked = sorted(blocked)
-        return res
+        st.pending = sorted((j for j in jobs if j not in st.done), key=lambda j: self._priority[j])
+        return st
+
+    def _start_ready(self, st: _State, res: SweepResult) -> None:
+        """Submit pending jobs whose dependencies are done, in priority order, while the backend has slots; a job
+        another sweep holds waits, one it finished meanwhile is skipped."""
+        now = time.time()
+        free = self.backend.slots - len(st.running)
+        for jid in list(st.pending):
+            if free <= 0:
+                break
+            job = self.graph.jobs[jid]
+            if st.not_before.get(jid, 0) > now or not all(d in st.done for d in job.deps):
+                continue
+            if is_locked(self.out, job):  # another sweep into this directory is running it
+                if jid not in st.waiting:
+                    st.waiting.add(jid)
+                    self.view.event(f"waiting {jid}: another sweep is running it")
+                st.not_before[jid] = now + BUSY_RETRY_S
+                continue
+            if is_finished(job, self.out):  # another sweep into this directory finished it meanwhile
+                st.pending.remove(jid)
+                st.done.add(jid)
+                res.skipped.append(jid)
+                self.view.event(f"skipped {jid}: another sweep finished it")
+                continue
+            st.pending.remove(jid)
+            st.attempts[jid] = st.attempts.get(jid, 0) + 1
+            # an extend job's run starts from the copied previous stage: that is not this sweep's work
+            self._started[jid] = (now, max(self._progress.get(jid, 0), self._base_updates(job)))
+            self._record(job, "running", st.attempts[jid])
+            self.backend.submit(job)
+            st.running.add(jid)
+            free -= 1
+        if not st.running and st.pending and not any(st.not_before.get(j, 0) > now for j in st.pending):
+            # nothing can start (should not happen: failures block their dependents)
+            raise RuntimeError(f"sweep stalled with pending jobs {st.pending[:3]}...")
+
+    def _ended(self, st: _State, jid: str, outcome: dict[str, Any]) -> None:
+        """One job's attempt ended: done, busy (another sweep holds it: back to pending), lost with its node
+        (resubmitted without using a retry), or failed (retried, or given up with its dependents blocked)."""
+        st.running.discard(jid)
+        job = self.graph.jobs[jid]
+        attempt = st.attempts[jid]
+        if outcome.get("status") == "done":
+            st.done.add(jid)
+            self._close_attempt(job)
+            self._record(job, "done", attempt, outcome)
+            resumed = f", resumed from update {outcome['resumed_from']}" if outcome.get("resumed_from") else ""
+            self.view.event(f"done    {jid} ({_fmt_duration(outcome.get('wall_s') or 0.0)}{resumed})")
+        elif outcome.get("status") == BUSY:  # locked between our check and the worker's start (the job's record
+            # says "running": it is, in the other sweep, which records its end)
+            st.attempts[jid] -= 1
+            st.not_before[jid] = time.time() + BUSY_RETRY_S
+            self._insert(st.pending, jid)
+        elif outcome.get("lost") and st.lost.get(jid, 0) < LOST_RETRIES:
+            st.lost[jid] = st.lost.get(jid, 0) + 1
+            self._close_attempt(job)
+            self._record(job, "lost", attempt, outcome)
+            self._lost.append({"job": jid, "attempt": attempt, "error": outcome.get("error")})
+            self.view.event(f"LOST    {jid} (attempt {attempt}; resubmitted, it resumes from its "
+                            f"checkpoint): {outcome.get('error')}")
+            self._started.pop(jid, None)
+            self._insert(st.pending, jid)
+        else:
+            err = outcome.get("error") or "unknown error"
+            self._close_attempt(job)
+            self._record(job, "failed", attempt, outcome)
+            if attempt - st.lost.get(jid, 0) <= self.retries and outcome.get("retry", True):
+                self.view.event(f"FAILED  {jid} (attempt {attempt}, will retry): {err}")
+                self._started.pop(jid, None)
+                self._insert(st.pending, jid)
+            else:
+                st.failed[jid] = err
+                down = self.graph.downstream(jid)
+                st.blocked |= down
+                for b in down:
+                    if b in st.pending:
+                        st.pending.remove(b)
+                        self._record(self.graph.jobs[b], "blocked")
+                self.view.event(f"FAILED  {jid} (attempt {attempt}, giving up; "
+                                f"{len(down)} dependent jobs blocked): {err}")
+
+    def _close_attempt(self, job: Job) -> None:
+        """Count an ended attempt's work: its last progress, its env steps, its method's measured rate."""
+        self._poll_progress([job.id])
+        self._steps_done += self._remaining_from_start(job)
+        self._account(job)
+
+    def _publish(self, st: _State) -> None:
+        """``sweep/status.json`` and the live view's status line."""
+        snap = self.snapshot(st.done, st.running, st.failed, st.blocked, st.pending)
+        finished = not (st.pending or st.running)
+        if finished:
+            snap["state"] = "finished"
+        self._write_status(snap)
+        self.view.status(self._status_line(snap), force=finished)
+
+    def _stop(self, st: _State) -> None:
+        """Ctrl-C: stop the running jobs, record them interrupted, and say so in the status."""
+        self.view.event(f"{self.name}: interrupted; stopping {len(st.running)} running jobs (rerun to resume)")
+        self.backend.shutdown()
+        for jid in st.running:
+            self._record(self.graph.jobs[jid], "interrupted")
+        snap = self.snapshot(st.done, set(), st.failed, st.blocked, sorted(set(st.pending) | st.running))
+        self._write_status({**snap, "state": "interrupted", "interrupted": sorted(st.running)})
 
     def _remaining_from_start(self, job: Job) -> int:
         start = self._started.get(job.id, (0.0, 0))[1]

@@ -228,6 +228,10 @@ class Experiment:
     """``(scale, method keys) -> arms``; the method keys default to :attr:`methods`."""
     methods: tuple[str, ...]
     """The method keys the experiment runs by default."""
+    section: str | None = None
+    """The report section that renders it (:data:`hatrl.analysis.report.SECTIONS`); None: the one of its name.
+    An experiment of another name (one built outside this module) names the section whose figures and claims
+    suit it."""
 
 
 # ------------------------------------------------------------------------------------------------ builders
