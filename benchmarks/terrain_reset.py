@@ -7,7 +7,7 @@ need), each as a share of one 1000-step episode's step time under random actions
 
 Table 2, per task: env step time under random actions (through ``gym.make``, wrappers included, resets excluded)
 against its Gymnasium counterpart (Ant-v5, Walker2d-v5, HalfCheetah-v5), the two alternating every 100 steps in
-one process; the issue's bar is a ratio <= 1.25. Measured twice for the terrain tasks: from the reset state, and
+one process; the bar is a ratio <= 1.25. Measured twice for the terrain tasks: from the reset state, and
 "spread" with every episode moved to a random place along the terrain (random actions alone never get past the
 flat start, where the collision is one plane; a walking policy spends its time over slopes, ledges, walls).
 
@@ -34,7 +34,8 @@ import numpy as np
 
 import hatrl
 from hatrl.envs import TASKS
-from hatrl.envs.planar import PlanarTerrainEnv, compile_planar_model
+from hatrl.envs.collision import compile_planar_model
+from hatrl.envs.planar import PlanarTerrainEnv
 
 RESULTS = Path(__file__).resolve().parent / "results" / "terrain_reset.md"
 COUNTERPART = {"ant": "Ant-v5", "walker": "Walker2d-v5", "cheetah": "HalfCheetah-v5"}
