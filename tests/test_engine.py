@@ -62,10 +62,9 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch, task, n_envs):
     assert strip(rows_a) == strip(rows_b)
 
 
-def _one_update(schedule, warm_updates=0, numpy_grads=True):
-    cfg = tiny_config(total_steps=64 * 8)
+def _one_update(schedule, warm_updates=0, kernels="numpy"):
+    cfg = tiny_config(total_steps=64 * 8, ppo={"kernels": kernels})  # closed-form gradients, or autograd
     engine, envs = build(cfg)
-    engine.numpy_grads = numpy_grads  # the flat policy's closed-form gradient, or autograd
     engine.reset(0)
     for _ in range(warm_updates):  # train everything first so that Adam holds moments for every group
         engine.iterate()
@@ -78,10 +77,10 @@ def _one_update(schedule, warm_updates=0, numpy_grads=True):
     return engine, before, adam_before
 
 
-@pytest.mark.parametrize("numpy_grads", [True, False])
+@pytest.mark.parametrize("kernels", ["numpy", "torch"])
 @pytest.mark.parametrize("warm", [0, 1])
-def test_frozen_group_is_bit_identical_including_adam_state(warm, numpy_grads):
-    engine, before, adam_before = _one_update(Fixed(("critic",)), warm_updates=warm, numpy_grads=numpy_grads)
+def test_frozen_group_is_bit_identical_including_adam_state(warm, kernels):
+    engine, before, adam_before = _one_update(Fixed(("critic",)), warm_updates=warm, kernels=kernels)
     actor = {id(p) for p in engine.groups["actor"]}
     changed_critic = False
     for n, p in engine.policy.named_parameters():
@@ -156,7 +155,7 @@ def test_async_and_sync_vector_envs_give_the_same_rollout():
         cfg = tiny_config("InvertedPendulum-v5", n_envs=2, vector=vector)
         engine, envs = build(cfg)
         engine.reset(0)
-        out.append(engine.collect()["returns"])
+        out.append(engine.collect().returns)
         envs.close()
     torch.testing.assert_close(out[0], out[1], rtol=0, atol=0)
 
@@ -175,7 +174,7 @@ def test_parameter_groups_must_cover_and_be_disjoint():
 
 
 def test_direct_fused_adam_step_is_bit_identical_to_optimizer_step():
-    from hatrl.algos.kernels import adam_step, fast_adam_ok
+    from hatrl.kernels.optim import adam_step, fast_adam_ok
 
     def make():
         torch.manual_seed(0)
@@ -238,7 +237,7 @@ def test_training_vector_env_equals_gymnasiums_sync_env_except_for_the_info(n_en
 
 @pytest.mark.parametrize("max_norm", [0.05, 1e6])
 def test_grad_clipping_matches_torch(max_norm):
-    from hatrl.algos.kernels import clip_grad_norm
+    from hatrl.kernels.optim import clip_grad_norm
 
     torch.manual_seed(0)
     a = [torch.nn.Parameter(torch.randn(s)) for s in ((5, 3), (3,), (2, 2))]

@@ -63,6 +63,6 @@ def test_engine_bootstraps_truncation_from_final_obs_not_termination(terminate_a
     eng = PPO(cfg, policy, envs, Schedule())
     eng.reset(0)
     batch = eng.collect()
-    t = batch["obs"][:, 0]
-    torch.testing.assert_close(batch["returns"], (5.0 - t) + expected_extra)
+    t = batch.obs[:, 0]
+    torch.testing.assert_close(batch.returns, (5.0 - t) + expected_extra)
     envs.close()

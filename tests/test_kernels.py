@@ -1,12 +1,12 @@
-"""The optimizer kernels' private-torch fast paths against their public fallbacks (hatrl.algos.kernels)."""
+"""The optimizer kernels' private-torch fast paths against their public fallbacks (hatrl.kernels.optim)."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from hatrl.algos import kernels
-from hatrl.algos.kernels import PRIVATE, adam_step, bump_versions, clip_grad_norm, fast_adam_ok
+from hatrl.kernels import optim as kernels
+from hatrl.kernels.optim import PRIVATE, adam_step, bump_versions, clip_grad_norm, fast_adam_ok
 from hatrl.runs import load_checkpoint
 from hatrl.train import train
 from tests.conftest import tiny_config

@@ -312,31 +312,3 @@ def test_reset_group_touches_only_that_group(group: str) -> None:
         assert torch.allclose(log_std, torch.zeros_like(log_std), atol=0.05)
     with pytest.raises(ValueError, match="cannot reset"):
         p.reset_group("actor")
-
-
-@pytest.mark.parametrize("kw", [
-    {},  # separate state and goal encoders, a branch hidden layer
-    {"gating_state_hidden": (), "gating_goal_hidden": (), "primitive_branch": ()},  # the default preset's shape
-    {"activation": "tanh", "composite_log_std_max": None},
-    {"activation": "elu"},
-    {"state_dependent_std": False, "log_std_init": -1.3},
-])
-def test_act_without_grad_runs_numpy_and_equals_the_torch_path(kw: dict) -> None:
-    p = make(3, **kw)
-    obs = batch(4)
-    with torch.no_grad():  # push some gates near 0 and others near 1, so the log-space composite is exercised
-        p.gating["head"].layers[-1].bias.copy_(torch.tensor([-30.0, 8.0, 0.0, -3.0]))
-    for det in (False, True):
-        torch.manual_seed(9)
-        ref = p.act(obs, {}, deterministic=det)  # grad enabled: the torch path
-        torch.manual_seed(9)
-        with torch.no_grad():
-            got = p.act(obs, {}, deterministic=det)
-            value = p.value(obs, {})
-        pairs = [(got.actions, ref.actions), (got.log_prob, ref.log_prob), (got.value, ref.value),
-                 (value, ref.value), (got.extras["weights"], ref.extras["weights"])]
-        for a, b in pairs:
-            assert a.dtype == torch.float32 and a.shape == b.shape
-            torch.testing.assert_close(a, b.detach(), rtol=1e-5, atol=1e-5)
-    ev = p.evaluate(obs, got.actions, {})
-    torch.testing.assert_close(ev.log_prob.detach(), got.log_prob, rtol=1e-5, atol=1e-4)

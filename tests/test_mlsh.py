@@ -42,8 +42,8 @@ def _collect(n: int, **kw):
     batch = engine.collect()
     envs.close()
     T, N = cfg.ppo.n_steps, cfg.n_envs
-    t_in_episode = batch["obs"]["state"][:, 0].reshape(T, N).round().long()
-    return batch["extras_tn"], t_in_episode
+    t_in_episode = batch.obs["state"][:, 0].reshape(T, N).round().long()
+    return batch.extras_tn, t_in_episode
 
 
 @pytest.mark.parametrize("n", [1, 3, 5])

@@ -45,6 +45,11 @@ class PPOConfig:
     norm_reward: bool = _f(True, "scale rewards by the running std of the discounted return")
     clip_obs: float = _f(10.0, "clip normalized observations to [-clip_obs, clip_obs]")
     clip_reward: float = _f(10.0, "clip scaled rewards to [-clip_reward, clip_reward]")
+    kernels: str = _f("numpy-flat", "the engine's fast path (hatrl.kernels): numpy (numpy rollout inference and "
+                                    "closed-form numpy gradients for the flat and the composite policy: fastest), "
+                                    "numpy-flat (the same, the composite's gradient by autograd: the path of runs "
+                                    "made before this option) or torch (torch and autograd only: the reference); "
+                                    "the fast paths change float32 rounding, not the distribution")
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # an inf or NaN passes the range tests below and poisons the update
@@ -62,6 +67,10 @@ class PPOConfig:
         for name in ["vf_coef", "ent_coef"]:
             if getattr(self, name) < 0:
                 raise ConfigError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)!r}")
+        from hatrl.kernels import KERNELS
+
+        if self.kernels not in KERNELS:
+            raise ConfigError(f"--kernels must be one of {', '.join(KERNELS)}, got {self.kernels!r}")
         if self.target_kl is not None and self.target_kl <= 0:
             raise ConfigError(f"--target-kl must be > 0 (or omitted), got {self.target_kl!r}")
 

@@ -316,9 +316,12 @@ def run_episodes(engine: PPO, envs: Any, episodes: int, seed: int, deterministic
             on_step(0, 0, 0.0, {}, False)
         while len(returns) < episodes:
             obs = engine.obs_norm.normalize(raw)
-            o = {k: torch.from_numpy(v) for k, v in obs.items()} if isinstance(obs, dict) \
-                else torch.from_numpy(obs)
-            step = policy.act(o, state, deterministic=deterministic)
+            if engine.kernels is not None:  # the engine's fast path (hatrl.kernels), as its rollouts
+                step = engine.kernels.act(obs, state, deterministic=deterministic)
+            else:
+                o = {k: torch.from_numpy(v) for k, v in obs.items()} if isinstance(obs, dict) \
+                    else torch.from_numpy(obs)
+                step = policy.act(o, state, deterministic=deterministic)
             a = np.clip(step.actions.numpy(), engine.act_low, engine.act_high)
             raw, r, term, trunc, info = envs.step(a)
             ep_ret += float(r[0])

@@ -1,11 +1,9 @@
 """Pure loss functions: tensors in, ``(loss, metrics)`` out. Metrics are detached scalar tensors.
 
-:func:`ppo_loss_grads` is :func:`ppo_loss` in numpy with its gradient in closed form, for policies that
-backpropagate without autograd (:meth:`hatrl.policies.base.Policy.loss_grads_numpy`)."""
+:func:`hatrl.kernels.losses.ppo_loss_grads` is :func:`ppo_loss` in numpy with its gradient in closed form."""
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -43,57 +41,6 @@ def ppo_loss(new_log_prob: Tensor, old_log_prob: Tensor, advantages: Tensor, new
         "train/clip_fraction": ((r - 1.0).abs() > clip_coef).float().mean(),
     }
     return loss, metrics
-
-
-def ppo_loss_grads(new_log_prob: np.ndarray, old_log_prob: np.ndarray, advantages: np.ndarray,
-                   new_value: np.ndarray, old_value: np.ndarray, returns: np.ndarray, entropy: np.ndarray, *,
-                   clip_coef: float, clip_vloss: bool, vf_coef: float, ent_coef: float, norm_adv: bool
-                   ) -> tuple[float, dict[str, float], np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`ppo_loss` on float32 numpy ``[B]`` arrays, with its gradient: ``(loss, metrics, d_log_prob,
-    d_entropy, d_value)``, the last three ``d loss / d input`` ``[B]``; metrics are floats under the same keys.
-
-    The gradient is autograd's of :func:`ppo_loss`: ``clamp`` passes it at its bounds (``1 - clip <= r <= 1 +
-    clip`` inclusive), and where the two terms of a ``max`` tie, which one it flows through does not matter
-    (inside the clip range both terms and their gradients are equal; outside, a tie needs a zero advantage, or
-    a zero value error, whose gradient is 0). Agrees with autograd to float32 rounding (tested). The
-    advantages, old log-probs, old values and returns are data.
-    """
-    b = new_log_prob.shape[0]
-    log_ratio = new_log_prob - old_log_prob
-    ratio = np.exp(log_ratio)
-    if norm_adv:
-        advantages = (advantages - advantages.mean()) / (advantages.std() + np.float32(1e-8))
-    lo, hi = np.float32(1.0 - clip_coef), np.float32(1.0 + clip_coef)
-    pg1 = -advantages * ratio
-    pg2 = -advantages * np.clip(ratio, lo, hi)
-    policy_loss = float(np.maximum(pg1, pg2).mean())
-    # The gradient reaches the ratio through pg1 where it is the larger term, else through pg2, whose clamp
-    # passes it only inside its bounds.
-    through = (pg1 > pg2) | ((ratio >= lo) & (ratio <= hi))
-    d_log_prob = (-advantages * through * ratio) / np.float32(b)
-    err = new_value - returns
-    if clip_vloss:
-        delta = new_value - old_value
-        err_c = old_value + np.clip(delta, np.float32(-clip_coef), np.float32(clip_coef)) - returns
-        e1, e2 = err * err, err_c * err_c
-        value_loss = 0.5 * float(np.maximum(e1, e2).mean())
-        first = e1 > e2
-        v_inside = (delta >= -clip_coef) & (delta <= clip_coef)
-        d_value = np.float32(vf_coef / b) * np.where(first, err, v_inside * err_c)
-    else:
-        value_loss = 0.5 * float((err * err).mean())
-        d_value = np.float32(vf_coef / b) * err
-    entropy_mean = float(entropy.mean())
-    d_entropy = np.full(b, -ent_coef / b, np.float32)
-    loss = policy_loss + vf_coef * value_loss - ent_coef * entropy_mean
-    metrics = {
-        "train/policy_loss": policy_loss,
-        "train/value_loss": value_loss,
-        "train/entropy": entropy_mean,
-        "train/approx_kl": float(((ratio - 1.0) - log_ratio).mean()),
-        "train/clip_fraction": float((np.abs(ratio - 1.0) > clip_coef).mean()),
-    }
-    return loss, metrics, d_log_prob.astype(np.float32, copy=False), d_entropy, d_value.astype(np.float32, copy=False)
 
 
 def explained_variance(values: Tensor, returns: Tensor) -> float:

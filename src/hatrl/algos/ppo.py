@@ -6,8 +6,11 @@ One update = one rollout of ``n_steps`` steps in each of ``n_envs`` envs, then `
 minibatch gradient steps on the PPO loss plus the policy's auxiliary loss, over the groups the schedule names.
 A group that does not train in an update has ``requires_grad=False`` for that update, so it gets no gradient,
 and Adam (which skips parameters whose ``.grad`` is None) moves neither it nor its moments: it is bit-identical.
-(A policy with a closed-form numpy gradient, :meth:`~hatrl.policies.base.Policy.loss_grads_numpy`, computes
-every group's; the frozen groups' are never attached as ``.grad``, so the same holds.)
+
+The engine runs the policy either plainly (:meth:`Policy.act` under ``no_grad``, autograd) or through its numpy
+kernels (:mod:`hatrl.kernels`, chosen by ``cfg.ppo.kernels``): rollout inference and, where the kernels have it,
+the closed-form gradient of a minibatch (into one gradient buffer whose frozen groups' stretches are never
+attached as ``.grad``, so the same holds).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import math
 import random
 import time
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -24,13 +28,15 @@ from gymnasium.vector import VectorEnv
 from torch import Tensor
 
 from hatrl.algos.gae import compute_gae
-from hatrl.algos.kernels import adam_step, clip_grad_norm, clip_grad_norm_numpy, fast_adam_ok, gradient_buffer
-from hatrl.algos.losses import explained_variance, ppo_loss, ppo_loss_grads
+from hatrl.algos.losses import explained_variance, ppo_loss
 from hatrl.algos.schedules import Schedule
 from hatrl.config import TrainConfig
 from hatrl.errors import CheckpointError, NonFiniteError
+from hatrl.kernels import PolicyKernels, kernels_for
+from hatrl.kernels.losses import ppo_loss_grads
+from hatrl.kernels.optim import adam_step, clip_grad_norm, clip_grad_norm_numpy, fast_adam_ok, gradient_buffer
 from hatrl.normalization import ObsNormalizer, RewardScaler
-from hatrl.policies.base import Policy
+from hatrl.policies.base import Policy, PolicyStep
 from hatrl.vec import obs_shapes, restore_envs, snapshot_envs
 
 
@@ -79,6 +85,32 @@ def _stack_obs(items: list[Any]) -> Any:
     return np.stack(items)
 
 
+@dataclass
+class RolloutBatch:
+    """One rollout, flattened for the update: every tensor ``[T * N, ...]``, step-major (``t * N + env``)."""
+
+    obs: Any
+    """Normalized observations: a tensor, or a dict of tensors for a Dict space."""
+    actions: Tensor
+    log_probs: Tensor
+    """Log-probabilities of the actions under the rollout's policy."""
+    values: Tensor
+    """V(s) under the rollout's critic."""
+    advantages: Tensor
+    returns: Tensor
+    """advantages + values: the critic's targets."""
+    extras: dict[str, Tensor]
+    """The policy's per-step extras (:attr:`PolicyStep.extras`, and what :meth:`Policy.postprocess_rollout` added)."""
+    states: dict[str, Tensor]
+    """The policy's recurrent state in which each action was taken."""
+    extras_tn: dict[str, Tensor]
+    """:attr:`extras` unflattened, ``[T, N, ...]`` (for :meth:`Policy.rollout_diagnostics`)."""
+
+    @property
+    def size(self) -> int:
+        return self.actions.shape[0]
+
+
 class PPO:
     """The engine. Construct, call :meth:`reset` (or :meth:`load_state_dict`), then :meth:`iterate` per update.
 
@@ -87,18 +119,15 @@ class PPO:
         policy: any :class:`Policy`.
         envs: a Gymnasium vector env with SAME_STEP autoreset (see :func:`hatrl.vec.make_vector_env`).
         schedule: which parameter groups train in each update.
-        obs_normalizer: optional pre-loaded normalizer (transfer keeps the source run's state statistics).
-        numpy_grads: take a minibatch's gradient from the policy's closed-form numpy backward where it has one
-            (:meth:`~hatrl.policies.base.Policy.loss_grads_numpy`: the flat policy's update runs ~3x faster) rather
-            than autograd. The two agree to float32 rounding (tested), so runs differ in the last bits, not in
-            distribution; False forces autograd everywhere (to compare the two, or to debug a policy's backward).
+
+    The fast path is ``cfg.ppo.kernels`` (:mod:`hatrl.kernels`); :meth:`use_kernels` changes it.
     """
 
-    def __init__(self, cfg: TrainConfig, policy: Policy, envs: VectorEnv, schedule: Schedule,
-                 obs_normalizer: ObsNormalizer | None = None, numpy_grads: bool = True) -> None:
+    def __init__(self, cfg: TrainConfig, policy: Policy, envs: VectorEnv, schedule: Schedule) -> None:
         self.cfg, self.p = cfg, cfg.ppo
-        self.numpy_grads = numpy_grads
         self.policy, self.envs, self.schedule = policy, envs, schedule
+        self.kernels: PolicyKernels | None = None
+        self.use_kernels(self.p.kernels)
         self.n_envs = envs.num_envs
         self.groups = policy.parameter_groups()
         self._check_groups()
@@ -109,8 +138,8 @@ class PPO:
             self.optimizer = torch.optim.Adam(params, lr=self.p.lr, eps=self.p.adam_eps, fused=True)
         except RuntimeError:  # a torch without the fused CPU kernel: the same update, foreach-implemented
             self.optimizer = torch.optim.Adam(params, lr=self.p.lr, eps=self.p.adam_eps)
-        self.obs_norm = obs_normalizer or ObsNormalizer(obs_shapes(envs.single_observation_space),
-                                                        clip=self.p.clip_obs, enabled=self.p.norm_obs)
+        self.obs_norm = ObsNormalizer(obs_shapes(envs.single_observation_space), clip=self.p.clip_obs,
+                                      enabled=self.p.norm_obs)
         self.rew_scaler = RewardScaler(self.n_envs, self.p.gamma, clip=self.p.clip_reward,
                                        enabled=self.p.norm_reward)
         space = envs.single_action_space
@@ -124,6 +153,22 @@ class PPO:
         self._ep_length = np.zeros(self.n_envs, np.int64)
         self.obs: Any = None  # normalized current observation, [N, ...]
         self.state: dict[str, Tensor] = {}
+
+    def use_kernels(self, mode: str) -> None:
+        """Run the policy through its :mod:`hatrl.kernels` of ``mode`` (``"numpy"``, ``"numpy-flat"`` or
+        ``"torch"``: :data:`hatrl.kernels.KERNELS`) from now on."""
+        self.kernels = kernels_for(self.policy, mode)
+        self.kernels_mode = mode
+
+    def _act(self, obs: Any) -> PolicyStep:
+        if self.kernels is not None:
+            return self.kernels.act(obs, self.state)
+        return self.policy.act(_to_torch(obs), self.state)
+
+    def _value(self, obs: Any, state: dict[str, Tensor]) -> np.ndarray:
+        if self.kernels is not None:
+            return self.kernels.value(obs, state)
+        return self.policy.value(_to_torch(obs), state).numpy()
 
     def _check_groups(self) -> None:
         seen: dict[int, str] = {}
@@ -161,8 +206,8 @@ class PPO:
         return frozenset(keys)
 
     @torch.no_grad()
-    def collect(self) -> dict[str, Any]:
-        """One rollout of ``n_steps`` vector steps. Returns the buffer as torch tensors (flattened ``[T*N]``)."""
+    def collect(self) -> RolloutBatch:
+        """One rollout of ``n_steps`` steps of the ``n_envs`` envs, with its advantages, flattened."""
         T, N = self.p.n_steps, self.n_envs
         obs_buf: Any = ({k: np.zeros((T, N, *v.shape[1:]), np.float32) for k, v in self.obs.items()}
                         if isinstance(self.obs, dict) else np.zeros((T, N, *self.obs.shape[1:]), np.float32))
@@ -185,7 +230,7 @@ class PPO:
                 obs_buf[t] = self.obs
             for k, v in self.state.items():  # the state the action was taken in (evaluate needs it)
                 _buffer(states, k, T, v)[t] = v
-            step = policy.act(_to_torch(self.obs), self.state)
+            step = self._act(self.obs)
             for k, v in step.extras.items():
                 _buffer(extras, k, T, v)[t] = v
             a = step.actions.numpy()
@@ -207,9 +252,9 @@ class PPO:
                 idx = np.flatnonzero(trunc_only)
                 final = self.obs_norm.normalize(_stack_obs([info["final_obs"][i] for i in idx]))
                 sub_state = {k: v[torch.from_numpy(idx)] for k, v in state_next.items()}
-                next_values[t, idx] = policy.value(_to_torch(final), sub_state).numpy()
+                next_values[t, idx] = self._value(final, sub_state)
             self.state = policy.reset_state(state_next, torch.from_numpy(end)) if state_next else state_next
-        last_value = policy.value(_to_torch(self.obs), self.state).numpy()
+        last_value = self._value(self.obs, self.state)
         # V(s_{t+1}) for every step that did not end an episode (ended steps keep their final-obs value or 0).
         following = np.concatenate([values[1:], last_value[None]], axis=0)
         next_values = np.where(episode_end, next_values, following)
@@ -222,13 +267,12 @@ class PPO:
         # Hierarchical methods add their own advantage streams (macro steps, terminations) or replace these.
         self.policy.postprocess_rollout(roll, self.p.gamma, self.p.gae_lambda)
         flat = lambda x: torch.from_numpy(np.ascontiguousarray(x).reshape(T * N, *x.shape[2:]))  # noqa: E731
-        return {
-            "obs": ({k: flat(v) for k, v in obs_buf.items()} if isinstance(obs_buf, dict) else flat(obs_buf)),
-            "actions": flat(actions), "log_probs": flat(log_probs), "values": flat(values),
-            "advantages": flat(roll["advantages"]), "returns": flat(roll["returns"]),
-            "extras": {k: v.reshape(T * N, *v.shape[2:]) for k, v in roll["extras"].items()},
-            "extras_tn": roll["extras"], "states": {k: v.reshape(T * N, *v.shape[2:]) for k, v in states.items()},
-        }
+        return RolloutBatch(
+            obs=({k: flat(v) for k, v in obs_buf.items()} if isinstance(obs_buf, dict) else flat(obs_buf)),
+            actions=flat(actions), log_probs=flat(log_probs), values=flat(values),
+            advantages=flat(roll["advantages"]), returns=flat(roll["returns"]),
+            extras={k: v.reshape(T * N, *v.shape[2:]) for k, v in roll["extras"].items()},
+            states={k: v.reshape(T * N, *v.shape[2:]) for k, v in states.items()}, extras_tn=roll["extras"])
 
     def _track_episodes(self, r: np.ndarray, end: np.ndarray) -> None:
         self._ep_return += r
@@ -244,73 +288,43 @@ class PPO:
 
     # ------------------------------------------------------------------ update
 
-    def update(self, batch: dict[str, Any]) -> dict[str, float]:
+    def update(self, batch: RolloutBatch) -> dict[str, float]:
         """``n_epochs`` of minibatch PPO steps on ``batch`` over the groups the schedule trains now.
 
-        The gradient of a minibatch comes from the policy's :meth:`~Policy.loss_grads_numpy` where it has one
-        (the flat Gaussian policy; :attr:`numpy_grads`) and from autograd otherwise; both compute the same
-        function (to float32 rounding), draw the same shuffles, and clip and step the same way."""
+        Each minibatch's gradient comes from the policy's closed-form kernels where the engine has them
+        (:attr:`kernels`, ``has_grads``) and from autograd otherwise; both compute the same function (to float32
+        rounding), draw the same shuffles, and clip and step the same way."""
         p = self.p
-        chosen = self.schedule.trainable(self.update_idx, list(self.groups))
-        # In the policy's group order, not the set's: a set of strings iterates in an order that changes with
-        # the process's hash seed, and the order of the parameters changes the float sum of the gradient norm
-        # (so runs of the same seed differed from process to process after one update).
-        trainable = [g for g in self.groups if g in chosen]
-        if not trainable:
-            raise ValueError(f"schedule trains no group at update {self.update_idx}")
+        trainable = self._trainable_groups()
         train_params = [q for g in trainable for q in self.groups[g]]
-        use_numpy = self.numpy_grads and self.policy.supports_numpy_grads()
-        for g, ps in self.groups.items():
-            for q in ps:
-                q.requires_grad_(g in trainable)
-                q.grad = None  # a frozen group keeps no stale gradient from an earlier phase for Adam to apply
-        if use_numpy:
+        kern = self.kernels if self.kernels is not None and self.kernels.has_grads else None
+        self._freeze_all_but(trainable)
+        if kern is not None:
             grads_np, segments = gradient_buffer(self.groups, trainable)
-        if p.anneal_lr:
-            lr = p.lr * (1.0 - self.update_idx / max(self.cfg.num_updates, 1))
-            for pg in self.optimizer.param_groups:
-                pg["lr"] = lr
-        lr_now = self.optimizer.param_groups[0]["lr"]
-        B = batch["actions"].shape[0]
-        mb = p.minibatch_size
-        n_mb = math.ceil(B / mb)
-        sums: dict[str, list[Any]] = {}
-        grad_norms: list[float] = []
+        lr_now = self._anneal_lr()
         fast_adam = fast_adam_ok(self.optimizer)
-        stopped_early = False
         loss_kw = dict(clip_coef=p.clip_coef, clip_vloss=p.clip_vloss, vf_coef=p.vf_coef, ent_coef=p.ent_coef,
                        norm_adv=p.norm_adv)
-        obs_all = batch["obs"]
-        data = {k: batch[k] for k in ("actions", "log_probs", "advantages", "values", "returns")}
-        extras = {**batch["extras"], **{f"state/{k}": v for k, v in batch["states"].items()}}
-        if use_numpy:  # the same arrays as numpy views, shuffled by the same permutations
-            obs_all, data, extras = _numpy_views(obs_all), _numpy_views(data), _numpy_views(extras)
+        n_mb = math.ceil(batch.size / p.minibatch_size)
+        sums: dict[str, list[Any]] = {}
+        grad_norms: list[float] = []
+        stopped_early = False
         try:
             for _epoch in range(p.n_epochs):
-                perm = torch.randperm(B)
-                idx = perm.numpy() if use_numpy else perm
-                # Shuffle every array once per epoch; each minibatch is then a slice (a view), not a gather.
-                sh_obs = _index_obs(obs_all, idx)
-                sh = {k: v[idx] for k, v in data.items()}
-                sh_extras = {k: v[idx] for k, v in extras.items()}
-                for start in range(0, B, mb):
-                    sl = slice(start, start + mb)
-                    obs = _index_obs(sh_obs, sl)
-                    mb_data = {k: v[sl] for k, v in sh.items()}
-                    mb_extras = {k: v[sl] for k, v in sh_extras.items()}
-                    if use_numpy:
-                        total, metrics = self.policy.loss_grads_numpy(
-                            obs, mb_data["actions"], mb_extras,
-                            lambda lp, ent, v, d=mb_data: ppo_loss_grads(
+                for obs, mb, mb_extras in self._minibatches(batch, as_numpy=kern is not None):
+                    if kern is not None:
+                        total, metrics = kern.loss_grads(
+                            obs, mb["actions"], mb_extras,
+                            lambda lp, ent, v, d=mb: ppo_loss_grads(
                                 lp, d["log_probs"], d["advantages"], v, d["values"], d["returns"], ent, **loss_kw),
-                            grads_np)
+                            grads_np, trainable)
                     else:
-                        total, metrics = self._grads_autograd(obs, mb_data, mb_extras, train_params, loss_kw)
+                        total, metrics = self._grads_autograd(obs, mb, mb_extras, train_params, loss_kw)
                     if not math.isfinite(total):
                         bad = [k for k, v in metrics.items() if not math.isfinite(float(v))]
                         raise NonFiniteError(f"non-finite loss at update {self.update_idx + 1} "
                                              f"(non-finite terms: {', '.join(bad) or 'total'})")
-                    grad_norms.append(clip_grad_norm_numpy(segments, p.max_grad_norm) if use_numpy
+                    grad_norms.append(clip_grad_norm_numpy(segments, p.max_grad_norm) if kern is not None
                                       else clip_grad_norm(train_params, p.max_grad_norm))
                     adam_step(self.optimizer, train_params, fast_adam)
                     for k, v in metrics.items():
@@ -322,18 +336,66 @@ class PPO:
             for ps in self.groups.values():
                 for q in ps:
                     q.requires_grad_(True)
+        self._check_finite(trainable)
+        out = {k: _mean(v) for k, v in sums.items()}
+        out["train/grad_norm"] = float(np.mean(grad_norms))
+        out["train/lr"] = lr_now
+        out["train/explained_variance"] = explained_variance(batch.values, batch.returns)
+        out["train/stopped_early"] = float(stopped_early)
+        return out
+
+    def _trainable_groups(self) -> list[str]:
+        """The groups the schedule trains in this update, in the policy's group order (a set of strings iterates
+        in an order that changes with the process's hash seed, and the parameters' order changes the float sum
+        of the gradient norm: runs of one seed would differ from process to process)."""
+        chosen = self.schedule.trainable(self.update_idx, list(self.groups))
+        trainable = [g for g in self.groups if g in chosen]
+        if not trainable:
+            raise ValueError(f"schedule trains no group at update {self.update_idx}")
+        return trainable
+
+    def _freeze_all_but(self, trainable: list[str]) -> None:
+        for g, ps in self.groups.items():
+            for q in ps:
+                q.requires_grad_(g in trainable)
+                q.grad = None  # a frozen group keeps no stale gradient from an earlier phase for Adam to apply
+
+    def _anneal_lr(self) -> float:
+        """The learning rate of this update (set into the optimizer when annealed)."""
+        if self.p.anneal_lr:
+            lr = self.p.lr * (1.0 - self.update_idx / max(self.cfg.num_updates, 1))
+            for pg in self.optimizer.param_groups:
+                pg["lr"] = lr
+        return self.optimizer.param_groups[0]["lr"]
+
+    def _minibatches(self, batch: RolloutBatch, as_numpy: bool) -> Any:
+        """One epoch's minibatches ``(obs, {actions, log_probs, advantages, values, returns}, extras)``: the batch
+        shuffled by one ``torch.randperm`` (the same draw on both gradient paths), then sliced (views, no gather
+        per minibatch). ``as_numpy``: numpy views of the same arrays. Recurrent states ride in the extras as
+        ``state/NAME``."""
+        obs_all: Any = batch.obs
+        data: dict[str, Any] = {"actions": batch.actions, "log_probs": batch.log_probs,
+                                "advantages": batch.advantages, "values": batch.values, "returns": batch.returns}
+        extras: dict[str, Any] = {**batch.extras, **{f"state/{k}": v for k, v in batch.states.items()}}
+        perm: Any = torch.randperm(batch.size)
+        if as_numpy:
+            obs_all, data, extras, perm = (_numpy_views(obs_all), _numpy_views(data), _numpy_views(extras),
+                                           perm.numpy())
+        sh_obs = _index_obs(obs_all, perm)
+        sh = {k: v[perm] for k, v in data.items()}
+        sh_extras = {k: v[perm] for k, v in extras.items()}
+        mb = self.p.minibatch_size
+        for start in range(0, batch.size, mb):
+            sl = slice(start, start + mb)
+            yield _index_obs(sh_obs, sl), {k: v[sl] for k, v in sh.items()}, {k: v[sl] for k, v in sh_extras.items()}
+
+    def _check_finite(self, trainable: list[str]) -> None:
         for g in trainable:
             for q in self.groups[g]:
                 if not torch.isfinite(q).all():
                     name = next(n for n, x in self.policy.named_parameters() if x is q)
                     raise NonFiniteError(f"parameter {name} (group {g!r}) became non-finite at update "
                                          f"{self.update_idx + 1}; lower --lr or --max-grad-norm")
-        out = {k: _mean(v) for k, v in sums.items()}
-        out["train/grad_norm"] = float(np.mean(grad_norms))
-        out["train/lr"] = lr_now
-        out["train/explained_variance"] = explained_variance(batch["values"], batch["returns"])
-        out["train/stopped_early"] = float(stopped_early)
-        return out
 
     def _grads_autograd(self, obs: Any, mb: dict[str, Tensor], mb_extras: dict[str, Tensor],
                         train_params: list[torch.nn.Parameter], loss_kw: dict[str, Any]
@@ -376,10 +438,10 @@ class PPO:
             "rollout/episode_length_mean": float(np.mean(self.recent_lengths)) if self.recent_lengths else math.nan,
             **metrics,
             "train/phase": phase,
-            "time/sps": batch["actions"].shape[0] / (t2 - t0),
+            "time/sps": batch.size / (t2 - t0),
             "time/rollout_s": t1 - t0, "time/update_s": t2 - t1,
         }
-        row.update(self.policy.rollout_diagnostics(batch["extras_tn"]))
+        row.update(self.policy.rollout_diagnostics(batch.extras_tn))
         return row
 
     # ------------------------------------------------------------------ state

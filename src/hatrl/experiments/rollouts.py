@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from hatrl import kernels
 from hatrl.errors import ConfigError
 from hatrl.runs import load_checkpoint, read_config
 
@@ -88,7 +89,7 @@ def goal_trajectories(run_dir: str | Path, theta: float, episodes: int = 3, seed
                 state = sp.policy.initial_state(1)
                 path, ret, reached, dmin = [_xy(env)], 0.0, False, float(info["distance_to_goal"])
                 for _ in range(max_steps):
-                    step = sp.policy.act(sp.tensor_obs(raw), state, deterministic=True)
+                    step = kernels.act(sp.policy, sp.tensor_obs(raw), state, deterministic=True)
                     state = step.state
                     a = np.clip(step.actions.numpy()[0], sp.low, sp.high)
                     raw, r, term, trunc, info = env.step(a)

@@ -11,20 +11,13 @@ Shapes: ``B`` is a batch of states (envs at rollout time, a minibatch at update 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
 Obs = Tensor | dict[str, Tensor]
-NumpyObs = np.ndarray | dict[str, np.ndarray]
-LossGrads = Callable[[np.ndarray, np.ndarray, np.ndarray],
-                     tuple[float, dict[str, float], np.ndarray, np.ndarray, np.ndarray]]
-"""``(log_prob, entropy, value) -> (loss, metrics, d_log_prob, d_entropy, d_value)``, all ``[B]`` float32
-(:func:`hatrl.algos.losses.ppo_loss_grads` with the minibatch's data bound)."""
 
 
 @dataclass
@@ -97,23 +90,6 @@ class Policy(nn.Module, ABC):
     def auxiliary_loss(self, obs: Obs, ev: PolicyEval) -> tuple[Tensor, dict[str, Tensor]]:
         """An extra loss added to PPO's (e.g. HAT's -alpha*DR - beta*UR) and its metrics."""
         return torch.zeros(()), {}
-
-    def supports_numpy_grads(self) -> bool:
-        """Whether :meth:`loss_grads_numpy` is implemented (the engine then uses it instead of autograd)."""
-        return False
-
-    def loss_grads_numpy(self, obs: NumpyObs, actions: np.ndarray, extras: dict[str, np.ndarray],
-                         loss: LossGrads, grads: dict[nn.Parameter, np.ndarray]) -> tuple[float, dict[str, float]]:
-        """Optional: a minibatch's PPO loss and its gradient without autograd, for small policies whose
-        update is dominated by autograd's per-op cost (the flat Gaussian policy: its update ~3x faster at 64x64).
-
-        Compute :meth:`evaluate`'s log-prob, entropy and value of ``actions`` in numpy, call ``loss`` on them,
-        backpropagate its three gradients and that of :meth:`auxiliary_loss` through the networks, and write
-        d loss / d parameter into ``grads[p]`` for **every** parameter ``p`` (float32 arrays of its shape; the
-        engine steps only the training groups). Returns ``(loss, metrics)``, the auxiliary loss and its metrics
-        included. Must agree with autograd of ``ppo_loss(evaluate(...)) + auxiliary_loss(...)`` to float32
-        rounding; implement :meth:`supports_numpy_grads` with it."""
-        raise NotImplementedError(f"{type(self).__name__} has no numpy gradient; the engine uses autograd")
 
     def postprocess_rollout(self, roll: dict[str, Any], gamma: float, gae_lambda: float) -> None:
         """Edit a finished rollout in place before it is flattened into minibatches.

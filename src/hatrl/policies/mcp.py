@@ -30,6 +30,7 @@ learning curve is 1.03x the MCP sizes' (final return 918 vs 934) at about half t
 Cost. The policy computes primitive-major (``[k, A, B]`` blocks; the ``[B, k, A]`` tensors it returns are
 views), the layout :mod:`hatrl.distributions` reduces over ``k`` in, and the training loss's DR has a hand-
 written backward (:mod:`hatrl.algos.regularizers`): per op, the step is dominated by dispatch, not arithmetic.
+The engine's fast path (numpy inference, the loss's closed-form gradient) is :mod:`hatrl.kernels.composite`.
 
 Parameter groups (the engine and the schedules select by these names): ``"primitives"``, ``"gating"``,
 ``"critic"``. On transfer, only ``"primitives"`` are loaded (:meth:`MCPPolicy.load_primitives`) and the gating is
@@ -61,7 +62,7 @@ from hatrl.distributions import (
     softmax_entropy,
 )
 from hatrl.policies.base import Obs, Policy, PolicyEval, PolicyStep
-from hatrl.policies.networks import LOG_2PI, NUMPY_ACTIVATIONS, mlp
+from hatrl.policies.networks import LOG_2PI, mlp
 
 _ACT_FN = {"tanh": torch.tanh, "relu": torch.relu, "elu": F.elu}
 
@@ -138,21 +139,6 @@ class BatchedMLP(nn.Module):
         for layer in range(1, len(self.weights)):  # (slicing a ParameterList would build a Module per call)
             w, b = self.weights[layer], self.biases[layer]
             h = torch.baddbmm(b.transpose(1, 2), w.transpose(1, 2), self.activation(h))
-        return h
-
-
-    def forward_numpy(self, x: np.ndarray) -> np.ndarray:
-        """:meth:`forward` in numpy for inference: ``x [B, in] -> [k, B, out]`` (primitive-major), float32.
-
-        The rollout's batch-1 path (see :meth:`hatrl.policies.networks.MLP.forward_numpy`); the arrays are views
-        of the parameters, so they follow in-place updates."""
-        views = [(w.detach().numpy(), b.detach().numpy()) for w, b in zip(self.weights, self.biases, strict=True)]
-        w0, b0 = views[0]
-        d_in, k, d_out = w0.shape
-        h = (x @ w0.reshape(d_in, k * d_out) + b0.reshape(k * d_out)).reshape(-1, k, d_out).transpose(1, 0, 2)
-        act = NUMPY_ACTIVATIONS[self.activation]
-        for w, b in views[1:]:
-            h = act(h) @ w + b  # [k, B, in] @ [k, in, out] + [k, 1, out]
         return h
 
 
@@ -360,54 +346,7 @@ class MCPPolicy(Policy):
 
     # ---- the Policy interface ----
 
-    def _act_numpy(self, obs: Obs, deterministic: bool) -> PolicyStep:
-        """:meth:`act` in numpy (the rollout, where a torch op's dispatch costs more than its arithmetic at batch
-        1): the same composite, computed in the same log-space form, and the same draws from torch's generator;
-        it agrees with the torch path to float32 rounding."""
-        s_t, g_t = self._split(obs)
-        s = s_t.numpy()
-        g = None if g_t is None else g_t.numpy()
-        sg = s if g is None else np.concatenate([s, g], axis=-1)
-        out = self.primitives["branch"].forward_numpy(self.primitives["trunk"].forward_numpy(s))  # [k, B, 2A]
-        a = self.action_dim
-        half = 0.5 * (self.log_std_max - self.log_std_min)
-        if self.state_dependent_std:
-            mu, prim_log_std = out[..., :a], np.tanh(out[..., a:]) * half + (self.log_std_min + half)
-        else:  # [k, 1, A], broadcast over the batch
-            pre = self.primitives["log_std"].pre.detach().numpy().transpose(0, 2, 1)
-            mu, prim_log_std = out, np.tanh(pre) * half + (self.log_std_min + half)
-        gating = self.gating
-        if g is None:
-            logits = gating["head"].forward_numpy(gating["state"].forward_numpy(s))
-        elif self._gating_reads_concat:
-            logits = gating["head"].forward_numpy(sg)
-        else:
-            logits = gating["head"].forward_numpy(np.concatenate(
-                [gating["state"].forward_numpy(s), gating["goal"].forward_numpy(g)], axis=-1))
-        log_w = -np.logaddexp(0.0, -logits)  # logsigmoid, exact where sigmoid underflows
-        log_prec = log_w.T[:, :, None] - 2.0 * prim_log_std  # [k, B, A]: log(w_i / sigma_i^2)
-        top = log_prec.max(0)
-        e = np.exp(log_prec - top)
-        total = e.sum(0)
-        mean = (e * mu).sum(0) / total
-        log_precision = top + np.log(total)
-        if self.composite_log_std_max is not None:
-            log_precision = np.logaddexp(log_precision, np.float32(-2.0 * self.composite_log_std_max))
-        log_std = (-0.5 * log_precision).astype(np.float32)
-        value = self.critic.forward_numpy(sg)[:, 0]
-        extras = {"weights": torch.from_numpy(np.exp(log_w).astype(np.float32))}
-        if deterministic:
-            actions, log_prob = mean, -self._log_prob_const - log_std.sum(-1)
-        else:
-            eps = torch.randn(mean.shape).numpy()
-            actions = mean + eps * np.exp(log_std)
-            log_prob = -self._log_prob_const - (log_std + 0.5 * eps * eps).sum(-1)
-        return PolicyStep(torch.from_numpy(actions.astype(np.float32)),
-                          torch.from_numpy(log_prob.astype(np.float32)), torch.from_numpy(value), extras=extras)
-
     def act(self, obs: Obs, state: dict[str, Tensor], deterministic: bool = False) -> PolicyStep:
-        if not torch.is_grad_enabled():
-            return self._act_numpy(obs, deterministic)
         mean, log_std, w, _, _, value = self._forward(obs)
         # The log-prob of a ~ N(mean, std) from its own noise: a = mean + std * eps gives
         # log p(a) = -sum(eps^2 / 2 + log_std) - A/2 log(2 pi), with no (a - mean) / std to recompute.
@@ -430,8 +369,6 @@ class MCPPolicy(Policy):
     def value(self, obs: Obs, state: dict[str, Tensor]) -> Tensor:
         s, g = self._split(obs)
         sg = s if g is None else torch.cat([s, g], dim=-1)
-        if not torch.is_grad_enabled():
-            return torch.from_numpy(self.critic.forward_numpy(sg.numpy())[:, 0])
         return self.critic(sg).squeeze(-1)
 
     def parameter_groups(self) -> dict[str, list[nn.Parameter]]:

@@ -121,7 +121,7 @@ def fast_adam_ok(opt: torch.optim.Optimizer) -> bool:
 def bump_versions(params: list[torch.nn.Parameter]) -> None:
     """Move the version counters of ``params``, written in place by a kernel that does not move them (the fused
     Adam, as of torch 2.13): caches of the weights key on them
-    (:class:`~hatrl.policies.networks.SideBySideNumpy`). Without the private bump, an in-place multiply by one
+    (:class:`~hatrl.kernels.nets.SideBySideNumpy`). Without the private bump, an in-place multiply by one
     (bit-preserving, -0.0 and NaN included) moves them."""
     bump = PRIVATE["increment_version"]
     if bump is not None:
