@@ -60,11 +60,6 @@ def ppo_loss_grads(new_log_prob: np.ndarray, old_log_prob: np.ndarray, advantage
     return loss, metrics, d_log_prob.astype(np.float32, copy=False), d_entropy, d_value.astype(np.float32, copy=False)
 
 
-def _off_diagonal_sum(x: np.ndarray) -> float:
-    """Sum of a pairwise ``[k, k, N]`` array over ``i != j`` and the ``N`` columns."""
-    return float(x.sum(dtype=np.float64) - np.einsum("iin->", x, dtype=np.float64))
-
-
 def diversity_grads(m: np.ndarray, l: np.ndarray, kl_max: float | None, B: int, *,  # noqa: E741
                     grad: bool = True, std_grad: bool = True
                     ) -> tuple[float, float, float, np.ndarray | None, np.ndarray | None]:
@@ -73,33 +68,37 @@ def diversity_grads(m: np.ndarray, l: np.ndarray, kl_max: float | None, B: int, 
     ``m``, ``l``: primitive means and log-stds ``[k, N]`` (``N = A * B`` columns, any order); ``kl_max=None``: the
     unbounded KL; ``k >= 2``. Returns ``(dr, raw, above, d dr / d m [k, N], d dr / d l [k, N])``, the gradients None
     without ``grad`` (and the second without ``std_grad``); see :class:`hatrl.algos.regularizers._BatchDR` for
-    the formulas (the same ones)."""
+    the formulas (the same ones). The pairwise ``[k, k, N]`` tensors are the cost: ten passes over them."""
     k, n_cols = m.shape
-    v, u_half = np.exp(2.0 * l), 0.5 * np.exp(-2.0 * l)
-    d = m[:, None] - m[None]  # [k, k, N]
-    q = (v[:, None] + d * d) * u_half[None]
-    kl = q + l[None] - (l + 0.5)[:, None]
+    ii = np.arange(k)
+    off = lambda x: float(x.sum() - x[ii, ii].sum())  # noqa: E731  sum over i != j (and the columns)
+    v, u = np.exp(2.0 * l), np.exp(-2.0 * l)
+    d = m[:, None] - m[None]  # [k, k, N]: m_i - m_j
+    q = d * d
+    q += v[:, None]
+    q *= (0.5 * u)[None]  # (v_i + d_ij^2) / (2 v_j)
+    kl = q + (l[None] - (l + 0.5)[:, None])
     n_terms = k * (k - 1) * n_cols
     norm = k * (k - 1) * B
-    raw = _off_diagonal_sum(kl)
+    raw = off(kl)
     if kl_max is None:
         s = np.ones_like(kl)
         dr, above = raw, 0.0
     else:
         t = np.float32(kl_max) - kl
-        s = np.sign(t)
-        dr = n_terms * kl_max - _off_diagonal_sum(np.abs(t))
-        above = 0.5 - 0.5 * _off_diagonal_sum(s) / n_terms
+        s = np.sign(t)  # d (kl_max - |kl_max - KL|) / d KL
+        t *= s  # |t|
+        dr = n_terms * kl_max - off(t)
+        above = 0.5 - 0.5 * off(s) / n_terms  # (a term exactly at the bound counts one half)
     if not grad:
         return dr / norm, raw / norm, above, None, None
-    s[np.arange(k), np.arange(k)] = 0.0
-    u = 2.0 * u_half
+    s[ii, ii] = 0.0
     c = np.float32(1.0 / norm)
     r = s * d
-    g_m = ((r * u[None]).sum(1) - u * r.sum(0)) * c
+    g_m = (np.einsum("ijn,jn->in", r, u) - u * r.sum(0)) * c
     g_l = None
     if std_grad:
-        g_l = (v * (s * u[None]).sum(1) - s.sum(1) + s.sum(0) - 2.0 * (s * q).sum(0)) * c
+        g_l = (v * np.einsum("ijn,jn->in", s, u) - s.sum(1) + s.sum(0) - 2.0 * np.einsum("ijn,ijn->jn", s, q)) * c
     return dr / norm, raw / norm, above, g_m, g_l
 
 
