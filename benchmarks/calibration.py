@@ -73,6 +73,16 @@ CANDIDATES: dict[str, dict] = {
     # state-independent primitive stds (parameters, as the flat policy's), the flat policy's critic
     "ant-p3-zoo-pstd": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False, "critic_hidden": [256, 256],
                                          "critic_activation": "relu"}},
+    # ant-p3-zoo-pstd on the engine's fast path (issue 16): the closed-form composite gradient and 8 envs of 64
+    # steps (the same 512 per update); the learning check that the fast path learns no worse than the runs above
+    "ant-p3-zoo-pstd-fast": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False, "critic_hidden": [256, 256],
+                                              "critic_activation": "relu"},
+                             "ppo": {**_ZOO["ppo"], "n_steps": 64, "kernels": "numpy"}, "train": {"n_envs": 8}},
+    # the same with minibatch 64 (half the gradient steps): faster still, if it learns no worse
+    "ant-p3-zoo-pstd-fast-mb64": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False,
+                                                   "critic_hidden": [256, 256], "critic_activation": "relu"},
+                                  "ppo": {**_ZOO["ppo"], "n_steps": 64, "minibatch_size": 64, "kernels": "numpy"},
+                                  "train": {"n_envs": 8}},
     # the ant's calibrated PPO and flat policy on the other two pairs, their tasks as they are
     "walker-zoo": {**_ZOO, "task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
@@ -92,8 +102,9 @@ rl-baselines3-zoo tuned for Ant (lr 2e-5, 512 steps per update, minibatch 32, ga
 flat policy 256x256 ReLU, initial std exp(-2)): the default PPO's policy std collapses on the ant (entropy 5.8 ->
 -4 in 700k steps) while approx-KL per update climbs past 0.1.
 
-A candidate may also set ``ppo`` (PPO flags, every method), ``flat`` (the flat policy's kwargs) and ``hat`` (the
-composite's) and ``hat_method`` (HAT's ``--method-kwargs``: alpha, beta, kl_max, ...)."""
+A candidate may also set ``ppo`` (PPO flags, every method), ``train`` (other ``hatrl train`` flags, e.g.
+``n_envs``), ``flat`` (the flat policy's kwargs) and ``hat`` (the composite's) and ``hat_method`` (HAT's
+``--method-kwargs``: alpha, beta, kl_max, ...)."""
 
 METHODS = {"flat": ("gaussian", "flat"), "hat": ("hat", None)}
 """Method key -> (``--method``, policy-kwargs preset): ``flat`` starts at the composite's initial std 0.5."""
@@ -114,9 +125,11 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
     c = CANDIDATES[cand]
     m, preset = METHODS[method]
     policy = {"log_std_init": FLAT_LOG_STD_INIT, **c.get("flat", {})} if preset == "flat" else c.get("hat", {})
-    ppo = [a for k, v in c.get("ppo", {}).items() for a in (f"--{k.replace('_', '-')}", str(v))]
+    ppo = [a for k, v in {**c.get("ppo", {}), **c.get("train", {})}.items()
+           for a in (f"--{k.replace('_', '-')}", str(v))]
     # evaluations every eval_every updates of the default 2048 steps, whatever the candidate's rollout length
-    every = max(1, eval_every * 2048 // int(c.get("ppo", {}).get("n_steps", 2048)))
+    rollout = int(c.get("ppo", {}).get("n_steps", 2048)) * int(c.get("train", {}).get("n_envs", 1))
+    every = max(1, eval_every * 2048 // rollout)
     if preset != "flat" and c.get("hat_method"):
         ppo += ["--method-kwargs", json.dumps(c["hat_method"])]
     cmd = [sys.executable, "-m", "hatrl.cli", "train", "--task", c["task"], "--method", m, "--steps", str(steps),

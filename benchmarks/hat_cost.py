@@ -77,11 +77,16 @@ FLAT_SAME = {"closed-form": "today", "closed-form+8-envs": "8-envs"}
 POLICIES = ("gaussian", "hat", "hat-transfer")
 
 
-def make_engine(setting: str, policy: str, path: str, seed: int):
+def batch_size(setting: str, override: int | None) -> int:
+    """Env steps per update: the setting's ``n_steps`` (one env), or ``override``."""
+    return override or SETTINGS[setting]["ppo"].get("n_steps", PPOConfig().n_steps)
+
+
+def make_engine(setting: str, policy: str, path: str, seed: int, batch: int | None = None):
     s = SETTINGS[setting]
     kernels, n_envs, mb_factor = PATHS[path]
     ppo = {**s["ppo"], "kernels": kernels}
-    ppo["n_steps"] = ppo.get("n_steps", PPOConfig().n_steps) // n_envs
+    ppo["n_steps"] = batch_size(setting, batch) // n_envs
     ppo["minibatch_size"] = ppo.get("minibatch_size", PPOConfig().minibatch_size) * mb_factor
     method = "gaussian" if policy == "gaussian" else "hat"
     method_kwargs = {"alpha": 0.0, "beta": 0.0} if policy == "hat-transfer" else {}
@@ -120,6 +125,9 @@ def main() -> None:
     ap.add_argument("--paths", nargs="+", default=list(PATHS), choices=list(PATHS))
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--batch", type=int, default=None,
+                    help="env steps per update instead of each setting's n_steps (the cost per env step does not "
+                         "depend on it: the update's minibatch steps and the rollout grow with it alike)")
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args()
     paths = ["today"] + [p for p in args.paths if p != "today"]
@@ -127,7 +135,7 @@ def main() -> None:
     load0 = os.getloadavg()[0]
     keys = [(s, pol, path) for s in args.settings for pol in args.policies for path in paths
             if not (pol == "gaussian" and path in FLAT_SAME)]
-    engines = {key: make_engine(*key, args.seed) for key in keys}
+    engines = {key: make_engine(*key, args.seed, args.batch) for key in keys}
     for e, _ in engines.values():  # warm-up update (allocator, first-call paths), not timed
         one_update(e)
     costs: dict[tuple, list[tuple[float, float, int]]] = {key: [] for key in keys}
@@ -157,7 +165,7 @@ def main() -> None:
                 ro = statistics.median(c[0] / c[2] for c in costs[key])
                 up = statistics.median(c[1] / c[2] for c in costs[key])
                 kernels, n_envs, mb_factor = PATHS[path]
-                steps = SETTINGS[s]["ppo"].get("n_steps", PPOConfig().n_steps) // n_envs
+                steps = batch_size(s, args.batch) // n_envs
                 mb = SETTINGS[s]["ppo"].get("minibatch_size", PPOConfig().minibatch_size) * mb_factor
                 total = statistics.median(per[key])
                 lines.append(f"| {pol} | {path} | {kernels} | {n_envs} x {steps} | {mb} | {1e6 * total:.0f} | "

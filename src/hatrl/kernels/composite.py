@@ -51,7 +51,8 @@ class CompositeKernels(PolicyKernels):
         cls = type(policy)
         return (isinstance(policy, MCPPolicy)
                 and all(getattr(cls, m) is getattr(MCPPolicy, m)
-                        for m in ("act", "value", "evaluate", "auxiliary_loss", "primitive_params", "gating_logits"))
+                        for m in ("act", "value", "evaluate", "auxiliary_loss", "_forward", "primitive_params",
+                                  "gating_logits"))
                 and all(net.act in ACTIVATION_GRADS for net in (policy.primitives["trunk"], policy.critic,
                                                                 *policy.gating.values()))
                 and all(q.dtype == torch.float32 and q.device.type == "cpu" for q in policy.parameters()))
@@ -113,20 +114,20 @@ class CompositeKernels(PolicyKernels):
     def _composite(self, mu: np.ndarray, prim_log_std: np.ndarray, log_w: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(mean [B, A], log_std [B, A], p [k, B, A], d L' / d L)`` of
-        :func:`hatrl.distributions.composite_gaussian_log_w`, in the same log-space form."""
+        :func:`hatrl.distributions.composite_gaussian_log_w`, in the same log-space form (``p``: the softmax
+        over the primitives' log-precisions, what the mean's weights are)."""
         log_prec = log_w.T[:, :, None] - 2.0 * prim_log_std  # [k, B, A]: log(w_i / sigma_i^2)
         top = log_prec.max(0)
         e = np.exp(log_prec - top)
         total = e.sum(0)
-        p = e / total
-        mean = (p * mu).sum(0)
+        mean = (e * mu).sum(0) / total
         log_precision = top + np.log(total)
         factor = np.float32(1.0)
         if self.policy.composite_log_std_max is not None:
             floored = np.logaddexp(log_precision, np.float32(-2.0 * self.policy.composite_log_std_max))
             factor = np.exp(log_precision - floored)
             log_precision = floored
-        return mean, (-0.5 * log_precision).astype(np.float32), p, factor
+        return mean, (-0.5 * log_precision).astype(np.float32), e / total, factor
 
     # ---- the interface ----
 
@@ -136,22 +137,9 @@ class CompositeKernels(PolicyKernels):
         pol = self.policy
         s, g, sg = self._split(obs)
         mu, _, prim_log_std = self._prim_log_std(self.branch.forward(self.trunk.forward(s)))  # [k, B, A]
-        if g is None:
-            logits = self.g_head.forward(self.g_state.forward(s))
-        elif pol._gating_reads_concat:
-            logits = self.g_head.forward(sg)
-        else:
-            logits = self.g_head.forward(np.concatenate([self.g_state.forward(s), self.g_goal.forward(g)], axis=-1))
+        logits, _ = self._gating(s, g, sg)
         log_w = -np.logaddexp(0.0, -logits)  # logsigmoid, exact where sigmoid underflows
-        log_prec = log_w.T[:, :, None] - 2.0 * prim_log_std  # [k, B, A]
-        top = log_prec.max(0)
-        e = np.exp(log_prec - top)
-        total = e.sum(0)
-        mean = (e * mu).sum(0) / total
-        log_precision = top + np.log(total)
-        if pol.composite_log_std_max is not None:
-            log_precision = np.logaddexp(log_precision, np.float32(-2.0 * pol.composite_log_std_max))
-        log_std = (-0.5 * log_precision).astype(np.float32)
+        mean, log_std, _, _ = self._composite(mu, prim_log_std, log_w)
         value = self.critic.forward(sg)[:, 0]
         extras = {"weights": torch.from_numpy(np.exp(log_w).astype(np.float32))}
         if deterministic:
