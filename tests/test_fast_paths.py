@@ -461,3 +461,21 @@ def test_engine_composite_kernels_keep_a_frozen_group_bit_identical() -> None:
                             strict=True):
         assert torch.equal(p, q), f"frozen {name} moved"  # both never trained: the initial parameters
         assert p not in engine.optimizer.state and p.grad is None
+
+
+def test_the_cost_model_counts_the_fast_paths() -> None:
+    """A sweep's estimates (hatrl.experiments) follow the path its jobs run: the composite on the closed-form
+    gradient and 8 envs at FAST_PATH_SPEEDUP's rate, a method without kernels at its default rate."""
+    from hatrl.experiments.jobs import Job, est_seconds
+    from hatrl.experiments.specs import FAST_PATH_SPEEDUP, THROUGHPUT, throughput
+
+    def job(method: str, kernels: str, n_envs: int) -> Job:
+        cfg = tiny_config(method=method, n_envs=n_envs, total_steps=64 * n_envs, ppo={"kernels": kernels})
+        return Job(id="x", kind="train", seed=0, config=cfg.to_dict(), steps=10_000)
+
+    slow, fast = est_seconds(job("hat", "numpy-flat", 1)), est_seconds(job("hat", "numpy", 8))
+    assert slow == pytest.approx(10_000 / THROUGHPUT["hat"])
+    assert slow / fast == pytest.approx(FAST_PATH_SPEEDUP[("numpy", True)]["hat"]) and fast < slow
+    assert throughput("option-critic", "numpy", 8) == THROUGHPUT["option-critic"]  # no kernels: no speed-up
+    assert throughput("hat", "numpy", 4) == throughput("hat", "numpy", 1)  # fewer than 8 envs: not counted
+    assert est_seconds(Job(id="r", kind="rollout", seed=0, steps=300)) == pytest.approx(300 / THROUGHPUT["rollout"])

@@ -160,11 +160,13 @@ class JobGraph:
 
 
 def est_seconds(job: Job) -> float:
-    """A job's expected duration on one worker, from :data:`~hatrl.experiments.specs.THROUGHPUT`."""
-    from hatrl.experiments.specs import THROUGHPUT
+    """A job's expected duration on one worker, from :func:`~hatrl.experiments.specs.throughput`."""
+    from hatrl.experiments.specs import throughput
 
-    method = job.config["method"] if job.config else "rollout"
-    return job.steps / THROUGHPUT.get(method, min(THROUGHPUT.values()))
+    if not job.config:
+        return job.steps / throughput("rollout")
+    cfg = job.config
+    return job.steps / throughput(cfg["method"], cfg.get("ppo", {}).get("kernels", "numpy-flat"), cfg.get("n_envs", 1))
 
 
 # ------------------------------------------------------------------------------------------------ arms -> jobs

@@ -104,9 +104,27 @@ gaussian, hat, mcp: ``benchmarks/results/hat_cost.md`` of 2026-12-14 (AntContinu
 flat policy's update with its closed-form numpy gradient, the composite of 8 primitives on a 256-256 trunk with
 a 256-256 gating through autograd: ~2.5x the flat 64x64 MLP per step); option-critic, mlsh: measured on
 2026-12-13 on the same task, when the same machine gave the composite 750 (so they are on the slow side). The
-walker and cheetah tasks are within 10%. Used for the job order (longest chains first), ``--dry-run``'s cost
-estimate and the ETA of methods not measured yet; the live view's ETA otherwise uses the rates measured during
-the sweep."""
+walker and cheetah tasks are within 10%. These are the default path's (``--kernels numpy-flat``, one env); other
+paths multiply them by :data:`FAST_PATH_SPEEDUP` (:func:`throughput`). Used for the job order (longest chains
+first), ``--dry-run``'s cost estimate and the ETA of methods not measured yet; the live view's ETA otherwise uses
+the rates measured during the sweep."""
+
+FAST_PATH_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
+    ("numpy", False): {"hat": 1.25, "mcp": 1.2},
+    ("numpy-flat", True): {"gaussian": 1.18, "finetune": 1.18, "hat": 1.33, "mcp": 1.3},
+    ("numpy", True): {"gaussian": 1.18, "finetune": 1.18, "hat": 1.85, "mcp": 1.75},
+}
+"""The engine's fast paths' env steps per CPU-second against :data:`THROUGHPUT`'s, by ``(--kernels, at least 8
+envs)`` and method (others: 1), measured side by side at the default sizes and PPO settings
+(``benchmarks/results/hat_cost.md``: HAT pretraining and transfer, the flat policy; MCP's taken as HAT's transfer,
+which like it trains without DR and UR gradients). The closed-form composite gradient (``numpy``) changes float32
+rounding only; 8 envs of ``n_steps / 8`` change the rollout's segments, pending the learning check there."""
+
+
+def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1) -> float:
+    """Env steps per CPU-second of one job of ``method`` run with ``--kernels kernels --n-envs n_envs``."""
+    base = THROUGHPUT.get(method, min(THROUGHPUT.values()))
+    return base * FAST_PATH_SPEEDUP.get((kernels, n_envs >= 8), {}).get(method, 1.0)
 
 ANT_PAIR = ("AntContinuousGoal", "TransAntContinuousGoal")
 WALKER_PAIR = ("WalkerTerrain", "WalkerHalfSlope")
