@@ -20,7 +20,11 @@ MLSH           ``mlsh``                    ``mlsh`` (sub-policies frozen)
 
 Budgets (see :data:`SCALES`), and why. Costs are ``hatrl experiment NAME --dry-run`` estimates from the
 throughput measured on this machine (:data:`THROUGHPUT`, CPU time per env step: flat PPO ~2380 env steps/s per
-core, the HAT/MCP composite ~940-980, option-critic ~680, MLSH ~740):
+core, the HAT/MCP composite ~940-980, option-critic ~680, MLSH ~740), on the default path the scales run
+(``--kernels numpy-flat``, one env; a scale whose ``ppo`` sets ``kernels: numpy`` gets the composite's
+closed-form gradient, ~1.2x, and the estimates follow, :data:`FAST_PATH_SPEEDUP`; with 8 envs per rollout as
+well the composite trains ~1.8x as fast, the flat policy ~1.2x, pending the learning check of
+``benchmarks/results/hat_cost.md``):
 
 * ``paper``: 10 seeds and 1M transfer env steps, as the paper. **Pretraining 5M env steps** per run: the
   supplementary that would hold the paper's pretraining budget is not public. Flat PPO at these settings is still
