@@ -19,7 +19,8 @@ MLSH           ``mlsh``                    ``mlsh`` (sub-policies frozen)
 =============  ==========================  ===================================================
 
 Budgets (see :data:`SCALES`), and why. What each scale costs (``hatrl experiment NAME --dry-run`` estimates from
-:data:`THROUGHPUT`) is in ``benchmarks/results/experiment_costs.md``.
+:data:`THROUGHPUT` and, on the engine's fast paths, :data:`FAST_PATH_SPEEDUP`) is in
+``benchmarks/results/experiment_costs.md``.
 
 * ``paper``: 10 seeds and 1M transfer env steps, as the paper. **Pretraining 5M env steps** per run: the
   supplementary that would hold the paper's pretraining budget is not public. Flat PPO at these settings is still
@@ -93,9 +94,28 @@ THROUGHPUT: dict[str, float] = {
     "rollout": 1500.0,
 }
 """Env steps per CPU second of one job (one worker, one torch thread) on the ant, by hatrl method (CPU time, so
-a shared machine's load does not enter); where each figure was measured: ``benchmarks/results/experiment_costs.md``.
-Used for the job order (longest chains first), ``--dry-run``'s cost estimate and the ETA of methods not measured
-yet; the live view's ETA otherwise uses the rates measured during the sweep."""
+a shared machine's load does not enter), on the default path (``--kernels numpy-flat``, one env; other paths
+multiply them by :data:`FAST_PATH_SPEEDUP`, :func:`throughput`); where each figure was measured:
+``benchmarks/results/experiment_costs.md``. Used for the job order (longest chains first), ``--dry-run``'s cost
+estimate and the ETA of methods not measured yet; the live view's ETA otherwise uses the rates measured during
+the sweep."""
+
+FAST_PATH_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
+    ("numpy", False): {"hat": 1.25, "mcp": 1.2},
+    ("numpy-flat", True): {"gaussian": 1.18, "finetune": 1.18, "hat": 1.33, "mcp": 1.3},
+    ("numpy", True): {"gaussian": 1.18, "finetune": 1.18, "hat": 1.85, "mcp": 1.75},
+}
+"""The engine's fast paths' env steps per CPU-second against :data:`THROUGHPUT`'s, by ``(--kernels, at least 8
+envs)`` and method (others: 1), measured side by side at the default sizes and PPO settings
+(``benchmarks/results/hat_cost.md``: HAT pretraining and transfer, the flat policy; MCP's taken as HAT's transfer,
+which like it trains without DR and UR gradients). The closed-form composite gradient (``numpy``) changes float32
+rounding only; 8 envs of ``n_steps / 8`` change the rollout's segments, pending the learning check there."""
+
+
+def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1) -> float:
+    """Env steps per CPU-second of one job of ``method`` run with ``--kernels kernels --n-envs n_envs``."""
+    base = THROUGHPUT.get(method, min(THROUGHPUT.values()))
+    return base * FAST_PATH_SPEEDUP.get((kernels, n_envs >= 8), {}).get(method, 1.0)
 
 ANT_PAIR = ("AntContinuousGoal", "TransAntContinuousGoal")
 WALKER_PAIR = ("WalkerTerrain", "WalkerHalfSlope")
