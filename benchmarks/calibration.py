@@ -59,6 +59,9 @@ _ZOO = {"task": ANT, "env_kwargs": _ZOO_TASK,
         "flat": {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0},
         "hat": {"log_std_init": round(-2.0 + math.log(4.0) / 2, 3)}}
 
+_PSTD = {**_ZOO["hat"], "state_dependent_std": False, "critic_hidden": [256, 256], "critic_activation": "relu"}
+"""The composite with state-independent primitive stds and the flat policy's critic (the diagnosis' base)."""
+
 CANDIDATES: dict[str, dict] = {
     "ant-v5costs": {"task": ANT, "env_kwargs": {}},
     "ant-pybullet": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0]}},
@@ -77,32 +80,26 @@ CANDIDATES: dict[str, dict] = {
     # HAT-lag diagnosis on ant-p3-zoo's task and PPO (the flat runs are ant-p3-zoo's): without DR and UR
     "ant-p3-zoo-nodr": {**_ZOO, "hat_method": {"alpha": 0.0, "beta": 0.0}},
     # state-independent primitive stds (parameters, as the flat policy's), the flat policy's critic
-    "ant-p3-zoo-pstd": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False, "critic_hidden": [256, 256],
-                                         "critic_activation": "relu"}},
+    "ant-p3-zoo-pstd": {**_ZOO, "hat": _PSTD},
     # the same without DR and UR (MCP's pretraining): is it DR that holds the composite back?
-    "ant-p3-zoo-pstd-nodr": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False,
-                                              "critic_hidden": [256, 256], "critic_activation": "relu"},
+    "ant-p3-zoo-pstd-nodr": {**_ZOO, "hat": _PSTD,
                              "hat_method": {"alpha": 0.0, "beta": 0.0}},
     # DR bounded at 0.25 nats per pair and dimension (2 per pair of 8-dim primitives) instead of 2.0 (16)
-    "ant-p3-zoo-pstd-kl025": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False,
-                                               "critic_hidden": [256, 256], "critic_activation": "relu"},
+    "ant-p3-zoo-pstd-kl025": {**_ZOO, "hat": _PSTD,
                               "hat_method": {"kl_max": 0.25}},
     # gates starting near 1 (0.95): the composite's noise can no longer shrink by opening them, only through
     # the primitives' log-stds (the composite's initial std still exp(-2): log-std -2 + ln(8 * 0.95) / 2)
-    "ant-p3-zoo-pstd-kl025-w095": {**_ZOO, "hat": {"log_std_init": round(-2.0 + math.log(8 * 0.95) / 2, 3),
-                                                    "state_dependent_std": False, "gating_init_weight": 0.95,
-                                                    "critic_hidden": [256, 256], "critic_activation": "relu"},
+    "ant-p3-zoo-pstd-kl025-w095": {**_ZOO, "hat": {**_PSTD, "gating_init_weight": 0.95,
+                                                    "log_std_init": round(-2.0 + math.log(8 * 0.95) / 2, 3)},
                                    "hat_method": {"kl_max": 0.25}},
     # the zoo's PPO on the ant as it is (Ant-v5's costs): does the ant need its reward recalibrated at all?
     "ant-v5costs-zoo": {**_ZOO, "env_kwargs": {}},
     # ant-p3-zoo-pstd on the engine's fast path (issue 16): the closed-form composite gradient and 8 envs of 64
     # steps (the same 512 per update); the learning check that the fast path learns no worse than the runs above
-    "ant-p3-zoo-pstd-fast": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False, "critic_hidden": [256, 256],
-                                              "critic_activation": "relu"},
+    "ant-p3-zoo-pstd-fast": {**_ZOO, "hat": _PSTD,
                              "ppo": {**_ZOO["ppo"], "n_steps": 64, "kernels": "numpy"}, "train": {"n_envs": 8}},
     # the same with minibatch 64 (half the gradient steps): faster still, if it learns no worse
-    "ant-p3-zoo-pstd-fast-mb64": {**_ZOO, "hat": {**_ZOO["hat"], "state_dependent_std": False,
-                                                   "critic_hidden": [256, 256], "critic_activation": "relu"},
+    "ant-p3-zoo-pstd-fast-mb64": {**_ZOO, "hat": _PSTD,
                                   "ppo": {**_ZOO["ppo"], "n_steps": 64, "minibatch_size": 64, "kernels": "numpy"},
                                   "train": {"n_envs": 8}},
     # the ant's calibrated PPO and flat policy on the other two pairs, their tasks as they are
