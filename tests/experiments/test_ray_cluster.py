@@ -69,17 +69,32 @@ sys.exit(main(["experiment", "fault", "--scale", "fault", "--out", {out!r}, "--b
 """
 
 
-def _free_ports(n: int) -> list[int]:
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket()
+def _bindable(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+_TAKEN: set[int] = set()
+"""Ports this module has handed out (the ephemeral ports the kernel offers lie close together, so a worker port
+range drawn near them would overlap another component's port: Ray then refuses to start)."""
+
+
+def _free_ports(n: int, block: int = 1) -> list[int]:
+    """``n`` free ports, or (``block > 1``) the first of ``block`` consecutive free ones, none handed out before."""
+    got: list[int] = []
+    while len(got) < n:
+        with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+            base = s.getsockname()[1]
+        span = range(base, base + block)
+        if base + block <= 65536 and not _TAKEN.intersection(span) and all(_bindable(q) for q in span[1:]):
+            _TAKEN.update(span)
+            got.append(base)
+    return got
 
 
 def _pids_under(root: str) -> list[int]:
@@ -111,6 +126,7 @@ class Cluster:
         tmp = os.path.join(self.root, name)
         os.makedirs(tmp)
         ports = _free_ports(8)
+        ports[2] = _free_ports(1, block=21)[0]  # the worker port range, apart from every other port
         cmd = [sys.executable, "-c", RAY_START.format(env=LOOPBACK_ENV), "--block", "--node-ip-address",
                "127.0.0.1", "--num-cpus", "1", "--temp-dir", tmp, "--disable-usage-stats",
                "--node-manager-port", str(ports[0]), "--object-manager-port", str(ports[1]),
