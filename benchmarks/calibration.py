@@ -102,6 +102,19 @@ CANDIDATES: dict[str, dict] = {
     "ant-p3-zoo-pstd-fast-mb64": {**_ZOO, "hat": _PSTD,
                                   "ppo": {**_ZOO["ppo"], "n_steps": 64, "minibatch_size": 64, "kernels": "numpy"},
                                   "train": {"n_envs": 8}},
+    # The composite on the ant as it is (the chosen task), with the gates' gradient through the composite's mean
+    # only (gating_std_grad=False): PPO can no longer sharpen the composite by opening every gate, which
+    # saturated them in every run above; the closed-form gradient (kernels "numpy"), one env of 512 steps as
+    # the flat runs
+    "ant-zoo-hat-meangrad": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_std_grad": False},
+                             "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    # the same with 4 primitives (each primitive's share of the mean, and of the gates' gradient, doubles);
+    # the initial composite std still exp(-2): log-std -2 + ln(4 * 0.5) / 2
+    "ant-zoo-hat-meangrad-k4": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_std_grad": False,
+                                                                  "n_primitives": 4,
+                                                                  "log_std_init": round(-2.0 + math.log(2.0) / 2,
+                                                                                        3)},
+                                "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     # the ant's calibrated PPO and flat policy on the other two pairs, their tasks as they are
     "walker-zoo": {**_ZOO, "task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},

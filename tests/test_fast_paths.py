@@ -237,6 +237,9 @@ MCP_CASES = {
     "param-std": {"state_dependent_std": False, "log_std_init": -1.3},
     "param-std-default-shape": {"state_dependent_std": False, "gating_state_hidden": (), "gating_goal_hidden": (),
                                 "primitive_branch": ()},
+    "gating-mean-grad-only": {"state_dependent_std": False, "gating_std_grad": False},
+    "gating-mean-grad-only-state-std": {"gating_std_grad": False, "gating_state_hidden": (),
+                                        "gating_goal_hidden": ()},
 }
 
 

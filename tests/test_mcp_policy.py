@@ -327,3 +327,58 @@ def test_reset_group_touches_only_that_group(group: str) -> None:
         assert torch.allclose(log_std, torch.zeros_like(log_std), atol=0.05)
     with pytest.raises(ValueError, match="cannot reset"):
         p.reset_group("actor")
+
+
+def test_gating_std_grad_false_stops_only_the_gates_path_through_the_std() -> None:
+    """``gating_std_grad=False``: the same distribution and the same primitive and critic gradients; the gating's
+    gradient is that of a reference built from the numerical product rule with the weights detached in the
+    precision only, and the entropy (a function of the std alone) sends the gating nothing."""
+    obs = batch()
+    exact, stopped = make(state_dependent_std=False, log_std_init=-1.0), make(state_dependent_std=False,
+                                                                              log_std_init=-1.0,
+                                                                              gating_std_grad=False)
+    with torch.no_grad():  # primitives apart, gates apart, so that both gating paths carry a gradient
+        for p in (exact, stopped):
+            p.primitives["log_std"].pre.copy_(torch.linspace(-0.8, 0.8, K * A).view(K, A, 1))
+            linear_layers(p.gating["head"])[-1].bias.copy_(torch.linspace(-1.0, 1.0, K))
+    actions = exact.act(obs, {}).actions.detach()
+    grads = {}
+    for name, p in (("exact", exact), ("stopped", stopped)):
+        p.zero_grad(set_to_none=True)
+        ev = p.evaluate(obs, actions, {})
+        (ev.log_prob.mean() + 0.3 * ev.entropy.mean()).backward()
+        grads[name] = ({n: q.grad.clone() for n, q in p.named_parameters() if q.grad is not None},
+                       ev.log_prob.detach(), ev.entropy.detach())
+    ge, gs = grads["exact"][0], grads["stopped"][0]
+    torch.testing.assert_close(grads["exact"][1], grads["stopped"][1])
+    torch.testing.assert_close(grads["exact"][2], grads["stopped"][2])
+    for n in ge:
+        if not n.startswith("gating."):
+            torch.testing.assert_close(ge[n], gs[n], msg=n)
+    gating_names = [n for n in ge if n.startswith("gating.")]
+    assert any(not torch.allclose(ge[n], gs[n]) for n in gating_names)
+
+    # The reference: MCP's product of Gaussians, computed directly (precision = sum w / sigma^2), weights detached
+    # in the precision only.
+    ref = make(state_dependent_std=False, log_std_init=-1.0)
+    ref.load_state_dict(stopped.state_dict())
+    ref.zero_grad(set_to_none=True)
+    s, g = obs["state"], obs["goal"]
+    mu, log_std = ref.primitive_params(s)
+    w = torch.sigmoid(ref.gating_logits(s, g))[..., None]  # [B, k, 1]
+    inv_var = torch.exp(-2.0 * log_std)
+    mean = (w * inv_var * mu).sum(1) / (w * inv_var).sum(1)
+    std = (w.detach() * inv_var).sum(1).rsqrt()
+    dist = Normal(mean, std)
+    (dist.log_prob(actions).sum(-1).mean() + 0.3 * dist.entropy().sum(-1).mean()).backward()
+    for n, q in ref.named_parameters():
+        if n.startswith("gating."):
+            torch.testing.assert_close(q.grad, gs[n], rtol=1e-4, atol=1e-6, msg=n)
+
+    # The entropy depends on the std only: with the std path stopped, it sends the gating no gradient.
+    stopped.zero_grad(set_to_none=True)
+    stopped.evaluate(obs, actions, {}).entropy.mean().backward()
+    assert all(torch.count_nonzero(q.grad) == 0 for n, q in stopped.named_parameters()
+               if n.startswith("gating.") and q.grad is not None)
+    with pytest.raises(ValueError, match="gating_std_grad"):
+        make(gating_std_grad=0)  # type: ignore[arg-type]

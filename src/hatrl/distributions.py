@@ -52,7 +52,8 @@ COMPOSITE_MAX_LOG_STD = 5.0
 
 
 def composite_gaussian_log_w(mu: Tensor, log_std: Tensor, log_w: Tensor,
-                             max_log_std: float | None = COMPOSITE_MAX_LOG_STD) -> tuple[Tensor, Tensor]:
+                             max_log_std: float | None = COMPOSITE_MAX_LOG_STD, *,
+                             weights_std_grad: bool = True) -> tuple[Tensor, Tensor]:
     """The multiplicative composite of diagonal Gaussians, from log-weights.
 
     Args:
@@ -61,6 +62,9 @@ def composite_gaussian_log_w(mu: Tensor, log_std: Tensor, log_w: Tensor,
         log_w: log gating weights ``[B, k]`` (finite; e.g. ``logsigmoid(logits)``).
         max_log_std: cap on the composite log-std via a precision floor ``exp(-2 max_log_std)``
             (``None``: the pure rule, no floor).
+        weights_std_grad: whether the gradient of the composite's log-std reaches ``log_w`` (``False``: the
+            weights' gradient comes through the mean only; the values, and the gradient into ``mu`` and
+            ``log_std``, are unchanged).
 
     Returns:
         ``(mean [B, A], log_std [B, A])`` of the composite Gaussian.
@@ -69,6 +73,8 @@ def composite_gaussian_log_w(mu: Tensor, log_std: Tensor, log_w: Tensor,
     # softmax/logsumexp over k, stable for any scale.
     log_prec = torch.sub(log_w.t().unsqueeze(-1), log_std.transpose(0, 1), alpha=2.0)
     mean = (torch.softmax(log_prec, dim=0) * mu.transpose(0, 1)).sum(0)
+    if not weights_std_grad:
+        log_prec = torch.sub(log_w.detach().t().unsqueeze(-1), log_std.transpose(0, 1), alpha=2.0)
     log_precision = torch.logsumexp(log_prec, dim=0)
     if max_log_std is not None:
         log_precision = torch.logaddexp(log_precision, _scalar(-2.0 * max_log_std, log_precision))

@@ -204,7 +204,8 @@ class CompositeKernels(PolicyKernels):
         d_big_l = (-0.5 * (d_lp[:, None] * (z * z - 1.0) + d_ent[:, None])) * factor  # d loss / d L
         d_log_prec = p * ((mu - mean) * d_mean + d_big_l)  # [k, B, A]
         if train_gate:
-            d_log_w = d_log_prec.sum(2).T  # [B, k]
+            # gating_std_grad=False: the gates' gradient through the mean only (the d L term dropped)
+            d_log_w = (d_log_prec if pol.gating_std_grad else p * ((mu - mean) * d_mean)).sum(2).T  # [B, k]
             if d_ur is not None:
                 d_log_w = d_log_w - np.float32(beta) * d_ur * w  # w = exp(log w)
             self._gating_backward(g_keep, logits, d_log_w * (1.0 - w), grads)

@@ -202,6 +202,16 @@ class MCPPolicy(Policy):
             sigmoid(0)). The composite's precision is ``sum_i w_i / sigma_i^2``, so gates that start below 1 can
             shrink the composite's noise by opening, much faster than a log-std parameter moves; gates that start
             near 1 leave the noise to the primitives' log-stds.
+        gating_std_grad: whether the gating's gradient reaches the composite through its std as well as its
+            mean (``True``, the exact gradient). ``False`` stops the std path: the policy is the same
+            distribution, the primitives and the critic get the same gradient, but the gating learns only
+            *which* primitives to follow, not how sharp their product is; the sharpness is the primitives'
+            log-stds' to learn. Why it exists: PPO lowers a policy's noise steadily, and through the gates
+            it does so by opening all of them together. Under Adam that common push moves the gating's
+            output bias at about one learning rate per step, so the gates saturate (0.95 -> 0.9999 within
+            1M steps on AntContinuousGoal, ``benchmarks/results/calibration.md``). A saturated gate has
+            ``dw/dlogit ~ 0`` and weights the primitives evenly, so the gating cannot steer any more. Only a
+            goal-blind composite is left, and on a goal task it stands still.
         log_std_init: every primitive's initial log-std (0: unit std, as the flat baseline; with 8 weights at
             0.5 the composite then starts at std 0.5).
         composite_log_std_max: cap on the composite's log-std when all gates close
@@ -228,6 +238,7 @@ class MCPPolicy(Policy):
                  alpha: float = 0.0, beta: float = 0.0, kl_max: float | None = DEFAULT_KL_MAX,
                  ur_mode: URMode = DEFAULT_UR_MODE, dr_std_grad: bool = DEFAULT_DR_STD_GRAD,
                  state_dependent_std: bool = True, gating_init_weight: float = 0.5,
+                 gating_std_grad: bool = True,
                  state_key: str = "state",
                  goal_key: str = "goal") -> None:
         super().__init__()
@@ -296,6 +307,9 @@ class MCPPolicy(Policy):
             raise ValueError(f"gating_init_weight must lie in (0, 1) (every gate's initial sigmoid output), got "
                              f"{gating_init_weight!r}")
         self.gating_init_weight = float(gating_init_weight)
+        if not isinstance(gating_std_grad, bool):
+            raise ValueError(f"gating_std_grad must be true or false, got {gating_std_grad!r}")
+        self.gating_std_grad = gating_std_grad
         self._init_gating_bias()
 
         self.critic = mlp(self.state_dim + self.goal_dim, critic_hidden, 1, critic_activation, out_gain=1.0)
@@ -360,7 +374,8 @@ class MCPPolicy(Policy):
         mu, prim_log_std = self.primitive_params(s)
         # logsigmoid is exact where sigmoid underflows to 0, so the composite never sees log(0).
         log_w = F.logsigmoid(self.gating_logits(s, g, sg))
-        mean, log_std = composite_gaussian_log_w(mu, prim_log_std, log_w, self.composite_log_std_max)
+        mean, log_std = composite_gaussian_log_w(mu, prim_log_std, log_w, self.composite_log_std_max,
+                                                 weights_std_grad=self.gating_std_grad)
         return mean, log_std, log_w.exp(), mu, prim_log_std, self.critic.forward(sg).squeeze(-1)
 
     # ---- the Policy interface ----
