@@ -117,6 +117,14 @@ CANDIDATES: dict[str, dict] = {
                                 "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     # the ant's calibrated PPO and flat policy on the other two pairs, their tasks as they are
     "walker-zoo": {**_ZOO, "task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
+    # rl-baselines3-zoo's PPO for Walker2d (hyperparams/ppo.yml: n_steps 512, batch 32, lr 5.05e-5, 20 epochs,
+    # gamma 0.99, lambda 0.95, clip 0.1, max-grad-norm 1, vf 0.872, ent 5.85e-4; 256x256 ReLU, log-std -2):
+    # the ant's settings fall after ~150 steps on WalkerTerrain
+    "walker-zoo-w2d": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {},
+                       "ppo": {"n_steps": 512, "minibatch_size": 32, "lr": 5.05e-5, "n_epochs": 20, "gamma": 0.99,
+                               "gae_lambda": 0.95, "clip_coef": 0.1, "max_grad_norm": 1.0, "vf_coef": 0.872,
+                               "ent_coef": 5.85e-4},
+                       "flat": _ZOO["flat"], "hat": {**_PSTD, "gating_std_grad": False}},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
@@ -343,6 +351,68 @@ def transfer_gap(runs: Path, cands: list[str]) -> str:
     return text
 
 
+STEER_DIRECTIONS = 8
+STEER_STEPS = 300
+
+
+def steering(runs: Path, cands: list[str]) -> str:
+    """Does the deterministic policy's action depend on where the goal is? For every finished ant run: the states
+    of one ``STEER_STEPS``-step episode of its final policy (evaluation seed 0), each with the goal replaced by
+    ``STEER_DIRECTIONS`` goals 5 m away in evenly spread world directions. Steering = the action's std across
+    the directions (rms over the action dimensions, mean over the states) over the action's rms: 0 for a policy
+    that ignores the goal. A composite steers only through its gates (its primitives read the state alone), so
+    for it also the gates' mean and their std across the directions. Writes ``calibration_steering.md``."""
+    import torch
+
+    from hatrl.runs import load_checkpoint, read_config
+    from hatrl.train import build
+
+    lines = ["# Steering: does the action depend on the goal?", "",
+             f"`python benchmarks/calibration.py --steering --candidates ...`: the states of one {STEER_STEPS}-step "
+             f"episode of each run's final deterministic policy, each with {STEER_DIRECTIONS} goals 5 m away in "
+             "evenly spread directions. Steering = std of the action across the goal directions / rms action (0: "
+             "the policy ignores the goal). Gates: their mean, and their std across the directions.", "",
+             "| candidate | method | seed | env steps | steering | rms action | gates mean | gates std across goals |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    angles = np.linspace(0.0, 2.0 * np.pi, STEER_DIRECTIONS, endpoint=False)
+    ring = 5.0 * np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # [D, 2]
+    for cand in cands:
+        if CANDIDATES[cand]["task"] != ANT:
+            continue
+        for d in sorted((runs / cand).glob("*/seed*")):
+            if not (d / "checkpoint.pt").exists():
+                continue
+            cfg, st = read_config(d), load_checkpoint(d)["engine"]
+            engine, envs = build(cfg, n_envs=1, vector="sync")
+            engine.policy.load_state_dict(st["policy"])
+            engine.obs_norm.load_state_dict(st["obs_norm"])
+            states: list[np.ndarray] = []
+            raw, _ = envs.reset(seed=0)
+            with torch.no_grad():
+                for _ in range(STEER_STEPS):
+                    states.append(raw["state"][0].copy())
+                    o = {k: torch.from_numpy(v) for k, v in engine.obs_norm.normalize(raw).items()}
+                    raw, _, term, trunc, _ = envs.step(engine.policy.act(o, {}, deterministic=True).actions.numpy())
+                    if term[0] or trunc[0]:
+                        break
+                s = np.repeat(np.stack(states), STEER_DIRECTIONS, axis=0)  # [T * D, S]
+                g = np.tile(ring, (len(states), 1))
+                o = {k: torch.from_numpy(v) for k, v in engine.obs_norm.normalize({"state": s, "goal": g}).items()}
+                step = engine.policy.act(o, {}, deterministic=True)
+            act = step.actions.numpy().reshape(len(states), STEER_DIRECTIONS, -1)
+            steer = float(np.sqrt(act.var(axis=1).mean(axis=-1)).mean() / np.sqrt((act ** 2).mean()))
+            w = step.extras.get("weights")
+            gates = ("–", "–") if w is None else (
+                f"{float(w.mean()):.3f}",
+                f"{float(w.numpy().reshape(len(states), STEER_DIRECTIONS, -1).std(axis=1).mean()):.3f}")
+            envs.close()
+            lines.append(f"| {cand} | {d.parent.name} | {d.name[4:]} | {st['counters']['env_steps']} | "
+                         f"{steer:.3f} | {float(np.sqrt((act ** 2).mean())):.3f} | {gates[0]} | {gates[1]} |")
+    text = "\n".join(lines) + "\n"
+    (RESULTS / f"{NAME}_steering.md").write_text(text)
+    return text
+
+
 def _end(ev: dict, key: str) -> float:
     return float(ev.get("info_at_end_mean", {}).get(key, float("nan")))
 
@@ -360,7 +430,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--summarize-only", action="store_true")
     ap.add_argument("--gap", action="store_true", help="evaluate the candidates' finished runs on their transfer "
                     "tasks (calibration_gap.md); train nothing")
+    ap.add_argument("--steering", action="store_true", help="measure how much the candidates' final ant policies "
+                    "steer by the goal (calibration_steering.md); train nothing")
     a = ap.parse_args(argv)
+    if a.steering:
+        cands = [c for c in a.candidates.split(",") if c]
+        bad = [c for c in cands if c not in CANDIDATES]
+        if bad or not cands:
+            ap.error(f"unknown or missing --candidates {bad}: candidates are {', '.join(CANDIDATES)}")
+        print(steering(a.runs, cands))
+        return
     if a.gap:
         cands = [c for c in a.candidates.split(",") if c]
         bad = [c for c in cands if c not in CANDIDATES]
