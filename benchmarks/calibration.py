@@ -62,6 +62,10 @@ _ZOO = {"task": ANT, "env_kwargs": _ZOO_TASK,
 _PSTD = {**_ZOO["hat"], "state_dependent_std": False, "critic_hidden": [256, 256], "critic_activation": "relu"}
 """The composite with state-independent primitive stds and the flat policy's critic (the diagnosis' base)."""
 
+CANDIDATES_K4_HAT = {**_PSTD, "gating_std_grad": False, "n_primitives": 4,
+                     "log_std_init": round(-2.0 + math.log(2.0) / 2, 3)}
+"""4 primitives, the gates' gradient through the mean only; the composite starts at std exp(-2) (4 gates at 1/2)."""
+
 CANDIDATES: dict[str, dict] = {
     "ant-v5costs": {"task": ANT, "env_kwargs": {}},
     "ant-pybullet": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0]}},
@@ -110,11 +114,13 @@ CANDIDATES: dict[str, dict] = {
                              "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     # the same with 4 primitives (each primitive's share of the mean, and of the gates' gradient, doubles);
     # the initial composite std still exp(-2): log-std -2 + ln(4 * 0.5) / 2
-    "ant-zoo-hat-meangrad-k4": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_std_grad": False,
-                                                                  "n_primitives": 4,
-                                                                  "log_std_init": round(-2.0 + math.log(2.0) / 2,
-                                                                                        3)},
+    "ant-zoo-hat-meangrad-k4": {**_ZOO, "env_kwargs": {}, "hat": CANDIDATES_K4_HAT,
                                 "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    # the 4-primitive composite at 3x the learning rate (the zoo's 2e-5 was tuned for one 256x256 MLP; the
+    # gating learns its steering only through the spread of the primitives' means, a weaker signal)
+    "ant-zoo-hat-meangrad-k4-lr6e5": {**_ZOO, "env_kwargs": {},
+                                      "hat": CANDIDATES_K4_HAT,
+                                      "ppo": {**_ZOO["ppo"], "lr": 6e-5, "kernels": "numpy"}},
     # the ant's calibrated PPO and flat policy on the other two pairs, their tasks as they are
     "walker-zoo": {**_ZOO, "task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     # rl-baselines3-zoo's PPO for Walker2d (hyperparams/ppo.yml: n_steps 512, batch 32, lr 5.05e-5, 20 epochs,
