@@ -335,6 +335,11 @@ def transfer_gap(runs: Path, cands: list[str]) -> str:
             if not (d / "checkpoint.pt").exists():
                 continue
             key, _ = skill_keys(c["task"])
+            if not _same_spaces(c["task"], TARGETS[c["task"]]):
+                lines.append(f"| {cand} | {d.parent.name} | {d.name[4:]} | – | {c['task'].split('/')[-1]} | – | "
+                             f"{TARGETS[c['task']].split('/')[-1]} | – (other observation space: the policy "
+                             "cannot act there without a transfer) | – |")
+                continue
             res = []
             for task in (c["task"], TARGETS[c["task"]]):
                 name = "eval.json" if task == c["task"] else f"eval-{task.split('/')[-1]}.json"
@@ -417,6 +422,21 @@ def steering(runs: Path, cands: list[str]) -> str:
     text = "\n".join(lines) + "\n"
     (RESULTS / f"{NAME}_steering.md").write_text(text)
     return text
+
+
+def _same_spaces(a: str, b: str) -> bool:
+    """Whether tasks ``a`` and ``b`` have the same observation and action spaces (a policy of one acts in the
+    other)."""
+    import gymnasium as gym
+
+    import hatrl.envs  # noqa: F401  (registers the tasks)
+
+    ea, eb = gym.make(a), gym.make(b)
+    try:
+        return ea.observation_space == eb.observation_space and ea.action_space == eb.action_space
+    finally:
+        ea.close()
+        eb.close()
 
 
 def _end(ev: dict, key: str) -> float:
