@@ -116,6 +116,10 @@ CANDIDATES: dict[str, dict] = {
     # the initial composite std still exp(-2): log-std -2 + ln(4 * 0.5) / 2
     "ant-zoo-hat-meangrad-k4": {**_ZOO, "env_kwargs": {}, "hat": CANDIDATES_K4_HAT,
                                 "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    # the 4-primitive composite without DR and UR (MCP's pretraining): what does DR cost the composite's learning?
+    "ant-zoo-hat-meangrad-k4-nodr": {**_ZOO, "env_kwargs": {}, "hat": CANDIDATES_K4_HAT,
+                                     "hat_method": {"alpha": 0.0, "beta": 0.0},
+                                     "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     # the 4-primitive composite at 3x the learning rate (the zoo's 2e-5 was tuned for one 256x256 MLP; the
     # gating learns its steering only through the spread of the primitives' means, a weaker signal)
     "ant-zoo-hat-meangrad-k4-lr6e5": {**_ZOO, "env_kwargs": {},
