@@ -115,6 +115,33 @@ def test_resume_of_a_finished_run_is_a_no_op(tmp_path, capsys):
     assert (run / "checkpoint.pt").read_bytes() == ck
 
 
+def test_resume_with_more_steps_extends_the_run_as_if_planned_so(tmp_path, capsys):
+    """A finished run resumed with a larger --steps continues to it, bit-exactly as a run planned for it from the
+    start; config.json records the extension. Shortening, and extending an annealed learning rate, are refused
+    and leave the run as it was."""
+    short, full = tmp_path / "short", tmp_path / "full"
+    assert _train(short, capsys, steps=256)[0] == 0
+    assert _train(short, capsys, "--resume", steps=512)[0] == 0
+    assert _train(full, capsys, steps=512)[0] == 0
+    a, b = _state(full), _state(short)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    rows = lambda r: (r / "progress.csv").read_text().splitlines()  # noqa: E731
+    assert len(rows(short)) == len(rows(full))
+    meta = json.loads((short / "config.json").read_text())
+    assert meta["config"]["total_steps"] == 512
+    assert [(e["from_steps"], e["to_steps"]) for e in meta["extended"]] == [(256, 512)]
+    before = (short / "config.json").read_text(), (short / "checkpoint.pt").read_bytes()
+    code, _, err = _train(short, capsys, "--resume", steps=256)
+    assert code == 2 and "not shortened" in err
+    assert ((short / "config.json").read_text(), (short / "checkpoint.pt").read_bytes()) == before
+    annealed = tmp_path / "annealed"
+    assert _train(annealed, capsys, "--anneal-lr", "true")[0] == 0
+    code, _, err = _train(annealed, capsys, "--anneal-lr", "true", "--resume", steps=512)
+    assert code == 2 and "anneals its learning rate" in err
+    assert json.loads((annealed / "config.json").read_text())["config"]["total_steps"] == 256
+
+
 @pytest.mark.parametrize("damage", ["truncate", "garbage"])
 def test_corrupt_checkpoint_is_a_clear_error(tmp_path, capsys, damage):
     run = tmp_path / "run"

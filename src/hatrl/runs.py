@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -112,13 +113,30 @@ class RunDir:
 
     @classmethod
     def open_resume(cls, path: str | Path, cfg: TrainConfig) -> RunDir:
-        """Reopen ``path`` to continue it; its saved config must equal ``cfg``."""
+        """Reopen ``path`` to continue it; its saved config must equal ``cfg``, except that a larger ``--steps``
+        extends the run (a finished one too): the new budget is saved, and the extension is appended to
+        ``config.json``'s ``extended`` (time, old and new steps). Not with ``anneal_lr``, whose schedule the
+        budget sets: an extension would change the learning rate of the updates already run."""
         path = Path(path)
         saved = read_config(path)
-        diff = config_diff(saved.to_dict(), cfg.to_dict())
+        diff = config_diff(saved.to_dict(), dataclasses.replace(cfg, total_steps=saved.total_steps).to_dict())
         if diff:
             raise RunDirError(f"--resume: the config given differs from the one saved in {path / CONFIG}: "
                               + "; ".join(diff) + ". Resume with the same options, or start a new --out")
+        if cfg.total_steps != saved.total_steps:
+            if cfg.total_steps < saved.total_steps:
+                raise RunDirError(f"--resume --steps {cfg.total_steps}: the run in {path} was planned for "
+                                  f"{saved.total_steps} steps; a run can be extended, not shortened (resume with "
+                                  f"--steps {saved.total_steps} or more)")
+            if cfg.ppo.anneal_lr:
+                raise RunDirError(f"--resume --steps {cfg.total_steps}: the run in {path} anneals its learning rate "
+                                  f"over its {saved.total_steps} steps, so it cannot be extended (start a new "
+                                  "--out)")
+            meta = json.loads((path / CONFIG).read_text())
+            meta["config"]["total_steps"] = cfg.total_steps
+            meta.setdefault("extended", []).append({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                                                    "from_steps": saved.total_steps, "to_steps": cfg.total_steps})
+            atomic_write_text(path / CONFIG, json.dumps(meta, indent=2, sort_keys=True))
         cls._record_resume_versions(path)
         return cls(path, cfg)
 
