@@ -23,6 +23,8 @@ from hatrl.errors import ConfigError, HatrlError, NonFiniteError, UsageError, os
 
 # TrainConfig fields whose flag differs from the field name, and fields the CLI sets otherwise.
 _RENAMES = {"total_steps": "steps"}
+RESUME_HELP = ("continue the run in --out from its checkpoint (with the same options; a larger --steps extends it, "
+               "a finished run too)")
 _SKIP = {"ppo", "init_from"}
 
 
@@ -220,8 +222,7 @@ def make_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train a policy on a task", description="Train a policy with PPO.")
     t.add_argument("--out", required=True, help="run directory to create (or continue, with --resume)")
-    t.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint (with the same options; a larger "
-                   "--steps extends it, a finished run too)")
+    t.add_argument("--resume", action="store_true", help=RESUME_HELP)
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_dataclass_args(t, TrainConfig, skip=_SKIP, title="run")
     _add_dataclass_args(t, PPOConfig, title="PPO")
@@ -235,8 +236,7 @@ def make_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", required=True, help="run directory to create (or continue, with --resume)")
     tr.add_argument("--period", type=int, default=None,
                     help="hat: PPO updates per phase of the alternation (shortcut for --method-kwargs period)")
-    tr.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint (with the same options; a larger "
-                   "--steps extends it, a finished run too)")
+    tr.add_argument("--resume", action="store_true", help=RESUME_HELP)
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_dataclass_args(tr, TrainConfig, skip=_SKIP, title="run")
     _add_dataclass_args(tr, PPOConfig, title="PPO")
