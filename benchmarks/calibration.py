@@ -125,6 +125,10 @@ CANDIDATES: dict[str, dict] = {
     "ant-zoo-hat-meangrad-k4-lr6e5": {**_ZOO, "env_kwargs": {},
                                       "hat": CANDIDATES_K4_HAT,
                                       "ppo": {**_ZOO["ppo"], "lr": 6e-5, "kernels": "numpy"}},
+    # issue 16's learning check of the 8-env rollout (8 envs x 64 steps: the same 512 per update) on the policy that
+    # learns the skill, the flat one, against ant-v5costs-zoo's 3 seeds of one env x 512
+    "ant-v5costs-zoo-8env": {**_ZOO, "env_kwargs": {}, "ppo": {**_ZOO["ppo"], "n_steps": 64},
+                             "train": {"n_envs": 8}},
     # the ant's calibrated PPO and flat policy on the other two pairs, their tasks as they are
     "walker-zoo": {**_ZOO, "task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     # rl-baselines3-zoo's PPO for Walker2d (hyperparams/ppo.yml: n_steps 512, batch 32, lr 5.05e-5, 20 epochs,
