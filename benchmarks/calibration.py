@@ -62,6 +62,10 @@ _ZOO = {"task": ANT, "env_kwargs": _ZOO_TASK,
 _PSTD = {**_ZOO["hat"], "state_dependent_std": False, "critic_hidden": [256, 256], "critic_activation": "relu"}
 """The composite with state-independent primitive stds and the flat policy's critic (the diagnosis' base)."""
 
+_W2D_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 5.05e-5, "n_epochs": 20, "gamma": 0.99, "gae_lambda": 0.95,
+            "clip_coef": 0.1, "max_grad_norm": 1.0, "vf_coef": 0.872, "ent_coef": 5.85e-4}
+"""rl-baselines3-zoo's PPO for Walker2d (hyperparams/ppo.yml)."""
+
 CANDIDATES_K4_HAT = {**_PSTD, "gating_std_grad": False, "n_primitives": 4,
                      "log_std_init": round(-2.0 + math.log(2.0) / 2, 3)}
 """4 primitives, the gates' gradient through the mean only; the composite starts at std exp(-2) (4 gates at 1/2)."""
@@ -135,10 +139,10 @@ CANDIDATES: dict[str, dict] = {
     # gamma 0.99, lambda 0.95, clip 0.1, max-grad-norm 1, vf 0.872, ent 5.85e-4; 256x256 ReLU, log-std -2):
     # the ant's settings fall after ~150 steps on WalkerTerrain
     "walker-zoo-w2d": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {},
-                       "ppo": {"n_steps": 512, "minibatch_size": 32, "lr": 5.05e-5, "n_epochs": 20, "gamma": 0.99,
-                               "gae_lambda": 0.95, "clip_coef": 0.1, "max_grad_norm": 1.0, "vf_coef": 0.872,
-                               "ent_coef": 5.85e-4},
+                       "ppo": _W2D_PPO,
                        "flat": _ZOO["flat"], "hat": {**_PSTD, "gating_std_grad": False}},
+    # the same PPO on Gymnasium's own Walker2d-v5 (flat ground): is WalkerTerrain harder to learn, or is it PPO?
+    "walker2d-stock-w2d": {"task": "Walker2d-v5", "env_kwargs": {}, "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
