@@ -471,19 +471,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--steering", action="store_true", help="measure how much the candidates' final ant policies "
                     "steer by the goal (calibration_steering.md); train nothing")
     a = ap.parse_args(argv)
-    if a.steering:
+    if a.steering or a.gap:
         cands = [c for c in a.candidates.split(",") if c]
         bad = [c for c in cands if c not in CANDIDATES]
         if bad or not cands:
             ap.error(f"unknown or missing --candidates {bad}: candidates are {', '.join(CANDIDATES)}")
-        print(steering(a.runs, cands))
-        return
-    if a.gap:
-        cands = [c for c in a.candidates.split(",") if c]
-        bad = [c for c in cands if c not in CANDIDATES]
-        if bad or not cands:
-            ap.error(f"unknown or missing --candidates {bad}: candidates are {', '.join(CANDIDATES)}")
-        print(transfer_gap(a.runs, cands))
+        print((steering if a.steering else transfer_gap)(a.runs, cands))
         return
     if not a.summarize_only:
         cands = [c for c in a.candidates.split(",") if c]
