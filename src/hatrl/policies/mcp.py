@@ -211,7 +211,10 @@ class MCPPolicy(Policy):
             output bias at about one learning rate per step, so the gates saturate (0.95 -> 0.9999 within
             1M steps on AntContinuousGoal, ``benchmarks/results/calibration.md``). A saturated gate has
             ``dw/dlogit ~ 0`` and weights the primitives evenly, so the gating cannot steer any more. Only a
-            goal-blind composite is left, and on a goal task it stands still.
+            goal-blind composite is left, and on a goal task it stands still. Its cost: nothing then holds the
+            gates' common level, so once they spread apart the composite can grow noisier than the PPO objective
+            would have it. Measured on the ant: entropy -6.7 -> -4.0 between 768k and 1M steps, while the
+            primitives' log-stds kept falling.
         log_std_init: every primitive's initial log-std (0: unit std, as the flat baseline; with 8 weights at
             0.5 the composite then starts at std 0.5).
         composite_log_std_max: cap on the composite's log-std when all gates close
