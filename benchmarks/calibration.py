@@ -120,6 +120,14 @@ CANDIDATES: dict[str, dict] = {
     # the initial composite std still exp(-2): log-std -2 + ln(4 * 0.5) / 2
     "ant-zoo-hat-meangrad-k4": {**_ZOO, "env_kwargs": {}, "hat": CANDIDATES_K4_HAT,
                                 "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    # the gates rescaled to a fixed sum (gating_normalized): the exact gradient, and the gates mix the primitives
+    # without setting the composite's sharpness (neither the saturation of the exact gradient nor the drift of
+    # the mean-only one can change its noise)
+    "ant-zoo-hat-norm": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_normalized": True},
+                         "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    "ant-zoo-hat-norm-k4": {**_ZOO, "env_kwargs": {},
+                            "hat": {**CANDIDATES_K4_HAT, "gating_std_grad": True, "gating_normalized": True},
+                            "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     # the 4-primitive composite without DR and UR (MCP's pretraining): what does DR cost the composite's learning?
     "ant-zoo-hat-meangrad-k4-nodr": {**_ZOO, "env_kwargs": {}, "hat": CANDIDATES_K4_HAT,
                                      "hat_method": {"alpha": 0.0, "beta": 0.0},

@@ -240,6 +240,8 @@ MCP_CASES = {
     "gating-mean-grad-only": {"state_dependent_std": False, "gating_std_grad": False},
     "gating-mean-grad-only-state-std": {"gating_std_grad": False, "gating_state_hidden": (),
                                         "gating_goal_hidden": ()},
+    "gating-normalized": {"state_dependent_std": False, "gating_normalized": True, "gating_init_weight": 0.7},
+    "gating-normalized-mean-grad-only": {"gating_normalized": True, "gating_std_grad": False},
 }
 
 

@@ -3,6 +3,8 @@ parameter groups, freezing by group, gating re-initialization and the transfer c
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -382,3 +384,40 @@ def test_gating_std_grad_false_stops_only_the_gates_path_through_the_std() -> No
                if n.startswith("gating.") and q.grad is not None)
     with pytest.raises(ValueError, match="gating_std_grad"):
         make(gating_std_grad=0)  # type: ignore[arg-type]
+
+
+def test_normalized_gates_mix_the_primitives_but_do_not_set_the_sharpness() -> None:
+    """``gating_normalized``: the composite is MCP's product with the gates rescaled to sum ``k * w0`` (against
+    the numerical product rule); with equal primitive stds its std is the same whatever the gates are; at
+    initialization it equals MCP's rule; UR and the logged weights see the gates as they are."""
+    obs = batch()
+    p = make(state_dependent_std=False, log_std_init=-1.0, gating_normalized=True, gating_init_weight=0.6)
+    plain = make(state_dependent_std=False, log_std_init=-1.0, gating_init_weight=0.6)
+    plain.load_state_dict(p.state_dict())
+    a = p.act(obs, {}, deterministic=True)
+    torch.testing.assert_close(a.actions, plain.act(obs, {}, deterministic=True).actions)  # gates all ~0.6
+    with torch.no_grad():
+        linear_layers(p.gating["head"])[-1].bias.copy_(torch.linspace(-3.0, 3.0, K))
+        p.primitives["log_std"].pre.copy_(torch.linspace(-0.5, 0.5, K * A).view(K, A, 1))
+    s, g = obs["state"], obs["goal"]
+    actions = p.act(obs, {}).actions
+    ev = p.evaluate(obs, actions, {})
+    with torch.no_grad():
+        mu, log_std = p.primitive_params(s)
+        w = torch.sigmoid(p.gating_logits(s, g))
+        torch.testing.assert_close(ev.extras["weights"], w)
+        w_hat = (K * 0.6 * w / w.sum(-1, keepdim=True))[..., None]
+        inv_var = torch.exp(-2.0 * log_std)
+        prec = (w_hat * inv_var).sum(1)
+        ref = Normal((w_hat * inv_var * mu).sum(1) / prec, prec.rsqrt())
+        torch.testing.assert_close(ev.log_prob, ref.log_prob(actions).sum(-1), rtol=1e-5, atol=1e-5)
+        # equal primitive stds: the composite's std is sigma / sqrt(k w0) at any gates
+        p.primitives["log_std"].pre.zero_()
+        sigma = p.primitive_params(s)[1][0, 0, 0]
+        for bias in (-5.0, 0.0, 5.0):
+            linear_layers(p.gating["head"])[-1].bias.fill_(bias)
+            ent = p.evaluate(obs, actions, {}).entropy
+            expect = A * (sigma - 0.5 * math.log(K * 0.6) + 0.5 * (1 + math.log(2 * math.pi)))
+            torch.testing.assert_close(ent, torch.full_like(ent, float(expect)), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="gating_normalized"):
+        make(gating_normalized=1)  # type: ignore[arg-type]

@@ -52,7 +52,7 @@ class CompositeKernels(PolicyKernels):
         return (isinstance(policy, MCPPolicy)
                 and all(getattr(cls, m) is getattr(MCPPolicy, m)
                         for m in ("act", "value", "evaluate", "auxiliary_loss", "_forward", "primitive_params",
-                                  "gating_logits"))
+                                  "gating_logits", "composite_log_weights"))
                 and all(net.act in ACTIVATION_GRADS for net in (policy.primitives["trunk"], policy.critic,
                                                                 *policy.gating.values()))
                 and all(q.dtype == torch.float32 and q.device.type == "cpu" for q in policy.parameters()))
@@ -129,6 +129,14 @@ class CompositeKernels(PolicyKernels):
             log_precision = floored
         return mean, (-0.5 * log_precision).astype(np.float32), e / total, factor
 
+    def _composite_log_weights(self, log_w: np.ndarray) -> np.ndarray:
+        """:meth:`MCPPolicy.composite_log_weights`."""
+        if not self.policy.gating_normalized:
+            return log_w
+        top = log_w.max(1, keepdims=True)
+        lse = top + np.log(np.exp(log_w - top).sum(1, keepdims=True))
+        return log_w - lse + np.float32(self.policy._log_gate_sum)
+
     # ---- the interface ----
 
     def act(self, obs: NumpyObs, state: dict[str, Tensor], deterministic: bool = False) -> PolicyStep:
@@ -139,7 +147,7 @@ class CompositeKernels(PolicyKernels):
         mu, _, prim_log_std = self._prim_log_std(self.branch.forward(self.trunk.forward(s)))  # [k, B, A]
         logits, _ = self._gating(s, g, sg)
         log_w = -np.logaddexp(0.0, -logits)  # logsigmoid, exact where sigmoid underflows
-        mean, log_std, _, _ = self._composite(mu, prim_log_std, log_w)
+        mean, log_std, _, _ = self._composite(mu, prim_log_std, self._composite_log_weights(log_w))
         value = self.critic.forward(sg)[:, 0]
         extras = {"weights": torch.from_numpy(np.exp(log_w).astype(np.float32))}
         if deterministic:
@@ -167,7 +175,7 @@ class CompositeKernels(PolicyKernels):
         logits, g_keep = self._gating(s, g, sg)
         log_w = -np.logaddexp(np.float32(0.0), -logits)
         w = np.exp(log_w)
-        mean, log_std, p, factor = self._composite(mu, prim_log_std, log_w)
+        mean, log_std, p, factor = self._composite(mu, prim_log_std, self._composite_log_weights(log_w))
         inv_std = np.exp(-log_std)
         z = (actions - mean) * inv_std
         log_prob = -(0.5 * (z * z) + log_std).sum(-1) - np.float32(pol._log_prob_const)
@@ -206,6 +214,9 @@ class CompositeKernels(PolicyKernels):
         if train_gate:
             # gating_std_grad=False: the gates' gradient through the mean only (the d L term dropped)
             d_log_w = (d_log_prec if pol.gating_std_grad else p * ((mu - mean) * d_mean)).sum(2).T  # [B, k]
+            if pol.gating_normalized:  # through log w - logsumexp(log w) + const
+                q = w / w.sum(1, keepdims=True)
+                d_log_w = d_log_w - q * d_log_w.sum(1, keepdims=True)
             if d_ur is not None:
                 d_log_w = d_log_w - np.float32(beta) * d_ur * w  # w = exp(log w)
             self._gating_backward(g_keep, logits, d_log_w * (1.0 - w), grads)

@@ -215,6 +215,14 @@ class MCPPolicy(Policy):
             gates' common level, so once they spread apart the composite can grow noisier than the PPO objective
             would have it. Measured on the ant: entropy -6.7 -> -4.0 between 768k and 1M steps, while the
             primitives' log-stds kept falling.
+        gating_normalized: whether the composite reads the gates rescaled to a fixed sum, ``k *
+            gating_init_weight`` (``True``), instead of as they are (``False``, MCP's rule). Rescaled, the gates
+            set only how the primitives are mixed, not how sharp their product is: ``pi ~ prod_i
+            pi_i^(s w_i / sum w)``, the composite's mean unchanged (it depends on the gates' ratios only), its
+            precision ``s sum_i (w_i / sum w) / sigma_i^2``. The gradient stays exact, and neither saturating
+            all gates (the exact gradient's failure) nor closing them all (``gating_std_grad=False``'s) changes
+            the composite's noise. It equals MCP's rule at initialization, when every gate is at
+            ``gating_init_weight``. UR and the logged weights use the gates as they are.
         log_std_init: every primitive's initial log-std (0: unit std, as the flat baseline; with 8 weights at
             0.5 the composite then starts at std 0.5).
         composite_log_std_max: cap on the composite's log-std when all gates close
@@ -241,7 +249,7 @@ class MCPPolicy(Policy):
                  alpha: float = 0.0, beta: float = 0.0, kl_max: float | None = DEFAULT_KL_MAX,
                  ur_mode: URMode = DEFAULT_UR_MODE, dr_std_grad: bool = DEFAULT_DR_STD_GRAD,
                  state_dependent_std: bool = True, gating_init_weight: float = 0.5,
-                 gating_std_grad: bool = True,
+                 gating_std_grad: bool = True, gating_normalized: bool = False,
                  state_key: str = "state",
                  goal_key: str = "goal") -> None:
         super().__init__()
@@ -313,6 +321,10 @@ class MCPPolicy(Policy):
         if not isinstance(gating_std_grad, bool):
             raise ValueError(f"gating_std_grad must be true or false, got {gating_std_grad!r}")
         self.gating_std_grad = gating_std_grad
+        if not isinstance(gating_normalized, bool):
+            raise ValueError(f"gating_normalized must be true or false, got {gating_normalized!r}")
+        self.gating_normalized = gating_normalized
+        self._log_gate_sum = math.log(n_primitives * self.gating_init_weight)
         self._init_gating_bias()
 
         self.critic = mlp(self.state_dim + self.goal_dim, critic_hidden, 1, critic_activation, out_gain=1.0)
@@ -377,9 +389,16 @@ class MCPPolicy(Policy):
         mu, prim_log_std = self.primitive_params(s)
         # logsigmoid is exact where sigmoid underflows to 0, so the composite never sees log(0).
         log_w = F.logsigmoid(self.gating_logits(s, g, sg))
-        mean, log_std = composite_gaussian_log_w(mu, prim_log_std, log_w, self.composite_log_std_max,
-                                                 weights_std_grad=self.gating_std_grad)
+        mean, log_std = composite_gaussian_log_w(mu, prim_log_std, self.composite_log_weights(log_w),
+                                                 self.composite_log_std_max, weights_std_grad=self.gating_std_grad)
         return mean, log_std, log_w.exp(), mu, prim_log_std, self.critic.forward(sg).squeeze(-1)
+
+    def composite_log_weights(self, log_w: Tensor) -> Tensor:
+        """The log-weights ``[B, k]`` the composite reads: the gates' own, or rescaled to the fixed sum
+        ``k * gating_init_weight`` with ``gating_normalized``."""
+        if not self.gating_normalized:
+            return log_w
+        return log_w - torch.logsumexp(log_w, dim=-1, keepdim=True) + self._log_gate_sum
 
     # ---- the Policy interface ----
 
