@@ -151,10 +151,12 @@ def test_the_api_and_the_cli_set_up_a_transfer_alike(hat_source, tmp_path, capsy
     assert configs[0].to_dict() == {**configs[1].to_dict(), "init_from": configs[0].init_from}
     a, b = (load_checkpoint(d)["engine"]["policy"] for d in (api, tmp_path / "cli"))
     assert all(torch.equal(a[k], b[k]) for k in a)
-    longer = replace(cfg, total_steps=64 * 3)
-    with pytest.raises(RunDirError, match="total_steps: 128"):  # the policy kwargs resolve as they did
-        train(longer, api, resume=True, progress=False)
     train(cfg, api, resume=True, progress=False)  # the same config: already complete, nothing to refuse
+    with pytest.raises(RunDirError, match="differs") as err:  # only the real difference is named
+        train(replace(cfg, seed=cfg.seed + 1), api, resume=True, progress=False)
+    assert "seed: 3" in str(err.value) and "policy_kwargs" not in str(err.value)
+    train(replace(cfg, total_steps=64 * 3), api, resume=True, progress=False)  # the kwargs resolve as they did
+    assert load_checkpoint(api)["engine"]["counters"]["update_idx"] == 3
 
 
 def test_transfer_policy_kwargs_given_are_kept(hat_source, tmp_path):
