@@ -252,9 +252,14 @@ def test_a_sweep_survives_losing_a_node_mid_job_and_its_results_equal_a_sweep_th
                     pid = _job_pid(out, jid)
                     n = updates(out / jid)
                     if pid is not None and _parent(pid) == worker_raylet and 2 <= n < total[jid] - 5:
-                        victim = (jid, n)
+                        victim, victim_pid = (jid, n), pid
                 time.sleep(0.02)
+            # A lost node loses its processes too: kill its raylet and the job's worker together. (The raylet
+            # alone leaves the orphaned worker training, and on an idle machine it finished the job before Ray
+            # noticed the node was gone, which the sweep then rightly recorded as done.)
             os.kill(worker_raylet, signal.SIGKILL)
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(victim_pid, signal.SIGKILL)
             t_kill = time.time() - t0
             rc = sweep.wait(max(1.0, TIMEOUT_S - (time.time() - t0)))
         finally:
