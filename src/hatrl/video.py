@@ -11,6 +11,7 @@ the binary), GIF through Pillow. Rendering is MuJoCo's offscreen OpenGL: headles
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from dataclasses import replace
@@ -69,16 +70,18 @@ def _writer(path: Path, fps: int) -> Any:
 
 def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, max_steps: int | None = None,
                  fps: int | None = None, width: int = 480, height: int = 360, seed: int = 0,
-                 deterministic: bool = True, shadows: bool = False) -> dict[str, Any]:
+                 deterministic: bool = True, shadows: bool = False, max_fps: float | None = None) -> dict[str, Any]:
     """Render ``episodes`` episodes (each cut at ``max_steps`` steps if given) of the policy of ``run_dir`` into
-    ``path`` (``.mp4`` or ``.gif``); returns ``{"path", "frames", "fps", "width", "height", "episodes"}``.
+    ``path`` (``.mp4`` or ``.gif``); returns ``{"path", "frames", "fps", "width", "height", "episodes", "every"}``.
 
-    ``fps`` defaults to the task's real-time rate (1/dt: 20 for the ant, 125 for the walker and cheetah),
-    capped at 50 for GIFs (browsers slow down faster GIFs). The episodes are those of ``hatrl evaluate`` with
-    the same ``seed``. ``shadows`` False (default) turns MuJoCo's shadows and reflections off: software
-    rendering (Mesa's llvmpipe, what ``MUJOCO_GL=egl`` gives on a machine without a GPU) is then about 6x
-    faster per frame, and the robot is as easy to see. Raises :class:`RenderError` with a clear message when
-    MuJoCo cannot render."""
+    ``fps`` defaults to the task's real-time rate (1/dt: 20 for the ant and the cheetah, 125 for the walker),
+    capped at 50 for GIFs (browsers slow down faster GIFs). ``max_fps``: where the real-time rate is higher,
+    only every ``every``-th step is drawn (the smallest ``every`` that brings the rate to ``max_fps`` or below),
+    and ``fps`` defaults to the rate that still plays in real time: a lighter file, rendered faster. The
+    episodes are those of ``hatrl evaluate`` with the same ``seed``. ``shadows`` False (default) turns MuJoCo's
+    shadows and reflections off: software rendering (Mesa's llvmpipe, what ``MUJOCO_GL=egl`` gives on a machine
+    without a GPU) is then about 6x faster per frame, and the robot is as easy to see. Raises
+    :class:`RenderError` with a clear message when MuJoCo cannot render."""
     path = Path(path)
     if path.suffix not in FORMATS:
         raise ConfigError(f"--video {path}: name the file .mp4 or .gif")
@@ -98,7 +101,8 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
     engine, envs = build(replace(cfg, env_kwargs=env_kwargs), n_envs=1, vector="sync")
     env = envs.envs[0]
     u = env.unwrapped
-    fps = fps or int(round(1.0 / u.dt))
+    every = max(1, math.ceil(1.0 / u.dt / max_fps - 1e-9)) if max_fps else 1
+    fps = fps or int(round(1.0 / u.dt / every))
     if path.suffix == ".gif":
         fps = min(fps, 50)
     frames = 0
@@ -106,7 +110,7 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
 
     def frame(episode: int, t: int, ret: float, info: dict[str, Any], end: bool) -> None:
         nonlocal writer, frames
-        if end:  # the env has reset already: the next frame is the next episode's first
+        if end or t % every:  # end: the env has reset already, the next frame is the next episode's first
             return
         try:
             image = _render(env, u, family, first=frames == 0, shadows=shadows)
@@ -138,7 +142,7 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
     finally:
         envs.close()
     return {"path": str(path), "frames": frames, "fps": fps, "width": width, "height": height,
-            "episodes": episodes}
+            "episodes": episodes, "every": every}
 
 
 def _drop_quietly(e: BaseException) -> None:
