@@ -19,7 +19,7 @@ import numpy as np
 
 from hatrl.analysis import figures as fg
 from hatrl.analysis.claims import MARK, NOT_RUN, Claim, Verdict, greater, insensitive
-from hatrl.analysis.results import ExperimentResults, Series, load_results
+from hatrl.analysis.results import PROGRESS_KEYS, ExperimentResults, Series, load_results
 from hatrl.analysis.stats import Summary
 from hatrl.errors import ConfigError
 from hatrl.experiments.specs import ABLATION_VARIANTS, PAPER_METHODS
@@ -69,8 +69,6 @@ SHAPING_TERMS = ("reward_survive", "reward_ctrl", "reward_contact")
 episode's return without them (the ant's progress and reach rewards, the walker's and cheetah's forward or
 target-speed reward) is its **task reward**: at quick budgets the survival bonus alone can make a return of
 ~900 on the ant tasks from a policy that stands still."""
-PROGRESS_KEYS = (("goals_reached", "goals reached"), ("x_position", "x at the end (m)"))
-"""The first of these the task reports in its info at episode end is tabulated (ant goals; planar distance)."""
 
 
 def task_reward(evaluation: dict) -> float:
