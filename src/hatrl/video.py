@@ -24,6 +24,10 @@ from hatrl.errors import ConfigError
 
 FORMATS = (".mp4", ".gif")
 """The video containers :func:`record_video` writes, chosen by the file name's suffix."""
+GIF_COLORS = 64
+"""Colors of a GIF frame, chosen by Pillow's octree quantizer: it keeps the robot's and the markers' colors (Pillow's
+default for GIFs, a 256-color median cut, spends them on the floor's grays and turns the robot gray when fewer)
+and a frame of the checkered floor compresses better."""
 
 
 class RenderError(ConfigError):
@@ -48,6 +52,14 @@ def _overlay(frame: np.ndarray, lines: list[str]) -> np.ndarray:
     for i, t in enumerate(lines):
         draw.text((pad, pad + i * step), t, fill=(255, 255, 255, 255), font=font)
     return np.asarray(Image.alpha_composite(img, layer).convert("RGB"))
+
+
+def _few_colors(frame: np.ndarray) -> np.ndarray:
+    """``frame`` in :data:`GIF_COLORS` colors (Pillow's GIF writer then keeps them exactly)."""
+    from PIL import Image
+
+    img = Image.fromarray(frame).quantize(GIF_COLORS, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+    return np.asarray(img.convert("RGB"))
 
 
 def _measure(info: dict[str, Any], family: str) -> str:
@@ -122,9 +134,10 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
                               ) from None
         if writer is None:
             writer = _writer(path, fps)
-        writer.append_data(_overlay(image, [
+        image = _overlay(image, [
             f"{cfg.method} on {cfg.task.split('/')[-1]}  episode {episode + 1}/{episodes}",
-            f"step {t}  return {ret:.0f}", _measure(info, family)]))
+            f"step {t}  return {ret:.0f}", _measure(info, family)])
+        writer.append_data(_few_colors(image) if path.suffix == ".gif" else image)
         frames += 1
 
     try:
