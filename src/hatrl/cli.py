@@ -289,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run the ``hatrl`` command; returns the exit status. Every error is formatted here, as one line."""
     try:
         args = make_parser().parse_args(argv)
-        if getattr(args, "video", None) or getattr(args, "snapshot", None):
+        if getattr(args, "video", None) or getattr(args, "snapshot", None) or getattr(args, "clips", False):
             import os
 
             os.environ.setdefault("MUJOCO_GL", "egl")  # headless GL, read when MuJoCo is first imported

@@ -1,5 +1,6 @@
 """``hatrl report DIR``: ``DIR/report.md`` with the figures inline, a table of final returns per task and method,
-and the paper's claims as a checklist evaluated from the data. Reads result files only (never trains).
+and the paper's claims as a checklist evaluated from the data. Reads result files only (never trains); with
+``--clips``, it also renders each arm's best and median seed (:mod:`hatrl.analysis.clips`).
 
 Each experiment has one function below that turns its series into figures, table rows and claims, so what is
 claimed for an experiment sits next to how it is measured. A claim names its series by the paper method's key
@@ -9,6 +10,7 @@ legend label; a key no method has is an error, and a claim whose series the resu
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import time
 from collections.abc import Callable
@@ -19,6 +21,7 @@ import numpy as np
 
 from hatrl.analysis import figures as fg
 from hatrl.analysis.claims import MARK, NOT_RUN, Claim, Verdict, greater, insensitive
+from hatrl.analysis.clips import CLIP_SIZE, CLIP_STEPS, clips_markdown, plan_clips, render_clips
 from hatrl.analysis.results import PROGRESS_KEYS, ExperimentResults, Series, load_results
 from hatrl.analysis.stats import Summary
 from hatrl.errors import ConfigError
@@ -377,12 +380,26 @@ def versions_text(exps: list[ExperimentResults]) -> str:
     return "\n".join(lines)
 
 
-def write_report(out: str | Path) -> Path:
-    """Write ``out/report.md`` (and ``out/figures/``) from the results in ``out``; returns the report's path."""
+def write_report(out: str | Path, *, clips: bool = False, clip_steps: int = CLIP_STEPS,
+                 clip_size: tuple[int, int] = CLIP_SIZE, log: Callable[[str], None] | None = None) -> Path:
+    """Write ``out/report.md`` (and ``out/figures/``) from the results in ``out``; returns the report's path.
+
+    ``clips``: also show each arm's best and median seed (by its progress measure where every seed's
+    deterministic evaluation has one, else by its final return) as a GIF of ``clip_steps`` steps at
+    ``clip_size`` (width, height) in ``out/clips/``, in its experiment's section (:mod:`hatrl.analysis.clips`;
+    ``log`` hears of each clip). Rendering takes seconds per clip on a CPU: the report is written first without
+    them, so an interrupted or failed rendering loses nothing else, and rewritten once they are done. When
+    MuJoCo cannot render, the rewritten report says so in each clips section, and :class:`~hatrl.video.RenderError`
+    is raised after it is written."""
     out = Path(out)
     if not (out / "experiments").is_dir():
         raise ConfigError(f"{out} holds no experiment results (no {out / 'experiments'}); run "
                           "`hatrl experiment NAME --out DIR` first")
+    if clips and (clip_steps < 1 or min(clip_size) < 16):
+        raise ConfigError(f"clips need at least 1 step and 16x16 pixels, got {clip_steps} steps at "
+                          f"{clip_size[0]}x{clip_size[1]}")
+    if clips and importlib.util.find_spec("imageio") is None:
+        raise ConfigError("--clips writes GIFs with imageio, which is not installed: pip install 'hatrl[video]'")
     exps = load_results(out)
     fig_dir = out / "figures"
     unknown = [f"{e.name} (section {e.section!r})" for e in exps if e.section not in SECTIONS]
@@ -391,9 +408,35 @@ def write_report(out: str | Path) -> Path:
                           f"{', '.join(unknown)}; the sections are {', '.join(SECTIONS)}: remove them, or plan "
                           "them with Experiment(section=...)")
     sections = [(e, SECTIONS[e.section](e, fig_dir)) for e in exps]
+    stamp = time.strftime("%Y-%m-%d %H:%M")
+    path = out / "report.md"
+    _write_text(path, _markdown(out, stamp, sections))
+    if not clips:
+        return path
+    planned = {e.name: plan_clips(e) for e in exps}
+    error = render_clips(out, [c for cs in planned.values() for c in cs], clip_steps, clip_size, log)
+    _write_text(path, _markdown(out, stamp, sections,
+                                {name: clips_markdown(cs, clip_steps, error) for name, cs in planned.items()}))
+    if error is not None:
+        from hatrl.video import RenderError
+
+        raise RenderError(f"{error}. {path} is written, without the clips")
+    return path
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def _markdown(out: Path, stamp: str, sections: list[tuple[ExperimentResults, Section]],
+              clips: dict[str, str] | None = None) -> str:
+    """The report's text; ``clips``: each experiment's clips subsection, by name (none: no clips)."""
+    exps = [e for e, _ in sections]
     claims = [c for _, s in sections for c in s.claims]
     lines = [f"# hatrl results: `{out.name}`", "",
-             f"Written by `hatrl report` on {time.strftime('%Y-%m-%d %H:%M')} from the result files in this "
+             f"Written by `hatrl report` on {stamp} from the result files in this "
              "directory. Final return = mean episode return over the last 10% of a run's env steps; statistics "
              "across seeds: mean, IQM (interquartile mean) and 95% percentile-bootstrap CI of the mean. Only "
              "finished runs count.", ""]
@@ -419,8 +462,6 @@ def write_report(out: str | Path) -> Path:
             lines += [f"![{caption}]({png.relative_to(out).as_posix()})", "", f"*{caption}*", ""]
         for t in s.tables:
             lines += [t, ""]
-    path = out / "report.md"
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text("\n".join(lines))
-    tmp.replace(path)
-    return path
+        if clips and clips.get(e.name):
+            lines += [clips[e.name], ""]
+    return "\n".join(lines)

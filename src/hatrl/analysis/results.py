@@ -2,7 +2,7 @@
 
 A results directory needs only ``experiments/*.json`` (the manifests), each run's ``config.json`` and
 ``progress.csv``, and each rollout's ``rollout.json``: checkpoints are not read, so results committed without
-them still make the whole report.
+them still make the whole report (only its optional clips, :mod:`hatrl.analysis.clips`, render checkpoints).
 
 **Final return** of a run: the mean of ``episode_return_mean`` (itself the mean of the last episodes) over the
 rows in the last 10% of the run's env steps. One row is one noisy update; a tenth of the run (~15 updates at

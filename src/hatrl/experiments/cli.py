@@ -30,9 +30,21 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
+    from hatrl.analysis.clips import CLIP_SIZE, CLIP_STEPS
     from hatrl.analysis.report import write_report
 
-    path = write_report(Path(args.dir))
+    if not args.clips and (args.clip_steps is not None or args.clip_size is not None):
+        raise ConfigError("--clip-steps and --clip-size are the settings of --clips: add --clips")
+    size = CLIP_SIZE
+    if args.clip_size is not None:
+        try:
+            w, h = (int(v) for v in args.clip_size.lower().split("x"))
+        except ValueError:
+            raise ConfigError(f"--clip-size {args.clip_size!r}: give WIDTHxHEIGHT in pixels, e.g. 240x180") from None
+        size = (w, h)
+    path = write_report(Path(args.dir), clips=args.clips, clip_size=size,
+                        clip_steps=CLIP_STEPS if args.clip_steps is None else args.clip_steps,
+                        log=None if args.quiet else lambda line: print(line, flush=True))
     print(f"report: {path}")
     return 0
 
@@ -47,6 +59,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add ``experiment`` and ``report`` to the ``hatrl`` subcommands."""
+    from hatrl.analysis.clips import CLIP_SIZE, CLIP_STEPS
     from hatrl.experiments.specs import EXPERIMENTS, SCALES
 
     names = ", ".join([*EXPERIMENTS, "all"])
@@ -77,8 +90,17 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
     r = sub.add_parser("report", help="write DIR/report.md from an experiment's results",
                        description="Figures (PNG, PDF), tables and the paper's claims from the results in DIR "
-                       "(reads result files only; never trains).")
+                       "(reads result files only; never trains; --clips also renders the runs' saved policies).")
     r.add_argument("dir", metavar="DIR", help="a results directory written by `hatrl experiment`")
+    c = r.add_argument_group("clips (rendered headless: MUJOCO_GL=egl if unset)")
+    c.add_argument("--clips", action="store_true",
+                   help="also show a GIF of each arm's best and median seed on its target task, in DIR/clips/ "
+                   "(a few seconds per clip on a CPU; kept until its run's checkpoint changes)")
+    c.add_argument("--clip-steps", type=int, default=None,
+                   help=f"steps per clip (default: {CLIP_STEPS}: 10 s of the ant, 1.6 s of the walker)")
+    c.add_argument("--clip-size", default=None,
+                   help=f"WIDTHxHEIGHT of the clips in pixels (default: {CLIP_SIZE[0]}x{CLIP_SIZE[1]})")
+    c.add_argument("--quiet", action="store_true", help="no line per clip rendered")
     r.set_defaults(func=_cmd_report)
 
     x = sub.add_parser("export", help="copy a results directory without its checkpoints (what to commit)",
