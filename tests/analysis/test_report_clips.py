@@ -166,14 +166,17 @@ def test_a_second_report_keeps_the_clips_and_renders_only_what_a_newer_checkpoin
     os.utime(ckpt, (later, later))  # the run was trained on after its clip was made
     assert main(["report", str(out), *CLIP_ARGS]) == 0
     assert calls == [out / "runs" / "hat" / "seed2"] and _gifs(out) == EXPECTED
-    # other settings: every clip again
+    # other settings: every clip again (not rendered here: only counted)
+    monkeypatch.setattr(hatrl.video, "record_video", lambda run, path, **kw: (calls.append(run), path.write_bytes(
+        b"GIF89a"))[0])
     assert main(["report", str(out), "--clips", "--clip-steps", "3", "--clip-size", f"{W}x{H}", "--quiet"]) == 0
     assert len(calls) == 5
 
 
-def test_a_run_without_a_checkpoint_is_listed_as_not_rendered(results, tmp_path):
-    out = _copy(results, tmp_path)
-    (out / "runs" / "mcp" / "seed1" / "checkpoint.pt").unlink()  # as results exported without checkpoints
+def test_a_run_without_a_checkpoint_is_listed_as_not_rendered(rendered, tmp_path):
+    out = _copy(rendered, tmp_path)
+    (out / "runs" / "mcp" / "seed1" / "checkpoint.pt").unlink()  # as results exported without checkpoints...
+    (out / EXPECTED[3]).unlink()  # ... and without the clip: nothing to show
     assert main(["report", str(out), *CLIP_ARGS]) == 0
     assert _gifs(out) == [p for p in EXPECTED if "mcp_median" not in p]
     rep = (out / "report.md").read_text()

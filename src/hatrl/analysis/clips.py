@@ -236,8 +236,9 @@ def clips_markdown(clips: list[Clip], steps: int = CLIP_STEPS, error: str | None
     if error is not None:
         return "\n".join(lines + [f"**The clips could not be rendered**: {error}"])
     measures = " or ".join(sorted({c.measure for c in clips}))
-    lines += [f"Each arm's best and median seed by {measures} (as in the tables above; the median of an even "
-              "number of seeds is the worse of the middle two). A clip shows the final policy, deterministic: "
+    lines += [f"Each arm's best and median seed by {measures} (as in the tables above; ties go to the higher "
+              "final return, then to the lower seed; the median of an even number of seeds is the worse of the "
+              "middle two). A clip shows the final policy, deterministic: "
               f"the first {steps} steps of its first evaluation episode (seed 0), in real time at {CLIP_FPS} "
               "frames per second. Rendered by `hatrl report --clips`.", "", "| arm | best | median |", "|---|---|---|"]
     by_arm: dict[int, list[Clip]] = {}
