@@ -2,7 +2,7 @@
 
 A results directory needs only ``experiments/*.json`` (the manifests), each run's ``config.json`` and
 ``progress.csv``, and each rollout's ``rollout.json``: checkpoints are not read, so results committed without
-them still make the whole report.
+them still make the whole report (only its optional clips, :mod:`hatrl.analysis.clips`, render checkpoints).
 
 **Final return** of a run: the mean of ``episode_return_mean`` (itself the mean of the last episodes) over the
 rows in the last 10% of the run's env steps. One row is one noisy update; a tenth of the run (~15 updates at
@@ -23,6 +23,9 @@ from hatrl.analysis.curves import read_progress
 from hatrl.analysis.stats import Summary
 
 FINAL_FRACTION = 0.1
+PROGRESS_KEYS = (("goals_reached", "goals reached"), ("x_position", "x at the end (m)"))
+"""A task's progress measure, the first of these its info reports at episode end (ant goals; planar distance):
+the report tabulates it from the deterministic evaluations, and ranks seeds by it for the clips."""
 LEGACY_ABLATION_KEYS = {"HAT": "hat", "HAT w/o DR": "hat-no-dr", "HAT w/o UR": "hat-no-ur",
                         "HAT w/o DR, UR": "hat-no-dr-ur"}
 """Manifests written before the ablation's variants had keys of their own (``results/quick``) record every variant
