@@ -231,3 +231,20 @@ def test_evaluate_on_another_task_measures_the_transfer_gap_and_keeps_eval_json(
     assert "other observation or action spaces" in capsys.readouterr().err
     assert main(["evaluate", str(run), "--env-kwargs", "{}"]) == 2
     assert "--env-kwargs needs --task" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command,hint", [
+    ("train", "hatrl: interrupted; continue with the same command and --resume"),
+    ("evaluate", "hatrl: interrupted"),  # keeps nothing: run it again
+])
+def test_ctrl_c_says_how_to_go_on_for_the_command_interrupted(command, hint, monkeypatch, capsys, tmp_path):
+    import hatrl.cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(hatrl.cli, f"_cmd_{command}", interrupted)
+    argv = ["train", "--out", str(tmp_path / "r"), "--task", "hatrl/AntContinuousGoal-v0"] if command == "train" \
+        else ["evaluate", str(tmp_path)]
+    assert main(argv) == 130
+    assert capsys.readouterr().err.strip() == hint

@@ -49,6 +49,19 @@ def test_bad_video_arguments_fail_before_the_evaluation(ant_run, tmp_path, capsy
     assert not (tmp_path / "clip.avi").exists() and not (tmp_path / "c.gif").exists()
 
 
+def test_without_imageio_one_clear_error_before_the_evaluation(ant_run, tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "imageio" else
+                        find_spec(name, *a))
+    (ant_run / "eval.json").unlink(missing_ok=True)
+    assert main(["evaluate", str(ant_run), "--episodes", "1", "--video", str(tmp_path / "c.gif")]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "pip install 'hatrl[video]'" in err[0]
+    assert not (ant_run / "eval.json").exists() and not (tmp_path / "c.gif").exists()
+
+
 def test_without_a_renderer_one_clear_error_and_the_evaluation_is_kept(ant_run, tmp_path):
     out = tmp_path / "clip.gif"
     (ant_run / "eval.json").unlink(missing_ok=True)

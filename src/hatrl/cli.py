@@ -130,10 +130,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from hatrl.evaluation import evaluate
 
     if args.video:
-        from hatrl.video import FORMATS
+        from hatrl.video import FORMATS, check_writer_installed
 
         if Path(args.video).suffix not in FORMATS:  # before the episodes run, not after
             raise ConfigError(f"--video {args.video}: name the file .mp4 or .gif")
+        check_writer_installed()
     if args.env_kwargs is not None and args.task is None:
         raise ConfigError("--env-kwargs needs --task (the run's own task keeps its own keywords)")
     env_kwargs = args.env_kwargs
@@ -287,8 +288,20 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
+INTERRUPT_HINTS = {
+    "train": "continue with the same command and --resume",
+    "transfer": "continue with the same command and --resume",
+    "experiment": "rerun the same command to continue (finished jobs are kept)",
+    "demo": "rerun the same command to continue (finished jobs are kept)",
+    "report": "rerun the same command (the clips rendered so far are kept)",
+}
+"""What ``hatrl`` says after Ctrl-C, by command: how to go on without losing what was done (the other commands
+keep nothing and are simply run again)."""
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the ``hatrl`` command; returns the exit status. Every error is formatted here, as one line."""
+    args = None
     try:
         args = make_parser().parse_args(argv)
         if getattr(args, "video", None) or getattr(args, "snapshot", None) or getattr(args, "clips", False):
@@ -306,7 +319,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hatrl: error: {_one_line(os_error_message(e, 'at'))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("hatrl: interrupted; continue with --resume", file=sys.stderr)
+        hint = INTERRUPT_HINTS.get(getattr(args, "command", None), "")
+        print(f"hatrl: interrupted{'; ' + hint if hint else ''}", file=sys.stderr)
         return 130
 
 

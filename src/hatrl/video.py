@@ -68,6 +68,14 @@ def _measure(info: dict[str, Any], family: str) -> str:
     return f"distance {float(info.get('x_position', 0.0)):.1f} m, obstacles {int(info.get('obstacles_passed', 0))}"
 
 
+def check_writer_installed() -> None:
+    """Raise a :class:`ConfigError` naming the fix when imageio (the ``video`` extra) is not installed."""
+    import importlib.util
+
+    if importlib.util.find_spec("imageio") is None:
+        raise ConfigError("writing videos needs imageio, which is not installed: pip install 'hatrl[video]'")
+
+
 def _writer(path: Path, fps: int) -> Any:
     import imageio.v2 as imageio
 
@@ -99,6 +107,7 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
         raise ConfigError(f"--video {path}: name the file .mp4 or .gif")
     if episodes < 1 or (max_steps is not None and max_steps < 1) or width < 16 or height < 16:
         raise ConfigError("video episodes and steps must be >= 1, width and height >= 16 pixels")
+    check_writer_installed()
     os.environ.setdefault("MUJOCO_GL", "egl")  # read when mujoco is first imported: the CLI sets it earlier
 
     from hatrl.envs import TASKS

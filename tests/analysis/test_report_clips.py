@@ -198,11 +198,11 @@ def test_without_a_renderer_one_clear_error_and_the_report_is_written(results, t
     rep = (out / "report.md").read_text()
     assert "| method | mean |" in rep and re.search(r"\]\(figures/[^)]+\.png\)", rep)  # the rest of the report
     assert "**The clips could not be rendered**: MuJoCo could not render" in rep
-    assert _gifs(out) == [] and not list((out / "clips").rglob(".tmp-*"))
+    assert not (out / "clips").exists()  # nothing rendered: no empty clips/ left behind
 
 
 def test_an_interrupted_rendering_leaves_no_partial_clip_and_the_report_without_clips(results, tmp_path,
-                                                                                     monkeypatch):
+                                                                                     monkeypatch, capsys):
     import hatrl.video
 
     frames = []
@@ -217,7 +217,9 @@ def test_an_interrupted_rendering_leaves_no_partial_clip_and_the_report_without_
     monkeypatch.setattr(hatrl.video, "_render", interrupted)
     out = _copy(results, tmp_path)
     assert main(["report", str(out), *CLIP_ARGS]) == 130
-    assert not list((out / "clips").rglob("*.gif")) and not list((out / "clips").rglob(".tmp-*"))
+    assert capsys.readouterr().err.strip() == \
+        "hatrl: interrupted; rerun the same command (the clips rendered so far are kept)"
+    assert not (out / "clips").exists()  # interrupted in the first clip: nothing kept, no partial GIF
     rep = (out / "report.md").read_text()
     assert "| method | mean |" in rep and "### Clips" not in rep
 
@@ -231,3 +233,14 @@ def test_bad_clip_arguments_fail_before_anything_is_written(results, tmp_path, c
     assert main(["report", str(out), "--clip-steps", "50"]) == 2
     assert "add --clips" in capsys.readouterr().err
     assert not (out / "report.md").exists() and not (out / "clips").exists()
+
+
+def test_export_leaves_out_the_clip_of_a_rendering_killed_midway(rendered, tmp_path):
+    from hatrl.experiments.suite import export_results
+
+    out = _copy(rendered, tmp_path)
+    killed = out / "clips" / "comparison" / PANEL / ".tmp-hat_best_seed1.gif"  # what a hard kill leaves
+    killed.write_bytes(b"GIF89a partial")
+    export_results(out, tmp_path / "exported")
+    assert _gifs(tmp_path / "exported") == EXPECTED
+    assert not list((tmp_path / "exported").rglob(".tmp-*"))

@@ -207,7 +207,15 @@ def render_clips(out: Path, clips: list[Clip], steps: int = CLIP_STEPS, size: tu
                 (out / rel).unlink(missing_ok=True)
                 del index[rel]
     finally:  # interrupted too: the clips finished so far stay cached
-        _write_atomic(root / INDEX, json.dumps(index, indent=1, sort_keys=True))
+        if index:
+            _write_atomic(root / INDEX, json.dumps(index, indent=1, sort_keys=True))
+        else:  # nothing rendered (no renderer, no checkpoints): leave no empty clips/ behind
+            (root / INDEX).unlink(missing_ok=True)
+            for d in sorted((p for p in root.rglob("*") if p.is_dir()), key=lambda p: -len(p.parts)):
+                if not any(d.iterdir()):
+                    d.rmdir()
+            if not any(root.iterdir()):
+                root.rmdir()
     return error
 
 
