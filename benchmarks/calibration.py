@@ -128,6 +128,15 @@ CANDIDATES: dict[str, dict] = {
     "ant-zoo-hat-norm-k4": {**_ZOO, "env_kwargs": {},
                             "hat": {**CANDIDATES_K4_HAT, "gating_std_grad": True, "gating_normalized": True},
                             "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    # the same with the gates starting to vary with (s, g) (gating_init_gain 1): the default start is symmetric
+    # (every gate 0.5 and every primitive's mean ~0, so every primitive gets the same gradient and the gating none)
+    "ant-zoo-hat-norm-g1": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_normalized": True,
+                                                             "gating_init_gain": 1.0},
+                            "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    "ant-zoo-hat-norm-g1-k4": {**_ZOO, "env_kwargs": {},
+                               "hat": {**CANDIDATES_K4_HAT, "gating_std_grad": True, "gating_normalized": True,
+                                       "gating_init_gain": 1.0},
+                               "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     # the 4-primitive composite without DR and UR (MCP's pretraining): what does DR cost the composite's learning?
     "ant-zoo-hat-meangrad-k4-nodr": {**_ZOO, "env_kwargs": {}, "hat": CANDIDATES_K4_HAT,
                                      "hat_method": {"alpha": 0.0, "beta": 0.0},

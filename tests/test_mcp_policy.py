@@ -166,6 +166,26 @@ def test_gates_start_at_gating_init_weight_and_a_reset_restores_it() -> None:
             make(gating_init_weight=bad)
 
 
+def test_gating_init_gain_starts_the_gates_varying_with_the_goal_and_a_reset_keeps_it() -> None:
+    obs = batch(n=256)
+    moved = {**obs, "goal": obs["goal"].flip(0)}  # the same states, other goals
+
+    def goal_effect(p: MCPPolicy) -> float:  # how much the gates change when only the goal changes
+        return float((p.act(obs, {}).extras["weights"] - p.act(moved, {}).extras["weights"]).abs().mean())
+
+    symmetric, varied = make(), make(gating_init_gain=1.0)
+    assert goal_effect(symmetric) < 2e-3  # the default: every gate at 0.5 whatever the goal
+    assert goal_effect(varied) > 0.02  # 10x the default's at least
+    before = goal_effect(varied)
+    varied.reset_gating(generator_seed=3)  # transfer's re-initialization keeps the policy's gain
+    assert goal_effect(varied) > 0.02 and goal_effect(varied) != before
+    w = varied.act(obs, {}).extras["weights"]
+    assert abs(float(w.mean()) - 0.5) < 0.1  # still around gating_init_weight on average
+    for bad in (-0.1, 11.0, "1"):
+        with pytest.raises(ValueError, match="gating_init_gain"):
+            make(gating_init_gain=bad)
+
+
 def test_parameter_groups_are_disjoint_and_cover_everything() -> None:
     p = make()
     groups = p.parameter_groups()

@@ -235,6 +235,15 @@ class MCPPolicy(Policy):
             (the default: the regularizers off) is MCP's own pretraining, and the setting for transfer (J_RL
             only); HAT's values are the ``hat`` method's (:mod:`hatrl.methods.hat`). Plain attributes: a
             schedule may change them between phases.
+        gating_init_gain: orthogonal gain of the gating's output layer, at construction and when
+            :meth:`reset_gating` re-initializes it for transfer. ``0.01`` (default, the PPO practice for output
+            layers): every gate starts at ``gating_init_weight`` whatever the state and goal. Together with
+            near-zero primitive means (``mean_init_gain``) that start is symmetric: every primitive gets the same
+            gradient (each is weighted by the same gate), so they stay alike, and the gating's own gradient,
+            through the differences of the primitives' means, is near zero. The composite then learns as a
+            goal-blind policy until DR's push and the initial noise break the symmetry. A gain near ``1`` starts
+            the gates varying with ``(s, g)`` (logits of std ~1 around their bias), so each primitive is trained
+            most on the goals where its gate is open and the primitives specialize from the first update.
         state_key, goal_key: the Dict keys.
     """
 
@@ -249,7 +258,7 @@ class MCPPolicy(Policy):
                  alpha: float = 0.0, beta: float = 0.0, kl_max: float | None = DEFAULT_KL_MAX,
                  ur_mode: URMode = DEFAULT_UR_MODE, dr_std_grad: bool = DEFAULT_DR_STD_GRAD,
                  state_dependent_std: bool = True, gating_init_weight: float = 0.5,
-                 gating_std_grad: bool = True, gating_normalized: bool = False,
+                 gating_std_grad: bool = True, gating_normalized: bool = False, gating_init_gain: float = 0.01,
                  state_key: str = "state",
                  goal_key: str = "goal") -> None:
         super().__init__()
@@ -311,8 +320,13 @@ class MCPPolicy(Policy):
         if self.goal_dim:
             gating["goal"] = mlp(self.goal_dim, gating_goal_hidden, None, activation)
             head_in += _out_dim(gating["goal"], self.goal_dim)
-        # out_gain 0.01: logits start near 0, i.e. every w near 0.5, every primitive used alike.
-        gating["head"] = mlp(head_in, gating_hidden, k, activation, out_gain=0.01)
+        if not (isinstance(gating_init_gain, int | float) and 0.0 <= gating_init_gain <= 10.0):
+            raise ValueError(f"gating_init_gain must lie in [0, 10] (the orthogonal gain of the gating's output "
+                             f"layer), got {gating_init_gain!r}")
+        self.gating_init_gain = float(gating_init_gain)
+        # out_gain 0.01 (default): logits start near their bias, every w near gating_init_weight, every primitive
+        # used alike; a larger gain starts the gates varying with (s, g) (see gating_init_gain).
+        gating["head"] = mlp(head_in, gating_hidden, k, activation, out_gain=self.gating_init_gain)
         self.gating = nn.ModuleDict(gating)
         if not (isinstance(gating_init_weight, int | float) and 0.0 < gating_init_weight < 1.0):
             raise ValueError(f"gating_init_weight must lie in (0, 1) (every gate's initial sigmoid output), got "
@@ -480,7 +494,7 @@ class MCPPolicy(Policy):
         _reinit_mlp_(self.gating["state"], None, gen)
         if "goal" in self.gating:
             _reinit_mlp_(self.gating["goal"], None, gen)
-        _reinit_mlp_(self.gating["head"], 0.01, gen)
+        _reinit_mlp_(self.gating["head"], self.gating_init_gain, gen)
         self._init_gating_bias()
 
     def reset_group(self, name: str) -> None:
