@@ -161,6 +161,14 @@ CANDIDATES: dict[str, dict] = {
     # the same PPO on Gymnasium's own Walker2d-v5 (flat ground): is WalkerTerrain harder to learn, or is it PPO?
     "walker2d-stock-w2d": {"task": "Walker2d-v5", "env_kwargs": {}, "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
+    # the composite on the cheetah: no goal to steer by (the gating reads the state), so what holds the ant's
+    # composite back (steering through the gates alone) does not apply; the exact gradient as it is, and the
+    # rescaled gates that start varying with the state
+    "cheetah-zoo-hat": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}, "hat": _PSTD,
+                        "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    "cheetah-zoo-hat-norm-g1": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
+                                "hat": {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0},
+                                "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
 }
@@ -412,8 +420,12 @@ def steering(runs: Path, cands: list[str]) -> str:
              f"episode of each run's final deterministic policy, each with {STEER_DIRECTIONS} goals 5 m away in "
              "evenly spread directions. Steering = std of the action across the goal directions / rms action (0: "
              "the policy ignores the goal). Gates: their mean, and their std across the directions.", "",
-             "| candidate | method | seed | env steps | steering | rms action | gates mean | gates std across goals |",
-             "|---|---|---:|---:|---:|---:|---:|---:|"]
+             "A composite's rms primitive action: the rms of its primitives' own means (clipped to the action "
+             "box) on the same states; well above its rms action, the weighted mean averages the primitives "
+             "out.", "",
+             "| candidate | method | seed | env steps | steering | rms action | rms primitive action | gates mean | "
+             "gates std across goals |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     angles = np.linspace(0.0, 2.0 * np.pi, STEER_DIRECTIONS, endpoint=False)
     ring = 5.0 * np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # [D, 2]
     for cand in cands:
@@ -441,13 +453,18 @@ def steering(runs: Path, cands: list[str]) -> str:
                 step = engine.policy.act(o, {}, deterministic=True)
             act = step.actions.numpy().reshape(len(states), STEER_DIRECTIONS, -1)
             steer = float(np.sqrt(act.var(axis=1).mean(axis=-1)).mean() / np.sqrt((act ** 2).mean()))
+            prim = "–"
+            if hasattr(engine.policy, "primitive_params"):  # each primitive's own action: the composite's
+                with torch.no_grad():  # is a weighted mean of these
+                    mu, _ = engine.policy.primitive_params(o["state"].float())
+                prim = f"{float(np.sqrt((np.clip(mu.numpy(), -1, 1) ** 2).mean())):.3f}"
             w = step.extras.get("weights")
             gates = ("–", "–") if w is None else (
                 f"{float(w.mean()):.3f}",
                 f"{float(w.numpy().reshape(len(states), STEER_DIRECTIONS, -1).std(axis=1).mean()):.3f}")
             envs.close()
             lines.append(f"| {cand} | {d.parent.name} | {d.name[4:]} | {st['counters']['env_steps']} | "
-                         f"{steer:.3f} | {float(np.sqrt((act ** 2).mean())):.3f} | {gates[0]} | {gates[1]} |")
+                         f"{steer:.3f} | {float(np.sqrt((act ** 2).mean())):.3f} | {prim} | {gates[0]} | {gates[1]} |")
     text = "\n".join(lines) + "\n"
     (RESULTS / f"{NAME}_steering.md").write_text(text)
     return text
