@@ -170,6 +170,7 @@ def test_gating_init_gain_starts_the_gates_varying_with_the_goal_and_a_reset_kee
     obs = batch(n=256)
     moved = {**obs, "goal": obs["goal"].flip(0)}  # the same states, other goals
 
+    @torch.no_grad()
     def goal_effect(p: MCPPolicy) -> float:  # how much the gates change when only the goal changes
         return float((p.act(obs, {}).extras["weights"] - p.act(moved, {}).extras["weights"]).abs().mean())
 
