@@ -180,7 +180,7 @@ def test_gating_init_gain_starts_the_gates_varying_with_the_goal_and_a_reset_kee
     before = goal_effect(varied)
     varied.reset_gating(generator_seed=3)  # transfer's re-initialization keeps the policy's gain
     assert goal_effect(varied) > 0.02 and goal_effect(varied) != before
-    w = varied.act(obs, {}).extras["weights"]
+    w = varied.act(obs, {}).extras["weights"].detach()
     assert abs(float(w.mean()) - 0.5) < 0.1  # still around gating_init_weight on average
     for bad in (-0.1, 11.0, "1"):
         with pytest.raises(ValueError, match="gating_init_gain"):
