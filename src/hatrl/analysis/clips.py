@@ -136,12 +136,6 @@ def _read_index(d: Path) -> dict[str, Any]:
         return {}
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
 def _tmp(path: Path) -> Path:
     """Where ``path`` is rendered before its rename: hidden, and still ``.gif`` (:func:`record_video` writes by the
     suffix)."""
@@ -154,7 +148,7 @@ def render_clips(out: Path, clips: list[Clip], steps: int = CLIP_STEPS, size: tu
     be rendered. Returns None, or the renderer's error message when MuJoCo cannot render at all (the remaining
     clips are then left as they are: each would fail the same way)."""
     from hatrl.errors import HatrlError
-    from hatrl.runs import CHECKPOINT
+    from hatrl.runs import CHECKPOINT, atomic_write_text
     from hatrl.video import RenderError, record_video
 
     root = out / CLIPS_DIR
@@ -208,7 +202,7 @@ def render_clips(out: Path, clips: list[Clip], steps: int = CLIP_STEPS, size: tu
                 del index[rel]
     finally:  # interrupted too: the clips finished so far stay cached
         if index:
-            _write_atomic(root / INDEX, json.dumps(index, indent=1, sort_keys=True))
+            atomic_write_text(root / INDEX, json.dumps(index, indent=1, sort_keys=True))
         else:  # nothing rendered (no renderer, no checkpoints): leave no empty clips/ behind
             (root / INDEX).unlink(missing_ok=True)
             for d in sorted((p for p in root.rglob("*") if p.is_dir()), key=lambda p: -len(p.parts)):

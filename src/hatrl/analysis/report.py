@@ -10,7 +10,6 @@ legend label; a key no method has is an error, and a claim whose series the resu
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import time
 from collections.abc import Callable
@@ -398,8 +397,10 @@ def write_report(out: str | Path, *, clips: bool = False, clip_steps: int = CLIP
     if clips and (clip_steps < 1 or min(clip_size) < 16):
         raise ConfigError(f"clips need at least 1 step and 16x16 pixels, got {clip_steps} steps at "
                           f"{clip_size[0]}x{clip_size[1]}")
-    if clips and importlib.util.find_spec("imageio") is None:
-        raise ConfigError("--clips writes GIFs with imageio, which is not installed: pip install 'hatrl[video]'")
+    if clips:
+        from hatrl.video import check_writer_installed
+
+        check_writer_installed()
     exps = load_results(out)
     fig_dir = out / "figures"
     unknown = [f"{e.name} (section {e.section!r})" for e in exps if e.section not in SECTIONS]
@@ -408,26 +409,22 @@ def write_report(out: str | Path, *, clips: bool = False, clip_steps: int = CLIP
                           f"{', '.join(unknown)}; the sections are {', '.join(SECTIONS)}: remove them, or plan "
                           "them with Experiment(section=...)")
     sections = [(e, SECTIONS[e.section](e, fig_dir)) for e in exps]
+    from hatrl.runs import atomic_write_text
+
     stamp = time.strftime("%Y-%m-%d %H:%M")
     path = out / "report.md"
-    _write_text(path, _markdown(out, stamp, sections))
+    atomic_write_text(path, _markdown(out, stamp, sections))
     if not clips:
         return path
     planned = {e.name: plan_clips(e) for e in exps}
     error = render_clips(out, [c for cs in planned.values() for c in cs], clip_steps, clip_size, log)
-    _write_text(path, _markdown(out, stamp, sections,
+    atomic_write_text(path, _markdown(out, stamp, sections,
                                 {name: clips_markdown(cs, clip_steps, error) for name, cs in planned.items()}))
     if error is not None:
         from hatrl.video import RenderError
 
         raise RenderError(f"{error}. {path} is written, without the clips")
     return path
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def _markdown(out: Path, stamp: str, sections: list[tuple[ExperimentResults, Section]],
