@@ -169,6 +169,15 @@ CANDIDATES: dict[str, dict] = {
     "cheetah-zoo-hat-norm-g1": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
                                 "hat": {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0},
                                 "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    # is it the averaging of diverse primitives (findings item 8)? Fewer primitives, and no DR (no push apart)
+    "cheetah-zoo-hat-norm-g1-k4": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
+                                   "hat": {**CANDIDATES_K4_HAT, "gating_std_grad": True, "gating_normalized": True,
+                                           "gating_init_gain": 1.0},
+                                   "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    "cheetah-zoo-hat-norm-g1-nodr": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
+                                     "hat": {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0},
+                                     "hat_method": {"alpha": 0.0, "beta": 0.0},
+                                     "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
 }
