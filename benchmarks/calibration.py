@@ -161,9 +161,9 @@ CANDIDATES: dict[str, dict] = {
     # the same PPO on Gymnasium's own Walker2d-v5 (flat ground): is WalkerTerrain harder to learn, or is it PPO?
     "walker2d-stock-w2d": {"task": "Walker2d-v5", "env_kwargs": {}, "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
-    # the composite on the cheetah: no goal to steer by (the gating reads the state), so what holds the ant's
-    # composite back (steering through the gates alone) does not apply; the exact gradient as it is, and the
-    # rescaled gates that start varying with the state
+    # the composite on the cheetah: its task information is the terrain ahead (16 heights), which the gating reads
+    # and the primitives do not, so it must time its jumps through the gates as the ant steers through them;
+    # the exact gradient as it is, and the rescaled gates that start varying with (s, g)
     "cheetah-zoo-hat": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}, "hat": _PSTD,
                         "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     "cheetah-zoo-hat-norm-g1": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
@@ -431,15 +431,15 @@ def steering(runs: Path, cands: list[str]) -> str:
              "the policy ignores the goal). Gates: their mean, and their std across the directions.", "",
              "A composite's rms primitive action: the rms of its primitives' own means (clipped to the action "
              "box) on the same states; well above its rms action, the weighted mean averages the primitives "
-             "out.", "",
+             "out. Other tasks than the ant (no goal directions to try): the action sizes only, on the episode's own "
+             "observations.", "",
              "| candidate | method | seed | env steps | steering | rms action | rms primitive action | gates mean | "
              "gates std across goals |",
              "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     angles = np.linspace(0.0, 2.0 * np.pi, STEER_DIRECTIONS, endpoint=False)
     ring = 5.0 * np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # [D, 2]
     for cand in cands:
-        if CANDIDATES[cand]["task"] != ANT:
-            continue
+        ant = CANDIDATES[cand]["task"] == ANT  # elsewhere: the sizes of the actions only, on the episode's own goals
         for d in sorted((runs / cand).glob("*/seed*")):
             if not (d / "checkpoint.pt").exists():
                 continue
@@ -448,19 +448,22 @@ def steering(runs: Path, cands: list[str]) -> str:
             engine.policy.load_state_dict(st["policy"])
             engine.obs_norm.load_state_dict(st["obs_norm"])
             states: list[np.ndarray] = []
+            goals: list[np.ndarray] = []
             raw, _ = envs.reset(seed=0)
             with torch.no_grad():
                 for _ in range(STEER_STEPS):
                     states.append(raw["state"][0].copy())
+                    goals.append(raw["goal"][0].copy())
                     o = {k: torch.from_numpy(v) for k, v in engine.obs_norm.normalize(raw).items()}
                     raw, _, term, trunc, _ = envs.step(engine.policy.act(o, {}, deterministic=True).actions.numpy())
                     if term[0] or trunc[0]:
                         break
-                s = np.repeat(np.stack(states), STEER_DIRECTIONS, axis=0)  # [T * D, S]
-                g = np.tile(ring, (len(states), 1))
+                n_dirs = STEER_DIRECTIONS if ant else 1
+                s = np.repeat(np.stack(states), n_dirs, axis=0)  # [T * D, S]
+                g = np.tile(ring, (len(states), 1)) if ant else np.stack(goals)
                 o = {k: torch.from_numpy(v) for k, v in engine.obs_norm.normalize({"state": s, "goal": g}).items()}
                 step = engine.policy.act(o, {}, deterministic=True)
-            act = step.actions.numpy().reshape(len(states), STEER_DIRECTIONS, -1)
+            act = step.actions.numpy().reshape(len(states), n_dirs, -1)
             steer = float(np.sqrt(act.var(axis=1).mean(axis=-1)).mean() / np.sqrt((act ** 2).mean()))
             prim = "–"
             if hasattr(engine.policy, "primitive_params"):  # each primitive's own action: the composite's
@@ -470,10 +473,11 @@ def steering(runs: Path, cands: list[str]) -> str:
             w = step.extras.get("weights")
             gates = ("–", "–") if w is None else (
                 f"{float(w.mean()):.3f}",
-                f"{float(w.numpy().reshape(len(states), STEER_DIRECTIONS, -1).std(axis=1).mean()):.3f}")
+                f"{float(w.numpy().reshape(len(states), n_dirs, -1).std(axis=1).mean()):.3f}" if ant else "–")
             envs.close()
+            steer_cell = f"{steer:.3f}" if ant else "–"
             lines.append(f"| {cand} | {d.parent.name} | {d.name[4:]} | {st['counters']['env_steps']} | "
-                         f"{steer:.3f} | {float(np.sqrt((act ** 2).mean())):.3f} | {prim} | {gates[0]} | {gates[1]} |")
+                         f"{steer_cell} | {float(np.sqrt((act ** 2).mean())):.3f} | {prim} | {gates[0]} | {gates[1]} |")
     text = "\n".join(lines) + "\n"
     (RESULTS / f"{NAME}_steering.md").write_text(text)
     return text
