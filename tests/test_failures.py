@@ -151,8 +151,13 @@ class SmallDisk:
     """Every file opened for writing under ``root`` shares ``capacity`` bytes (what is already there counts):
     a write that does not fit writes what fits, then raises ENOSPC, as a full disk does."""
 
-    def __init__(self, root: Path, capacity: int) -> None:
+    def __init__(self, root: Path, capacity: int, fills_at_checkpoint: int | None = None) -> None:
+        """``fills_at_checkpoint=n``: the disk is roomy until the n-th checkpoint write begins, then holds only
+        what is on it plus a few bytes, so that write fails whatever the files' sizes (a capacity computed from a
+        reference run's sizes was off by the few bytes that timings and paths vary by, and failed one update
+        early on another machine)."""
         self.root, self.capacity, self.real = root, capacity, builtins.open
+        self.fills_at, self.checkpoint_writes = fills_at_checkpoint, 0
 
     def used(self) -> int:
         return sum(f.stat().st_size for f in self.root.rglob("*") if f.is_file())
@@ -160,6 +165,11 @@ class SmallDisk:
     def open(self, file, mode="r", *args, **kwargs):
         fh = self.real(file, mode, *args, **kwargs)
         if isinstance(file, str | os.PathLike) and Path(file).is_relative_to(self.root) and set(mode) & set("wax+"):
+            name = Path(file).name
+            if self.fills_at is not None and name.startswith(CHECKPOINT + ".") and name.endswith(".tmp"):
+                self.checkpoint_writes += 1
+                if self.checkpoint_writes == self.fills_at:
+                    self.capacity = self.used() + 64
             return _Limited(fh, self)
         return fh
 
@@ -192,13 +202,9 @@ def test_a_disk_that_fills_during_a_run_is_one_line_and_the_last_checkpoint_surv
                                                                                      monkeypatch):
     ref = tmp_path / "ref"  # the same run, two updates, on a roomy disk: what the survivor must hold
     assert run_cli(train_args(ref, steps=128), capsys)[0] == 0
-    # an atomic write needs room for the old checkpoint and the new one: update 2's fits, update 3's (one more
-    # progress row on the disk) does not
-    row = len((ref / "progress.csv").read_text().splitlines()[-1]) + 1
-    room = sum(f.stat().st_size for f in ref.iterdir()) + (ref / CHECKPOINT).stat().st_size + row // 2
     run = tmp_path / "disk" / "run"
     run.parent.mkdir()
-    disk = SmallDisk(run.parent, room)
+    disk = SmallDisk(run.parent, capacity=1 << 40, fills_at_checkpoint=3)  # full while update 3's is written
     monkeypatch.setattr(builtins, "open", disk.open)
     code, _, err = run_cli(train_args(run, steps=256), capsys)
     assert code == 2
