@@ -3,6 +3,8 @@ during transfer, because the normalization statistics of the keys it reads are f
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -91,3 +93,25 @@ def test_flat_and_pretraining_runs_keep_updating_every_statistic(tmp_path):
         engine.iterate()
         envs.close()
         assert all(engine.obs_norm.stats[k].count == counts[k] + 64 for k in counts), method
+
+
+def test_freeze_obs_norm_off_lets_every_statistic_adapt_and_the_frozen_primitives_drift(tmp_path):
+    """The switch that measures what the freezing does (issue 15, item 4): off, MCP's frozen primitives keep
+    their parameters but not their function of the raw state."""
+    src = train(tiny_config(TASK, method="mcp", policy_kwargs=SMALL), tmp_path / "src", progress=False)
+    cfg = tiny_config(TASK, method="mcp", policy_kwargs=SMALL, init_from=str(src), seed=5, total_steps=64 * 2)
+    cfg = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, freeze_obs_norm=False))
+    engine, envs = build(cfg)
+    init_transfer(cfg, engine)
+    engine.reset(cfg.seed)
+    raw = _raw_observations()
+    try:
+        params = [p.detach().clone() for p in engine.policy.parameter_groups()["primitives"]]
+        count = engine.obs_norm.stats["state"].count
+        before = _outputs(engine, raw)["primitives"]
+        engine.iterate()
+        assert engine.obs_norm.stats["state"].count == count + 64
+        assert all(torch.equal(a, b) for a, b in zip(params, engine.policy.parameter_groups()["primitives"]))
+        assert not torch.equal(before, _outputs(engine, raw)["primitives"])
+    finally:
+        envs.close()

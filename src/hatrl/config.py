@@ -43,6 +43,10 @@ class PPOConfig:
     adam_eps: float = _f(1e-5, "Adam epsilon (CleanRL/SB3 PPO use 1e-5)")
     norm_obs: bool = _f(True, "running mean/std normalization of observations (per Dict key)")
     norm_reward: bool = _f(True, "scale rewards by the running std of the discounted return")
+    freeze_obs_norm: bool = _f(True, "freeze the normalization statistics of the observation keys that a frozen "
+                                     "parameter group reads, while it is frozen, so that it stays the same "
+                                     "function of the raw state (false: every statistic adapts in every update, "
+                                     "the behaviour before; for measuring what the freezing does)")
     clip_obs: float = _f(10.0, "clip normalized observations to [-clip_obs, clip_obs]")
     clip_reward: float = _f(10.0, "clip scaled rewards to [-clip_reward, clip_reward]")
     kernels: str = _f("numpy-flat", "the engine's fast path (hatrl.kernels): numpy (numpy rollout inference and "

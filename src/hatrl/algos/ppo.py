@@ -197,7 +197,10 @@ class PPO:
     def frozen_obs_keys(self) -> frozenset[str]:
         """The observation keys whose normalization statistics stay fixed in this update: those read by a group
         the schedule freezes in it (:meth:`~hatrl.policies.base.Policy.group_inputs`), so a frozen group's
-        action distribution stays the same function of the raw state. ``""`` is a Box space's one key."""
+        action distribution stays the same function of the raw state. ``""`` is a Box space's one key. None
+        with ``freeze_obs_norm`` off."""
+        if not self.p.freeze_obs_norm:
+            return frozenset()
         trainable = self.schedule.trainable(self.update_idx, list(self.groups))
         keys: set[str] = set()
         for group, reads in self.policy.group_inputs().items():
