@@ -50,11 +50,9 @@ def _step_us(net: nn.Module, x: torch.Tensor) -> float:
 
 
 def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            return next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or platform.machine()
+    from hatrl.runs import cpu_name
+
+    return cpu_name()
 
 
 CONFIGS = {

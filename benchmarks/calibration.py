@@ -297,12 +297,9 @@ def summarize(runs: Path, marks: list[int]) -> str:
     groups: dict[tuple[str, str], dict[int, list[dict]]] = {}
     for r in rows:
         groups.setdefault((r["candidate"], r["method"]), {}).setdefault(r["seed"], []).append(r)
-    cpu = platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    from hatrl.runs import cpu_name
+
+    cpu = cpu_name()
     head = " | ".join(f"skill @ {m / 1e6:g}M" for m in marks)
     lines = [
         "# Calibration: skill curves of flat PPO and HAT pretraining", "",

@@ -112,10 +112,9 @@ def one_update(engine) -> tuple[float, float, int]:
 
 
 def _cpu() -> str:
-    try:
-        return next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
-    except (OSError, StopIteration):
-        return platform.processor() or platform.machine()
+    from hatrl.runs import cpu_name
+
+    return cpu_name()
 
 
 def main() -> None:

@@ -150,12 +150,10 @@ def _welch(a: list[float], b: list[float]) -> float:
 
 def write(rows: list[dict], versions: list[str], seeds: int, steps: int) -> str:
     import gymnasium
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+
+    from hatrl.runs import cpu_name
+
+    cpu = cpu_name()
     a, b = versions[0], versions[-1]
     lines = [
         f"# Task physics across MuJoCo versions: {a} vs {b}", "",

@@ -125,14 +125,9 @@ def _cell(costs: dict[str, float], key: str, episode_us: float | None = None) ->
 
 
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    from hatrl.runs import cpu_name
+
+    cpu = cpu_name()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (f"{cpu}, {os.cpu_count()} cores (load average {load:.1f} at the start); Python "
             f"{platform.python_version()}, numpy {np.__version__}, mujoco {mujoco.__version__}, gymnasium "

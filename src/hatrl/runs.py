@@ -63,6 +63,16 @@ def versions() -> dict[str, str]:
     return out
 
 
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else what :mod:`platform` knows: the machine beside every
+    timing a benchmark reports (machines differ between sessions; only ratios from one run compare)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            return next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
 def csv_key(key: str) -> str:
     """progress.csv column of a logging key: the engine's namespaces dropped, a method's (``hat/``) kept."""
     for ns in _NAMESPACES:
