@@ -178,6 +178,12 @@ CANDIDATES: dict[str, dict] = {
                                      "hat": {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0},
                                      "hat_method": {"alpha": 0.0, "beta": 0.0},
                                      "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    # issue 16's learning check on the composite that learns its skill: 8 envs x 64 steps (the same 512 per update)
+    "cheetah-zoo-hat-norm-g1-nodr-8env": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
+                                          "hat": {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0},
+                                          "hat_method": {"alpha": 0.0, "beta": 0.0},
+                                          "ppo": {**_ZOO["ppo"], "kernels": "numpy", "n_steps": 64},
+                                          "train": {"n_envs": 8}},
     # DR's bound (findings item 11): the bound is an attractor in nats per dimension, so as PPO shrinks the stds
     # it holds the primitives' means ever closer (2 nats = 2 std apart); without DR they settle ~13 nats apart
     "cheetah-zoo-hat-norm-g1-kl10": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
