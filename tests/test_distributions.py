@@ -175,3 +175,15 @@ def test_normalized_entropy_by_hand() -> None:
     assert normalized_entropy(torch.tensor([w])).item() == pytest.approx(ref, rel=1e-6)
     assert normalized_entropy(torch.zeros(1, 4)).item() == pytest.approx(math.log(4), rel=1e-6)
     assert normalized_entropy(torch.tensor([[0.0, 0.7, 0.0]])).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_normalized_entropy_has_a_finite_gradient_where_a_sigmoid_gate_underflows_to_zero() -> None:
+    logits = torch.tensor([[-120.0, 0.3, 2.0, -1.0]], requires_grad=True)  # sigmoid(-120) == 0 in float32
+    w = torch.sigmoid(logits)
+    assert w[0, 0].item() == 0.0
+    normalized_entropy(w).sum().backward()
+    assert torch.isfinite(logits.grad).all(), logits.grad
+    assert logits.grad[0, 0].item() == 0.0  # the closed gate's derivative is 0; the others' as without it
+    live = logits.detach()[:, 1:].clone().requires_grad_(True)
+    normalized_entropy(torch.sigmoid(live)).sum().backward()
+    torch.testing.assert_close(logits.grad[:, 1:], live.grad)

@@ -242,6 +242,9 @@ MCP_CASES = {
                                         "gating_goal_hidden": ()},
     "gating-normalized": {"state_dependent_std": False, "gating_normalized": True, "gating_init_weight": 0.7},
     "gating-normalized-mean-grad-only": {"gating_normalized": True, "gating_std_grad": False},
+    "gating-temperature": {"state_dependent_std": False, "gating_normalized": True, "gating_temperature": 0.25,
+                           "gating_init_gain": 1.0, "gating_state_hidden": (), "gating_goal_hidden": ()},
+    "gating-temperature-encoders": {"gating_temperature": 3.0, "gating_init_weight": 0.3},
 }
 
 

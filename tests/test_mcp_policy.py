@@ -187,6 +187,31 @@ def test_gating_init_gain_starts_the_gates_varying_with_the_goal_and_a_reset_kee
             make(gating_init_gain=bad)
 
 
+def test_gating_temperature_divides_the_logits_and_keeps_the_initial_gates() -> None:
+    obs = batch(n=64)
+    torch.manual_seed(0)
+    base = make(gating_init_gain=1.0, gating_init_weight=0.3)
+    torch.manual_seed(0)
+    hot = make(gating_init_gain=1.0, gating_init_weight=0.3, gating_temperature=0.25)
+    s, g = hot._split(obs)
+    with torch.no_grad():
+        # the same head weights (same seed), the bias scaled by T: logits = (W h + T b) / T = W h / T + b
+        head = linear_layers(base.gating["head"])[-1]
+        want = (base.gating_logits(s, g) - head.bias) / 0.25 + head.bias
+        torch.testing.assert_close(hot.gating_logits(s, g), want)
+        w = hot.act(obs, {}).extras["weights"]
+        torch.testing.assert_close(w, torch.sigmoid(want))
+    for p in (make(gating_temperature=0.5), make(gating_temperature=5.0)):  # the default small gain: every gate
+        torch.testing.assert_close(p.act(obs, {}).extras["weights"], torch.full((64, p.n_primitives), 0.5),
+                                   atol=0.02, rtol=0)  # at gating_init_weight whatever T
+    reset = make(gating_init_weight=0.2, gating_temperature=0.5)
+    reset.reset_gating(generator_seed=1)
+    torch.testing.assert_close(reset.act(obs, {}).extras["weights"].mean(), torch.tensor(0.2), atol=0.02, rtol=0)
+    for bad in (0.0, -1.0, 1000.0, "1"):
+        with pytest.raises(ValueError, match="gating_temperature"):
+            make(gating_temperature=bad)
+
+
 def test_parameter_groups_are_disjoint_and_cover_everything() -> None:
     p = make()
     groups = p.parameter_groups()

@@ -192,8 +192,10 @@ def normalized_entropy(w: Tensor) -> Tensor:
     k = w.shape[-1]
     total = w.sum(-1, keepdim=True)
     p = torch.where(total > 0, w / total.clamp_min(torch.finfo(w.dtype).tiny), torch.full_like(w, 1.0 / k))
-    # p log p -> 0 as p -> 0; xlogy gives exactly that (and a finite gradient for p > 0).
-    return -torch.special.xlogy(p, p).sum(-1)
+    # p log p -> 0 as p -> 0. The log reads p floored at the smallest normal float, so that a weight that is
+    # exactly 0 (a sigmoid gate whose logit is below about -88 in float32) has a finite gradient, not
+    # xlogy's log(0) = -inf, which its sigmoid's zero derivative then turned into NaN (as the numpy kernel).
+    return -(p * torch.log(p.clamp_min(torch.finfo(w.dtype).tiny))).sum(-1)
 
 
 def max_entropy(k: int) -> float:

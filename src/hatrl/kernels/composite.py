@@ -84,21 +84,27 @@ class CompositeKernels(PolicyKernels):
         return mu, th, th * self._half + self._offset
 
     def _gating(self, s: np.ndarray, g: np.ndarray | None, sg: np.ndarray) -> tuple[np.ndarray, list]:
-        """``(logits [B, k], what the backward needs)``."""
+        """``(logits [B, k], what the backward needs)``: the head's output over the gating temperature ``T``."""
         if g is None:
             enc, e_in = self.g_state.forward_keep(s)
-            logits, h_in = self.g_head.forward_keep(enc)
-            return logits, [h_in, enc, e_in]
-        if self.policy._gating_reads_concat:
-            logits, h_in = self.g_head.forward_keep(sg)
-            return logits, [h_in]
-        es, es_in = self.g_state.forward_keep(s)
-        eg, eg_in = self.g_goal.forward_keep(g)
-        logits, h_in = self.g_head.forward_keep(np.concatenate([es, eg], axis=-1))
-        return logits, [h_in, es, es_in, eg, eg_in]
+            out, h_in = self.g_head.forward_keep(enc)
+            keep = [h_in, enc, e_in]
+        elif self.policy._gating_reads_concat:
+            out, h_in = self.g_head.forward_keep(sg)
+            keep = [h_in]
+        else:
+            es, es_in = self.g_state.forward_keep(s)
+            eg, eg_in = self.g_goal.forward_keep(g)
+            out, h_in = self.g_head.forward_keep(np.concatenate([es, eg], axis=-1))
+            keep = [h_in, es, es_in, eg, eg_in]
+        t = self.policy.gating_temperature
+        return (out if t == 1.0 else out / np.float32(t)), keep
 
     def _gating_backward(self, keep: list, logits: np.ndarray, d_logits: np.ndarray,
                          grads: dict[nn.Parameter, np.ndarray]) -> None:
+        t = self.policy.gating_temperature
+        if t != 1.0:  # logits = out / T: d out = d logits / T
+            logits, d_logits = logits * np.float32(t), d_logits / np.float32(t)
         if len(keep) == 1:
             self.g_head.backward(keep[0], logits, d_logits, grads)
         elif len(keep) == 3:

@@ -244,6 +244,15 @@ class MCPPolicy(Policy):
             goal-blind policy until DR's push and the initial noise break the symmetry. A gain near ``1`` starts
             the gates varying with ``(s, g)`` (logits of std ~1 around their bias), so each primitive is trained
             most on the goals where its gate is open and the primitives specialize from the first update.
+        gating_temperature: ``T``, the gates are ``sigmoid(head(s, g) / T)``. ``1`` (default): MCP's gating.
+            Adam steps each parameter by about one learning rate whatever its gradient's size, so below 1 the
+            logits move ``1 / T`` times faster per update than at 1: the gating learns faster than the primitives
+            it selects, at the same learning rate. Why it exists: on the ant (``benchmarks/results/calibration.md``,
+            findings item 11) the primitives learned to walk (two of eight, each alone, walked 8.7 and 10.5 m in
+            500 steps at 819k) while the gates stayed within 0.2-0.5 of each other and mixed them: the composite's
+            mean averaged the primitives out (rms action 0.04) and it moved 3.2 m. The initial bias is scaled with
+            ``T`` (every gate still starts at ``gating_init_weight``); the initial spread of the logits is
+            ``gating_init_gain / T``.
         state_key, goal_key: the Dict keys.
     """
 
@@ -259,6 +268,7 @@ class MCPPolicy(Policy):
                  ur_mode: URMode = DEFAULT_UR_MODE, dr_std_grad: bool = DEFAULT_DR_STD_GRAD,
                  state_dependent_std: bool = True, gating_init_weight: float = 0.5,
                  gating_std_grad: bool = True, gating_normalized: bool = False, gating_init_gain: float = 0.01,
+                 gating_temperature: float = 1.0,
                  state_key: str = "state",
                  goal_key: str = "goal") -> None:
         super().__init__()
@@ -324,6 +334,10 @@ class MCPPolicy(Policy):
             raise ValueError(f"gating_init_gain must lie in [0, 10] (the orthogonal gain of the gating's output "
                              f"layer), got {gating_init_gain!r}")
         self.gating_init_gain = float(gating_init_gain)
+        if not (isinstance(gating_temperature, int | float) and 0.01 <= gating_temperature <= 100.0):
+            raise ValueError(f"gating_temperature must lie in [0.01, 100] (the gates are sigmoid(logits / T)), got "
+                             f"{gating_temperature!r}")
+        self.gating_temperature = float(gating_temperature)
         # out_gain 0.01 (default): logits start near their bias, every w near gating_init_weight, every primitive
         # used alike; a larger gain starts the gates varying with (s, g) (see gating_init_gain).
         gating["head"] = mlp(head_in, gating_hidden, k, activation, out_gain=self.gating_init_gain)
@@ -349,10 +363,11 @@ class MCPPolicy(Policy):
     # ---- the networks ----
 
     def _init_gating_bias(self) -> None:
-        """The gating head's output bias at ``logit(gating_init_weight)`` (0 for the default 1/2)."""
+        """The gating head's output bias at ``T * logit(gating_init_weight)`` (0 for the default 1/2), so that
+        every gate starts at ``gating_init_weight`` whatever the temperature ``T``."""
         w0 = self.gating_init_weight
         with torch.no_grad():
-            linear_layers(self.gating["head"])[-1].bias.fill_(math.log(w0 / (1.0 - w0)))
+            linear_layers(self.gating["head"])[-1].bias.fill_(self.gating_temperature * math.log(w0 / (1.0 - w0)))
 
     def _init_log_std_bias(self) -> None:
         with torch.no_grad():
@@ -388,13 +403,16 @@ class MCPPolicy(Policy):
         return out[:, :a].permute(2, 0, 1), log_std.permute(2, 0, 1)
 
     def gating_logits(self, s: Tensor, g: Tensor | None, sg: Tensor | None = None) -> Tensor:
-        """Gating pre-activations ``[B, k]``; ``w = sigmoid(logits)``. ``sg``: ``cat([s, g])`` if already made."""
+        """Gating pre-activations ``[B, k]`` (the head's output over ``gating_temperature``); ``w =
+        sigmoid(logits)``. ``sg``: ``cat([s, g])`` if already made."""
         if g is None:
-            return self.gating["head"].forward(self.gating["state"].forward(s))
-        if self._gating_reads_concat:  # no encoders: the head reads (s, g) itself
-            return self.gating["head"].forward(torch.cat([s, g], dim=-1) if sg is None else sg)
-        h = torch.cat([self.gating["state"].forward(s), self.gating["goal"].forward(g)], dim=-1)
-        return self.gating["head"].forward(h)
+            out = self.gating["head"].forward(self.gating["state"].forward(s))
+        elif self._gating_reads_concat:  # no encoders: the head reads (s, g) itself
+            out = self.gating["head"].forward(torch.cat([s, g], dim=-1) if sg is None else sg)
+        else:
+            out = self.gating["head"].forward(
+                torch.cat([self.gating["state"].forward(s), self.gating["goal"].forward(g)], dim=-1))
+        return out if self.gating_temperature == 1.0 else out / self.gating_temperature
 
     def _forward(self, obs: Obs) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
         """``(mean [B, A], log_std [B, A], w [B, k], mu [B, k, A], prim_log_std [B, k, A], value [B])``."""
