@@ -111,7 +111,8 @@ def test_freeze_obs_norm_off_lets_every_statistic_adapt_and_the_frozen_primitive
         before = _outputs(engine, raw)["primitives"]
         engine.iterate()
         assert engine.obs_norm.stats["state"].count == count + 64
-        assert all(torch.equal(a, b) for a, b in zip(params, engine.policy.parameter_groups()["primitives"]))
+        after = engine.policy.parameter_groups()["primitives"]
+        assert all(torch.equal(a, b) for a, b in zip(params, after, strict=True))
         assert not torch.equal(before, _outputs(engine, raw)["primitives"])
     finally:
         envs.close()
