@@ -202,9 +202,10 @@ CANDIDATES: dict[str, dict] = {
                                                                   "gating_init_gain": 1.0},
                                  "hat_method": {"kl_max": 10.0},
                                  "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
-    # the gates mix primitives that walk alone (findings item 11): a gating that learns 4x faster, DR on
+    # the gates mix primitives that walk alone (findings item 11): a gating that learns 4x faster, DR on; gain
+    # 0.25 / T 0.25: the logits start as varied as -norm-g1's
     "ant-zoo-hat-norm-g1-t025": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_normalized": True,
-                                                                  "gating_init_gain": 1.0, "gating_temperature": 0.25},
+                                                                  "gating_init_gain": 0.25, "gating_temperature": 0.25},
                                  "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
