@@ -39,6 +39,7 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -447,9 +448,6 @@ def steering(runs: Path, cands: list[str]) -> str:
     for it also the gates' mean and their std across the directions. Writes ``calibration_steering.md``."""
     import torch
 
-    from hatrl.runs import load_checkpoint, read_config
-    from hatrl.train import build
-
     lines = ["# Steering: does the action depend on the goal?", "",
              f"`python benchmarks/calibration.py --steering --candidates ...`: the states of one {STEER_STEPS}-step "
              f"episode of each run's final deterministic policy, each with {STEER_DIRECTIONS} goals 5 m away in "
@@ -469,10 +467,7 @@ def steering(runs: Path, cands: list[str]) -> str:
         for d in sorted((runs / cand).glob("*/seed*")):
             if not (d / "checkpoint.pt").exists():
                 continue
-            cfg, st = read_config(d), load_checkpoint(d)["engine"]
-            engine, envs = build(cfg, n_envs=1, vector="sync")
-            engine.policy.load_state_dict(st["policy"])
-            engine.obs_norm.load_state_dict(st["obs_norm"])
+            engine, envs, st = _load_final(d)
             states: list[np.ndarray] = []
             goals: list[np.ndarray] = []
             raw, _ = envs.reset(seed=0)
@@ -506,6 +501,87 @@ def steering(runs: Path, cands: list[str]) -> str:
                          f"{steer_cell} | {float(np.sqrt((act ** 2).mean())):.3f} | {prim} | {gates[0]} | {gates[1]} |")
     text = "\n".join(lines) + "\n"
     (RESULTS / f"{NAME}_steering.md").write_text(text)
+    return text
+
+
+def _load_final(d: Path) -> tuple[Any, Any, dict]:
+    """``(engine, envs, engine state)`` of run ``d``'s last checkpoint: one sync env, policy and normalizer
+    loaded."""
+    from hatrl.runs import load_checkpoint, read_config
+    from hatrl.train import build
+
+    cfg, st = read_config(d), load_checkpoint(d)["engine"]
+    engine, envs = build(cfg, n_envs=1, vector="sync")
+    engine.policy.load_state_dict(st["policy"])
+    engine.obs_norm.load_state_dict(st["obs_norm"])
+    return engine, envs, st
+
+
+WALK_STEPS = 500
+WALK_SEEDS = (0, 1, 2)
+
+
+def walking(runs: Path, cands: list[str]) -> str:
+    """How far each run's final deterministic policy moves its robot in ``WALK_STEPS`` steps from
+    ``reset(seed)`` for ``WALK_SEEDS`` (the ant: the torso's planar displacement; the others: along x), and for a
+    composite also each primitive alone (its own mean, clipped to the action box, as the action): do the
+    primitives hold a gait that the composite does not use? Writes ``calibration_walk.md``."""
+    import torch
+
+    lines = ["# Walking: the composite, and each of its primitives alone", "",
+             f"`python benchmarks/calibration.py --walk --candidates ...`: each run's final deterministic policy, "
+             f"{WALK_STEPS} steps from `reset(seed)` for seeds {', '.join(map(str, WALK_SEEDS))} (the episode "
+             "ends early if the robot falls): distance moved (the ant: the torso's planar displacement; the "
+             "cheetah and the walker: along x), mean over the seeds, and the rms action of the last step. For a "
+             "composite also each primitive alone: its own mean, clipped to the action box, as the action.", "",
+             "| candidate | method | seed | env steps | policy: distance (m), steps, rms action | "
+             "primitives alone: distance (m) each | best primitive / policy |",
+             "|---|---|---:|---:|---|---|---:|"]
+    for cand in cands:
+        ant = CANDIDATES[cand]["task"] == ANT
+        for d in sorted((runs / cand).glob("*/seed*")):
+            if not (d / "checkpoint.pt").exists():
+                continue
+            engine, envs, st = _load_final(d)
+            base = envs.envs[0].unwrapped
+            pol = engine.policy
+            who: list[int | None] = [None] + (list(range(pol.n_primitives)) if hasattr(pol, "primitive_params")
+                                              else [])
+            res = {}
+            for w in who:
+                dist, steps, rms = [], [], []
+                for seed in WALK_SEEDS:
+                    raw, _ = envs.reset(seed=seed)
+                    x0 = last = base.data.qpos[:2].copy()
+                    n = 0
+                    while n < WALK_STEPS:
+                        n += 1
+                        o = {k: torch.from_numpy(v) for k, v in engine.obs_norm.normalize(raw).items()} \
+                            if isinstance(raw, dict) else torch.from_numpy(engine.obs_norm.normalize(raw))
+                        with torch.no_grad():
+                            if w is None:
+                                act = pol.act(o, {}, deterministic=True).actions.numpy()
+                            else:
+                                mu, _ = pol.primitive_params((o["state"] if isinstance(o, dict) else o).float())
+                                act = np.clip(mu[:, w].numpy(), engine.act_low, engine.act_high)
+                        raw, _, term, trunc, _ = envs.step(act)
+                        if term[0] or trunc[0]:  # the env has reset: where it was before its last step
+                            break
+                        last = base.data.qpos[:2].copy()
+                    moved = last - x0
+                    dist.append(float(np.linalg.norm(moved)) if ant else float(moved[0]))
+                    steps.append(n)
+                    rms.append(float(np.sqrt((act ** 2).mean())))
+                res[w] = (float(np.mean(dist)), float(np.mean(steps)), float(np.mean(rms)))
+            envs.close()
+            own = res[None]
+            prims = [res[i][0] for i in who[1:]]
+            prim_cell = ", ".join(f"{x:.1f}" for x in prims) if prims else "–"
+            ratio = f"{max(prims) / own[0]:.2f}" if prims and own[0] > 0 else "–"
+            lines.append(f"| {cand} | {d.parent.name} | {d.name[4:]} | {st['counters']['env_steps']} | "
+                         f"{own[0]:.1f}, {own[1]:.0f}, {own[2]:.2f} | {prim_cell} | {ratio} |")
+    text = "\n".join(lines) + "\n"
+    (RESULTS / f"{NAME}_walk.md").write_text(text)
     return text
 
 
@@ -543,13 +619,15 @@ def main(argv: list[str] | None = None) -> None:
                     "tasks (calibration_gap.md); train nothing")
     ap.add_argument("--steering", action="store_true", help="measure how much the candidates' final ant policies "
                     "steer by the goal (calibration_steering.md); train nothing")
+    ap.add_argument("--walk", action="store_true", help="how far the candidates' final policies, and each "
+                    "composite's primitives alone, move the robot (calibration_walk.md); train nothing")
     a = ap.parse_args(argv)
-    if a.steering or a.gap:
+    if a.steering or a.gap or a.walk:
         cands = [c for c in a.candidates.split(",") if c]
         bad = [c for c in cands if c not in CANDIDATES]
         if bad or not cands:
             ap.error(f"unknown or missing --candidates {bad}: candidates are {', '.join(CANDIDATES)}")
-        print((steering if a.steering else transfer_gap)(a.runs, cands))
+        print((steering if a.steering else walking if a.walk else transfer_gap)(a.runs, cands))
         return
     if not a.summarize_only:
         cands = [c for c in a.candidates.split(",") if c]

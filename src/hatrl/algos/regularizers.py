@@ -36,7 +36,12 @@ defined once, here:
   have a per-dimension KL of 2 (``(2 sigma)^2 / (2 sigma^2)``): clearly distinct behaviours, yet with the stds PPO
   reaches on MuJoCo (``sigma ~ 0.1-0.5``) their means stay inside the ``[-1, 1]`` action box. Past it DR would
   only push means out of the box or collapse stds. (The paper's supplementary, which would hold its value, is
-  not public.)
+  not public.) **Measured since: too tight.** With the calibrated PPO and rescaled gates, HAT's composite at
+  bound 2 reached 0-0.6 goals on AntContinuousGoal and 2.6 walls on HalfCheetahWall at 1M steps; at bound 10
+  (``--method-kwargs '{"kl_max": 10}'``) 6.6 goals and 8.2 walls, about what it reaches without DR
+  (``benchmarks/results/calibration.md``, findings item 11). The default stays 2 until run directories record
+  their resolved method kwargs: a run's ``config.json`` holds only the kwargs given, so a new default would
+  silently change every HAT run resumed after it.
 * :data:`DEFAULT_UR_MODE` ``= "softmax"``: UR is the entropy of ``softmax(w)``, the paper's definition. The
   ``softmax`` of weights in ``(0, 1)`` keeps UR within ``0.13`` nats of ``log k``
   (:func:`hatrl.distributions.softmax_entropy`), so its gradient is weak; ``"normalized"`` (entropy of
