@@ -525,8 +525,12 @@ def walking(runs: Path, cands: list[str]) -> str:
     """How far each run's final deterministic policy moves its robot in ``WALK_STEPS`` steps from
     ``reset(seed)`` for ``WALK_SEEDS`` (the ant: the torso's planar displacement; the others: along x), and for a
     composite also each primitive alone (its own mean, clipped to the action box, as the action): do the
-    primitives hold a gait that the composite does not use? Writes ``calibration_walk.md``."""
+    primitives hold a gait that the composite does not use? Writes ``calibration_walk.md``. One torch thread, as
+    in training: a multi-threaded matmul rounds differently, and 500 steps of a chaotic gait amplify that into
+    metres."""
     import torch
+
+    torch.set_num_threads(1)
 
     lines = ["# Walking: the composite, and each of its primitives alone", "",
              f"`python benchmarks/calibration.py --walk --candidates ...`: each run's final deterministic policy, "
