@@ -248,11 +248,11 @@ class MCPPolicy(Policy):
             Adam steps each parameter by about one learning rate whatever its gradient's size, so below 1 the
             logits move ``1 / T`` times faster per update than at 1: the gating learns faster than the primitives
             it selects, at the same learning rate. Why it exists: on the ant (``benchmarks/results/calibration.md``,
-            findings item 11) the primitives learned to walk (two of eight, each alone, walked 8.7 and 10.5 m in
+            findings item 11) the primitives learned to walk (two of eight, each alone, walked 13.2 and 10.5 m in
             500 steps at 819k) while the gates stayed within 0.2-0.5 of each other and mixed them: the composite's
-            mean averaged the primitives out (rms action 0.04) and it moved 3.2 m. The initial bias is scaled with
-            ``T`` (every gate still starts at ``gating_init_weight``); the initial spread of the logits is
-            ``gating_init_gain / T``.
+            mean averaged the primitives out (rms action 0.04) and it moved 3.2 m. Not calibrated yet: a wider DR
+            bound fixed that without it (item 11). The initial bias is scaled with ``T`` (every gate still starts
+            at ``gating_init_weight``); the initial spread of the logits is ``gating_init_gain / T``.
         state_key, goal_key: the Dict keys.
     """
 
