@@ -39,8 +39,8 @@ defined once, here:
   not public.) **Measured since: too tight.** With the calibrated PPO and rescaled gates, HAT's composite at
   bound 2 reached 0-0.6 goals on AntContinuousGoal and 2.6 walls on HalfCheetahWall at 1M steps; at bound 10
   (``--method-kwargs '{"kl_max": 10}'``) 6.6 and 5.4 goals (two seeds; 8.2 without DR) and 8.2, 0.6 and 0.0
-  walls (three seeds; 9.2 and 8.4 without DR): better, not yet reliable on the cheetah (``benchmarks/results/calibration.md``,
-  findings item 11). The default stays 2 until run directories record
+  walls (three seeds; 9.2 and 8.4 without DR): better, not yet reliable on the cheetah
+  (``benchmarks/results/calibration.md``, findings item 11). The default stays 2 until run directories record
   their resolved method kwargs: a run's ``config.json`` holds only the kwargs given, so a new default would
   silently change every HAT run resumed after it.
 * :data:`DEFAULT_UR_MODE` ``= "softmax"``: UR is the entropy of ``softmax(w)``, the paper's definition. The
