@@ -49,11 +49,15 @@ SKILL_KEYS = ("obstacles_passed", "goals_reached")
 
 
 def source_config(source: Path) -> dict:
-    f = source / "config.json"
-    if not f.exists():
-        sys.exit(f"frozen_normalizer: {source} is not a run directory (no config.json); pass --source RUN, a "
-                 "finished pretraining run (e.g. from benchmarks/calibration.py)")
-    return json.loads(f.read_text())["config"]
+    """The source run's config as a dict (``hatrl.runs.read_config``: a clear error when it is not a run)."""
+    from hatrl.errors import HatrlError
+    from hatrl.runs import read_config
+
+    try:
+        return read_config(source).to_dict()
+    except HatrlError as e:
+        sys.exit(f"frozen_normalizer: {e}; pass --source RUN, a finished pretraining run (e.g. from "
+                 "benchmarks/calibration.py)")
 
 
 def _ppo_args(ppo: dict) -> list[str]:
