@@ -49,6 +49,7 @@ NAME = "calibration"
 FINDINGS = "## Findings"
 
 ANT = "hatrl/AntContinuousGoal-v0"
+CHEETAH = "hatrl/HalfCheetahWall-v0"
 TARGETS = {ANT: "hatrl/TransAntContinuousGoal-v0", "hatrl/WalkerTerrain-v0": "hatrl/WalkerHalfSlope-v0",
            "hatrl/HalfCheetahWall-v0": "hatrl/HalfCheetahTerrace-v0"}
 """Each source task's transfer task (the paper's pairs): the gap check evaluates a source-trained policy on it."""
@@ -62,6 +63,20 @@ _ZOO = {"task": ANT, "env_kwargs": _ZOO_TASK,
 
 _PSTD = {**_ZOO["hat"], "state_dependent_std": False, "critic_hidden": [256, 256], "critic_activation": "relu"}
 """The composite with state-independent primitive stds and the flat policy's critic (the diagnosis' base)."""
+
+_NORM_G1 = {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0}
+"""Rescaled gates that start varying with (s, g): the composite behind findings items 9-12."""
+
+
+def _norm_g1(task: str = ANT, hat_method: dict | None = None, ppo: dict | None = None, **extra: dict) -> dict:
+    """A candidate with the :data:`_NORM_G1` composite on ``task`` (its own constants), the flat policy's PPO on
+    the closed-form path (``ppo`` on top), and HAT's ``hat_method`` kwargs; ``extra``: more candidate keys."""
+    c = {**_ZOO, "task": task, "env_kwargs": {}, "hat": _NORM_G1,
+         "ppo": {**_ZOO["ppo"], "kernels": "numpy", **(ppo or {})}, **extra}
+    if hat_method:
+        c["hat_method"] = hat_method
+    return c
+
 
 _W2D_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 5.05e-5, "n_epochs": 20, "gamma": 0.99, "gae_lambda": 0.95,
             "clip_coef": 0.1, "max_grad_norm": 1.0, "vf_coef": 0.872, "ent_coef": 5.85e-4}
@@ -131,9 +146,7 @@ CANDIDATES: dict[str, dict] = {
                             "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     # the same with the gates starting to vary with (s, g) (gating_init_gain 1): the default start is symmetric
     # (every gate 0.5 and every primitive's mean ~0, so every primitive gets the same gradient and the gating none)
-    "ant-zoo-hat-norm-g1": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_normalized": True,
-                                                             "gating_init_gain": 1.0},
-                            "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    "ant-zoo-hat-norm-g1": _norm_g1(ANT),
     "ant-zoo-hat-norm-g1-k4": {**_ZOO, "env_kwargs": {},
                                "hat": {**CANDIDATES_K4_HAT, "gating_std_grad": True, "gating_normalized": True,
                                        "gating_init_gain": 1.0},
@@ -167,42 +180,22 @@ CANDIDATES: dict[str, dict] = {
     # the exact gradient as it is, and the rescaled gates that start varying with (s, g)
     "cheetah-zoo-hat": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}, "hat": _PSTD,
                         "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
-    "cheetah-zoo-hat-norm-g1": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
-                                "hat": {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0},
-                                "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    "cheetah-zoo-hat-norm-g1": _norm_g1(CHEETAH),
     # is it the averaging of diverse primitives (findings item 8)? Fewer primitives, and no DR (no push apart)
     "cheetah-zoo-hat-norm-g1-k4": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
                                    "hat": {**CANDIDATES_K4_HAT, "gating_std_grad": True, "gating_normalized": True,
                                            "gating_init_gain": 1.0},
                                    "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
-    "cheetah-zoo-hat-norm-g1-nodr": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
-                                     "hat": {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0},
-                                     "hat_method": {"alpha": 0.0, "beta": 0.0},
-                                     "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    "cheetah-zoo-hat-norm-g1-nodr": _norm_g1(CHEETAH, {"alpha": 0.0, "beta": 0.0}),
     # issue 16's learning check on the composite that learns its skill: 8 envs x 64 steps (the same 512 per update)
-    "cheetah-zoo-hat-norm-g1-nodr-8env": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
-                                          "hat": {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0},
-                                          "hat_method": {"alpha": 0.0, "beta": 0.0},
-                                          "ppo": {**_ZOO["ppo"], "kernels": "numpy", "n_steps": 64},
-                                          "train": {"n_envs": 8}},
+    "cheetah-zoo-hat-norm-g1-nodr-8env": _norm_g1(CHEETAH, {"alpha": 0.0, "beta": 0.0}, {"n_steps": 64},
+                                                  train={"n_envs": 8}),
     # DR's bound (findings item 11): the bound is an attractor in nats per dimension, so as PPO shrinks the stds
     # it holds the primitives' means ever closer (2 nats = 2 std apart); without DR they settle ~13 nats apart
-    "cheetah-zoo-hat-norm-g1-kl10": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
-                                     "hat": {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0},
-                                     "hat_method": {"kl_max": 10.0},
-                                     "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
-    "cheetah-zoo-hat-norm-g1-a001": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
-                                     "hat": {**_PSTD, "gating_normalized": True, "gating_init_gain": 1.0},
-                                     "hat_method": {"alpha": 0.001},
-                                     "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
-    "ant-zoo-hat-norm-g1-nodr": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_normalized": True,
-                                                                  "gating_init_gain": 1.0},
-                                 "hat_method": {"alpha": 0.0, "beta": 0.0},
-                                 "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
-    "ant-zoo-hat-norm-g1-kl10": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_normalized": True,
-                                                                  "gating_init_gain": 1.0},
-                                 "hat_method": {"kl_max": 10.0},
-                                 "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    "cheetah-zoo-hat-norm-g1-kl10": _norm_g1(CHEETAH, {"kl_max": 10.0}),
+    "cheetah-zoo-hat-norm-g1-a001": _norm_g1(CHEETAH, {"alpha": 0.001}),
+    "ant-zoo-hat-norm-g1-nodr": _norm_g1(ANT, {"alpha": 0.0, "beta": 0.0}),
+    "ant-zoo-hat-norm-g1-kl10": _norm_g1(ANT, {"kl_max": 10.0}),
     # the gates mix primitives that walk alone (findings item 11): a gating that learns 4x faster, DR on; gain
     # 0.25 / T 0.25: the logits start as varied as -norm-g1's
     "ant-zoo-hat-norm-g1-t025": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_normalized": True,
