@@ -186,8 +186,12 @@ sys.exit(130 if res.interrupted else 0)
 
 def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path):
     out = tmp_path / "res"
+    # a terminal's Ctrl-C reaches a process whose SIGINT is at its default; a shell runs background jobs (`make test
+    # &`, nohup) with SIGINT ignored, which the child would inherit and Python would then never raise
+    # KeyboardInterrupt: the sweep ran on to the end and the test failed only when run in the background
     proc = subprocess.Popen([sys.executable, "-c", SIGINT_SCRIPT.format(here=str(HERE), out=str(out))],
-                            start_new_session=True)
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     def two_running_with_progress() -> bool:
         try:
@@ -205,7 +209,7 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path):
     t_int = time.time() - t0
     os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the whole foreground group, workers included
     code = proc.wait(timeout=30)
-    # (a diagnosis for a rare failure under heavy load: the sweep ran on to the end after the Ctrl-C)
+    # (the diagnosis if the sweep runs on to the end after the Ctrl-C: it did when SIGINT was inherited ignored)
     assert code == 130, (f"exit {code}; Ctrl-C at {t_int:.2f} s after the events {seen}; events after it: "
                          f"{[(e['event'], round(e['time'] - t0, 2)) for e in events(out)][len(seen):]}")
     stopped = {e["job"] for e in events(out) if e["event"] == "interrupted"}
