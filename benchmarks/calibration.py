@@ -194,6 +194,8 @@ CANDIDATES: dict[str, dict] = {
     # it holds the primitives' means ever closer (2 nats = 2 std apart); without DR they settle ~13 nats apart
     "cheetah-zoo-hat-norm-g1-kl10": _norm_g1(CHEETAH, {"kl_max": 10.0}),
     "cheetah-zoo-hat-norm-g1-a001": _norm_g1(CHEETAH, {"alpha": 0.001}),
+    # DR's weight at bound 10 (findings item 11: bound 10 at alpha 0.01 took off on one cheetah seed of three)
+    "cheetah-zoo-hat-norm-g1-kl10-a001": _norm_g1(CHEETAH, {"kl_max": 10.0, "alpha": 0.001}),
     "ant-zoo-hat-norm-g1-nodr": _norm_g1(ANT, {"alpha": 0.0, "beta": 0.0}),
     "ant-zoo-hat-norm-g1-kl10": _norm_g1(ANT, {"kl_max": 10.0}),
     # the gates mix primitives that walk alone (findings item 11): a gating that learns 4x faster, DR on; gain
