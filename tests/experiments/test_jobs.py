@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from toy import TOY_SCALE, toy_experiment
 
 from hatrl.cli import main
 from hatrl.errors import ConfigError
-from hatrl.experiments.jobs import Job, JobGraph, kwargs_tag, plan
+from hatrl.experiments.jobs import Job, JobGraph, kwargs_tag, plan, spec_policy_kwargs
 from hatrl.experiments.specs import EXPERIMENTS, PAPER_METHODS, fmt_steps, get_experiments, get_scale
 
 CORE = ("hat", "mcp", "finetune", "scratch")  # registered by the committed methods
@@ -122,8 +124,10 @@ def test_dry_run_prints_the_plan(tmp_path, capsys):
     assert not (tmp_path / "r").exists()  # a dry run writes nothing
 
 
-def test_every_method_of_the_experiments_starts_at_the_composites_action_noise():
-    """The comparison must not turn on initial noise: each spec's first policy has the composite's initial std."""
+@pytest.mark.parametrize(("scale", "std"), [("quick", 0.5), ("standard", math.exp(-2.0))])
+def test_every_method_of_the_experiments_starts_at_the_composites_action_noise(scale, std):
+    """The comparison must not turn on initial noise: each spec's first policy at each scale (its calibration of the
+    networks included) has the composite's initial std."""
     import gymnasium as gym
     import numpy as np
     import torch
@@ -145,14 +149,43 @@ def test_every_method_of_the_experiments_starts_at_the_composites_action_noise()
         if name not in REGISTERED:
             continue
         m = get_method(name)
-        pol = m.make_policy(obs_space, act_space, dict(spec.policy_kwargs), m.resolve_kwargs(spec.pretrain_kwargs))
+        pol = m.make_policy(obs_space, act_space, spec_policy_kwargs(spec, get_scale(scale)),
+                            m.resolve_kwargs(spec.pretrain_kwargs))
         with torch.no_grad():
             step = pol.act(obs, pol.initial_state(n))
         # E[-log N(a; mu, sigma)] = sum_j 0.5 log(2 pi e sigma_j^2): the geometric-mean std of the action noise
         ent = -step.log_prob.double().mean().item()
         stds[key] = float(np.exp(ent / act_space.shape[0] - 0.5 * np.log(2 * np.pi * np.e)))
-    assert {"hat", "mcp", "finetune", "scratch"} <= set(stds)
-    assert all(abs(s - 0.5) < 0.05 for s in stds.values()), stds
+    assert {"hat", "mcp", "finetune", "scratch", "option-critic", "mlsh"} <= set(stds)
+    assert all(abs(s / std - 1) < 0.1 for s in stds.values()), stds
+
+
+def test_the_standard_scale_runs_every_method_with_the_calibration():
+    """Every run of the standard scale gets the calibrated PPO, its family's calibrated networks and HAT's DR bound;
+    a spec's own kwargs still win (the ablation's alpha 0), transfers build their networks as their sources did, and
+    the quick scale's ids and configs are as before (no calibration: nothing added to them)."""
+    from hatrl.experiments.specs import CALIBRATED_METHODS, CALIBRATED_POLICIES, CALIBRATED_PPO
+
+    sc = get_scale("standard")
+    graph, _ = plan(get_experiments("comparison"), sc, tasks=("TransAntContinuousGoal",))
+    plan(get_experiments("ablation"), sc, graph=graph)
+    jobs = [j for j in graph.jobs.values() if j.config]
+    assert {j.config["method"] for j in jobs} >= {"hat", "mcp", "gaussian", "finetune", "option-critic", "mlsh"}
+    for j in jobs:
+        ppo = j.config["ppo"]
+        assert ppo["n_steps"] == 512 and all(ppo[k] == v for k, v in CALIBRATED_PPO.items()), j.id
+        family = "composite" if j.config["method"] in ("hat", "mcp") else "flat"
+        assert j.config["policy_kwargs"] == CALIBRATED_POLICIES[family], j.id
+    pre = {j.id: j for j in jobs if j.id.startswith("runs/pretrain/") and j.config["method"] == "hat"}
+    assert pre and all(j.config["method_kwargs"]["kl_max"] == CALIBRATED_METHODS["hat"]["kl_max"]
+                       for j in pre.values())
+    no_dr = [j for j in pre.values() if j.config["method_kwargs"]["alpha"] == 0.0]
+    assert no_dr and all("-alpha0-kl_max10-" in j.id for j in no_dr)  # the ablation's own kwarg over the scale's
+    assert all("critic_hidden256x256" in j.id for j in pre.values())  # list values named readably
+    quick, _ = plan(get_experiments("comparison"), get_scale("quick"), tasks=("TransAntContinuousGoal",))
+    hat = quick.jobs["runs/pretrain/AntContinuousGoal/hat/300k/seed0"]
+    assert hat.config["policy_kwargs"] == {} and hat.config["method_kwargs"]["kl_max"] == 2.0
+    assert hat.config["ppo"]["n_steps"] == 2048
 
 
 def test_policy_kwargs_of_a_spec_reach_its_runs_and_name_them():

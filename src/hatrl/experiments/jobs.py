@@ -32,7 +32,8 @@ from typing import Any
 
 from hatrl.config import PPOConfig, TrainConfig
 from hatrl.errors import ConfigError
-from hatrl.experiments.specs import Arm, Experiment, Rollout, Scale, fmt_steps, select_methods
+from hatrl.experiments.specs import (Arm, Experiment, MethodSpec, Rollout, Scale, fmt_steps, policy_family,
+                                    select_methods)
 
 
 def task_id(name: str) -> str:
@@ -86,6 +87,8 @@ def _v(v: Any) -> str:
         return str(v).lower()
     if isinstance(v, float):
         return f"{v:g}"
+    if isinstance(v, list | tuple):
+        return "x".join(_v(x) for x in v)
     return str(v)
 
 
@@ -198,17 +201,27 @@ def _chain(graph: JobGraph, base: str, tail: str, chain: tuple[int, ...], upto: 
     return prev
 
 
+def spec_policy_kwargs(m: MethodSpec, scale: Scale) -> dict[str, Any]:
+    """The policy kwargs of method spec ``m``'s first run at ``scale``: the spec's, with the scale's calibration of
+    the policy's family (:func:`~hatrl.experiments.specs.policy_family`) on top."""
+    first = m.pretrain if m.pretrain is not None else m.transfer
+    assert first is not None, f"{m.key}: a method spec needs a pretraining or a transfer method"
+    return {**m.policy_kwargs, **scale.policy_kwargs.get(policy_family(first), {})}
+
+
 def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any]:
     """Add the jobs of one arm and seed; returns ``{"run", "pretrain", "rollouts": {kind: id}}`` (job ids)."""
     m = arm.method
+    pk = spec_policy_kwargs(m, scale)
     pre_id: str | None = None
     if m.pretrain is not None:
         assert arm.source is not None, f"{arm.label}: pretraining needs a source task"
-        tag, kw = kwargs_tag(m.pretrain, m.pretrain_kwargs, transfer=False)
-        base = f"runs/pretrain/{short_task(arm.source)}/{m.pretrain}{tag}{policy_tag(m.policy_kwargs)}"
+        given = {**scale.method_kwargs.get(m.pretrain, {}), **m.pretrain_kwargs}
+        tag, kw = kwargs_tag(m.pretrain, given, transfer=False)
+        base = f"runs/pretrain/{short_task(arm.source)}/{m.pretrain}{tag}{policy_tag(pk)}"
 
         def make_pre(b: int) -> dict[str, Any]:
-            return {"seed": seed, "config": _config(arm.source, m.pretrain, b, seed, kw, scale, m.policy_kwargs)}
+            return {"seed": seed, "config": _config(arm.source, m.pretrain, b, seed, kw, scale, pk)}
 
         if arm.pretrain_chain:
             pre_id = _chain(graph, base, f"/seed{seed}", arm.pretrain_chain, arm.pretrain_steps, make_pre, (), None)
@@ -221,10 +234,10 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
         transfer = pre_id is not None
         tag, kw = kwargs_tag(m.transfer, m.transfer_kwargs, transfer=transfer)
         if not transfer:  # Scratch: the policy kwargs are its own; a transfer's are its source's (in from-...)
-            tag += policy_tag(m.policy_kwargs)
+            tag += policy_tag(pk)
 
         def make_run(b: int) -> dict[str, Any]:
-            return {"seed": seed, "config": _config(arm.target, m.transfer, b, seed, kw, scale, m.policy_kwargs)}
+            return {"seed": seed, "config": _config(arm.target, m.transfer, b, seed, kw, scale, pk)}
 
         if transfer:
             assert pre_id is not None

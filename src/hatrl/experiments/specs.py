@@ -29,6 +29,13 @@ Budgets (see :data:`SCALES`), and why. What each scale costs (``hatrl experiment
   transfer comparison (primitive quality is itself an experiment, with stages 0.5M, 1M, 2M, 5M from barely
   walking to converged). 5x the transfer budget is the margin; it is also most of the cost (pretraining is most
   of the env steps): a cluster's job (``--backend ray``).
+* ``standard``: the scale at which the skills are learned (issue 17). **The calibrated settings**
+  (:data:`CALIBRATED_PPO`, :data:`CALIBRATED_POLICIES`, :data:`CALIBRATED_METHODS`: the flat policy walks to 9.7
+  goals per episode on the ant at 1M steps under them, and HAT with DR and UR on reaches its skill by 1.5M;
+  ``benchmarks/results/calibration.md``), **2M pretraining** (the composite's 1.5M plus a margin, the flat policy's
+  curve still rising there), **1M transfer** as the paper, **5 seeds**. The period sweep on the ant pair only (P = 1,
+  5, 20); primitive quality at 0.5M, 1M, 2M. The quick and paper scales keep hatrl's default PPO and networks,
+  under which their results were made (``results/quick``).
 * ``quick``: what a 2-core machine does. **3 seeds** (the fewest for which a bootstrap CI means anything),
   **300k pretraining, 200k transfer** env steps (97 PPO updates; HAT's P = 5 alternation gets ~10 cycles): the
   comparison on the ant pair fits in about an hour on 2 workers, every experiment together (shared pretrainings
@@ -81,6 +88,14 @@ class Scale:
     """PPO rollout length (one update = n_steps env steps with one env)."""
     ppo: dict[str, Any] = field(default_factory=dict)
     """Other PPOConfig fields for every run (empty: hatrl's defaults, the SB3/CleanRL MuJoCo settings)."""
+    policy_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Policy kwargs of every run by policy family (:func:`policy_family`: ``"flat"`` for the methods whose actions
+    come from one Gaussian network, ``"composite"`` for HAT's and MCP's): the scale's calibration of the
+    networks. Where it sets a key it wins over the method spec's :attr:`MethodSpec.policy_kwargs` (whose one key
+    today, the flat methods' initial noise, is itself a calibration). Non-empty ones are part of the job ids."""
+    method_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Pretraining method kwargs of every run by hatrl method (e.g. ``{"hat": {"kl_max": 10.0}}``), under the
+    method spec's own :attr:`MethodSpec.pretrain_kwargs` (an ablation's ``alpha = 0`` still wins)."""
     checkpoint_every: int = 10
     """Updates between checkpoints: what an interrupted job loses at most."""
 
@@ -112,6 +127,16 @@ which like it trains without DR and UR gradients). The closed-form composite gra
 rounding only; 8 envs of ``n_steps / 8`` change the rollout's segments, pending the learning check there."""
 
 
+COMPOSITE_METHODS = frozenset({"hat", "mcp"})
+"""The hatrl methods whose policy is the composite (:class:`~hatrl.policies.mcp.MCPPolicy`)."""
+
+
+def policy_family(method: str) -> str:
+    """``"composite"`` for a hatrl method in :data:`COMPOSITE_METHODS`, ``"flat"`` for the others (a Gaussian
+    policy, Option-Critic's options, MLSH's sub-policies: networks of one Gaussian each)."""
+    return "composite" if method in COMPOSITE_METHODS else "flat"
+
+
 def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1) -> float:
     """Env steps per CPU-second of one job of ``method`` run with ``--kernels kernels --n-envs n_envs``."""
     base = THROUGHPUT.get(method, min(THROUGHPUT.values()))
@@ -126,6 +151,32 @@ TRAJECTORY_ARC = "AntArc3"
 TRAJECTORY_THETA = 0.5 * sum(ANT_GOAL_ARCS[TRAJECTORY_ARC])
 """The fixed goal direction of the trajectories experiment: the middle of arc 3 (2π/3, behind-left)."""
 
+CALIBRATED_PPO: dict[str, Any] = {"minibatch_size": 32, "lr": 2e-5, "gamma": 0.98, "gae_lambda": 0.8,
+                                   "clip_coef": 0.1, "max_grad_norm": 0.6, "vf_coef": 0.677, "kernels": "numpy"}
+"""The calibrated PPO (with ``n_steps`` 512), the same for every method: rl-baselines3-zoo's PPO for Ant (lr 2e-5,
+512 steps per update, minibatch 32, gamma 0.98, lambda 0.8, clip 0.1, max-grad-norm 0.6, vf 0.677), under which
+flat PPO learns the ant's and the cheetah's skills within 1M steps where hatrl's default PPO (the SB3/CleanRL
+MuJoCo settings) collapses its noise and learns neither (``benchmarks/results/calibration.md``, flat PPO).
+``kernels`` numpy: the closed-form composite gradient, which changes float32 rounding only (``hat_cost.md``)."""
+
+CALIBRATED_POLICIES: dict[str, dict[str, Any]] = {
+    "flat": {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0},
+    "composite": {"log_std_init": round(-2.0 + math.log(4.0) / 2, 3), "state_dependent_std": False,
+                  "critic_hidden": [256, 256], "critic_activation": "relu", "gating_normalized": True,
+                  "gating_init_gain": 1.0},
+}
+"""The calibrated networks by :func:`policy_family` (``calibration.md``): the zoo's 256x256 ReLU Gaussian at
+initial std exp(-2) for every flat method; the composite with one log-std parameter per primitive and action
+dimension (state-dependent stds collapsed its noise, findings item 1), the flat policy's critic, gates rescaled to
+a fixed sum (item 7) whose output layer starts at gain 1 (a symmetric start stalls the gating, item 8), and
+primitives at log-std -2 + ln(4)/2, so that 8 gates of 1/2 start the composite at the flat policy's std exp(-2).
+Every method starts at the same noise, as :data:`FLAT_LOG_STD_INIT` says why."""
+
+CALIBRATED_METHODS: dict[str, dict[str, Any]] = {"hat": {"kl_max": 10.0}}
+"""HAT's pretraining with DR bounded at 10 nats per pair and action dimension instead of the library default 2
+(``calibration.md`` findings item 11): at bound 2 the composite with DR on reached 0-0.6 goals up to 1.2M steps on
+the ant, at bound 10 it reaches the flat policy's skill by 1.5M."""
+
 SCALES: dict[str, Scale] = {
     "quick": Scale(
         name="quick", seeds=3, pretrain_steps=300_000, transfer_steps=200_000,
@@ -134,6 +185,15 @@ SCALES: dict[str, Scale] = {
         quality_stages=(50_000, 100_000, 300_000),
         trajectory_stages=(40_000, 100_000, 200_000),
         trajectory_episodes=2, eval_episodes=5,
+    ),
+    "standard": Scale(
+        name="standard", seeds=5, pretrain_steps=2_000_000, transfer_steps=1_000_000,
+        comparison_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
+        periods=(1, 5, 20), period_pairs=(ANT_PAIR,),
+        quality_stages=(500_000, 1_000_000, 2_000_000),
+        trajectory_stages=(100_000, 300_000, 1_000_000),
+        trajectory_episodes=3, eval_episodes=10,
+        n_steps=512, ppo=CALIBRATED_PPO, policy_kwargs=CALIBRATED_POLICIES, method_kwargs=CALIBRATED_METHODS,
     ),
     "paper": Scale(
         name="paper", seeds=10, pretrain_steps=5_000_000, transfer_steps=1_000_000,

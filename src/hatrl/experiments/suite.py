@@ -20,7 +20,8 @@ def manifest_dir(out: Path) -> Path:
     return out / "experiments"
 
 
-SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps", "ppo")
+SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps", "ppo", "policy_kwargs",
+                  "method_kwargs")
 """The Scale fields that make two manifests the same scale (other fields, e.g. rollout sizes, may be added)."""
 
 
@@ -36,7 +37,8 @@ def merge_manifest(old: dict, new: dict) -> dict:
     are other runs, and the new scale replaces them."""
     def ident(m: dict) -> dict:
         sc = json.loads(json.dumps(m.get("scale") or {}))  # as read back: tuples are lists
-        return {k: sc.get(k) for k in SCALE_IDENTITY}
+        # a manifest written before the scale had policy_kwargs and method_kwargs: it had none of them
+        return {k: sc.get(k, {} if k in ("policy_kwargs", "method_kwargs") else None) for k in SCALE_IDENTITY}
 
     if ident(old) != ident(new):
         return new
