@@ -78,6 +78,10 @@ def _norm_g1(task: str = ANT, hat_method: dict | None = None, ppo: dict | None =
     return c
 
 
+CANDIDATE_KL_MAX = 2.0
+"""DR's bound of every HAT candidate that does not name its own: the library default when they were defined (it is
+10 since findings item 11), so that each candidate means what its runs were made with."""
+
 _W2D_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 5.05e-5, "n_epochs": 20, "gamma": 0.99, "gae_lambda": 0.95,
             "clip_coef": 0.1, "max_grad_norm": 1.0, "vf_coef": 0.872, "ent_coef": 5.85e-4}
 """rl-baselines3-zoo's PPO for Walker2d (hyperparams/ppo.yml)."""
@@ -247,8 +251,9 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
     # evaluations every eval_every updates of the default 2048 steps, whatever the candidate's rollout length
     rollout = int(c.get("ppo", {}).get("n_steps", 2048)) * int(c.get("train", {}).get("n_envs", 1))
     every = max(1, eval_every * 2048 // rollout)
-    if preset != "flat" and c.get("hat_method"):
-        ppo += ["--method-kwargs", json.dumps(c["hat_method"])]
+    if preset != "flat":
+        # the candidates were defined when DR's default bound was 2 nats: they keep it unless they name theirs
+        ppo += ["--method-kwargs", json.dumps({"kl_max": CANDIDATE_KL_MAX, **c.get("hat_method", {})})]
     cmd = [sys.executable, "-m", "hatrl.cli", "train", "--task", c["task"], "--method", m, "--steps", str(steps),
            "--seed", str(seed), "--env-kwargs", json.dumps(c["env_kwargs"]), "--policy-kwargs", json.dumps(policy),
            "--eval-every", str(every), "--eval-episodes", "5", "--tensorboard", "false", "--quiet",

@@ -191,3 +191,23 @@ def test_the_coefficients_are_the_callers_and_the_settings_defaults_defined_once
     assert params["alpha"].default == params["beta"].default == 0.0  # off: MCP's objective
     with pytest.raises(ConfigError, match="ur_mode"):
         reg.check_settings(**{**HAT_PRETRAIN_KWARGS, "ur_mode": "max"})
+
+
+@pytest.mark.parametrize("kl_max", [2.0, 10.0])
+def test_bounded_dr_of_a_large_batch_is_exact_to_float32_on_both_paths(kl_max: float) -> None:
+    """The batch-mean DR is ``n_terms * kl_max`` minus a sum over ~10^6 terms: both paths accumulate it in float64,
+    so its value (the logged hat/dr and the loss) matches a float64 reference to float32 precision at any bound."""
+    from hatrl.algos.regularizers import _diversity
+    from hatrl.kernels.losses import diversity_grads
+
+    g = torch.Generator().manual_seed(0)
+    B, k, A = 2048, 8, 8
+    mu = 0.1 * torch.randn(B, k, A, generator=g)  # close primitives: every term below the bound, DR ~ 0.1
+    log_std = -1.0 + 0.1 * torch.randn(B, k, A, generator=g)
+    ref, _, _ = _diversity(mu.double(), log_std.double(), kl_max, per_state=False, raw_grad=True)
+    got, _, _ = _diversity(mu, log_std, kl_max, per_state=False, raw_grad=False)  # the hand-written _BatchDR
+    flat = lambda x: x.permute(1, 2, 0).reshape(k, A * B).numpy()  # noqa: E731
+    dr_np = diversity_grads(flat(mu), flat(log_std), kl_max, B, grad=False)[0]
+    assert got.dtype == torch.float32
+    assert got.item() == pytest.approx(ref.item(), rel=2e-6)
+    assert dr_np == pytest.approx(ref.item(), rel=2e-6)

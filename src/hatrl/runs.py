@@ -30,7 +30,7 @@ from typing import Any
 import torch
 
 from hatrl.config import TrainConfig, config_diff
-from hatrl.errors import CheckpointError, RunDirError, StorageError, os_error_message
+from hatrl.errors import CheckpointError, HatrlError, RunDirError, StorageError, os_error_message
 
 CONFIG, PROGRESS, CHECKPOINT, EVAL, EVAL_HISTORY, EVALS = (
     "config.json", "progress.csv", "checkpoint.pt", "eval.json", "eval_history.jsonl", "evals.jsonl")
@@ -334,14 +334,26 @@ def discard_unstarted(path: Path, remove_dir: bool = False) -> bool:
 
 
 def read_config(path: str | Path) -> TrainConfig:
-    """The TrainConfig saved in run directory ``path``."""
+    """The TrainConfig saved in run directory ``path``, its method kwargs complete: as recorded, and for a run made
+    before runs recorded every resolved kwarg, filled with the defaults it was made with
+    (:meth:`hatrl.methods.registry.Method.recorded_kwargs`)."""
     f = Path(path) / CONFIG
     if not f.exists():
         raise RunDirError(f"{path} is not a hatrl run directory (no {CONFIG})")
     try:
-        return TrainConfig.from_dict(json.loads(f.read_text())["config"])
+        cfg = TrainConfig.from_dict(json.loads(f.read_text())["config"])
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise RunDirError(f"{f} is unreadable ({e}); it was not written by hatrl or is damaged") from e
+    from hatrl.methods import METHODS
+
+    method = METHODS.get(cfg.method)
+    if method is None:  # a method this hatrl does not have: as saved (building it names the problem)
+        return cfg
+    try:
+        kwargs = method.recorded_kwargs(cfg.method_kwargs, transfer=cfg.init_from is not None)
+    except HatrlError:  # a kwarg this hatrl does not know: as saved (building it names the problem)
+        return cfg
+    return dataclasses.replace(cfg, method_kwargs=kwargs)
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,7 @@ from hatrl.config import TrainConfig
 from hatrl.errors import ConfigError, NonFiniteError, StorageError
 from hatrl.evaluation import periodic_evaluation
 from hatrl.methods import get_method
-from hatrl.runs import CHECKPOINT, RunDir, discard_unstarted, load_checkpoint
+from hatrl.runs import CHECKPOINT, RunDir, discard_unstarted, load_checkpoint, read_config
 from hatrl.transfer import check_transfer_source, init_transfer, transfer_config
 from hatrl.vec import make_vector_env
 
@@ -64,9 +65,15 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     run: RunDir | None = None
     if resume and discard_unstarted(out):  # killed before its first checkpoint: nothing to continue, start over
         resume = False
+    method = get_method(cfg.method, transfer=cfg.init_from is not None)
     if resume:
+        # the kwargs given over the run's recorded ones: only a kwarg given differently is a difference
+        cfg = replace(cfg, method_kwargs={**read_config(out).method_kwargs, **cfg.method_kwargs})
         run = RunDir.open_resume(out, cfg)
     else:
+        # every kwarg resolved, so that config.json records them all: a later change of a default does not
+        # change this run when it is resumed, extended or evaluated
+        cfg = replace(cfg, method_kwargs=method.resolve_kwargs(cfg.method_kwargs, cfg.init_from is not None))
         RunDir.check_creatable(out)
         if cfg.init_from is not None:
             if Path(cfg.init_from).resolve() == out.resolve():

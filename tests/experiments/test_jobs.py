@@ -164,6 +164,7 @@ def test_the_standard_scale_runs_every_method_with_the_calibration():
     """Every run of the standard scale gets the calibrated PPO, its family's calibrated networks and HAT's DR bound;
     a spec's own kwargs still win (the ablation's alpha 0), transfers build their networks as their sources did, and
     the quick scale's ids and configs are as before (no calibration: nothing added to them)."""
+    from hatrl.algos.regularizers import DEFAULT_KL_MAX
     from hatrl.experiments.specs import CALIBRATED_METHODS, CALIBRATED_POLICIES, CALIBRATED_PPO
 
     sc = get_scale("standard")
@@ -180,11 +181,12 @@ def test_the_standard_scale_runs_every_method_with_the_calibration():
     assert pre and all(j.config["method_kwargs"]["kl_max"] == CALIBRATED_METHODS["hat"]["kl_max"]
                        for j in pre.values())
     no_dr = [j for j in pre.values() if j.config["method_kwargs"]["alpha"] == 0.0]
-    assert no_dr and all("-alpha0-kl_max10-" in j.id for j in no_dr)  # the ablation's own kwarg over the scale's
+    assert no_dr and all(j.config["method_kwargs"]["kl_max"] == 10.0 and "/hat-alpha0-" in j.id
+                         for j in no_dr)  # the ablation's own kwarg over the scale's
     assert all("critic_hidden256x256" in j.id for j in pre.values())  # list values named readably
     quick, _ = plan(get_experiments("comparison"), get_scale("quick"), tasks=("TransAntContinuousGoal",))
     hat = quick.jobs["runs/pretrain/AntContinuousGoal/hat/300k/seed0"]
-    assert hat.config["policy_kwargs"] == {} and hat.config["method_kwargs"]["kl_max"] == 2.0
+    assert hat.config["policy_kwargs"] == {} and hat.config["method_kwargs"]["kl_max"] == DEFAULT_KL_MAX
     assert hat.config["ppo"]["n_steps"] == 2048
 
 

@@ -32,17 +32,19 @@ Settings. ``alpha`` and ``beta`` have no default here: they are the method's cho
 :mod:`hatrl.methods.hat`; MCP's pretraining is ``alpha = beta = 0``). The settings of the terms themselves are
 defined once, here:
 
-* :data:`DEFAULT_KL_MAX` ``= 2.0`` nats per action dimension: two equal-std Gaussians whose means are 2 std apart
-  have a per-dimension KL of 2 (``(2 sigma)^2 / (2 sigma^2)``): clearly distinct behaviours, yet with the stds PPO
-  reaches on MuJoCo (``sigma ~ 0.1-0.5``) their means stay inside the ``[-1, 1]`` action box. Past it DR would
-  only push means out of the box or collapse stds. (The paper's supplementary, which would hold its value, is
-  not public.) **Measured since: too tight.** With the calibrated PPO and rescaled gates, HAT's composite at
-  bound 2 reached 0-0.6 goals on AntContinuousGoal and 2.6 walls on HalfCheetahWall at 1M steps; at bound 10
-  (``--method-kwargs '{"kl_max": 10}'``) 6.6 and 5.4 goals (two seeds; 8.2 without DR) and 8.2, 0.6 and 0.0
-  walls (three seeds; 9.2 and 8.4 without DR): better, not yet reliable on the cheetah
-  (``benchmarks/results/calibration.md``, findings item 11). The default stays 2 until run directories record
-  their resolved method kwargs: a run's ``config.json`` holds only the kwargs given, so a new default would
-  silently change every HAT run resumed after it.
+* :data:`DEFAULT_KL_MAX` ``= 10.0`` nats per action dimension (2.0 before 2026-12-18). The first choice, 2: two
+  equal-std Gaussians whose means are 2 std apart have a per-dimension KL of 2 (``(2 sigma)^2 / (2 sigma^2)``),
+  clearly distinct behaviours whose means stay inside the ``[-1, 1]`` action box at the stds PPO reaches on MuJoCo.
+  (The paper's supplementary, which would hold its value, is not public.) **Measured too tight**
+  (``benchmarks/results/calibration.md``, findings item 11): with the calibrated PPO and rescaled gates, HAT's
+  composite at bound 2 reached 0-0.6 goals on AntContinuousGoal and 2.6 walls on HalfCheetahWall at 1M steps. The
+  bound is an attractor in units of the primitives' stds, which PPO keeps shrinking: 2 nats hold every pair's
+  means ~2 std apart in every dimension and state, and the composite's weighted mean averages such a lattice
+  out (rms action 0.04 while two of its primitives walk alone). At bound 10 (~4.5 std, about as far apart as the
+  primitives settle without DR, still inside the box) the same composite reaches 6.6 and 5.4 goals at 1M and
+  14.0 and 12.6 at 1.5M (the flat policy: 9.7 at 1M, 12.2 at 1.5M), and 8.2, 0.6 and 0.0 walls on the cheetah
+  (one seed of three takes off; bound 2: 2.6). Runs made before the change recorded only the kwargs given and
+  keep 2.0 when resumed (:attr:`hatrl.methods.registry.Method.legacy_kwargs`).
 * :data:`DEFAULT_UR_MODE` ``= "softmax"``: UR is the entropy of ``softmax(w)``, the paper's definition. The
   ``softmax`` of weights in ``(0, 1)`` keeps UR within ``0.13`` nats of ``log k``
   (:func:`hatrl.distributions.softmax_entropy`), so its gradient is weak; ``"normalized"`` (entropy of
@@ -68,7 +70,7 @@ from hatrl.distributions import (
 from hatrl.errors import ConfigError
 
 URMode = Literal["softmax", "normalized"]
-DEFAULT_KL_MAX = 2.0
+DEFAULT_KL_MAX = 10.0
 """Nats, per primitive pair and action dimension: where DR is reflected (see the module docstring)."""
 DEFAULT_UR_MODE: URMode = "softmax"
 """UR as the entropy of ``softmax(w)``, the paper's definition (see the module docstring)."""
@@ -189,7 +191,9 @@ class _BatchDR(torch.autograd.Function):
         d = m.unsqueeze(1) - m.unsqueeze(0)  # [k, k, N]
         q = torch.addcmul(v.unsqueeze(1), d, d).mul_(u_half.unsqueeze(0))
         kl = (q + l.unsqueeze(0)).sub_((l + 0.5).unsqueeze(1))
-        off = lambda x: x.sum() - x.diagonal(0, 0, 1).sum()  # noqa: E731
+        # sum over i != j and the columns, accumulated in float64: dr below is n_terms * kl_max minus such a sum, and
+        # at bound 10 over 10^5-10^6 terms a float32 sum's rounding (~0.1) would be most of DR's batch mean
+        off = lambda x: x.sum(dtype=torch.float64) - x.diagonal(0, 0, 1).sum(dtype=torch.float64)  # noqa: E731
         n_terms = k * (k - 1) * m.shape[1]
         raw = off(kl)
         t = kl.neg_().add_(kl_max)  # kl_max - KL, in place: KL itself is no longer needed
@@ -199,8 +203,9 @@ class _BatchDR(torch.autograd.Function):
         s.diagonal(0, 0, 1).zero_()
         ctx.save_for_backward(s, d, q, v, u_half)
         ctx.norm = k * (k - 1) * B
+        dr, raw, above = (dr / ctx.norm).to(m.dtype), (raw / ctx.norm).to(m.dtype), above.to(m.dtype)
         ctx.mark_non_differentiable(raw, above)
-        return dr / ctx.norm, raw / ctx.norm, above
+        return dr, raw, above
 
     @staticmethod
     def backward(ctx, g_dr: Tensor, _g_raw: Tensor, _g_above: Tensor) -> tuple[Tensor, Tensor, None, None]:

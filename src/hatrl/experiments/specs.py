@@ -173,9 +173,10 @@ primitives at log-std -2 + ln(4)/2, so that 8 gates of 1/2 start the composite a
 Every method starts at the same noise, as :data:`FLAT_LOG_STD_INIT` says why."""
 
 CALIBRATED_METHODS: dict[str, dict[str, Any]] = {"hat": {"kl_max": 10.0}}
-"""HAT's pretraining with DR bounded at 10 nats per pair and action dimension instead of the library default 2
-(``calibration.md`` findings item 11): at bound 2 the composite with DR on reached 0-0.6 goals up to 1.2M steps on
-the ant, at bound 10 it reaches the flat policy's skill by 1.5M."""
+"""HAT's pretraining with DR bounded at 10 nats per pair and action dimension (``calibration.md`` findings item 11:
+at bound 2 the composite with DR on reached 0-0.6 goals up to 1.2M steps on the ant, at bound 10 it reaches the flat
+policy's skill by 1.5M). The library default since 2026-12-18, named here so that the scale states its whole
+calibration (job ids name only the kwargs that differ from the defaults)."""
 
 SCALES: dict[str, Scale] = {
     "quick": Scale(

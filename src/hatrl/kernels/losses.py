@@ -71,7 +71,9 @@ def diversity_grads(m: np.ndarray, l: np.ndarray, kl_max: float | None, B: int, 
     the formulas (the same ones). The pairwise ``[k, k, N]`` tensors are the cost: ten passes over them."""
     k, n_cols = m.shape
     ii = np.arange(k)
-    off = lambda x: float(x.sum() - x[ii, ii].sum())  # noqa: E731  sum over i != j (and the columns)
+    # sum over i != j (and the columns), accumulated in float64: the bounded DR is n_terms * kl_max minus such a sum,
+    # and at bound 10 over 10^5-10^6 terms a float32 sum's rounding (~0.1) would be most of DR's batch mean
+    off = lambda x: float(x.sum(dtype=np.float64) - x[ii, ii].sum(dtype=np.float64))  # noqa: E731
     v, u = np.exp(2.0 * l), np.exp(-2.0 * l)
     d = m[:, None] - m[None]  # [k, k, N]: m_i - m_j
     q = d * d

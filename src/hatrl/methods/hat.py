@@ -31,11 +31,15 @@ only:
 
 Defaults, and why (the paper's supplementary, which would hold its values, is not public):
 
-* ``alpha = 0.01`` (:data:`DEFAULT_ALPHA`): at the bound, DR is ``kl_max * A`` (16 for ``A = 8``), so
-  ``alpha * DR <= 0.16``, the size of PPO's clipped surrogate with normalized advantages; DR shapes pretraining
-  without overriding the return.
+* ``alpha = 0.01`` (:data:`DEFAULT_ALPHA`): chosen at the first bound of 2 nats, where DR is at most
+  ``kl_max * A`` (16 for ``A = 8``), so ``alpha * DR <= 0.16``, the size of PPO's clipped surrogate with
+  normalized advantages; DR shapes pretraining without overriding the return. At today's bound 10 the term can
+  reach 0.8, but its gradient is what pushes, and past the bound the reflection turns it back: the primitives
+  settle at the bound, not beyond it. Whether a smaller weight learns more reliably at bound 10 is measured in
+  ``benchmarks/results/calibration.md`` (``cheetah-zoo-hat-norm-g1-kl10-a001``).
 * ``beta = 0.01`` (:data:`DEFAULT_BETA`): the same scale as the usual PPO entropy bonus (UR is an entropy).
-* ``kl_max``, ``ur_mode``, ``dr_std_grad``: the regularizers' own defaults (:mod:`hatrl.algos.regularizers`).
+* ``kl_max``, ``ur_mode``, ``dr_std_grad``: the regularizers' own defaults (:mod:`hatrl.algos.regularizers`;
+  ``kl_max`` 10, 2 before 2026-12-18: :data:`HAT_LEGACY_KWARGS`).
 * **What P counts**: PPO *updates* (one rollout of ``n_steps`` per env and its ``n_epochs`` of minibatch steps).
   A phase must see fresh on-policy data; switching groups inside one update's epochs would mix two objectives on
   one batch. Default ``period = 5``: 10 updates (20k env steps) per gating+primitives cycle, ~49 cycles in the
@@ -68,7 +72,7 @@ from hatrl.policies.base import Policy
 from hatrl.policies.mcp import MCPPolicy
 
 DEFAULT_ALPHA = 0.01
-"""HAT's DR coefficient (see the module docstring: ``alpha * DR <= 0.16`` at the bound)."""
+"""HAT's DR coefficient (see the module docstring: ``alpha * DR <= 0.16`` at the first bound, 2 nats)."""
 DEFAULT_BETA = 0.01
 """HAT's UR coefficient (see the module docstring: the scale of PPO's entropy bonus)."""
 DEFAULT_PERIOD = 5
@@ -77,6 +81,9 @@ DEFAULT_PERIOD = 5
 HAT_PRETRAIN_KWARGS = {"alpha": DEFAULT_ALPHA, "beta": DEFAULT_BETA, "kl_max": DEFAULT_KL_MAX,
                        "ur_mode": DEFAULT_UR_MODE, "dr_std_grad": DEFAULT_DR_STD_GRAD}
 """``hatrl train --method hat --method-kwargs`` and their defaults."""
+HAT_LEGACY_KWARGS = {"kl_max": 2.0}
+"""The pretraining defaults of HAT runs made before run directories recorded every resolved kwarg (2026-12-18):
+DR's bound was 2 nats then (:data:`~hatrl.algos.regularizers.DEFAULT_KL_MAX` says why it is 10 now)."""
 MCP_TRANSFER_KWARGS = {"keep_critic": False, "keep_goal_norm": False}
 """``hatrl transfer --method mcp --method-kwargs`` and their defaults (see the module docstring)."""
 HAT_TRANSFER_KWARGS = {"period": DEFAULT_PERIOD, **MCP_TRANSFER_KWARGS}
@@ -142,6 +149,7 @@ register_method(Method(
     transfer_init=_init_from_primitives,
     transfer_obs_stats=_obs_stats,
     transfer_from=("hat", "mcp"),
+    legacy_kwargs=HAT_LEGACY_KWARGS,
 ))
 
 register_method(Method(

@@ -64,6 +64,9 @@ class Method:
     transfer_obs_stats: TransferObsStats = keep_state_stats
     transfer_from: tuple[str, ...] = ()
     from_scratch: bool = True
+    legacy_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Pretraining kwargs whose default has changed, with the value they had before run directories recorded
+    every resolved kwarg (see :meth:`recorded_kwargs`): a run made before then was made with these."""
 
     def resolve_kwargs(self, given: dict[str, Any], transfer: bool = False) -> dict[str, Any]:
         """``given`` over the defaults of the phase; unknown keys are a ConfigError naming the accepted ones."""
@@ -74,6 +77,14 @@ class Method:
             raise ConfigError(f"--method-kwargs of `hatrl {cmd} --method {self.name}` accepts "
                               f"{sorted(defaults) or 'nothing'}, got unknown {sorted(unknown)}")
         return {**defaults, **given}
+
+    def recorded_kwargs(self, saved: dict[str, Any], transfer: bool = False) -> dict[str, Any]:
+        """Every kwarg of a run whose ``config.json`` holds ``saved``: a run records all its resolved kwargs when it
+        is created (:func:`hatrl.train.train`), so a later change of a default does not change it when resumed,
+        extended or evaluated. A run created before that recorded only the kwargs given; its missing ones are
+        filled with the defaults it was made with: :attr:`legacy_kwargs`, then today's (unchanged since)."""
+        legacy = {} if transfer else {k: v for k, v in self.legacy_kwargs.items() if k not in saved}
+        return self.resolve_kwargs({**legacy, **saved}, transfer)
 
     def schedule(self, kwargs: dict[str, Any], transfer: bool) -> Schedule:
         if not transfer:
