@@ -238,3 +238,23 @@ def test_obstacles_passed_counts_the_obstacles_behind_the_torso(name):
     _, _, _, _, info = env.step(env.action_space.sample() * 0)
     assert info["obstacles_passed"] == u.terrain.passed(info["x_position"])
     env.close()
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"slope_range_deg": (-10.0, 10.0), "plane_length_range": (1.5, 3.0)},  # half the window: 4 slots, not 3
+    {"slope_range_deg": (-15.0, 15.0), "plane_length_range": (1.0, 1.5)},  # the shortest planes allowed
+    {"slope_range_deg": (-15.0, 15.0), "plane_length_range": (1.0, 2.0), "drop_range": (0.1, 0.3)},  # cliffs
+])
+def test_short_planes_get_the_slots_their_window_needs(kwargs: dict) -> None:
+    """Every box a window meets is loaded, however short the planes: their tilted slabs reach past the planes'
+    ends, which the slot count must allow for (planes of 1.5 m at +-10 degrees once raised a RuntimeError)."""
+    env = gym.make("hatrl/WalkerTerrain-v0", **kwargs)
+    u = env.unwrapped
+    for seed in range(20):
+        env.reset(seed=seed)
+        xmin, xmax = u.terrain.box_extents()
+        for x in np.random.default_rng(seed).uniform(-4.0, 55.0, 50):
+            u.pool.sync(x)
+            needed = np.flatnonzero((xmax > x - u.pool.behind) & (xmin < x + u.pool.ahead))
+            assert set(needed) <= set(u.pool._slot_box.tolist()), f"boxes {needed} not all loaded at x={x}"
+    env.close()

@@ -11,7 +11,7 @@ from gymnasium import utils
 from numpy.typing import NDArray
 
 from hatrl.envs.planar import PlanarTerrainEnv
-from hatrl.envs.terrain import LIP, Terrain, check_range, sloped_planes
+from hatrl.envs.terrain import LIP, SLAB_THICKNESS, Terrain, check_range, sloped_planes
 
 WALKER_LOOKAHEAD: tuple[float, ...] = tuple(np.round(np.arange(0.0, 2.01, 0.2), 6))
 """Distances ahead of the torso (m) at which the terrain is observed: 11 points, 0 to 2 m."""
@@ -146,8 +146,12 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
         self._terminate_when_unhealthy = terminate_when_unhealthy
         self._healthy_z_range = healthy_z_range
         self._healthy_angle_range = healthy_angle_range
-        # boxes per window: each plane (>= its min length) is a slab, plus a ledge column if it ends in a cliff
-        units = math.ceil(sum(WINDOW) / plane_length_range[0]) + 1
+        # boxes per window: each plane (>= its min length) is a slab, plus a ledge column if it ends in a cliff. A
+        # tilted slab reaches past its plane's ends by up to its thickness * sin(slope), so a window meets the
+        # planes of the window widened by that on both sides, plus the partial one (planes of half the window at
+        # 10 degrees need 4 slots, not 3)
+        overhang = SLAB_THICKNESS * math.sin(math.radians(max(abs(s) for s in slope_range_deg)))
+        units = math.ceil((sum(WINDOW) + 2 * overhang) / plane_length_range[0]) + 1
         PlanarTerrainEnv.__init__(
             self, frame_skip, lookahead=lookahead, terrain_length=terrain_length, height_limit=height_limit,
             n_slots=units * (2 if drop_range[1] > 0 else 1), window=WINDOW, reset_noise_scale=reset_noise_scale,
