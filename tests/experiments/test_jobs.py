@@ -227,3 +227,25 @@ def test_running_an_experiment_in_parts_accumulates_its_arms_in_the_manifest(tmp
     (tmp_path / "experiments" / "comparison.json").write_text("{not json")
     with pytest.raises(ConfigError, match="not a readable experiment manifest"):
         write_manifests(tmp_path, walker)
+
+
+def test_a_manifest_written_before_scales_had_policy_and_method_kwargs_is_the_same_scale(tmp_path):
+    """Manifests of the quick scale written before Scale.policy_kwargs and Scale.method_kwargs existed (e.g.
+    results/quick) lack them: they are read as empty, the quick scale's, so running more arms accumulates."""
+    import json
+
+    from hatrl.experiments.suite import write_manifests
+
+    exp, sc = get_experiments("comparison"), get_scale("quick")
+    _, ant = plan(exp, sc, methods=("hat",), tasks=("TransAntContinuousGoal",))
+    write_manifests(tmp_path, ant)
+    f = tmp_path / "experiments" / "comparison.json"
+    old = json.loads(f.read_text())
+    del old["scale"]["policy_kwargs"], old["scale"]["method_kwargs"]
+    f.write_text(json.dumps(old))
+    _, walker = plan(exp, sc, methods=("hat",), tasks=("WalkerHalfSlope",))
+    write_manifests(tmp_path, walker)
+    assert len(json.loads(f.read_text())["series"]) == 2  # merged, not replaced
+    _, std = plan(exp, get_scale("standard"), methods=("hat",), tasks=("WalkerHalfSlope",))
+    write_manifests(tmp_path, std)  # another scale (its calibration differs): replaced
+    assert len(json.loads(f.read_text())["series"]) == 1
