@@ -184,6 +184,10 @@ CANDIDATES: dict[str, dict] = {
     "walker-w2d-s10-short": {"task": "hatrl/WalkerTerrain-v0",
                              "env_kwargs": {"slope_range_deg": [-10.0, 10.0], "plane_length_range": [1.5, 3.0]},
                              "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
+    # it falls at x ~ 2-2.5 m there too; on flat ground WalkerTerrain's physics equal Walker2d-v5's step for step
+    # (only the observation differs: the height above ground for z, the 11 terrain samples): does it learn there?
+    "walker-w2d-flat": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_range_deg": [0.0, 0.0]},
+                        "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
     # the composite on the cheetah: its task information is the terrain ahead (16 heights), which the gating reads
     # and the primitives do not, so it must time its jumps through the gates as the ant steers through them;
