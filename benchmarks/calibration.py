@@ -212,6 +212,8 @@ CANDIDATES: dict[str, dict] = {
     "cheetah-zoo-hat-norm-g1-kl10-a001": _norm_g1(CHEETAH, {"kl_max": 10.0, "alpha": 0.001}),
     "ant-zoo-hat-norm-g1-nodr": _norm_g1(ANT, {"alpha": 0.0, "beta": 0.0}),
     "ant-zoo-hat-norm-g1-kl10": _norm_g1(ANT, {"kl_max": 10.0}),
+    # the cheetah's better DR weight at bound 10 (findings item 14) on the ant, before it can be HAT's default
+    "ant-zoo-hat-norm-g1-kl10-a001": _norm_g1(ANT, {"kl_max": 10.0, "alpha": 0.001}),
     # the gates mix primitives that walk alone (findings item 11): a gating that learns 4x faster, DR on; gain
     # 0.25 / T 0.25: the logits start as varied as -norm-g1's
     "ant-zoo-hat-norm-g1-t025": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_normalized": True,
