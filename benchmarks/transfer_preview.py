@@ -91,21 +91,34 @@ def run_one(arm: str, seed: int, steps: int, eval_every: int, runs: Path) -> Non
     print(f"{arm} seed {seed}: {time.time() - t0:.0f} s", flush=True)
 
 
-def _evaluate(run: Path, task: str | None, video: Path | None = None) -> dict:
+CLIP = {"episodes": 1, "max_steps": 300, "width": 320, "height": 240, "max_fps": 10}
+"""The clips: evaluation episode 0's first 300 steps (15 s) at 320x240, every other step drawn (10 frames per
+second, still real time): ~2 MB per GIF."""
+
+
+def _clip(run: Path, path: Path) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from hatrl.errors import HatrlError
+    from hatrl.video import record_video
+
+    try:
+        record_video(run, path, **CLIP)
+    except HatrlError as e:
+        sys.exit(f"transfer_preview: rendering {run} failed: {e}")
+
+
+def _evaluate(run: Path, task: str | None) -> dict:
     """``hatrl evaluate`` of ``run`` (on ``task`` if given), reusing its result when the checkpoint is older."""
     name = f"eval-{task.split('/')[-1]}.json" if task else "eval.json"
     f = run / name
-    if video is None and f.exists() and f.stat().st_mtime > (run / "checkpoint.pt").stat().st_mtime:
+    if f.exists() and f.stat().st_mtime > (run / "checkpoint.pt").stat().st_mtime:
         done = json.loads(f.read_text())
         if done.get("episodes") == EVAL_EPISODES and done.get("deterministic"):
             return done
     cmd = [sys.executable, "-m", "hatrl.cli", "evaluate", str(run), "--episodes", str(EVAL_EPISODES)]
     if task:
         cmd += ["--task", task]
-    if video is not None:
-        cmd += ["--video", str(video), "--video-steps", "300", "--video-size", "320x240"]
-    r = subprocess.run(cmd, env={"MUJOCO_GL": "egl", **os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True,
-                       text=True)
+    r = subprocess.run(cmd, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True)
     if r.returncode:
         sys.exit(f"transfer_preview: evaluating {run} failed: {r.stderr.strip().splitlines()[-1:]}")
     return json.loads(f.read_text())
@@ -135,8 +148,9 @@ def report(runs: Path, seeds: list[int], clips: bool) -> None:
             if not (d / "checkpoint.pt").exists():
                 continue
             curve = _curve(d)
-            video = RESULTS / f"{NAME}_{arm}.gif" if clips and arm in ("hat", "mcp") and seed == seeds[0] else None
-            ev = _evaluate(d, None, video)
+            if clips and arm in ("hat", "mcp") and seed == seeds[0]:
+                _clip(d, RESULTS / f"{NAME}_{arm}.gif")
+            ev = _evaluate(d, None)
             terms = ev["reward_terms_mean"]
             rows.append({"arm": arm, "seed": seed, "source": "" if arm == "scratch" else str(src),
                          "env_steps": ev["env_steps_trained"],
@@ -181,8 +195,8 @@ def report(runs: Path, seeds: list[int], clips: bool) -> None:
                      + " | ".join(f(r.get(t)) for t in terms) + " |")
     gifs = [f"![{a}]({NAME}_{a}.gif)" for a in ("hat", "mcp") if (RESULTS / f"{NAME}_{a}.gif").exists()]
     if gifs:
-        lines += ["", "The final HAT and MCP policies, first 300 steps of evaluation episode 0 (`hatrl evaluate RUN "
-                  "--video ... --video-steps 300 --video-size 320x240`):", "", *gifs]
+        lines += ["", "The final HAT and MCP policies, first 300 steps of evaluation episode 0 (15 s, real time; "
+                  f"`hatrl.video.record_video(RUN, PATH, **{CLIP})`):", "", *gifs]
     old = (RESULTS / f"{NAME}.md").read_text() if (RESULTS / f"{NAME}.md").exists() else ""
     findings = old[old.index("## Findings"):] if "## Findings" in old else "## Findings\n\n(none yet)\n"
     (RESULTS / f"{NAME}.md").write_text("\n".join(lines) + "\n\n" + findings)
