@@ -188,6 +188,11 @@ CANDIDATES: dict[str, dict] = {
     # (only the observation differs: the height above ground for z, the 11 terrain samples): does it learn there?
     "walker-w2d-flat": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_range_deg": [0.0, 0.0]},
                         "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
+    # it does not (x ~ 2.5 m at 600k, where the stock walker walks): on flat ground the 11 terrain samples are 11
+    # copies of minus the height, which the flat policy's first layer reads 12 times over. One sample instead:
+    "walker-w2d-flat-look1": {"task": "hatrl/WalkerTerrain-v0",
+                              "env_kwargs": {"slope_range_deg": [0.0, 0.0], "lookahead": [0.0]},
+                              "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
     # the composite on the cheetah: its task information is the terrain ahead (16 heights), which the gating reads
     # and the primitives do not, so it must time its jumps through the gates as the ant steers through them;
