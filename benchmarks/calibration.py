@@ -178,8 +178,8 @@ CANDIDATES: dict[str, dict] = {
                        "flat": _ZOO["flat"], "hat": {**_PSTD, "gating_std_grad": False}},
     # the same PPO on Gymnasium's own Walker2d-v5 (flat ground): is WalkerTerrain harder to learn, or is it PPO?
     "walker2d-stock-w2d": {"task": "Walker2d-v5", "env_kwargs": {}, "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
-    # it is the terrain: on flat ground the same PPO walks (2049 return, 950 steps at 1M), on WalkerTerrain it
-    # falls at x ~ 3 m, on the first slope. Gentler slopes (+-10 degrees instead of 15) and shorter planes
+    # on Walker2d-v5 the same PPO walks (2049 return, 950 steps at 1M), on WalkerTerrain it falls at x ~ 3 m,
+    # where the first slope begins. Gentler slopes (+-10 degrees instead of 15) and shorter planes
     # (1.5-3 m instead of 2-5, so that a walker at the stock one's ~1 m/s passes 3 in an episode)
     "walker-w2d-s10-short": {"task": "hatrl/WalkerTerrain-v0",
                              "env_kwargs": {"slope_range_deg": [-10.0, 10.0], "plane_length_range": [1.5, 3.0]},
