@@ -193,6 +193,11 @@ CANDIDATES: dict[str, dict] = {
     "walker-w2d-flat-look1": {"task": "hatrl/WalkerTerrain-v0",
                               "env_kwargs": {"slope_range_deg": [0.0, 0.0], "lookahead": [0.0]},
                               "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
+    # the terrain samples measured from the ground under the torso (0 on flat ground, the slope profile on slopes),
+    # the same information without the copies of the height: on the walker's own slopes, and on the cheetah's walls
+    "walker-w2d-ground": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"terrain_reference": "ground"},
+                          "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
+    "cheetah-zoo-ground": {**_ZOO, "task": CHEETAH, "env_kwargs": {"terrain_reference": "ground"}},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
     # the composite on the cheetah: its task information is the terrain ahead (16 heights), which the gating reads
     # and the primitives do not, so it must time its jumps through the gates as the ant steers through them;

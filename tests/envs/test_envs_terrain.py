@@ -258,3 +258,31 @@ def test_short_planes_get_the_slots_their_window_needs(kwargs: dict) -> None:
             needed = np.flatnonzero((xmax > x - u.pool.behind) & (xmin < x + u.pool.ahead))
             assert set(needed) <= set(u.pool._slot_box.tolist()), f"boxes {needed} not all loaded at x={x}"
     env.close()
+
+
+@pytest.mark.parametrize("env_id", TERRAIN_IDS)
+def test_terrain_samples_from_the_ground_are_those_from_the_torso_plus_the_height(env_id: str) -> None:
+    """``terrain_reference="ground"`` measures the terrain samples from the ground under the torso: the same
+    information as the default (from the torso), shifted by the height above ground in ``state[0]``; on the flat
+    start every sample is 0 instead of minus the height."""
+    a = gym.make(env_id)
+    b = gym.make(env_id, terrain_reference="ground")
+    oa, _ = a.reset(seed=3)
+    ob, _ = b.reset(seed=3)
+    rng = np.random.default_rng(0)
+    n = b.unwrapped._lookahead.size
+    np.testing.assert_array_equal(oa["state"], ob["state"])
+    for _ in range(40):
+        np.testing.assert_allclose(ob["goal"][:n], oa["goal"][:n] + oa["state"][0], atol=1e-12)
+        np.testing.assert_array_equal(ob["goal"][n:], oa["goal"][n:])  # task extras (e.g. the target speed)
+        u = rng.uniform(-1, 1, a.action_space.shape)
+        oa, *_ = a.step(u)
+        ob, *_ = b.step(u)
+    with pytest.raises(ValueError, match="terrain_reference must be one of"):
+        gym.make(env_id, terrain_reference="feet")
+
+
+def test_terrain_samples_from_the_ground_are_zero_on_flat_ground() -> None:
+    env = gym.make("hatrl/WalkerTerrain-v0", slope_range_deg=(0.0, 0.0), terrain_reference="ground")
+    obs, _ = env.reset(seed=0)
+    assert obs["goal"].shape == (11,) and np.all(obs["goal"] == 0.0) and obs["state"][0] > 1.0

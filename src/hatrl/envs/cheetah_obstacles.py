@@ -120,6 +120,8 @@ class HalfCheetahWallEnv(_CheetahTerrainEnv, utils.EzPickle):
     - `terminate_when_unhealthy=True`, `healthy_pitch_range=(-1.2, 1.2)`: see Episode End. ±69°: a gallop's or
       a jump's pitch stays well inside, a random policy's flip (|pitch| ~3) does not.
     - `lookahead=(0, 0.2, ..., 3.0)`: distances of the terrain samples in `goal` (m).
+    - `terrain_reference="torso"`: what the `goal` samples are measured from (`hatrl.envs.planar.TERRAIN_REFERENCES`):
+      the torso's height (this observation), or `"ground"`, the terrain under the torso (all 0 on flat ground).
     - `terrain_length=250`, `height_limit=1`: terrain length ahead of x=0 (1000 steps at 5 m/s) and
       elevation bound (m).
     - `reset_noise_scale=0.1`, `frame_skip=5`: see Starting State; dt = 0.05 s as HalfCheetah-v5.
@@ -225,6 +227,8 @@ class HalfCheetahTerraceEnv(_CheetahTerrainEnv, utils.EzPickle):
     - `speed_reward_weight=1`, `healthy_reward=0.5`, `ctrl_cost_weight=0.1`: see Rewards.
     - `terminate_when_unhealthy=True`, `healthy_pitch_range=(-1.2, 1.2)`: see Episode End.
     - `lookahead=(0, 0.2, ..., 3.0)`: distances of the terrain samples in `goal` (m).
+    - `terrain_reference="torso"`: what the `goal` samples are measured from (`hatrl.envs.planar.TERRAIN_REFERENCES`):
+      the torso's height (this observation), or `"ground"`, the terrain under the torso (all 0 on flat ground).
     - `terrain_length=250`, `height_limit=1.5`: terrain length ahead of x=0 and elevation bound (m).
     - `reset_noise_scale=0.1`, `frame_skip=5`: see Starting State; dt = 0.05 s as HalfCheetah-v5.
 

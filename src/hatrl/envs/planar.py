@@ -19,13 +19,25 @@ from hatrl.envs.common import ASSETS, OBS_LIMIT, ActionLimits, obs_box
 from hatrl.envs.terrain import Terrain
 
 
+TERRAIN_REFERENCES = ("torso", "ground")
+"""What the terrain samples of ``goal`` are measured from. ``"torso"`` (every task's default, their v0
+observation): the torso's height, so each sample is the terrain at x + d minus z_torso; on flat ground every sample
+then equals minus the height above ground, which ``state[0]`` already holds, and a policy's first layer reads that
+one quantity 12-17 times over. ``"ground"``: the terrain under the torso, so each sample is the terrain's rise from
+there to x + d (all 0 on flat ground) and the height is in ``state[0]`` alone; the same information. Why it is an
+option (``benchmarks/results/calibration.md``, findings item 13): the walker with rl-zoo's PPO learns Gymnasium's
+Walker2d but not WalkerTerrain even without slopes, whose physics equal Walker2d's step for step; with one terrain
+sample instead of 11 it walks 8.4 m by 200k steps."""
+
+
 class PlanarTerrainEnv(MujocoEnv):
     """Shared machinery of the planar (x-z) terrain tasks: terrain, observations, step, render, snapshots.
 
     ``state`` = [torso height above the terrain directly below it, qpos[2:] (pitch, joint angles),
     qvel (clipped to ±qvel_clip)]: the global x is dropped, and the global z is replaced by the height above
     ground, which is what a proprioceptive controller can use on any terrain.
-    ``goal`` = [terrain height at x_torso + d, minus z_torso, for d in lookahead] + task extras.
+    ``goal`` = [terrain height at x_torso + d, minus z_torso, for d in lookahead] + task extras; with
+    ``terrain_reference="ground"``, minus the terrain height under the torso instead (see :data:`TERRAIN_REFERENCES`).
 
     Subclasses set ``xml_file``, ``total_mass``, ``ground_plane`` and implement ``_generate_terrain``,
     ``_reward_terms`` and ``_healthy``; a task with per-episode variables beyond the terrain also implements
@@ -51,8 +63,12 @@ class PlanarTerrainEnv(MujocoEnv):
         qvel_clip: float,
         default_camera_config: dict,
         terrain_behind: float = 5.0,
+        terrain_reference: str = "torso",
         **kwargs,
     ) -> None:
+        if terrain_reference not in TERRAIN_REFERENCES:
+            raise ValueError(f"terrain_reference must be one of {TERRAIN_REFERENCES}, got {terrain_reference!r}")
+        self._from_ground = terrain_reference == "ground"
         self._lookahead = np.asarray(lookahead, dtype=np.float64)
         if self._lookahead.ndim != 1 or self._lookahead.size == 0 or np.any(np.diff(self._lookahead) <= 0):
             raise ValueError(f"lookahead must be a non-empty increasing sequence of distances, got {lookahead!r}")
@@ -149,7 +165,7 @@ class PlanarTerrainEnv(MujocoEnv):
         out[0] = z - ground[0]
         out[1:nv] = self.data.qpos[2:]
         out[nv:ns] = self.data.qvel
-        np.subtract(ground[1:], z, out=out[ns : ns + ng])
+        np.subtract(ground[1:], ground[0] if self._from_ground else z, out=out[ns : ns + ng])
         if self.n_goal_extras:
             out[ns + ng :] = self._goal_extras()
         values = out.tolist()

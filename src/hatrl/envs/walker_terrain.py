@@ -82,6 +82,8 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
     - `terminate_when_unhealthy=True`, `healthy_z_range=(0.8, 2)`, `healthy_angle_range=(-1, 1)`: see Episode
       End (Walker2d-v5's, with the height taken above the ground).
     - `lookahead=(0, 0.2, ..., 2.0)`: distances of the terrain samples in `goal` (m).
+    - `terrain_reference="torso"`: what the `goal` samples are measured from (`hatrl.envs.planar.TERRAIN_REFERENCES`):
+      the torso's height (this observation), or `"ground"`, the terrain under the torso (all 0 on flat ground).
     - `terrain_length=60`, `height_limit=3`: terrain length ahead of x=0 and elevation bound (m);
       `height_limit` must exceed one plane's rise plus one drop.
     - `reset_noise_scale=5e-3`, `frame_skip=4`: see Starting State; dt = 0.008 s as Walker2d-v5.
