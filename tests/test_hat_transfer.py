@@ -114,7 +114,7 @@ def test_transfer_errors(hat_source, tmp_path, capsys):
     assert code == 2 and "period must be a positive integer" in err, err
     code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
                     "--method-kwargs", '{"alpha": 0.1}', "--out", tmp_path / "c", *common)
-    assert code == 2 and "accepts ['keep_critic', 'keep_goal_norm', 'period']" in err, err
+    assert code == 2 and "accepts ['keep_critic', 'keep_gating', 'keep_goal_norm', 'period']" in err, err
     code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
                     "--policy-kwargs", '{"n_primitives": 3}', "--out", tmp_path / "d", *common)
     assert code == 2 and "primitives" in err, err
@@ -132,6 +132,21 @@ def test_keep_critic_loads_the_critic(hat_source, tmp_path, monkeypatch):
     for k, v in src.items():
         if k.startswith("critic."):
             assert torch.equal(snaps[0][1][k], v), k
+
+
+@pytest.mark.parametrize("method", ["hat", "mcp"])
+def test_keep_gating_loads_the_gating_and_the_default_reinitializes_it(hat_source, tmp_path, monkeypatch, method):
+    src = load_checkpoint(hat_source)["engine"]["policy"]
+    gating = [k for k in src if k.startswith("gating.")]
+    assert gating
+    snaps = _watch(monkeypatch)
+    train(_transfer(hat_source, tmp_path / "k", method=method, updates=1, keep_gating=True, keep_goal_norm=True),
+          tmp_path / "k", progress=False)
+    train(_transfer(hat_source, tmp_path / "f", method=method, updates=1), tmp_path / "f", progress=False)
+    kept, fresh = snaps[0][1], snaps[1][1]
+    assert all(torch.equal(kept[k], src[k]) for k in gating)
+    assert not all(torch.equal(fresh[k], src[k]) for k in gating)
+    assert read_config(tmp_path / "f").method_kwargs["keep_gating"] is False  # recorded, as every kwarg
 
 
 def test_the_api_and_the_cli_set_up_a_transfer_alike(hat_source, tmp_path, capsys):

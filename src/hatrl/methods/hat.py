@@ -49,6 +49,11 @@ Defaults, and why (the paper's supplementary, which would hold its values, is no
   another reward and goal distribution; a stale critic gives confidently wrong advantages at the start, a fresh
   one (small, 64x64) fits within a few updates. ``keep_critic=True`` loads it instead; it measured no better
   (``benchmarks/results/hat_transfer_ant.md``).
+* **The gating is re-initialized on transfer** (``keep_gating=False``): the paper's re-initialized phi.
+  ``keep_gating=True`` loads the source's instead, a departure from the paper: the composite steers only through
+  its gating (its primitives see the state alone), and a fresh gating must learn to steer again, which took
+  pretraining ~1M steps on the ant (``benchmarks/results/transfer_preview.md``). Pair it with
+  ``keep_goal_norm=True``, so that the kept gating reads the goals normalized as it was trained to.
 * **The critic trains in both phases**: it must follow the policy whichever group changes it; freezing it for a
   phase would make that phase's advantages stale.
 * **The goal statistics of the observation normalizer restart** (``keep_goal_norm=False``): the goal distribution
@@ -84,7 +89,7 @@ HAT_PRETRAIN_KWARGS = {"alpha": DEFAULT_ALPHA, "beta": DEFAULT_BETA, "kl_max": D
 HAT_LEGACY_KWARGS = {"kl_max": 2.0}
 """The pretraining defaults of HAT runs made before run directories recorded every resolved kwarg (2026-12-18):
 DR's bound was 2 nats then (:data:`~hatrl.algos.regularizers.DEFAULT_KL_MAX` says why it is 10 now)."""
-MCP_TRANSFER_KWARGS = {"keep_critic": False, "keep_goal_norm": False}
+MCP_TRANSFER_KWARGS = {"keep_critic": False, "keep_goal_norm": False, "keep_gating": False}
 """``hatrl transfer --method mcp --method-kwargs`` and their defaults (see the module docstring)."""
 HAT_TRANSFER_KWARGS = {"period": DEFAULT_PERIOD, **MCP_TRANSFER_KWARGS}
 """``hatrl transfer --method hat --method-kwargs``: MCP's, and the alternation ``period``."""
@@ -115,13 +120,15 @@ def _init_from_primitives(policy: Policy, source: dict[str, Any], kwargs: dict[s
     the fresh one this policy was built with (re-initialized phi); the critic too unless ``keep_critic``."""
     assert isinstance(policy, MCPPolicy)
     policy.load_primitives(source)
-    if kwargs.get("keep_critic"):
-        critic = {k[len("critic."):]: v for k, v in source.items() if k.startswith("critic.")}
-        mine = policy.critic.state_dict()
-        if any(critic.get(k) is None or critic[k].shape != v.shape for k, v in mine.items()):
-            raise ValueError("keep_critic: the source critic does not fit (the goal sizes differ); "
-                             "drop keep_critic")
-        policy.critic.load_state_dict(critic)
+    for name in ("critic", "gating"):
+        if not kwargs.get(f"keep_{name}"):
+            continue
+        module = getattr(policy, name)
+        theirs = {k[len(name) + 1:]: v for k, v in source.items() if k.startswith(name + ".")}
+        if any(theirs.get(k) is None or theirs[k].shape != v.shape for k, v in module.state_dict().items()):
+            raise ValueError(f"keep_{name}: the source {name} does not fit (the goal sizes or its layers differ); "
+                             f"drop keep_{name}")
+        module.load_state_dict(theirs)
 
 
 def _obs_stats(kwargs: dict[str, Any], keys: frozenset[str]) -> set[str]:
