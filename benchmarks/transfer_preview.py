@@ -142,7 +142,7 @@ def report(runs: Path, seeds: list[int], clips: bool) -> None:
 
     RESULTS.mkdir(exist_ok=True)
     rows, lines = [], []
-    for arm, (_, method, src) in ARMS.items():
+    for arm, (_, _method, src) in ARMS.items():
         for seed in seeds:
             d = run_dir(runs, arm, seed)
             if not (d / "checkpoint.pt").exists():
@@ -172,7 +172,7 @@ def report(runs: Path, seeds: list[int], clips: bool) -> None:
     def f(v: object) -> str:
         return "–" if v is None else f"{v:.1f}" if isinstance(v, float) else str(v)
 
-    lines += [f"# Transfer preview: pretrained skills on TransAntContinuousGoal (one seed)", "",
+    lines += ["# Transfer preview: pretrained skills on TransAntContinuousGoal (one seed)", "",
               f"`python benchmarks/transfer_preview.py --report-only --clips` over `{runs}`; {cpu_name()}, "
               f"{time.strftime('%Y-%m-%d')}.", "",
               "Goals reached per 1000-step episode by the deterministic policy on TransAntContinuousGoal (goals "

@@ -18,7 +18,6 @@ from hatrl.envs.collision import BoxPool, VisualHeightfield, compile_planar_mode
 from hatrl.envs.common import ASSETS, OBS_LIMIT, ActionLimits, obs_box
 from hatrl.envs.terrain import Terrain
 
-
 TERRAIN_REFERENCES = ("torso", "ground")
 """What the terrain samples of ``goal`` are measured from. ``"torso"`` (every task's default, their v0
 observation): the torso's height, so each sample is the terrain at x + d minus z_torso; on flat ground every sample

@@ -32,8 +32,16 @@ from typing import Any
 
 from hatrl.config import PPOConfig, TrainConfig
 from hatrl.errors import ConfigError
-from hatrl.experiments.specs import (Arm, Experiment, MethodSpec, Rollout, Scale, fmt_steps, policy_family,
-                                    select_methods)
+from hatrl.experiments.specs import (
+    Arm,
+    Experiment,
+    MethodSpec,
+    Rollout,
+    Scale,
+    fmt_steps,
+    policy_family,
+    select_methods,
+)
 
 
 def task_id(name: str) -> str:
