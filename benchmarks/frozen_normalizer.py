@@ -60,24 +60,17 @@ def source_config(source: Path) -> dict:
                  "benchmarks/calibration.py)")
 
 
-def _ppo_args(ppo: dict) -> list[str]:
-    out = []
-    for k, v in ppo.items():
-        if k == "freeze_obs_norm" or v is None:  # None: the flag's default (e.g. no target_kl)
-            continue
-        out += [f"--{k.replace('_', '-')}", ("true" if v else "false") if isinstance(v, bool) else str(v)]
-    return out
-
-
 def run_one(source: Path, src: dict, target: str, arm: tuple[str, bool, int], steps: int, eval_every: int,
             runs: Path) -> str:
+    from hatrl.cli import config_flags
+
     method, freeze, seed = arm
     out = runs / f"{method}-{'on' if freeze else 'off'}-s{seed}"
     runs.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "hatrl.cli", "transfer", "--from", str(source), "--task", target, "--method", method,
            "--steps", str(steps), "--seed", str(seed), "--freeze-obs-norm", "true" if freeze else "false",
            "--eval-every", str(eval_every), "--eval-episodes", "5", "--tensorboard", "false", "--quiet",
-           *_ppo_args(src["ppo"]), "--out", str(out)]
+           *config_flags({k: v for k, v in src["ppo"].items() if k != "freeze_obs_norm"}), "--out", str(out)]
     if (out / "config.json").exists():
         cmd.append("--resume")
     t0 = time.time()

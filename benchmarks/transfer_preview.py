@@ -47,15 +47,6 @@ MARKS = (100_000, 250_000, 500_000, 1_000_000)
 EVAL_EPISODES = 10
 
 
-def _flags(d: dict) -> list[str]:
-    out = []
-    for k, v in d.items():
-        if v is None:  # the flag's default (e.g. no target_kl)
-            continue
-        out += [f"--{k.replace('_', '-')}", ("true" if v else "false") if isinstance(v, bool) else str(v)]
-    return out
-
-
 def _config(run: Path) -> dict:
     from hatrl.errors import HatrlError
     from hatrl.runs import read_config
@@ -71,12 +62,14 @@ def run_dir(runs: Path, arm: str, seed: int) -> Path:
 
 
 def run_one(arm: str, seed: int, steps: int, eval_every: int, runs: Path) -> None:
+    from hatrl.cli import config_flags
+
     cmd_name, method, src = ARMS[arm]
     src_cfg = _config(src)
     out = run_dir(runs, arm, seed)
     cmd = [sys.executable, "-m", "hatrl.cli", cmd_name, "--task", TARGET, "--method", method, "--steps", str(steps),
            "--seed", str(seed), "--eval-every", str(eval_every), "--eval-episodes", "5", "--tensorboard", "false",
-           "--quiet", *_flags(src_cfg["ppo"]), "--out", str(out)]
+           "--quiet", *config_flags(src_cfg["ppo"]), "--out", str(out)]
     if cmd_name == "transfer":
         cmd[4:4] = ["--from", str(src)]
     else:

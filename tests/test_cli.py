@@ -248,3 +248,16 @@ def test_ctrl_c_says_how_to_go_on_for_the_command_interrupted(command, hint, mon
         else ["evaluate", str(tmp_path)]
     assert main(argv) == 130
     assert capsys.readouterr().err.strip() == hint
+
+
+def test_config_flags_parse_back_to_the_same_ppo_config(tmp_path):
+    """``config_flags`` (what benchmark scripts pass to ``hatrl train``) names every PPO field as the CLI does."""
+    from dataclasses import asdict
+
+    from hatrl.cli import _train_config, config_flags, make_parser
+    from hatrl.config import PPOConfig
+
+    ppo = PPOConfig(n_steps=512, minibatch_size=32, lr=2e-5, norm_reward=False, kernels="numpy", target_kl=None)
+    argv = ["train", "--task", "InvertedPendulum-v5", "--out", str(tmp_path / "r"), *config_flags(asdict(ppo))]
+    cfg = _train_config(make_parser().parse_args(argv))
+    assert cfg.ppo == ppo

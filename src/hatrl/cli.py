@@ -41,6 +41,17 @@ def _flag(name: str) -> str:
     return "--" + _RENAMES.get(name, name).replace("_", "-")
 
 
+def config_flags(values: dict[str, typing.Any]) -> list[str]:
+    """``hatrl train`` flags that set ``values`` (TrainConfig or PPOConfig fields; None: the flag's default, left
+    out), e.g. ``{"n_steps": 512, "norm_obs": True}`` -> ``["--n-steps", "512", "--norm-obs", "true"]``: for
+    scripts that run the CLI with a config read from a run."""
+    out: list[str] = []
+    for k, v in values.items():
+        if v is not None:
+            out += [_flag(k), ("true" if v else "false") if isinstance(v, bool) else str(v)]
+    return out
+
+
 def _bool(s: str) -> bool:
     v = s.strip().lower()
     if v in ("1", "true", "yes", "on"):
