@@ -197,6 +197,15 @@ CANDIDATES: dict[str, dict] = {
     # the same information without the copies of the height: on the walker's own slopes, and on the cheetah's walls
     "walker-w2d-ground": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"terrain_reference": "ground"},
                           "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
+    # it falls at the first slope (x ~ 2 m at 660k): the samples from the ground, on the gentler, shorter slopes
+    "walker-w2d-ground-s10-short": {"task": "hatrl/WalkerTerrain-v0",
+                                    "env_kwargs": {"terrain_reference": "ground", "slope_range_deg": [-10.0, 10.0],
+                                                   "plane_length_range": [1.5, 3.0]},
+                                    "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
+    # and on flat ground, the control of walker-w2d-flat-look1 (all samples 0 there): is one seed of that luck?
+    "walker-w2d-ground-flat": {"task": "hatrl/WalkerTerrain-v0",
+                               "env_kwargs": {"terrain_reference": "ground", "slope_range_deg": [0.0, 0.0]},
+                               "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
     "cheetah-zoo-ground": {**_ZOO, "task": CHEETAH, "env_kwargs": {"terrain_reference": "ground"}},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
     # the composite on the cheetah: its task information is the terrain ahead (16 heights), which the gating reads

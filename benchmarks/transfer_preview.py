@@ -40,9 +40,16 @@ NAME = "transfer_preview"
 TARGET = "hatrl/TransAntContinuousGoal-v0"
 COMPOSITE_SOURCE = Path("runs/calibration/ant-zoo-hat-norm-g1-kl10/hat/seed0")
 FLAT_SOURCE = Path("runs/calibration/ant-v5costs-zoo/flat/seed0")
-ARMS = {"hat": ("transfer", "hat", COMPOSITE_SOURCE), "mcp": ("transfer", "mcp", COMPOSITE_SOURCE),
-        "finetune": ("transfer", "finetune", FLAT_SOURCE), "scratch": ("train", "gaussian", FLAT_SOURCE)}
-"""Arm -> (hatrl command, method, the run whose PPO settings it uses and, for a transfer, its source)."""
+KEEP_GATING = {"keep_gating": True, "keep_goal_norm": True}
+"""The ``*-keep`` arms' transfer kwargs: the source's gating (and the goal statistics it was trained on) kept
+instead of the paper's fresh one, to measure whether re-learning the steering is what the composite's transfer
+pays for (the plain arms' composite source scores 0.0 goals on the target before transfer, the flat one 1.9)."""
+ARMS = {"hat": ("transfer", "hat", COMPOSITE_SOURCE, {}), "mcp": ("transfer", "mcp", COMPOSITE_SOURCE, {}),
+        "hat-keep": ("transfer", "hat", COMPOSITE_SOURCE, KEEP_GATING),
+        "mcp-keep": ("transfer", "mcp", COMPOSITE_SOURCE, KEEP_GATING),
+        "finetune": ("transfer", "finetune", FLAT_SOURCE, {}), "scratch": ("train", "gaussian", FLAT_SOURCE, {})}
+"""Arm -> (hatrl command, method, the run whose PPO settings it uses and, for a transfer, its source; the
+method kwargs beyond the method's defaults)."""
 MARKS = (100_000, 250_000, 500_000, 1_000_000)
 EVAL_EPISODES = 10
 
@@ -64,7 +71,7 @@ def run_dir(runs: Path, arm: str, seed: int) -> Path:
 def run_one(arm: str, seed: int, steps: int, eval_every: int, runs: Path) -> None:
     from hatrl.cli import config_flags
 
-    cmd_name, method, src = ARMS[arm]
+    cmd_name, method, src, method_kwargs = ARMS[arm]
     src_cfg = _config(src)
     out = run_dir(runs, arm, seed)
     cmd = [sys.executable, "-m", "hatrl.cli", cmd_name, "--task", TARGET, "--method", method, "--steps", str(steps),
@@ -72,6 +79,8 @@ def run_one(arm: str, seed: int, steps: int, eval_every: int, runs: Path) -> Non
            "--quiet", *config_flags(src_cfg["ppo"]), "--out", str(out)]
     if cmd_name == "transfer":
         cmd[4:4] = ["--from", str(src)]
+    if method_kwargs:
+        cmd += ["--method-kwargs", json.dumps(method_kwargs)]
     else:
         cmd += ["--policy-kwargs", json.dumps(src_cfg["policy_kwargs"])]
     if (out / "config.json").exists():
@@ -135,7 +144,7 @@ def report(runs: Path, seeds: list[int], clips: bool) -> None:
 
     RESULTS.mkdir(exist_ok=True)
     rows, lines = [], []
-    for arm, (_, _method, src) in ARMS.items():
+    for arm, (_, _method, src, _kw) in ARMS.items():
         for seed in seeds:
             d = run_dir(runs, arm, seed)
             if not (d / "checkpoint.pt").exists():
