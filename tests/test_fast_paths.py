@@ -487,3 +487,36 @@ def test_the_cost_model_counts_the_fast_paths() -> None:
     assert throughput("option-critic", "numpy", 8) == THROUGHPUT["option-critic"]  # no kernels: no speed-up
     assert throughput("hat", "numpy", 4) == throughput("hat", "numpy", 1)  # fewer than 8 envs: not counted
     assert est_seconds(Job(id="r", kind="rollout", seed=0, steps=300)) == pytest.approx(300 / THROUGHPUT["rollout"])
+
+
+def test_the_cost_model_counts_the_calibrated_settings() -> None:
+    """A job at the calibrated networks and minibatch (the standard scale's) is costed at CALIBRATED_SPEEDUP's
+    rate for its path; the calibrated learning rate alone costs nothing, nor does a wider network alone."""
+    from hatrl.experiments.jobs import Job, est_seconds
+    from hatrl.experiments.specs import (
+        CALIBRATED_POLICIES,
+        CALIBRATED_PPO,
+        CALIBRATED_SPEEDUP,
+        THROUGHPUT,
+        is_calibrated,
+        policy_family,
+    )
+
+    def job(method: str, path: str, n_envs: int, ppo: dict, wide: bool) -> Job:
+        kwargs = CALIBRATED_POLICIES[policy_family(method)] if wide else {}
+        cfg = tiny_config(method=method, n_envs=n_envs, total_steps=64 * n_envs,
+                          ppo={"kernels": path, "minibatch_size": 64, **ppo}, policy_kwargs=dict(kwargs))
+        return Job(id="x", kind="train", seed=0, config=cfg.to_dict(), steps=10_000)
+
+    calibrated = {k: v for k, v in CALIBRATED_PPO.items() if k != "kernels"}
+    for method, path, n_envs in [("hat", "numpy", 1), ("mcp", "numpy", 8), ("gaussian", "numpy-flat", 1),
+                                 ("mlsh", "numpy", 1)]:
+        j = job(method, path, n_envs, calibrated, True)
+        assert is_calibrated(j.config), method
+        factor = CALIBRATED_SPEEDUP[(path, n_envs >= 8)][method]
+        assert est_seconds(j) == pytest.approx(10_000 / (THROUGHPUT[method] * factor)), method
+    assert CALIBRATED_SPEEDUP[("numpy-flat", False)]["gaussian"] < 1  # the wider flat networks are slower
+    for ppo, wide in [({"lr": CALIBRATED_PPO["lr"]}, False), ({}, True), (calibrated, False)]:
+        j = job("gaussian", "numpy-flat", 1, ppo, wide)
+        assert not is_calibrated(j.config)
+        assert est_seconds(j) == pytest.approx(10_000 / THROUGHPUT["gaussian"])

@@ -171,13 +171,15 @@ class JobGraph:
 
 
 def est_seconds(job: Job) -> float:
-    """A job's expected duration on one worker, from :func:`~hatrl.experiments.specs.throughput`."""
-    from hatrl.experiments.specs import throughput
+    """A job's expected duration on one worker, from :func:`~hatrl.experiments.specs.throughput` at its path and
+    settings (:func:`~hatrl.experiments.specs.is_calibrated`)."""
+    from hatrl.experiments.specs import is_calibrated, throughput
 
     if not job.config:
         return job.steps / throughput("rollout")
     cfg = job.config
-    return job.steps / throughput(cfg["method"], cfg.get("ppo", {}).get("kernels", "numpy-flat"), cfg.get("n_envs", 1))
+    return job.steps / throughput(cfg["method"], cfg.get("ppo", {}).get("kernels", "numpy-flat"),
+                                  cfg.get("n_envs", 1), calibrated=is_calibrated(cfg))
 
 
 # ------------------------------------------------------------------------------------------------ arms -> jobs

@@ -137,10 +137,42 @@ def policy_family(method: str) -> str:
     return "composite" if method in COMPOSITE_METHODS else "flat"
 
 
-def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1) -> float:
-    """Env steps per CPU-second of one job of ``method`` run with ``--kernels kernels --n-envs n_envs``."""
+_FLAT_CALIBRATED = {"gaussian": 0.68, "finetune": 0.68, "option-critic": 0.68, "mlsh": 0.68}
+CALIBRATED_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
+    ("numpy-flat", False): {**_FLAT_CALIBRATED, "hat": 0.68, "mcp": 0.78},
+    ("numpy", False): {**_FLAT_CALIBRATED, "hat": 1.14, "mcp": 1.09},
+    ("numpy-flat", True): {**_FLAT_CALIBRATED, "gaussian": 0.86, "finetune": 0.86, "hat": 0.91, "mcp": 0.94},
+    ("numpy", True): {**_FLAT_CALIBRATED, "gaussian": 0.86, "finetune": 0.86, "hat": 1.24, "mcp": 1.61},
+}
+"""Env steps per CPU-second at the calibrated settings (:data:`CALIBRATED_PPO`'s minibatch of 32 and
+:data:`CALIBRATED_POLICIES`' 256x256 ReLU networks, the ``standard`` scale's), against :data:`THROUGHPUT`'s
+(the default settings on the default path), by ``(--kernels, at least 8 envs)`` and method. Measured side by
+side with the defaults in one run (``benchmarks/results/hat_cost.md``, the every-path table: the flat policy
+1506 against 1028 us per env step on the default path, HAT 4726 against 3232 there and 2832 on the closed-form
+gradient, ...; MCP's taken as HAT's transfer, which also trains without DR and UR). The calibrated flat policy
+is ~1.5x slower per step (four times the first layers' width, twice the minibatches per epoch); the composite
+loses less, and its closed-form gradient gains more at the smaller minibatch (autograd's per-op cost weighs
+more). Option-Critic and MLSH (not measured there; no closed-form kernels): the flat policy's factor, since their
+networks are the flat policy's."""
+
+
+def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1, calibrated: bool = False) -> float:
+    """Env steps per CPU-second of one job of ``method`` run with ``--kernels kernels --n-envs n_envs``, at the
+    calibrated settings (:data:`CALIBRATED_SPEEDUP`) when ``calibrated``, else at the defaults
+    (:data:`THROUGHPUT`, :data:`FAST_PATH_SPEEDUP`)."""
     base = THROUGHPUT.get(method, min(THROUGHPUT.values()))
-    return base * FAST_PATH_SPEEDUP.get((kernels, n_envs >= 8), {}).get(method, 1.0)
+    table = CALIBRATED_SPEEDUP if calibrated else FAST_PATH_SPEEDUP
+    return base * table.get((kernels, n_envs >= 8), {}).get(method, 1.0)
+
+
+def is_calibrated(config: dict[str, Any]) -> bool:
+    """Whether a run's config (``TrainConfig.to_dict()``) trains at the calibrated settings' cost: the
+    calibrated minibatch and its method's calibrated networks (:data:`CALIBRATED_POLICIES`). What decides the cost
+    is the network widths and the minibatch; the other calibrated values (learning rate, gamma, ...) cost nothing."""
+    ppo, kwargs = config.get("ppo", {}), config.get("policy_kwargs", {})
+    calibrated = CALIBRATED_POLICIES[policy_family(config["method"])]
+    return (ppo.get("minibatch_size") == CALIBRATED_PPO["minibatch_size"]
+            and all(kwargs.get(k) == v for k, v in calibrated.items() if "hidden" in k))
 
 ANT_PAIR = ("AntContinuousGoal", "TransAntContinuousGoal")
 WALKER_PAIR = ("WalkerTerrain", "WalkerHalfSlope")

@@ -76,8 +76,8 @@ def cost_summary(graph: JobGraph, finished: frozenset[str] = frozenset()) -> str
     longest = max(graph.critical_path(finished).values(), default=0.0)
     walls = ", ".join(f"{k} workers ~{max(cpu_s / k, longest) / 3600:.1f} h" for k in (2, 16, 64))
     return "\n".join(rows + [f"  {'total':10s} {len(left):5d} jobs {total / 1e6:9.2f}M env steps",
-                              f"  estimated {cpu_s / 3600:.1f} CPU-hours at the measured throughput "
-                              f"(hatrl.experiments.specs.THROUGHPUT); wall: {walls} "
+                              f"  estimated {cpu_s / 3600:.1f} CPU-hours at the measured throughput of each job's path "
+                              f"and settings (hatrl.experiments.specs.throughput); wall: {walls} "
                               f"(longest chain {longest / 3600:.1f} h)"])
 
 
