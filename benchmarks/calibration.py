@@ -202,6 +202,19 @@ CANDIDATES: dict[str, dict] = {
                                     "env_kwargs": {"terrain_reference": "ground", "slope_range_deg": [-10.0, 10.0],
                                                    "plane_length_range": [1.5, 3.0]},
                                     "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
+    # on a slope the 10 samples ahead are ~d * tan(slope), so once normalized they are 10 copies of the slope: the
+    # first layer reads it ~10x over, as walker-w2d-flat read the height (it fell where walker-w2d-flat-look1
+    # walked). Two samples from the ground, 0.5 and 1.5 m ahead: the slope ahead and whether it changes
+    "walker-w2d-ground-look2": {"task": "hatrl/WalkerTerrain-v0",
+                                "env_kwargs": {"terrain_reference": "ground", "lookahead": [0.5, 1.5]},
+                                "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
+    # the cause, measured in walker-w2d-ground's normalizer at 660k: it falls on the flat start's last metre, so the
+    # samples' running stds are 0.0001-0.12 m (0.0001-0.06 with walker-w2d-ground-s10-short); 0.5 m before a 15
+    # degree slope they normalize to 3-3.7 on 8 inputs at once (7-10, at the clip, on the 10 degree slopes): the
+    # first slope is an input far outside anything trained on. The samples as the task gives them (metres, within
+    # +-0.6 on these slopes), the state normalized as before:
+    "walker-w2d-ground-rawgoal": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"terrain_reference": "ground"},
+                                  "ppo": {**_W2D_PPO, "norm_obs_keys": "state"}, "flat": _ZOO["flat"]},
     # and on flat ground, the control of walker-w2d-flat-look1 (all samples 0 there): is one seed of that luck?
     "walker-w2d-ground-flat": {"task": "hatrl/WalkerTerrain-v0",
                                "env_kwargs": {"terrain_reference": "ground", "slope_range_deg": [0.0, 0.0]},

@@ -346,3 +346,34 @@ def test_periodic_evaluation_leaves_training_bit_identical_and_resumes_with_it(t
     assert [e["update"] for e in _evals(tmp_path / "cut")] == [2]
     train(cfg, tmp_path / "cut", progress=False, resume=True)
     assert _evals(tmp_path / "cut") == evals
+
+
+def test_norm_obs_keys_normalizes_only_those_keys_and_bad_keys_are_refused(tmp_path, capsys):
+    """``--norm-obs-keys state``: the rollout's goal is the env's own (its statistics never move), the state is
+    normalized exactly as with every key; an unknown key or a Box task's key is one clear error, nothing written."""
+    from hatrl.cli import main
+    from hatrl.errors import ConfigError
+    from hatrl.train import build
+
+    cfg = tiny_config("hatrl_test/DictCounter-v0", ppo={"norm_obs_keys": "state"})
+    ref = tiny_config("hatrl_test/DictCounter-v0")
+    (eng, envs), (eng_ref, envs_ref) = build(cfg), build(ref)
+    try:
+        for e in (eng, eng_ref):
+            e.reset(0)
+            e.collect()
+        raw, _ = envs.reset(seed=1)
+        np.testing.assert_array_equal(eng.obs_norm.normalize(raw)["goal"], raw["goal"].astype(np.float32))
+        assert eng.obs_norm.stats["goal"].count < 1
+        assert eng.obs_norm.stats["state"].count == eng_ref.obs_norm.stats["state"].count > 1
+        np.testing.assert_array_equal(eng.obs_norm.stats["state"].mean, eng_ref.obs_norm.stats["state"].mean)
+    finally:
+        envs.close()
+        envs_ref.close()
+    with pytest.raises(ConfigError, match="--norm-obs-keys 'terrain'.*'goal', 'state'"):
+        build(tiny_config("hatrl_test/DictCounter-v0", ppo={"norm_obs_keys": "terrain"}))
+    with pytest.raises(ConfigError, match="all or comma-separated"):
+        tiny_config("hatrl_test/DictCounter-v0", ppo={"norm_obs_keys": "all,state"})
+    code = main(["train", "--task", "hatrl_test/Counter-v0", "--norm-obs-keys", "state", "--steps", "64",
+                 "--n-steps", "64", "--quiet", "--out", str(tmp_path / "box")])
+    assert code == 2 and "Box" in capsys.readouterr().err and not (tmp_path / "box").exists()

@@ -48,3 +48,26 @@ def test_reward_scaler_uses_discounted_return_std_and_resets_at_episode_end():
     np.testing.assert_allclose(sc.stats.mean, np.mean(rets), rtol=1e-3)
     np.testing.assert_allclose(out, 4.0 / np.sqrt(np.var(rets) + 1e-8), rtol=1e-3)
     assert sc.returns[0] == 4.0 + gamma * 3.0  # restarted after the episode end at step 1
+
+
+def test_obs_normalizer_leaves_the_keys_it_does_not_normalize_as_they_are():
+    """``keys``: the other keys reach the policy as given (float32, not clipped) and their statistics never move;
+    the normalized ones are exactly as with every key normalized."""
+    import pytest
+
+    rng = np.random.default_rng(3)
+    s, g = rng.normal(5, 3, size=(200, 3)), rng.normal(0, 40, size=(200, 2))
+    every = ObsNormalizer({"state": (3,), "goal": (2,)}, clip=2.0)
+    some = ObsNormalizer({"state": (3,), "goal": (2,)}, clip=2.0, keys=frozenset({"state"}))
+    for norm in (every, some):
+        norm.update({"state": s, "goal": g})
+    out, ref = some.normalize({"state": s, "goal": g}), every.normalize({"state": s, "goal": g})
+    np.testing.assert_array_equal(out["state"], ref["state"])
+    assert out["goal"].dtype == np.float32 and np.abs(out["goal"]).max() > 2.0  # not clipped
+    np.testing.assert_array_equal(out["goal"], g.astype(np.float32))
+    np.testing.assert_array_equal(some.stats["goal"].mean, 0.0)
+    assert some.stats["goal"].count < 1 and some.stats["state"].count > 1
+    with pytest.raises(ValueError, match="'terrain'.*'goal', 'state'"):
+        ObsNormalizer({"state": (3,), "goal": (2,)}, keys=frozenset({"terrain"}))
+    with pytest.raises(ValueError, match="Box"):
+        ObsNormalizer((3,), keys=frozenset({"state"}))

@@ -73,7 +73,13 @@ def test_transfer_errors_are_clear_and_write_nothing(source_run, tmp_path, capsy
     code, err = run("transfer", "--from", source_run, "--task", "hatrl_test/DictCounter-v0", "--method",
                     "finetune", "--out", source_run, *common)
     assert code == 2
-    for name in "abcd":
+    code, err = run("transfer", "--from", source_run, "--task", "hatrl_test/DictCounter-v0", "--method",
+                    "finetune", "--norm-obs-keys", "state", "--out", tmp_path / "e", *common)
+    assert code == 2 and "differs from the source run's ('all'" in err and "give --norm-obs-keys all" in err, err
+    code, err = run("transfer", "--from", source_run, "--task", "hatrl_test/DictCounter-v0", "--method",
+                    "finetune", "--norm-obs", "false", "--out", tmp_path / "f", *common)
+    assert code == 2 and "give --norm-obs true" in err, err
+    for name in "abcdef":
         assert not (tmp_path / name).exists()
 
 

@@ -42,6 +42,10 @@ class PPOConfig:
     target_kl: float | None = _f(None, "stop the epochs of an update early when approx-KL exceeds this")
     adam_eps: float = _f(1e-5, "Adam epsilon (CleanRL/SB3 PPO use 1e-5)")
     norm_obs: bool = _f(True, "running mean/std normalization of observations (per Dict key)")
+    norm_obs_keys: str = _f("all", "the keys of a Dict observation that --norm-obs normalizes, comma-separated "
+                                   "(e.g. state), or all; the others reach the policy as the task gives them. For "
+                                   "task information that is 0 most of the time (terrain ahead on a flat start), "
+                                   "whose running std is then tiny and blows up the first obstacle to the clip")
     norm_reward: bool = _f(True, "scale rewards by the running std of the discounted return")
     freeze_obs_norm: bool = _f(True, "freeze the normalization statistics of the observation keys that a frozen "
                                      "parameter group reads, while it is frozen, so that it stays the same "
@@ -75,8 +79,18 @@ class PPOConfig:
 
         if self.kernels not in KERNELS:
             raise ConfigError(f"--kernels must be one of {', '.join(KERNELS)}, got {self.kernels!r}")
+        names = [k.strip() for k in self.norm_obs_keys.split(",")]
+        if not all(names) or ("all" in names and len(names) > 1):
+            raise ConfigError(f"--norm-obs-keys must be all or comma-separated observation keys (e.g. state), got "
+                              f"{self.norm_obs_keys!r}")
         if self.target_kl is not None and self.target_kl <= 0:
             raise ConfigError(f"--target-kl must be > 0 (or omitted), got {self.target_kl!r}")
+
+
+    def obs_norm_keys(self) -> frozenset[str] | None:
+        """:attr:`norm_obs_keys` as a set of keys, None for all."""
+        names = frozenset(k.strip() for k in self.norm_obs_keys.split(","))
+        return None if names == {"all"} else names
 
 
 @dataclass(frozen=True)

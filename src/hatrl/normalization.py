@@ -46,14 +46,21 @@ class ObsNormalizer:
     """Per-key running normalization of Box or Dict observations, clipped to ``[-clip, clip]``.
 
     Observations are numpy arrays ``[B, D]`` (Box) or dicts of them (Dict spaces). Output is float32.
-    ``keys`` lists the Dict keys that are normalized (``None``: all); the others pass through.
+    ``keys`` lists the Dict keys that are normalized (``None``: all); the others pass through as they are (float32,
+    not clipped), and their statistics are never updated.
     """
 
     def __init__(self, shapes: dict[str, tuple[int, ...]] | tuple[int, ...], clip: float = 10.0,
-                 enabled: bool = True, eps: float = 1e-8) -> None:
+                 enabled: bool = True, eps: float = 1e-8, keys: frozenset[str] | None = None) -> None:
         self.is_dict = isinstance(shapes, dict)
         shapes = shapes if isinstance(shapes, dict) else {"": shapes}
+        if keys is not None:
+            unknown = sorted(set(keys) - set(shapes))
+            if not self.is_dict or unknown:
+                raise ValueError(f"observation keys {unknown or sorted(keys)} to normalize are not among this "
+                                 f"observation's keys {sorted(k for k in shapes if k) or '(a Box: none)'}")
         self.stats = {k: RunningMeanStd(s) for k, s in shapes.items()}
+        self.keys = frozenset(shapes) if keys is None else frozenset(keys)
         self.clip, self.enabled, self.eps = clip, enabled, eps
 
     def _items(self, obs: Any) -> dict[str, np.ndarray]:
@@ -63,7 +70,7 @@ class ObsNormalizer:
         """Fold ``obs`` into the statistics of every key but the ``frozen`` ones (``""`` for a Box space)."""
         if self.enabled:
             for k, v in self._items(obs).items():
-                if k not in frozen:
+                if k not in frozen and k in self.keys:
                     self.stats[k].update(v)
 
     def normalize(self, obs: Any) -> Any:
@@ -72,6 +79,9 @@ class ObsNormalizer:
         else:
             out = {}
             for k, v in self._items(obs).items():
+                if k not in self.keys:
+                    out[k] = np.asarray(v, np.float32)
+                    continue
                 s = self.stats[k]
                 z = (v - s.mean) / np.sqrt(s.var + self.eps)
                 # two ufuncs with out=: np.clip's Python wrapper costs more than the arithmetic at this size

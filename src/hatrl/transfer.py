@@ -75,6 +75,13 @@ def init_transfer(cfg: TrainConfig, engine: PPO) -> None:
     if s_state != t_state:
         raise ConfigError(f"cannot transfer from {src} ({src_cfg.task}, state size {s_state}) to {cfg.task} "
                           f"(state size {t_state}): the primitives read the state, so it must match")
+    for name in ("norm_obs", "norm_obs_keys"):  # the kept networks read the observation as the source's did
+        mine, theirs = getattr(cfg.ppo, name), getattr(src_cfg.ppo, name)
+        if mine != theirs:
+            flag = name.replace("_", "-")
+            value = str(theirs).lower() if isinstance(theirs, bool) else theirs
+            raise ConfigError(f"--{flag} {mine!r} differs from the source run's ({theirs!r}, {src}): the kept "
+                              f"networks were trained on observations normalized so; give --{flag} {value}")
     kwargs = method.resolve_kwargs(cfg.method_kwargs, transfer=True)
     try:
         method.transfer_init(engine.policy, ckpt["engine"]["policy"], kwargs)

@@ -31,7 +31,7 @@ from hatrl.algos.gae import compute_gae
 from hatrl.algos.losses import explained_variance, ppo_loss
 from hatrl.algos.schedules import Schedule
 from hatrl.config import TrainConfig
-from hatrl.errors import CheckpointError, NonFiniteError
+from hatrl.errors import CheckpointError, ConfigError, NonFiniteError
 from hatrl.kernels import PolicyKernels, kernels_for
 from hatrl.kernels.losses import ppo_loss_grads
 from hatrl.kernels.optim import adam_step, clip_grad_norm, clip_grad_norm_numpy, fast_adam_ok, gradient_buffer
@@ -138,8 +138,11 @@ class PPO:
             self.optimizer = torch.optim.Adam(params, lr=self.p.lr, eps=self.p.adam_eps, fused=True)
         except RuntimeError:  # a torch without the fused CPU kernel: the same update, foreach-implemented
             self.optimizer = torch.optim.Adam(params, lr=self.p.lr, eps=self.p.adam_eps)
-        self.obs_norm = ObsNormalizer(obs_shapes(envs.single_observation_space), clip=self.p.clip_obs,
-                                      enabled=self.p.norm_obs)
+        try:
+            self.obs_norm = ObsNormalizer(obs_shapes(envs.single_observation_space), clip=self.p.clip_obs,
+                                          enabled=self.p.norm_obs, keys=self.p.obs_norm_keys())
+        except ValueError as e:
+            raise ConfigError(f"--norm-obs-keys {self.p.norm_obs_keys!r}: {e}; give some of those, or all") from e
         self.rew_scaler = RewardScaler(self.n_envs, self.p.gamma, clip=self.p.clip_reward,
                                        enabled=self.p.norm_reward)
         space = envs.single_action_space
