@@ -124,7 +124,8 @@ FAST_PATH_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
 envs)`` and method (others: 1), measured side by side at the default sizes and PPO settings
 (``benchmarks/results/hat_cost.md``: HAT pretraining and transfer, the flat policy; MCP's taken as HAT's transfer,
 which like it trains without DR and UR gradients). The closed-form composite gradient (``numpy``) changes float32
-rounding only; 8 envs of ``n_steps / 8`` change the rollout's segments, pending the learning check there."""
+rounding only; 8 envs of ``n_steps / 8`` change the rollout's segments, and at the calibrated settings they learn
+worse (``hat_cost.md``, the learning check), so no scale uses them."""
 
 
 COMPOSITE_METHODS = frozenset({"hat", "mcp"})
