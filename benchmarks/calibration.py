@@ -220,6 +220,10 @@ CANDIDATES: dict[str, dict] = {
                                "env_kwargs": {"terrain_reference": "ground", "slope_range_deg": [0.0, 0.0]},
                                "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
     "cheetah-zoo-ground": {**_ZOO, "task": CHEETAH, "env_kwargs": {"terrain_reference": "ground"}},
+    # the walker's normalizer flaw on the cheetah: its 16 samples are 0 on the flat stretches between walls (from the
+    # ground), so a wall ahead normalizes far beyond anything trained on until the cheetah crosses walls often
+    "cheetah-zoo-rawgoal": {**_ZOO, "task": CHEETAH, "env_kwargs": {"terrain_reference": "ground"},
+                            "ppo": {**_ZOO["ppo"], "norm_obs_keys": "state"}},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
     # the composite on the cheetah: its task information is the terrain ahead (16 heights), which the gating reads
     # and the primitives do not, so it must time its jumps through the gates as the ant steers through them;
