@@ -637,6 +637,46 @@ def walking(runs: Path, cands: list[str]) -> str:
     return text
 
 
+LEARNING_CHECK = (("ant-v5costs-zoo", "ant-v5costs-zoo-8env", "flat"),
+                  ("cheetah-zoo-hat-norm-g1-nodr", "cheetah-zoo-hat-norm-g1-nodr-8env", "hat"))
+"""Issue 16's learning check: (candidate on 1 env x 512 steps, the same on 8 envs x 64, method)."""
+
+
+def skill_auc(rows: list[dict], upto: int = 1_000_000) -> float:
+    """A run's mean skill over its first ``upto`` env steps: the area under its periodic evaluations' curve
+    (trapezoid from 0 skill at step 0) divided by the steps covered; NaN if it has not got to ``upto``."""
+    got = sorted((r["env_steps"], r["skill"]) for r in rows if r["env_steps"] <= upto * 1.001)
+    if not got or got[-1][0] < upto * 0.98:
+        return float("nan")
+    xs, ys = np.array([0] + [g[0] for g in got], float), np.array([0.0] + [g[1] for g in got])
+    return float(np.sum((xs[1:] - xs[:-1]) * (ys[1:] + ys[:-1]) / 2) / xs[-1])
+
+
+def learning_check(runs: Path, upto: int = 1_000_000) -> str:
+    """``--learning-check``: each pair of :data:`LEARNING_CHECK`, per seed, the skill curve's area over ``upto``
+    steps (:func:`skill_auc`) and the skill there; writes ``calibration_learning_check.md``."""
+    from hatrl.runs import cpu_name
+
+    rows = read_evals(runs)
+    lines = ["# Issue 16's learning check: 8 envs x 64 steps against 1 env x 512, the same 512 per update", "",
+             f"`python benchmarks/calibration.py --learning-check`; {cpu_name()}, {time.strftime('%Y-%m-%d')}. "
+             f"Per seed: the mean skill over the first {upto / 1e6:g}M env steps (the area under the periodic "
+             "deterministic evaluations' curve, 5 episodes each, divided by the steps) and the skill at "
+             f"{upto / 1e6:g}M. Skill: goals reached per episode (ant), walls crossed (cheetah).", "",
+             "| candidate | method | rollout | seed | mean skill over the run | skill at the end |",
+             "|---|---|---|---:|---:|---:|"]
+    for one, eight, method in LEARNING_CHECK:
+        for cand, rollout in ((one, "1 x 512"), (eight, "8 x 64")):
+            seeds = sorted({r["seed"] for r in rows if r["candidate"] == cand and r["method"] == method})
+            for seed in seeds:
+                mine = [r for r in rows if (r["candidate"], r["method"], r["seed"]) == (cand, method, seed)]
+                auc, end = skill_auc(mine, upto), _at(mine, upto)
+                lines.append(f"| `{cand}` | {method} | {rollout} | {seed} | {auc:.2f} | {end:.1f} |")
+    text = "\n".join(lines) + "\n"
+    (RESULTS / "calibration_learning_check.md").write_text(text)
+    return text
+
+
 def _same_spaces(a: str, b: str) -> bool:
     """Whether tasks ``a`` and ``b`` have the same observation and action spaces (a policy of one acts in the
     other)."""
@@ -673,7 +713,12 @@ def main(argv: list[str] | None = None) -> None:
                     "steer by the goal (calibration_steering.md); train nothing")
     ap.add_argument("--walk", action="store_true", help="how far the candidates' final policies, and each "
                     "composite's primitives alone, move the robot (calibration_walk.md); train nothing")
+    ap.add_argument("--learning-check", action="store_true", help="issue 16's 8-env learning check from the runs "
+                    "(calibration_learning_check.md); train nothing")
     a = ap.parse_args(argv)
+    if a.learning_check:
+        print(learning_check(a.runs))
+        return
     if a.steering or a.gap or a.walk:
         cands = [c for c in a.candidates.split(",") if c]
         bad = [c for c in cands if c not in CANDIDATES]
