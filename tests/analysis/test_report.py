@@ -119,6 +119,31 @@ def test_report_tabulates_task_reward_of_the_deterministic_evaluations_and_claim
     assert "| 959.0 [" in r  # the deterministic return: 12 + 950 - 3
     assert "holds | HAT > Finetune on TransAntContinuousGoal" in rep  # by return
     assert "reversed | HAT > Finetune on TransAntContinuousGoal in task reward" in rep
+    # and by the skill itself: HAT's 0.0-0.2 goals against Finetune's 0.8-1.2
+    assert "reversed | HAT > Finetune on TransAntContinuousGoal in goals reached (deterministic evaluation)" in rep
+
+
+def test_the_planar_tasks_claim_on_obstacles_passed(tmp_path):
+    """The walker's and cheetah's skill measure is the obstacles passed (slopes, walls, terrace steps), ahead of
+    the distance they also report; the claims and the evaluation table use it."""
+    out = tmp_path / "res"
+
+    def ev(passed: float, x: float) -> dict:
+        e = _evaluation(10.0, 900.0, 0.0)
+        e["info_at_end_mean"] = {"obstacles_passed": passed, "x_position": x}
+        return e
+
+    write_experiment(out, "comparison", [
+        {"panel": "HalfCheetahTerrace", "label": "HAT", "finals": [900.0, 905.0, 910.0],
+         "rollouts": {"evaluate": [ev(p, 3.0) for p in (10.0, 11.0, 12.0)]}},
+        {"panel": "HalfCheetahTerrace", "label": "MCP", "finals": [900.0, 905.0, 910.0],
+         "rollouts": {"evaluate": [ev(p, 30.0) for p in (1.0, 2.0, 3.0)]}},
+    ], seeds=3)
+    assert main(["report", str(out)]) == 0
+    rep = (out / "report.md").read_text()
+    assert "holds | HAT > MCP on HalfCheetahTerrace in obstacles passed (deterministic evaluation)" in rep
+    assert "obstacles passed: 11.00 [" in row(rep, "| HalfCheetahTerrace |", "| HAT |", "obstacles passed")
+    assert "x at the end" not in rep
 
 
 def test_report_tabulates_the_pretrained_policies_on_their_source_task(tmp_path):

@@ -152,26 +152,34 @@ def _not_run(exp: ExperimentResults, text: str, keys: list[str]) -> Claim:
 
 
 def _task_claim(exp: ExperimentResults, sec: Section, sa: Series, sb: Series, text: str, name_a: str,
-                name_b: str) -> None:
-    """The claim "sa > sb" on the task reward of their deterministic evaluations, where both have them."""
+                name_b: str, skill_text: str) -> None:
+    """The claims "sa > sb" on the task reward of their deterministic evaluations, and on the task's skill
+    measure there (:data:`~hatrl.analysis.results.PROGRESS_KEYS`: goals reached, obstacles passed;
+    ``skill_text`` with ``{measure}`` for its name), where both have them."""
     if not sa.rollouts.get("evaluate") or not sb.rollouts.get("evaluate"):
         return
-    sec.claims.append(Claim(exp.name, text, greater(eval_summaries(sa)["task reward"],
-                                                    eval_summaries(sb)["task reward"], name_a, name_b)))
+    ea, eb = eval_summaries(sa), eval_summaries(sb)
+    sec.claims.append(Claim(exp.name, text, greater(ea["task reward"], eb["task reward"], name_a, name_b)))
+    skill = [k for k in ea if k in eb and k not in ("return", "task reward")]
+    if skill:
+        sec.claims.append(Claim(exp.name, skill_text.format(measure=skill[0]),
+                                greater(ea[skill[0]], eb[skill[0]], name_a, name_b)))
 
 
 def _claims(exp: ExperimentResults, sec: Section, a: tuple[str, Series | None], b: tuple[str, Series | None], text: str,
-            names: tuple[str, str] | None = None, task_text: str | None = None) -> None:
-    """The claim "A > B" on the final return, and on the task reward of the deterministic evaluations (``task_text``,
-    default ``text`` + "in task reward"); ``a`` and ``b`` are ``(method key, its series or None)``. A series
-    missing: the claim is listed as not run."""
+            names: tuple[str, str] | None = None, task_text: str | None = None, skill_text: str | None = None) -> None:
+    """The claim "A > B" on the final return, on the task reward of the deterministic evaluations (``task_text``,
+    default ``text`` + "in task reward") and on the task's skill measure there (``skill_text``, with ``{measure}``
+    for its name; default ``text`` + "in {measure}"); ``a`` and ``b`` are ``(method key, its series or None)``. A
+    series missing: the claim is listed as not run."""
     (key_a, sa), (key_b, sb) = a, b
     name_a, name_b = names or (_label(key_a), _label(key_b))
     if sa is None or sb is None:
         sec.claims.append(_not_run(exp, text, [k for k, s in (a, b) if s is None]))
         return
     sec.claims.append(Claim(exp.name, text, greater(sa.finals(), sb.finals(), name_a, name_b)))
-    _task_claim(exp, sec, sa, sb, task_text or f"{text} in task reward (deterministic evaluation)", name_a, name_b)
+    _task_claim(exp, sec, sa, sb, task_text or f"{text} in task reward (deterministic evaluation)", name_a, name_b,
+                skill_text or f"{text} in {{measure}} (deterministic evaluation)")
 
 
 def _vs(exp: ExperimentResults, sec: Section, panel: str | None, key_a: str, key_b: str, text: str,
@@ -248,7 +256,8 @@ def transfer_range(exp: ExperimentResults, fig_dir: Path) -> Section:
     if far != near:
         _claims(exp, sec, ("mcp", exp.find(near, "mcp")), ("mcp", exp.find(far, "mcp")),
                 f"MCP's return falls from arc {lo} to arc {hi}", names=(f"MCP {near}", f"MCP {far}"),
-                task_text=f"MCP's task reward falls from arc {lo} to arc {hi} (deterministic evaluation)")
+                task_text=f"MCP's task reward falls from arc {lo} to arc {hi} (deterministic evaluation)",
+                skill_text=f"MCP's {{measure}} falls from arc {lo} to arc {hi} (deterministic evaluation)")
     return sec
 
 

@@ -23,9 +23,11 @@ from hatrl.analysis.curves import read_progress
 from hatrl.analysis.stats import Summary
 
 FINAL_FRACTION = 0.1
-PROGRESS_KEYS = (("goals_reached", "goals reached"), ("x_position", "x at the end (m)"))
-"""A task's progress measure, the first of these its info reports at episode end (ant goals; planar distance):
-the report tabulates it from the deterministic evaluations, and ranks seeds by it for the clips."""
+PROGRESS_KEYS = (("goals_reached", "goals reached"), ("obstacles_passed", "obstacles passed"),
+                 ("x_position", "x at the end (m)"))
+"""A task's skill measure, the first of these its info reports at episode end (the ant's goals; the walker's
+slopes, the cheetah's walls or terrace steps passed; else the distance): the report tabulates it from the
+deterministic evaluations and claims on it, and ranks seeds by it for the clips."""
 LEGACY_ABLATION_KEYS = {"HAT": "hat", "HAT w/o DR": "hat-no-dr", "HAT w/o UR": "hat-no-ur",
                         "HAT w/o DR, UR": "hat-no-dr-ur"}
 """Manifests written before the ablation's variants had keys of their own (``results/quick``) record every variant
