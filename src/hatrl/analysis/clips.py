@@ -4,7 +4,7 @@ or one that stands still).
 
 Which seeds: an arm's finished runs ranked by the report's own measure of skill where every one of them has it,
 the progress measure of its deterministic evaluation (:data:`hatrl.analysis.results.PROGRESS_KEYS`: goals reached,
-or x at the end), else by its final return (:mod:`hatrl.analysis.results`); :func:`pick_seeds` says how ties
+or obstacles passed), else by its final return (:mod:`hatrl.analysis.results`); :func:`pick_seeds` says how ties
 and even seed counts are settled. Which arms: every series with a target task (the transfers and Scratch); the
 ablation's random-weights arms have none (they are pretrained primitives, not a policy on a task).
 
