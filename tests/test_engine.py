@@ -377,3 +377,20 @@ def test_norm_obs_keys_normalizes_only_those_keys_and_bad_keys_are_refused(tmp_p
     code = main(["train", "--task", "hatrl_test/Counter-v0", "--norm-obs-keys", "state", "--steps", "64",
                  "--n-steps", "64", "--quiet", "--out", str(tmp_path / "box")])
     assert code == 2 and "Box" in capsys.readouterr().err and not (tmp_path / "box").exists()
+
+
+def test_a_run_computes_on_its_torch_threads_in_torch_and_in_numpys_blas(tmp_path):
+    """Numpy's OpenBLAS starts one thread per core; every run sets it, and torch, to ``torch_threads`` (the sweep's
+    jobs were 3-4x slower in their numpy update without it: hatrl.threads)."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    blas = lambda: {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}  # noqa: E731
+    before = threadpool_limits(limits=2, user_api="blas")
+    threads = torch.get_num_threads()
+    try:
+        assert blas() == {2}
+        train(tiny_config(total_steps=64), tmp_path / "run", progress=False)
+        assert blas() == {1} and torch.get_num_threads() == 1
+    finally:
+        before.restore_original_limits()
+        torch.set_num_threads(threads)

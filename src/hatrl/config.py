@@ -107,7 +107,8 @@ class TrainConfig:
     policy_kwargs: dict = _f({}, "JSON dict of keyword arguments for the method's policy")
     method_kwargs: dict = _f({}, "JSON dict of keyword arguments for the method (e.g. alpha, beta, period)")
     checkpoint_every: int = _f(10, "write checkpoint.pt every this many updates (and at the end)")
-    torch_threads: int = _f(1, "torch intra-op threads (1 is fastest for these small networks)")
+    torch_threads: int = _f(1, "threads of torch's intra-op pool and of numpy's BLAS (1 is fastest for these small "
+                               "networks, and several runs on a machine would contend for its cores)")
     tensorboard: bool = _f(True, "write TensorBoard events beside progress.csv")
     init_from: str | None = _f(None, "run directory whose checkpoint initializes the policy (transfer)")
     eval_every: int = _f(0, "every this many updates (and at the end), evaluate the deterministic policy on "

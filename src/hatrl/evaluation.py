@@ -18,6 +18,7 @@ import torch
 
 from hatrl.errors import ConfigError
 from hatrl.runs import check_writable, eval_file, load_checkpoint, read_config, write_eval
+from hatrl.threads import limit_threads
 
 if TYPE_CHECKING:
     from hatrl.algos.ppo import PPO
@@ -91,7 +92,7 @@ def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0, dete
         cfg = dataclasses.replace(cfg, task=task, env_kwargs=dict(env_kwargs or {}))
     from hatrl.train import build  # (hatrl.train imports this module for its periodic evaluation)
 
-    torch.set_num_threads(cfg.torch_threads)
+    limit_threads(cfg.torch_threads)
     engine, envs = build(cfg, n_envs=1, vector="sync")
     try:
         st = ckpt["engine"]

@@ -20,6 +20,7 @@ from hatrl.errors import ConfigError, NonFiniteError, StorageError
 from hatrl.evaluation import periodic_evaluation
 from hatrl.methods import get_method
 from hatrl.runs import CHECKPOINT, RunDir, discard_unstarted, load_checkpoint, read_config
+from hatrl.threads import limit_threads
 from hatrl.transfer import check_transfer_source, init_transfer, transfer_config
 from hatrl.vec import make_vector_env
 
@@ -79,7 +80,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             if Path(cfg.init_from).resolve() == out.resolve():
                 raise ConfigError("--from and --out are the same directory; transfer into a new --out")
             check_transfer_source(cfg)  # fail before building anything when the source is unusable
-    torch.set_num_threads(cfg.torch_threads)
+    limit_threads(cfg.torch_threads)
     engine, envs = build(cfg, full_info=False)  # validates the task, method and kwargs before anything is written
     made_dir = not out.exists()
     try:

@@ -30,6 +30,7 @@ import torch
 from hatrl import kernels
 from hatrl.errors import ConfigError
 from hatrl.runs import load_checkpoint, read_config
+from hatrl.threads import limit_threads
 
 
 class SavedPolicy:
@@ -41,7 +42,7 @@ class SavedPolicy:
         self.run_dir = Path(run_dir)
         self.cfg = read_config(self.run_dir)
         ckpt = load_checkpoint(self.run_dir)
-        torch.set_num_threads(self.cfg.torch_threads)
+        limit_threads(self.cfg.torch_threads)
         engine, envs = build(self.cfg, n_envs=1, vector="sync")
         envs.close()
         engine.policy.load_state_dict(ckpt["engine"]["policy"])
