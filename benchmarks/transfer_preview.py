@@ -8,7 +8,9 @@ calibrated PPO of the source runs, for ``--steps`` env steps each:
 * ``hat``: ``hatrl transfer --method hat`` from the composite (gating and primitives alternate, P = 5);
 * ``mcp``: ``hatrl transfer --method mcp`` from the same composite (primitives frozen);
 * ``finetune``: ``hatrl transfer --method finetune`` from the flat policy (every parameter trains);
-* ``scratch``: ``hatrl train --method gaussian`` on the target, the flat policy's networks and PPO.
+* ``scratch``: ``hatrl train --method gaussian`` on the target, the flat policy's networks and PPO;
+* ``hat-keep``, ``mcp-keep``: HAT's and MCP's transfers keeping the source's gating and its goal statistics
+  (``--method-kwargs '{"keep_gating": true, "keep_goal_norm": true}'``) instead of the paper's fresh gating.
 
 This previews issue 17's standard-scale comparison on one seed and its sources' budgets (HAT's source 1.5M, the
 flat one 2M): it says whether the skill carries over at all, not how the methods rank (that needs the seeds and
@@ -17,7 +19,8 @@ continued; a larger ``--steps`` extends it). Then (and with ``--report-only``) i
 each source on the target (10 deterministic episodes, ``hatrl evaluate``) and writes
 ``benchmarks/results/transfer_preview.md`` and ``.csv``: goals reached per 1000-step episode along the transfer
 (the periodic deterministic evaluations, 5 episodes) and at the end, the return and its reward terms.
-``--clips`` also renders the final HAT and MCP policies on the target (GIFs beside the results, for the README).
+``--clips`` also renders the final HAT (both gatings) and MCP policies on the target (GIFs beside the results,
+for the README).
 
     python benchmarks/transfer_preview.py --arms hat --seeds 0        # one arm (resumable)
     python benchmarks/transfer_preview.py --report-only --clips       # the results from the runs
@@ -93,6 +96,8 @@ def run_one(arm: str, seed: int, steps: int, eval_every: int, runs: Path) -> Non
     print(f"{arm} seed {seed}: {time.time() - t0:.0f} s", flush=True)
 
 
+CLIP_ARMS = ("hat", "hat-keep", "mcp")
+"""The arms ``--clips`` renders."""
 CLIP = {"episodes": 1, "max_steps": 300, "width": 320, "height": 240, "max_fps": 10}
 """The clips: evaluation episode 0's first 300 steps (15 s) at 320x240, every other step drawn (10 frames per
 second, still real time): ~2 MB per GIF."""
@@ -150,7 +155,7 @@ def report(runs: Path, seeds: list[int], clips: bool) -> None:
             if not (d / "checkpoint.pt").exists():
                 continue
             curve = _curve(d)
-            if clips and arm in ("hat", "mcp") and seed == seeds[0]:
+            if clips and arm in CLIP_ARMS and seed == seeds[0]:
                 _clip(d, RESULTS / f"{NAME}_{arm}.gif")
             ev = _evaluate(d, None)
             terms = ev["reward_terms_mean"]
@@ -195,10 +200,10 @@ def report(runs: Path, seeds: list[int], clips: bool) -> None:
         lines.append(f"| {r['arm']} | {r['seed']} | {r['env_steps'] / 1e6:.2f}M | "
                      + " | ".join(f(r[m]) for m in marks) + f" | {r['goals_final']:.1f} | {r['return']:.0f} | "
                      + " | ".join(f(r.get(t)) for t in terms) + " |")
-    gifs = [f"![{a}]({NAME}_{a}.gif)" for a in ("hat", "mcp") if (RESULTS / f"{NAME}_{a}.gif").exists()]
+    gifs = [f"![{a}]({NAME}_{a}.gif)" for a in CLIP_ARMS if (RESULTS / f"{NAME}_{a}.gif").exists()]
     if gifs:
-        lines += ["", "The final HAT and MCP policies, first 300 steps of evaluation episode 0 (15 s, real time; "
-                  f"`hatrl.video.record_video(RUN, PATH, **{CLIP})`):", "", *gifs]
+        lines += ["", f"The final policies of {', '.join(CLIP_ARMS)}, first 300 steps of evaluation episode 0 (15 s, "
+                  f"real time; `hatrl.video.record_video(RUN, PATH, **{CLIP})`):", "", *gifs]
     old = (RESULTS / f"{NAME}.md").read_text() if (RESULTS / f"{NAME}.md").exists() else ""
     findings = old[old.index("## Findings"):] if "## Findings" in old else "## Findings\n\n(none yet)\n"
     (RESULTS / f"{NAME}.md").write_text("\n".join(lines) + "\n\n" + findings)
@@ -213,7 +218,7 @@ def main() -> None:
     ap.add_argument("--eval-every", type=int, default=100, help="updates between periodic evaluations")
     ap.add_argument("--runs", type=Path, default=HERE.parent / "runs" / NAME)
     ap.add_argument("--report-only", action="store_true")
-    ap.add_argument("--clips", action="store_true", help="render the final HAT and MCP policies (GIFs)")
+    ap.add_argument("--clips", action="store_true", help=f"render the final policies of {', '.join(CLIP_ARMS)} (GIFs)")
     a = ap.parse_args()
     arms = [x for x in a.arms.split(",") if x]
     bad = [x for x in arms if x not in ARMS]
