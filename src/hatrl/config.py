@@ -86,7 +86,6 @@ class PPOConfig:
         if self.target_kl is not None and self.target_kl <= 0:
             raise ConfigError(f"--target-kl must be > 0 (or omitted), got {self.target_kl!r}")
 
-
     def obs_norm_keys(self) -> frozenset[str] | None:
         """:attr:`norm_obs_keys` as a set of keys, None for all."""
         names = frozenset(k.strip() for k in self.norm_obs_keys.split(","))

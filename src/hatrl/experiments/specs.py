@@ -175,6 +175,7 @@ def is_calibrated(config: dict[str, Any]) -> bool:
     return (ppo.get("minibatch_size") == CALIBRATED_PPO["minibatch_size"]
             and all(kwargs.get(k) == v for k, v in calibrated.items() if "hidden" in k))
 
+
 ANT_PAIR = ("AntContinuousGoal", "TransAntContinuousGoal")
 WALKER_PAIR = ("WalkerTerrain", "WalkerHalfSlope")
 CHEETAH_PAIR = ("HalfCheetahWall", "HalfCheetahTerrace")
