@@ -49,6 +49,7 @@ import torch
 import hatrl
 from hatrl.algos.schedules import Alternating
 from hatrl.config import PPOConfig, TrainConfig
+from hatrl.threads import limit_threads
 from hatrl.train import build
 
 RESULTS = Path(__file__).resolve().parent / "results" / "hat_cost.md"
@@ -130,7 +131,9 @@ def main() -> None:
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args()
     paths = ["today"] + [p for p in args.paths if p != "today"]
-    torch.set_num_threads(1)
+    # one thread for torch and for numpy's BLAS, as every run has (hatrl.threads): this thread's CPU time is the
+    # measure, and a BLAS helper thread's share of the numpy GEMMs would not be counted in it
+    limit_threads(1)
     load0 = os.getloadavg()[0]
     keys = [(s, pol, path) for s in args.settings for pol in args.policies for path in paths
             if not (pol == "gaussian" and path in FLAT_SAME)]

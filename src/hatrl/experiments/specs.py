@@ -116,16 +116,16 @@ estimate and the ETA of methods not measured yet; the live view's ETA otherwise 
 the sweep."""
 
 FAST_PATH_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
-    ("numpy", False): {"hat": 1.25, "mcp": 1.2},
-    ("numpy-flat", True): {"gaussian": 1.18, "finetune": 1.18, "hat": 1.33, "mcp": 1.3},
-    ("numpy", True): {"gaussian": 1.18, "finetune": 1.18, "hat": 1.85, "mcp": 1.75},
+    ("numpy", False): {"hat": 1.25, "mcp": 1.17},
+    ("numpy-flat", True): {"gaussian": 1.47, "finetune": 1.47, "hat": 1.38, "mcp": 1.34},
+    ("numpy", True): {"gaussian": 1.47, "finetune": 1.47, "hat": 1.87, "mcp": 1.82},
 }
 """The engine's fast paths' env steps per CPU-second against :data:`THROUGHPUT`'s, by ``(--kernels, at least 8
-envs)`` and method (others: 1), measured side by side at the default sizes and PPO settings
-(``benchmarks/results/hat_cost.md``: HAT pretraining and transfer, the flat policy; MCP's taken as HAT's transfer,
-which like it trains without DR and UR gradients). The closed-form composite gradient (``numpy``) changes float32
-rounding only; 8 envs of ``n_steps / 8`` change the rollout's segments, and at the calibrated settings they learn
-worse (``hat_cost.md``, the learning check), so no scale uses them."""
+envs)`` and method (others: 1), measured side by side at the default sizes and PPO settings on one BLAS
+thread (``benchmarks/results/hat_cost.md``, 2026-12-18: HAT pretraining and transfer, the flat policy; MCP's
+taken as HAT's transfer, which like it trains without DR and UR gradients). The closed-form composite gradient
+(``numpy``) changes float32 rounding only; 8 envs of ``n_steps / 8`` change the rollout's segments, and at the
+calibrated settings they learn worse (``hat_cost.md``, the learning check), so no scale uses them."""
 
 
 COMPOSITE_METHODS = frozenset({"hat", "mcp"})
@@ -138,22 +138,22 @@ def policy_family(method: str) -> str:
     return "composite" if method in COMPOSITE_METHODS else "flat"
 
 
-_FLAT_CALIBRATED = {"gaussian": 0.68, "finetune": 0.68, "option-critic": 0.68, "mlsh": 0.68}
+_FLAT_CALIBRATED = {"gaussian": 0.72, "finetune": 0.72, "option-critic": 0.72, "mlsh": 0.72}
 CALIBRATED_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
-    ("numpy-flat", False): {**_FLAT_CALIBRATED, "hat": 0.68, "mcp": 0.78},
-    ("numpy", False): {**_FLAT_CALIBRATED, "hat": 1.14, "mcp": 1.09},
-    ("numpy-flat", True): {**_FLAT_CALIBRATED, "gaussian": 0.86, "finetune": 0.86, "hat": 0.91, "mcp": 0.94},
-    ("numpy", True): {**_FLAT_CALIBRATED, "gaussian": 0.86, "finetune": 0.86, "hat": 1.24, "mcp": 1.61},
+    ("numpy-flat", False): {**_FLAT_CALIBRATED, "hat": 0.75, "mcp": 0.69},
+    ("numpy", False): {**_FLAT_CALIBRATED, "hat": 1.03, "mcp": 0.96},
+    ("numpy-flat", True): {**_FLAT_CALIBRATED, "gaussian": 0.92, "finetune": 0.92, "hat": 0.92, "mcp": 0.83},
+    ("numpy", True): {**_FLAT_CALIBRATED, "gaussian": 0.92, "finetune": 0.92, "hat": 1.39, "mcp": 1.33},
 }
 """Env steps per CPU-second at the calibrated settings (:data:`CALIBRATED_PPO`'s minibatch of 32 and
 :data:`CALIBRATED_POLICIES`' 256x256 ReLU networks, the ``standard`` scale's), against :data:`THROUGHPUT`'s
 (the default settings on the default path), by ``(--kernels, at least 8 envs)`` and method. Measured side by
-side with the defaults in one run (``benchmarks/results/hat_cost.md``, the every-path table: the flat policy
-1506 against 1028 us per env step on the default path, HAT 4726 against 3232 there and 2832 on the closed-form
-gradient, ...; MCP's taken as HAT's transfer, which also trains without DR and UR). The calibrated flat policy
-is ~1.5x slower per step (four times the first layers' width, twice the minibatches per epoch); the composite
-loses less, and its closed-form gradient gains more at the smaller minibatch (autograd's per-op cost weighs
-more). Option-Critic and MLSH (not measured there; no closed-form kernels): the flat policy's factor, since their
+side with the defaults in one run on one BLAS thread (``benchmarks/results/hat_cost.md``, 2026-12-18: the flat
+policy 968 against 700 us per env step on the default path, HAT 2057 against 1549 there and 1508 on the
+closed-form gradient, ...; MCP's taken as HAT's transfer, which also trains without DR and UR). The calibrated
+flat policy is ~1.4x slower per step (four times the first layers' width, twice the minibatches per epoch); the
+composite loses less, and its closed-form gradient gains more at the smaller minibatch (autograd's per-op cost
+weighs more). Option-Critic and MLSH (not measured there; no closed-form kernels): the flat policy's factor, since their
 networks are the flat policy's."""
 
 
