@@ -24,9 +24,10 @@ observation): the torso's height, so each sample is the terrain at x + d minus z
 then equals minus the height above ground, which ``state[0]`` already holds, and a policy's first layer reads that
 one quantity 12-17 times over. ``"ground"``: the terrain under the torso, so each sample is the terrain's rise from
 there to x + d (all 0 on flat ground) and the height is in ``state[0]`` alone; the same information. Why it is an
-option (``benchmarks/results/calibration.md``, findings item 13): the walker with rl-zoo's PPO learns Gymnasium's
-Walker2d but not WalkerTerrain even without slopes, whose physics equal Walker2d's step for step; with one terrain
-sample instead of 11 it walks 8.4 m by 200k steps."""
+option (``benchmarks/results/calibration.md``, findings items 13 and 17): the copies looked like why the walker
+learned WalkerTerrain without slopes worse than Gymnasium's Walker2d (the same physics step for step), but over
+more seeds the walker's distance at 1M steps varies as much with the seed (3.6-14.6 m), and on the slopes neither
+reference teaches it a slope by 1M; the default stays ``"torso"``."""
 
 
 class PlanarTerrainEnv(MujocoEnv):
