@@ -1,4 +1,4 @@
-"""The ``hatrl`` command: train, transfer, evaluate, tasks, methods, demo.
+"""The ``hatrl`` command: train, transfer, evaluate, pack, tasks, methods, demo.
 
 Every user mistake ends in one line ``hatrl: error: ...`` on stderr and exit status 2 (no traceback), and so does
 a file system that refuses a write (full, read-only: the line names the path); a training run that goes
@@ -220,10 +220,21 @@ def _cmd_methods(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_pack(args: argparse.Namespace) -> int:
+    from hatrl.pack import PACKED, pack_run
+
+    info = pack_run(args.run_dir, args.dest)
+    before, after = sum(info["source_bytes"].values()), sum(info["bytes"].values())
+    state = "finished" if info["finished"] else f"unfinished: {info['updates']}/{info['updates_planned']} updates"
+    print(f"packed {args.run_dir} ({info['method']} on {info['task']}, {info['env_steps']:,} env steps, {state}) "
+          f"into {args.dest}: {after / 1e6:.1f} MB (from {before / 1e6:.1f} MB); {Path(args.dest) / PACKED} says so")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from hatrl.demo import run_demo
 
-    return run_demo(Path(args.out), steps=args.steps, quiet=args.quiet)
+    return run_demo(Path(args.out), steps=args.steps, quiet=args.quiet, full=args.full, clips=not args.no_clips)
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -282,12 +293,28 @@ def make_parser() -> argparse.ArgumentParser:
     ta.add_argument("--height", type=int, default=320, help="snapshot height in pixels (default: 320)")
     ta.set_defaults(func=_cmd_tasks)
 
+    pk = sub.add_parser("pack", help="copy a run small enough to commit and share (transfer and evaluate from it)",
+                        description="Copy run directory RUN to the new directory DEST with a checkpoint of only "
+                        "the policy, the observation statistics and the counters (no optimizer or env state: "
+                        "about a quarter of the size), progress.csv at 6 significant digits, and the "
+                        "evaluations. A packed run transfers (`hatrl transfer --from DEST`), evaluates and "
+                        "renders like the original, but cannot be resumed.")
+    pk.add_argument("run_dir", metavar="RUN", help="a run directory written by `hatrl train` or `hatrl transfer`")
+    pk.add_argument("dest", metavar="DEST", help="the packed copy's directory (must not exist)")
+    pk.set_defaults(func=_cmd_pack)
+
     m = sub.add_parser("methods", help="list the training methods")
     m.set_defaults(func=_cmd_methods)
 
-    d = sub.add_parser("demo", help="the main job at small scale (what `make demo` runs)")
+    d = sub.add_parser("demo", help="skill transfer on the ant pair from the committed pretrainings (`make demo`)",
+                       description="Transfer HAT (also keeping its source gating) and MCP from the committed "
+                       "pretrainings (pretrained/ant/) to TransAntContinuousGoal beside Scratch, 2 seeds, and "
+                       "write the report with its claims, goals reached and clips (~15 minutes on 2 cores).")
     d.add_argument("--out", default="demo", help="directory for the demo's runs and figures (default: demo)")
-    d.add_argument("--steps", type=int, default=None, help="override the demo's env-step budget")
+    d.add_argument("--steps", type=int, default=None, help="transfer env steps of every run (default: 100000)")
+    d.add_argument("--full", action="store_true", help="pretrain HAT and MCP too (2M steps each, ~1 h more on "
+                   "2 cores) instead of copying the committed pretrainings")
+    d.add_argument("--no-clips", action="store_true", help="write the report without rendering clips")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_demo)
     from hatrl.experiments.cli import add_parsers

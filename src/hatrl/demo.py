@@ -1,14 +1,23 @@
-"""`make demo`: the main job at small scale — the comparison experiment on the ant pair, shrunk to fit ~15 minutes
-on a 2-core machine.
+"""`make demo`: skill transfer on the ant pair in about 15 minutes on a 2-core machine, from the committed
+pretrainings.
 
-HAT pretrains its primitives on ``AntContinuousGoal`` (goals in front) and transfers to
-``TransAntContinuousGoal`` (goals behind), beside MCP (same pretraining without DR/UR, primitives frozen on
-transfer) and Scratch (flat PPO on the target only). It is the ``comparison`` experiment with one seed and short
-budgets, run by the same sweep runner (two worker processes), so the demo exercises the whole pipeline —
-job graph, shared pretraining, resumable sweep, figures, report — and rerunning it skips what is done.
+The pretrainings of the ``standard`` scale (2M env steps on ``AntContinuousGoal``, goals in front; HAT with DR
+and UR, MCP without) are committed packed under ``pretrained/ant/`` (:mod:`hatrl.pack`; ``pretrained/README.md``
+says how they were made and what they reach). The demo copies them into its results directory and transfers
+from them to ``TransAntContinuousGoal`` (goals behind) with the standard scale's PPO, beside Scratch (flat PPO on
+the target only), 2 seeds each, by the same sweep runner as every experiment (two worker processes): job graph,
+resumable sweep, figures, report with the paper's claims judged on 2 seeds, the task's skill measure (goals
+reached per episode) and a GIF of every arm's final policy. Rerunning it skips what is done.
 
-One seed and ~10^5 steps are far too little to reproduce the paper's numbers (the report's claims say
-"insufficient data"); ``hatrl experiment comparison --scale quick`` is the real run.
+The arms (:data:`DEMO_METHODS`): HAT as the paper transfers it (gating re-initialized), **HAT keeping the
+source's gating** (``keep_gating`` and ``keep_goal_norm``: a departure from the paper, shown because at small
+budgets it is what transfers the skill: ``benchmarks/results/transfer_preview.md``), MCP (primitives frozen,
+gating re-initialized) and Scratch. Both seeds of a transfer start from the one committed pretraining (seed 0),
+so they differ in the transfer alone.
+
+What it does not show: the paper's budgets (1M transfer steps, 5 seeds: ``hatrl experiment comparison --scale
+standard``), the other baselines, or how the pretraining itself goes. ``hatrl demo --full`` pretrains HAT and MCP
+too (2M steps each, about an hour more on 2 cores) instead of copying them.
 """
 
 from __future__ import annotations
@@ -18,38 +27,82 @@ from dataclasses import replace
 from pathlib import Path
 
 from hatrl.errors import ConfigError
-from hatrl.experiments.specs import ANT_PAIR, EXPERIMENTS, SCALES, Scale
+from hatrl.experiments.specs import ANT_PAIR, PAPER_METHODS, SCALES, Experiment, MethodSpec, Scale, _transfer_arm
 
+PRETRAINED_DIR = Path(__file__).resolve().parents[2] / "pretrained"
+"""The repository's committed packed runs (a source checkout: ``src/hatrl/demo.py`` -> ``pretrained/``)."""
+DEMO_PRETRAINED = {"AntContinuousGoal/hat": "ant/hat", "AntContinuousGoal/mcp": "ant/mcp"}
+"""The demo's pretrainings by ``"<source>/<hatrl method>"`` (:attr:`~hatrl.experiments.specs.Scale.pretrained`),
+under :data:`PRETRAINED_DIR`: the standard scale's seed-0 pretrainings, packed."""
 DEMO_TRANSFER_STEPS = 100_000
-"""Transfer and Scratch budget (48 PPO updates of 2048 steps: HAT's alternation, P = 5, gets ~5 cycles): small
-enough that the two workers (HAT's chain; MCP's chain and Scratch) finish within minutes on an idle 2-core
-machine (the measurement: ``benchmarks/results/experiment_costs.md``)."""
-DEMO_PRETRAIN_FACTOR = 2
-"""Pretraining budget = this times the transfer budget."""
-DEMO_METHODS = ("hat", "mcp", "scratch")
-"""Keys of :data:`hatrl.experiments.specs.PAPER_METHODS`: HAT, the baseline it extends, and no transfer at all."""
+"""Transfer and Scratch budget: 195 PPO updates of 512 steps (HAT's alternation, P = 5, gets ~20 phases). The
+demo's 8 runs take ~X CPU-minutes on the 2-core machine: ``benchmarks/results/demo_time.md``."""
+DEMO_SEEDS = 2
+"""Seeds of every transfer: the fewest for which the report judges a claim (a CI of one seed means nothing)."""
+DEMO_EVAL_EPISODES = 5
+"""Deterministic evaluation episodes of every final policy (and of the pretrained ones on their source task)."""
+
+HAT_KEEP = MethodSpec("hat-keep", "HAT, source gating", "hat", "hat",
+                      transfer_kwargs={"keep_gating": True, "keep_goal_norm": True})
+"""HAT transferred with the source's gating network and goal statistics kept (not the paper's: it re-initializes
+the gating)."""
+DEMO_METHODS = ("hat", "hat-keep", "mcp", "scratch")
+"""The demo's arms: the paper's HAT, HAT keeping its gating (:data:`HAT_KEEP`), MCP and Scratch."""
+_SPECS = {**PAPER_METHODS, HAT_KEEP.key: HAT_KEEP}
 
 
-def demo_scale(steps: int | None = None) -> Scale:
-    """The demo's scale: one seed, the ant pair, ``steps`` transfer steps (default DEMO_TRANSFER_STEPS)."""
-    t = steps or DEMO_TRANSFER_STEPS
-    if t < 2048:
-        raise ConfigError(f"--steps must be at least one PPO rollout (2048), got {t}")
-    return replace(SCALES["quick"], name="demo", seeds=1, pretrain_steps=DEMO_PRETRAIN_FACTOR * t,
-                   transfer_steps=t, comparison_pairs=(ANT_PAIR,), checkpoint_every=5)
+def _demo_arms(s: Scale, methods: tuple[str, ...]) -> list:
+    return [_transfer_arm(_SPECS[k], *ANT_PAIR, s, panel=ANT_PAIR[1]) for k in methods]
 
 
-def run_demo(out: Path, steps: int | None = None, quiet: bool = False) -> int:
-    """Run (or resume) the demo sweep into ``out``, write its report; print where it is. Returns the exit status."""
+DEMO_EXPERIMENT = Experiment(
+    "demo", "Fig. 4 (ant)", "Skill transfer on the ant pair from the committed pretrainings",
+    "HAT and MCP transferred from their committed standard-scale pretrainings on AntContinuousGoal (goals in "
+    "front) to TransAntContinuousGoal (goals behind), HAT also with its source gating kept, beside Scratch; "
+    "2 seeds of the transfer from one pretraining each. Paper (at 1M steps): HAT learns fastest and ends highest.",
+    _demo_arms, DEMO_METHODS, section="comparison")
+"""The demo as an experiment; the report renders it as the comparison."""
+
+
+def demo_scale(steps: int | None = None, full: bool = False) -> Scale:
+    """The demo's scale: the standard scale's PPO, networks and pretraining on the ant pair, ``steps`` transfer
+    steps (default :data:`DEMO_TRANSFER_STEPS`), :data:`DEMO_SEEDS` seeds from the pretraining of seed 0; the
+    committed pretrainings unless ``full``."""
+    t = DEMO_TRANSFER_STEPS if steps is None else steps
+    std = SCALES["standard"]
+    if t < std.n_steps:
+        raise ConfigError(f"--steps must be at least one PPO rollout ({std.n_steps}), got {t}")
+    pretrained = {} if full else {k: str(PRETRAINED_DIR / v) for k, v in DEMO_PRETRAINED.items()}
+    return replace(std, name="demo", seeds=DEMO_SEEDS, transfer_steps=t, comparison_pairs=(ANT_PAIR,),
+                   eval_episodes=DEMO_EVAL_EPISODES, pretrained=pretrained, pretrain_seed=0)
+
+
+def check_pretrained(scale: Scale) -> None:
+    """One clear error when a committed pretraining the demo needs is not here (an installed package without the
+    repository, or a clone that lost the files)."""
+    missing = [p for p in scale.pretrained.values() if not (Path(p) / "checkpoint.pt").exists()]
+    if missing:
+        raise ConfigError(f"the demo's pretrained runs are missing ({', '.join(missing)}): they are committed "
+                          "under pretrained/ in the repository, so run the demo from a clone of it; or pretrain "
+                          "them too with `hatrl demo --full`")
+
+
+def run_demo(out: Path, steps: int | None = None, quiet: bool = False, full: bool = False,
+             clips: bool = True) -> int:
+    """Run (or resume) the demo sweep into ``out``, write its report (with a clip of every arm unless not
+    ``clips``); print where it is. Returns the exit status."""
+    from hatrl.analysis.report import write_report
     from hatrl.experiments.suite import run_experiments
 
-    scale = demo_scale(steps)
-    print(f"demo: {', '.join(DEMO_METHODS)} on {ANT_PAIR[0]} -> {ANT_PAIR[1]}: pretraining {scale.pretrain_steps:,}, "
-          f"transfer {scale.transfer_steps:,} env steps, 1 seed, 2 workers -> {out}", file=sys.stderr)
-    res = run_experiments([EXPERIMENTS["comparison"]], scale, out, workers=2, methods=DEMO_METHODS,
-                          quiet=quiet)
+    scale = demo_scale(steps, full=full)
+    check_pretrained(scale)
+    src = "pretraining HAT and MCP 2M steps each" if full else f"from {PRETRAINED_DIR}/ant/{{hat,mcp}}"
+    print(f"demo: {', '.join(DEMO_METHODS)} on {ANT_PAIR[0]} -> {ANT_PAIR[1]}, {src}; transfer "
+          f"{scale.transfer_steps:,} env steps, {scale.seeds} seeds, 2 workers -> {out}", file=sys.stderr)
+    res = run_experiments([DEMO_EXPERIMENT], scale, out, workers=2, quiet=quiet, report=False)
     assert res is not None
-    report = Path(out).resolve() / "report.md"
+    if res.interrupted:
+        return 1
+    report = write_report(out, clips=clips, log=None if quiet else lambda m: print(f"demo: {m}", file=sys.stderr))
     print(f"demo: report {report}\ndemo: figures {report.parent / 'figures'}")
     return 0 if res.ok else 1
-

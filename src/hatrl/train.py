@@ -19,6 +19,7 @@ from hatrl.config import TrainConfig
 from hatrl.errors import ConfigError, NonFiniteError, StorageError
 from hatrl.evaluation import periodic_evaluation
 from hatrl.methods import get_method
+from hatrl.pack import refuse_packed
 from hatrl.runs import CHECKPOINT, RunDir, discard_unstarted, load_checkpoint, read_config
 from hatrl.threads import limit_threads
 from hatrl.transfer import check_transfer_source, init_transfer, transfer_config
@@ -68,6 +69,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
         resume = False
     method = get_method(cfg.method, transfer=cfg.init_from is not None)
     if resume:
+        if (out / CHECKPOINT).exists():  # before anything is written: a packed run has nothing to resume with
+            refuse_packed(load_checkpoint(out), out)
         # the kwargs given over the run's recorded ones: only a kwarg given differently is a difference
         cfg = replace(cfg, method_kwargs={**read_config(out).method_kwargs, **cfg.method_kwargs})
         run = RunDir.open_resume(out, cfg)

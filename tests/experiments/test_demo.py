@@ -1,29 +1,66 @@
-"""`make demo`: the comparison experiment on the ant pair at demo scale (planning only; the run itself is the demo)."""
+"""`make demo`: transfers on the ant pair from the committed pretrainings (planning and the committed runs; the
+run itself is the demo, timed in benchmarks/results/demo_time.md)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
-from hatrl.demo import DEMO_METHODS, DEMO_PRETRAIN_FACTOR, DEMO_TRANSFER_STEPS, demo_scale
+from hatrl.demo import (
+    DEMO_EXPERIMENT,
+    DEMO_METHODS,
+    DEMO_PRETRAINED,
+    DEMO_SEEDS,
+    DEMO_TRANSFER_STEPS,
+    PRETRAINED_DIR,
+    check_pretrained,
+    demo_scale,
+)
+from hatrl.config import config_diff
 from hatrl.errors import ConfigError
-from hatrl.experiments.jobs import est_seconds, plan
-from hatrl.experiments.specs import EXPERIMENTS
+from hatrl.experiments.jobs import plan
+from hatrl.experiments.work import checkpoint_updates
+from hatrl.runs import read_config
 
 
-def test_demo_plan_is_hat_beside_mcp_and_scratch_on_the_ant_pair():
+def test_the_demo_transfers_from_the_committed_pretrainings_without_training_them():
     scale = demo_scale()
-    graph, manifests = plan([EXPERIMENTS["comparison"]], scale, methods=DEMO_METHODS)
-    # every final policy evaluated, and both pretrained ones on the source task
-    assert sorted(j.split("/")[1] for j in graph.jobs) == ["evaluate"] * 3 + ["evaluate-source"] * 2 + [
-        "pretrain", "pretrain", "scratch", "transfer", "transfer"]
-    src = [j for j in graph.jobs.values() if j.id.split("/")[1] == "evaluate-source"]
-    assert sorted(j.rollout["run"] for j in src) == sorted(j for j in graph.jobs if j.startswith("runs/pretrain/"))
-    assert all(j.deps == (j.rollout["run"],) for j in src)
-    assert {s["label"] for s in manifests[0]["series"]} == {"HAT", "MCP", "Scratch"}
+    graph, manifests = plan([DEMO_EXPERIMENT], scale)
+    kinds = sorted((j.kind, j.id.split("/")[1]) for j in graph.jobs.values())
+    n = DEMO_SEEDS
+    assert kinds == sorted([("import", "pretrain")] * 2 + [("train", "transfer")] * 3 * n + [("train", "scratch")] * n
+                           + [("rollout", "evaluate")] * 4 * n + [("rollout", "evaluate-source")] * 2)
+    assert {s["method"] for s in manifests[0]["series"]} == set(DEMO_METHODS)
     assert {s["target"] for s in manifests[0]["series"]} == {"TransAntContinuousGoal"}
-    assert scale.seeds == 1 and scale.pretrain_steps == DEMO_PRETRAIN_FACTOR * DEMO_TRANSFER_STEPS
-    # the longest chain (HAT pretraining then transfer) fits the 15-minute budget with room for start-up
-    assert max(graph.critical_path().values()) < 10 * 60
-    assert sum(est_seconds(j) for j in graph.jobs.values()) / 2 < 12 * 60
+    assert all(j.steps == DEMO_TRANSFER_STEPS for j in graph.jobs.values() if j.kind == "train")
+    imports = {j.source: j for j in graph.jobs.values() if j.kind == "import"}
+    assert sorted(imports) == sorted(str(PRETRAINED_DIR / v) for v in DEMO_PRETRAINED.values())
+    keep = [j for j in graph.jobs.values() if "hat-keep" in j.id and j.kind == "train"]
+    assert keep and all(j.config["method_kwargs"]["keep_gating"] and j.config["method_kwargs"]["keep_goal_norm"]
+                        for j in keep)
+    full, _ = plan([DEMO_EXPERIMENT], demo_scale(full=True))
+    assert sorted(j.kind for j in full.jobs.values() if j.id.startswith("runs/pretrain/")) == ["train", "train"]
     with pytest.raises(ConfigError, match="at least one PPO rollout"):
         demo_scale(100)
+
+
+def test_the_committed_pretrainings_are_the_demo_scales_finished_pretraining_jobs():
+    """What the demo's import jobs check at run time, checked here: a change of the standard scale's settings that
+    the committed runs no longer match fails this test, not a newcomer's demo."""
+    scale = demo_scale()
+    check_pretrained(scale)
+    graph, _ = plan([DEMO_EXPERIMENT], scale)
+    for job in (j for j in graph.jobs.values() if j.kind == "import"):
+        src = Path(job.source)
+        assert read_config(src).seed == 0 and checkpoint_updates(src) == read_config(src).num_updates
+        assert config_diff(read_config(src).to_dict(), job.train_config(src).to_dict()) == []
+        assert (src / "PACKED.json").exists() and (src / "eval.json").exists()
+
+
+def test_a_demo_without_its_committed_runs_says_how_to_go_on(tmp_path, monkeypatch):
+    import hatrl.demo as demo
+
+    monkeypatch.setattr(demo, "PRETRAINED_DIR", tmp_path)
+    with pytest.raises(ConfigError, match="committed under pretrained/.*hatrl demo --full"):
+        check_pretrained(demo.demo_scale())

@@ -62,7 +62,8 @@ class Job:
     id: str
     """Unique name and path of its output under the results directory."""
     kind: str
-    """``train`` (a run from scratch or a transfer), ``extend`` (the next stage of a staged run) or ``rollout``."""
+    """``train`` (a run from scratch or a transfer), ``extend`` (the next stage of a staged run), ``import`` (a
+    finished run copied in from :attr:`source`) or ``rollout``."""
     seed: int
     config: dict[str, Any] | None = None
     """``TrainConfig.to_dict()`` with ``init_from`` None: the source is :attr:`init_from`, resolved at run time."""
@@ -75,6 +76,9 @@ class Job:
     deps: tuple[str, ...] = ()
     steps: int = 0
     """Environment steps of work, for the ETA."""
+    source: str | None = None
+    """The run directory an ``import`` job copies in (a finished pretraining trained elsewhere, with this job's
+    config: :attr:`~hatrl.experiments.specs.Scale.pretrained`)."""
 
     def train_config(self, out: Path) -> TrainConfig:
         """The run's TrainConfig, with ``init_from`` resolved under results directory ``out``."""
@@ -224,6 +228,7 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
     m = arm.method
     pk = spec_policy_kwargs(m, scale)
     pre_id: str | None = None
+    ps = seed if scale.pretrain_seed is None else scale.pretrain_seed  # the seed of the pretraining it starts from
     if m.pretrain is not None:
         assert arm.source is not None, f"{arm.label}: pretraining needs a source task"
         given = {**scale.method_kwargs.get(m.pretrain, {}), **m.pretrain_kwargs}
@@ -231,12 +236,18 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
         base = f"runs/pretrain/{short_task(arm.source)}/{m.pretrain}{tag}{policy_tag(pk)}"
 
         def make_pre(b: int) -> dict[str, Any]:
-            return {"seed": seed, "config": _config(arm.source, m.pretrain, b, seed, kw, scale, pk)}
+            return {"seed": ps, "config": _config(arm.source, m.pretrain, b, ps, kw, scale, pk)}
 
+        # a pretrained run stands for the method's own pretraining: a staged one or a variant's is trained
+        imported = None if arm.pretrain_chain or m.pretrain_kwargs else \
+            scale.pretrained.get(f"{short_task(arm.source)}/{m.pretrain}")
         if arm.pretrain_chain:
-            pre_id = _chain(graph, base, f"/seed{seed}", arm.pretrain_chain, arm.pretrain_steps, make_pre, (), None)
+            pre_id = _chain(graph, base, f"/seed{ps}", arm.pretrain_chain, arm.pretrain_steps, make_pre, (), None)
+        elif imported is not None:
+            pre_id = graph.add(Job(f"{base}/{fmt_steps(arm.pretrain_steps)}/seed{ps}", "import",
+                                   **make_pre(arm.pretrain_steps), source=str(imported)))
         else:
-            pre_id = graph.add(Job(f"{base}/{fmt_steps(arm.pretrain_steps)}/seed{seed}", "train",
+            pre_id = graph.add(Job(f"{base}/{fmt_steps(arm.pretrain_steps)}/seed{ps}", "train",
                                    **make_pre(arm.pretrain_steps), steps=arm.pretrain_steps))
     run_id = pre_id
     if arm.target is not None:
@@ -265,7 +276,7 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
     assert run_id is not None
     rollouts = {}
     for r in arm.rollouts:
-        rollouts[r.kind] = add_rollout(graph, r, run_id if r.of == "run" else pre_id, seed)
+        rollouts[r.kind] = add_rollout(graph, r, *((run_id, seed) if r.of == "run" else (pre_id, ps)))
     return {"run": run_id, "pretrain": pre_id, "rollouts": rollouts}
 
 
@@ -273,7 +284,7 @@ def add_rollout(graph: JobGraph, r: Rollout, run_id: str | None, seed: int) -> s
     if run_id is None:
         raise ValueError(f"rollout {r.kind} of a missing run")
     params = "-".join(f"{k}{_v(round(v, 4) if isinstance(v, float) else v)}" for k, v in sorted(r.params.items()))
-    steps = int(r.params.get("episodes", 1)) * 1000 if r.kind in ("goal", "evaluate") else \
+    steps = int(r.params.get("episodes", 1)) * 1000 if r.kind in ("goal", "evaluate", "evaluate-source") else \
         int(r.params.get("samples", 1)) * int(r.params.get("steps", 1))
     jid = f"rollouts/{r.kind}/{params or 'default'}/{run_id.removeprefix('runs/')}"
     return graph.add(Job(jid, "rollout", seed, rollout={"kind": r.kind, "run": run_id, "params": dict(r.params)},

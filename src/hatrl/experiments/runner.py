@@ -295,7 +295,7 @@ class Sweep:
                 "remaining_steps": remaining, "eta_s": None if eta != eta else round(eta)}
 
     def _method(self, job: Job) -> str:
-        return str(job.config["method"]) if job.config else job.kind
+        return str(job.config["method"]) if job.config and job.kind != "import" else job.kind
 
     def _account(self, job: Job) -> None:
         """Add an ended attempt's env steps and wall time to its method's measured per-worker rate."""
@@ -494,7 +494,9 @@ class Sweep:
 
     def _remaining_from_start(self, job: Job) -> int:
         start = self._started.get(job.id, (0.0, 0))[1]
-        return max(0, self._progress.get(job.id, 0) - start) * self._batch(job) if job.kind != "rollout" else 0
+        if job.kind not in ("train", "extend"):  # a rollout's steps are not updates; an import trains nothing
+            return 0
+        return max(0, self._progress.get(job.id, 0) - start) * self._batch(job)
 
     def _insert(self, pending: list[str], jid: str) -> None:
         pending.append(jid)

@@ -98,10 +98,25 @@ class Scale:
     method spec's own :attr:`MethodSpec.pretrain_kwargs` (an ablation's ``alpha = 0`` still wins)."""
     checkpoint_every: int = 10
     """Updates between checkpoints: what an interrupted job loses at most."""
+    pretrained: dict[str, str] = field(default_factory=dict)
+    """Finished pretrainings to start from instead of training them, by ``"<source task>/<hatrl method>"`` (e.g.
+    ``"AntContinuousGoal/hat"``): a run directory (usually packed, ``hatrl pack``) whose config must equal the
+    pretraining job's at this scale. Its job copies it into the results directory (kind ``import``), and everything
+    downstream (transfers, the source-task evaluation, the report) reads the copy as it would a trained one. What
+    :mod:`hatrl.demo` uses to start from the committed pretrainings (``pretrained/``)."""
+    pretrain_seed: int | None = None
+    """Every transfer starts from the pretraining of this seed (None: of its own seed). With one committed
+    pretraining per method, the seeds of a transfer then differ in the transfer alone."""
 
     def __post_init__(self) -> None:
         if self.seeds < 1:
             raise ConfigError(f"--seeds must be >= 1, got {self.seeds}")
+        if self.pretrain_seed is not None and self.pretrain_seed < 0:
+            raise ConfigError(f"pretrain_seed must be None or >= 0, got {self.pretrain_seed}")
+        bad = [k for k in self.pretrained if k.count("/") != 1]
+        if bad:
+            raise ConfigError(f"pretrained keys are '<source task>/<hatrl method>', e.g. 'AntContinuousGoal/hat'; "
+                              f"got {bad}")
 
 
 THROUGHPUT: dict[str, float] = {

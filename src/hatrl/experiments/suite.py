@@ -68,7 +68,7 @@ def cost_summary(graph: JobGraph, finished: frozenset[str] = frozenset()) -> str
     left = [j for jid, j in graph.jobs.items() if jid not in finished]
     by: dict[str, list[int]] = {}
     for job in left:
-        phase = job.id.split("/")[1] if job.id.startswith("runs/") else job.kind
+        phase = job.id.split("/")[1] if job.id.startswith("runs/") and job.kind != "import" else job.kind
         by.setdefault(phase, []).append(job.steps)
     rows = [f"  {k:10s} {len(v):5d} jobs {sum(v) / 1e6:9.2f}M env steps" for k, v in sorted(by.items())]
     total = sum(j.steps for j in left)

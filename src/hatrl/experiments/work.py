@@ -2,7 +2,8 @@
 
 Everything a job writes lies under the results directory, so a cluster needs only a shared filesystem:
 
-    <out>/<job id>/...                 the run directory (or the rollout's ``rollout.json``)
+    <out>/<job id>/...                 the run directory (trained, or an import's copy) or the rollout's
+                                       ``rollout.json``
     <out>/sweep/logs/<job>.log         the job's stdout/stderr, every attempt appended
     <out>/sweep/locks/<job>.lock       held (``flock``) while the job runs: two sweeps never run one job at once
     <out>/sweep/done/<job>.stamp       the verified-complete checkpoint's mtime and size (skips reloading it)
@@ -227,6 +228,36 @@ def _stage_from(job: Job, out: Path, cfg: TrainConfig) -> None:
     os.replace(tmp, run)
 
 
+def _import(job: Job, out: Path) -> None:
+    """Copy ``job.source``, a finished run with ``job``'s config (a committed pretraining), to its place in the
+    results directory, under a temporary name renamed into place (a kill leaves nothing half-copied)."""
+    assert job.source is not None
+    src, run = Path(job.source), out / job.id
+    if not (src / CONFIG).exists():
+        raise RunDirError(f"the pretrained run {src} is missing (no {CONFIG}): the demo's pretrained runs are "
+                          "committed under pretrained/ in the repository; run from a clone of it, or pretrain "
+                          "them too (`hatrl demo --full`)")
+    diff = [d for d in config_diff(read_config(src).to_dict(), job.train_config(out).to_dict())
+            if not d.startswith("init_from:")]
+    if diff:
+        raise RunDirError(f"the pretrained run {src} was trained with other settings than this experiment's "
+                          f"pretraining ({'; '.join(diff)}): pretrain it anew (`hatrl demo --full`), or pack a "
+                          "run with these settings there")
+    total = TrainConfig.from_dict(job.config or {}).num_updates
+    if checkpoint_updates(src) < total:
+        raise RunDirError(f"the pretrained run {src} is unfinished ({max(0, checkpoint_updates(src))}/{total} "
+                          "updates in its checkpoint)")
+    if run.exists() and any(run.iterdir()):
+        raise RunDirError(f"{run} exists and is not the finished run {src}: delete it (or use a new --out) to "
+                          "copy the pretrained run there")
+    tmp = run.with_name(run.name + ".importing")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(src, tmp)
+    if run.exists():
+        run.rmdir()
+    os.replace(tmp, run)
+
+
 def _rollout(job: Job, out: Path) -> None:
     from hatrl.experiments import rollouts
 
@@ -261,6 +292,8 @@ def execute(job: Job, out: Path) -> dict[str, Any]:
             if not is_finished(job, out):
                 if job.kind in ("train", "extend"):
                     start = _train(job, out)
+                elif job.kind == "import":
+                    _import(job, out)
                 else:
                     _rollout(job, out)
             if not is_finished(job, out):

@@ -1,0 +1,80 @@
+"""Import jobs: an experiment that starts from finished (packed) pretrainings instead of training them."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+from toy import TOY_SCALE, toy_experiment
+
+from hatrl.analysis.curves import read_progress
+from hatrl.errors import ConfigError
+from hatrl.experiments.jobs import plan
+from hatrl.experiments.suite import run_experiments
+from hatrl.pack import pack_run
+
+PRE = "runs/pretrain/Counter/gaussian/256/seed0"
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """The toy experiment trained in full, and its seed-0 pretraining packed."""
+    out = tmp_path_factory.mktemp("trained") / "res"
+    res = run_experiments([toy_experiment()], TOY_SCALE, out, workers=2, quiet=True, report=False)
+    assert res is not None and res.ok
+    packed = out.parent / "packed"
+    pack_run(out / PRE, packed)
+    return out, packed
+
+
+def _transfers(graph, seed):
+    return sorted(j for j, job in graph.jobs.items() if j.startswith("runs/transfer/") and job.seed == seed)
+
+
+def test_a_sweep_starts_from_the_imported_pretraining_and_trains_the_same_transfers(trained, tmp_path):
+    full, packed = trained
+    scale = replace(TOY_SCALE, pretrained={"Counter/gaussian": str(packed)}, pretrain_seed=0)
+    graph, _ = plan([toy_experiment()], scale)
+    pre = [j for j in graph.jobs.values() if j.id.startswith("runs/pretrain/")]
+    assert [(j.id, j.kind, j.source, j.steps) for j in pre] == [(PRE, "import", str(packed), 0)]
+    for seed in (0, 1):  # every seed's transfers start from the one pretraining of seed 0
+        assert all(graph.jobs[t].init_from == PRE for t in _transfers(graph, seed))
+    out = tmp_path / "res"
+    res = run_experiments([toy_experiment()], scale, out, workers=2, quiet=True, report=False)
+    assert res is not None and res.ok and not res.skipped
+    assert (out / PRE / "checkpoint.pt").read_bytes() == (packed / "checkpoint.pt").read_bytes()
+    # seed 0 started from the same pretraining as the full sweep's seed 0, so it is the same run
+    for t in _transfers(graph, 0):
+        assert (read_progress(out / t)["policy_loss"] == read_progress(full / t)["policy_loss"]).all()
+    # seed 1 started from seed 0's pretraining, not from a pretraining of its own
+    t1 = _transfers(graph, 1)[0]
+    assert not (read_progress(out / t1)["policy_loss"] == read_progress(full / t1)["policy_loss"]).all()
+    assert not (out / PRE.replace("seed0", "seed1")).exists()
+    # a rerun skips everything, the import included
+    res = run_experiments([toy_experiment()], scale, out, workers=2, quiet=True, report=False)
+    assert res is not None and res.ok and sorted(res.skipped) == sorted(graph.jobs)
+
+
+def test_an_import_of_another_config_or_of_a_missing_run_fails_clearly_and_blocks_its_transfers(trained, tmp_path):
+    full, _ = trained
+    other = tmp_path / "other"
+    pack_run(full / "runs/scratch/Counter/gaussian/192/seed0", other)  # another task budget and seed layout
+    for source, message in ((other, "was trained with other settings than this experiment's pretraining"),
+                            (tmp_path / "missing", "is missing")):
+        scale = replace(TOY_SCALE, seeds=1, pretrained={"Counter/gaussian": str(source)})
+        out = tmp_path / f"res-{source.name}"
+        res = run_experiments([toy_experiment()], scale, out, workers=1, quiet=True, report=False)
+        assert res is not None and not res.ok
+        assert list(res.failed) == [PRE] and message in res.failed[PRE]
+        assert all(j.startswith("runs/transfer/") or j.startswith("rollouts/") for j in res.blocked)
+        assert not (out / PRE).exists()
+        rec = json.loads(next((out / "sweep" / "jobs").glob("runs__pretrain*.json")).read_text())
+        assert rec["attempts"] == 1  # a user error: not retried
+
+
+def test_a_scale_names_its_pretrained_runs_by_source_and_method():
+    with pytest.raises(ConfigError, match="<source task>/<hatrl method>"):
+        replace(TOY_SCALE, pretrained={"gaussian": "x"})
+    with pytest.raises(ConfigError, match="pretrain_seed"):
+        replace(TOY_SCALE, pretrain_seed=-1)
