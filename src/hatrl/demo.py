@@ -104,5 +104,18 @@ def run_demo(out: Path, steps: int | None = None, quiet: bool = False, full: boo
     if res.interrupted:
         return 1
     report = write_report(out, clips=clips, log=None if quiet else lambda m: print(f"demo: {m}", file=sys.stderr))
+    table = skill_table(out)
+    if table:
+        print(table)
     print(f"demo: report {report}\ndemo: figures {report.parent / 'figures'}")
     return 0 if res.ok else 1
+
+
+def skill_table(out: Path) -> str | None:
+    """The deterministic evaluation of the demo's final policies (return, task reward, goals reached; mean and
+    95% bootstrap CI across seeds), as the report has it: what the demo prints at its end."""
+    from hatrl.analysis.report import eval_table
+    from hatrl.analysis.results import load_results
+
+    exps = [e for e in load_results(out) if e.name == DEMO_EXPERIMENT.name]
+    return eval_table(exps[0].series) if exps else None

@@ -64,3 +64,23 @@ def test_a_demo_without_its_committed_runs_says_how_to_go_on(tmp_path, monkeypat
     monkeypatch.setattr(demo, "PRETRAINED_DIR", tmp_path)
     with pytest.raises(ConfigError, match="committed under pretrained/.*hatrl demo --full"):
         check_pretrained(demo.demo_scale())
+
+
+@pytest.mark.parametrize("name", ["hat", "mcp"])
+def test_hatrl_transfer_from_a_committed_pretraining_works_right_after_a_clone(name, tmp_path, capsys):
+    """The README's command, one PPO update: the first updates of both methods train the gating, so the
+    primitives are still the committed ones, exactly."""
+    import torch
+
+    from hatrl.cli import main
+    from hatrl.runs import load_checkpoint
+
+    src = PRETRAINED_DIR / DEMO_PRETRAINED[f"AntContinuousGoal/{name}"]
+    out = tmp_path / "transfer"
+    code = main(["transfer", "--from", str(src), "--task", "hatrl/TransAntContinuousGoal-v0", "--method", name,
+                 "--steps", "512", "--n-steps", "512", "--minibatch-size", "256", "--quiet", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    before, after = (load_checkpoint(d)["engine"]["policy"] for d in (src, out))
+    prims = [k for k in before if k.startswith("primitives.")]
+    assert prims and all(torch.equal(before[k], after[k]) for k in prims)
+    assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("gating."))

@@ -51,6 +51,11 @@ def test_a_sweep_starts_from_the_imported_pretraining_and_trains_the_same_transf
     t1 = _transfers(graph, 1)[0]
     assert not (read_progress(out / t1)["policy_loss"] == read_progress(full / t1)["policy_loss"]).all()
     assert not (out / PRE.replace("seed0", "seed1")).exists()
+    # the report counts the one pretraining once, not once per seed
+    from hatrl.analysis.results import load_results
+
+    ft = [s for s in load_results(out)[0].series if s.method == "finetune"]
+    assert ft and all(len(s.pretrain) == 1 and s.pretrainings_planned == 1 and s.planned == 2 for s in ft)
     # a rerun skips everything, the import included
     res = run_experiments([toy_experiment()], scale, out, workers=2, quiet=True, report=False)
     assert res is not None and res.ok and sorted(res.skipped) == sorted(graph.jobs)
@@ -78,3 +83,13 @@ def test_a_scale_names_its_pretrained_runs_by_source_and_method():
         replace(TOY_SCALE, pretrained={"gaussian": "x"})
     with pytest.raises(ConfigError, match="pretrain_seed"):
         replace(TOY_SCALE, pretrain_seed=-1)
+
+
+def test_a_long_job_id_gets_a_file_name_a_file_system_takes_and_distinct_ids_distinct_names():
+    from hatrl.experiments.work import SAFE_NAME_MAX, safe_name
+
+    short = "runs/pretrain/Counter/gaussian/256/seed0"
+    assert safe_name(short) == short.replace("/", "__")
+    long_a, long_b = ("rollouts/evaluate/" + "x" * 300 + "/seed0", "rollouts/evaluate/" + "x" * 300 + "/seed1")
+    assert len(safe_name(long_a)) == SAFE_NAME_MAX and safe_name(long_a) != safe_name(long_b)
+    assert safe_name(long_a) == safe_name(long_a)

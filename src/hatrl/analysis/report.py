@@ -112,12 +112,12 @@ def eval_table(series: list[Series], x_name: str | None = None, kind: str = "eva
         xv = (f" {s.x:g} |" if s.x is not None else " – |") if x_name else ""
         prog = next(((k, v) for k, v in e.items() if k not in ("return", "task reward")), None)
         ptxt = f"{prog[0]}: {prog[1].fmt(2)}" if prog else "–"
-        n = e["return"].n
+        n, planned = e["return"].n, (s.pretrainings_planned if source else s.planned)
         if n == 0:
-            rows.append(f"| {panel} |{xv} {label} | – | – | – | 0/{s.planned} |")
+            rows.append(f"| {panel} |{xv} {label} | – | – | – | 0/{planned} |")
         else:
             rows.append(f"| {panel} |{xv} {label} | {e['return'].fmt()} | {e['task reward'].fmt()} | {ptxt} "
-                        f"| {n}/{s.planned} |")
+                        f"| {n}/{planned} |")
     one = next(e for s in series for e in s.rollouts.get(kind, {}).values())
     what = ("each pretrained policy on its source task, what the transfers start from" if source
             else "each final policy")
@@ -227,7 +227,7 @@ def comparison(exp: ExperimentResults, fig_dir: Path) -> Section:
     _result_tables(sec, exp.series, sources=[s for _, ss in pre for s in ss])
     for panel, series in panels:
         for s in series:
-            if s.method != "hat":
+            if s.method != "hat" and s.method in PAPER_METHODS:  # a variant of ours is shown, not a paper claim
                 _vs(exp, sec, panel, "hat", s.method, f"HAT > {s.label} on {panel}")
     return sec
 

@@ -101,6 +101,9 @@ class Series:
     spec: dict[str, Any]
     planned: int
     """Seeds planned."""
+    pretrainings_planned: int = 0
+    """Distinct pretrainings the seeds start from (fewer than the seeds when they share one:
+    :attr:`~hatrl.experiments.specs.Scale.pretrain_seed`)."""
     runs: dict[int, Run] = field(default_factory=dict)
     pretrain: dict[int, Run] = field(default_factory=dict)
     rollouts: dict[str, dict[int, dict[str, Any]]] = field(default_factory=dict)
@@ -159,14 +162,20 @@ def load_results(out: str | Path) -> list[ExperimentResults]:
             key = s["method"]
             if m["experiment"] == "ablation" and key == "hat":
                 key = LEGACY_ABLATION_KEYS.get(s["label"], key)
-            ser = Series(m["experiment"], s["panel"], s["label"], key, s.get("x"), s, planned=len(s["seeds"]))
+            pre_ids = {ids.get("pretrain") for ids in s["seeds"].values()} - {None}
+            ser = Series(m["experiment"], s["panel"], s["label"], key, s.get("x"), s, planned=len(s["seeds"]),
+                         pretrainings_planned=len(pre_ids))
+            seen: set[str] = set()  # a rollout shared by seeds (of one pretraining) counts once
             for seed, ids in s["seeds"].items():
                 r, p = run(ids["run"]), run(ids.get("pretrain"))
                 if r is not None:
                     ser.runs[int(seed)] = r
-                if p is not None:
+                if p is not None and all(p is not q for q in ser.pretrain.values()):  # (cached: one object)
                     ser.pretrain[int(seed)] = p
                 for kind, jid in ids.get("rollouts", {}).items():
+                    if jid in seen:
+                        continue
+                    seen.add(jid)
                     ro = load_rollout(out, jid)
                     if ro is not None:
                         ser.rollouts.setdefault(kind, {})[int(seed)] = ro

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import json
 import os
 import resource
@@ -44,8 +45,19 @@ BUSY = "busy"
 """Outcome status of a job whose lock another process holds (another sweep runs it): not a failure."""
 
 
+SAFE_NAME_MAX = 200
+"""Longest file-name stem :func:`safe_name` makes: file systems allow 255 bytes per name, and the sweep appends
+suffixes (``.json``; an outcome's ``.<ns>.json``)."""
+
+
 def safe_name(job_id: str) -> str:
-    return job_id.replace("/", "__")
+    """A job id as one file name (the sweep's records, logs, locks and stamps): ``/`` becomes ``__``, and an id
+    longer than :data:`SAFE_NAME_MAX` keeps its start and ends in a digest of the whole id (a transfer variant's
+    evaluation at the standard scale has an id of 260 characters)."""
+    name = job_id.replace("/", "__")
+    if len(name) <= SAFE_NAME_MAX:
+        return name
+    return f"{name[:SAFE_NAME_MAX - 17]}~{hashlib.sha1(job_id.encode()).hexdigest()[:16]}"
 
 
 def sweep_dir(out: Path) -> Path:
