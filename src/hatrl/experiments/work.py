@@ -45,9 +45,10 @@ BUSY = "busy"
 """Outcome status of a job whose lock another process holds (another sweep runs it): not a failure."""
 
 
-SAFE_NAME_MAX = 200
+SAFE_NAME_MAX = 230
 """Longest file-name stem :func:`safe_name` makes: file systems allow 255 bytes per name, and the sweep appends
-suffixes (``.json``; an outcome's ``.<ns>.json``)."""
+suffixes of up to 25 (an outcome's ``.<ns>.json``). Every id that fit before keeps its name (results directories
+of earlier versions keep their records, stamps and locks)."""
 
 
 def safe_name(job_id: str) -> str:
