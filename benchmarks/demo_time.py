@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         printed = log.read_text()
         jobs = _jobs(demo)
     total = sum(times.values())
-    lines = [f"# `make demo`: how long it takes\n",
+    lines = ["# `make demo`: how long it takes\n",
              f"`python benchmarks/demo_time.py{' --fresh-clone' if args.fresh_clone else ''}`: {how}; "
              f"{_cpu()}, {os.cpu_count()} cores, load average {load:.2f} before the run, "
              f"{time.strftime('%Y-%m-%d %H:%M')}.\n",
@@ -90,8 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     cpu = sum(r.get("cpu_s") or 0 for r in jobs)
     lines += [f"The demo's {len(jobs)} jobs on its 2 workers: {cpu / 60:.1f} CPU-minutes in all.\n",
               "| kind | job | wall s | CPU s |", "|---|---|---:|---:|"]
-    lines += [f"| {r['kind']} | `{r['id'].split('/from-')[0]}` | {r.get('wall_s') or 0:.0f} | {r.get('cpu_s') or 0:.0f} |"
-              for r in jobs]
+    lines += [f"| {r['kind']} | `{r['id'].split('/from-')[0]}` | {r.get('wall_s') or 0:.0f} "
+              f"| {r.get('cpu_s') or 0:.0f} |" for r in jobs]
     table = [ln for ln in printed.splitlines() if ln.startswith("|")]
     if table:
         lines += ["", "What the demo printed at its end (deterministic evaluation of the final policies):", ""] + table

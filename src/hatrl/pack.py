@@ -27,8 +27,17 @@ from pathlib import Path
 from typing import Any
 
 from hatrl.errors import CheckpointError, RunDirError
-from hatrl.runs import CHECKPOINT, CONFIG, EVAL_HISTORY, EVALS, PROGRESS, atomic_write_text, load_checkpoint, \
-    read_config, save_atomic
+from hatrl.runs import (
+    CHECKPOINT,
+    CONFIG,
+    EVAL_HISTORY,
+    EVALS,
+    PROGRESS,
+    atomic_write_text,
+    load_checkpoint,
+    read_config,
+    save_atomic,
+)
 
 PACKED = "PACKED.json"
 PACKED_ENGINE_KEYS = ("policy", "obs_norm", "rew_scaler", "counters")

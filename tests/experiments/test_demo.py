@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from hatrl.config import config_diff
 from hatrl.demo import (
     DEMO_EXPERIMENT,
     DEMO_METHODS,
@@ -17,7 +18,6 @@ from hatrl.demo import (
     check_pretrained,
     demo_scale,
 )
-from hatrl.config import config_diff
 from hatrl.errors import ConfigError
 from hatrl.experiments.jobs import plan
 from hatrl.experiments.work import checkpoint_updates
