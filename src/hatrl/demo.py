@@ -27,7 +27,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from hatrl.errors import ConfigError
-from hatrl.experiments.specs import ANT_PAIR, PAPER_METHODS, SCALES, Experiment, MethodSpec, Scale, _transfer_arm
+from hatrl.experiments.specs import ANT_PAIR, SCALES, Experiment, Scale, _transfer_arm, method_spec
 
 PRETRAINED_DIR = Path(__file__).resolve().parents[2] / "pretrained"
 """The repository's committed packed runs (a source checkout: ``src/hatrl/demo.py`` -> ``pretrained/``)."""
@@ -44,17 +44,13 @@ DEMO_SEEDS = 2
 DEMO_EVAL_EPISODES = 5
 """Deterministic evaluation episodes of every final policy (and of the pretrained ones on their source task)."""
 
-HAT_KEEP = MethodSpec("hat-keep", "HAT, source gating", "hat", "hat",
-                      transfer_kwargs={"keep_gating": True, "keep_goal_norm": True})
-"""HAT transferred with the source's gating network and goal statistics kept (not the paper's: it re-initializes
-the gating)."""
 DEMO_METHODS = ("hat", "hat-keep", "mcp", "scratch")
-"""The demo's arms: the paper's HAT, HAT keeping its gating (:data:`HAT_KEEP`), MCP and Scratch."""
-_SPECS = {**PAPER_METHODS, HAT_KEEP.key: HAT_KEEP}
+"""The demo's arms: the paper's HAT, HAT keeping its gating (``hat-keep``,
+:data:`~hatrl.experiments.specs.VARIANT_METHODS`), MCP and Scratch."""
 
 
 def _demo_arms(s: Scale, methods: tuple[str, ...]) -> list:
-    return [_transfer_arm(_SPECS[k], *ANT_PAIR, s, panel=ANT_PAIR[1]) for k in methods]
+    return [_transfer_arm(method_spec(k), *ANT_PAIR, s, panel=ANT_PAIR[1]) for k in methods]
 
 
 DEMO_EXPERIMENT = Experiment(

@@ -249,3 +249,20 @@ def test_a_manifest_written_before_scales_had_policy_and_method_kwargs_is_the_sa
     _, std = plan(exp, get_scale("standard"), methods=("hat",), tasks=("WalkerHalfSlope",))
     write_manifests(tmp_path, std)  # another scale (its calibration differs): replaced
     assert len(json.loads(f.read_text())["series"]) == 1
+
+
+def test_a_variant_of_ours_runs_in_the_comparison_only_when_asked_for():
+    from hatrl.experiments.specs import VARIANT_METHODS, select_methods
+
+    comp = EXPERIMENTS["comparison"]
+    assert "hat-keep" not in select_methods(comp, None)
+    assert select_methods(comp, ("hat", "hat-keep")) == ("hat", "hat-keep")
+    assert select_methods(EXPERIMENTS["period"], ("hat", "hat-keep")) == ("hat",)
+    graph, manifests = plan([comp], get_scale("quick", seeds=1), methods=("hat-keep",),
+                            tasks=("TransAntContinuousGoal",))
+    tr = [j for j in graph.jobs.values() if j.id.startswith("runs/transfer/")]
+    assert len(tr) == 1 and tr[0].config["method_kwargs"]["keep_gating"] is True
+    assert tr[0].config["method_kwargs"]["keep_goal_norm"] is True
+    assert [s["method"] for s in manifests[0]["series"]] == ["hat-keep"]
+    assert VARIANT_METHODS["hat-keep"].pretrain == "hat"  # it shares HAT's pretraining
+    assert any(j.startswith("runs/pretrain/AntContinuousGoal/hat") for j in graph.jobs)

@@ -24,9 +24,9 @@ from hatrl.analysis.clips import CLIP_SIZE, CLIP_STEPS, clips_markdown, plan_cli
 from hatrl.analysis.results import PROGRESS_KEYS, ExperimentResults, Series, load_results
 from hatrl.analysis.stats import Summary
 from hatrl.errors import ConfigError
-from hatrl.experiments.specs import ABLATION_VARIANTS, PAPER_METHODS
+from hatrl.experiments.specs import ABLATION_VARIANTS, PAPER_METHODS, VARIANT_METHODS
 
-KNOWN_METHODS = {m.key: m for m in (*PAPER_METHODS.values(), *ABLATION_VARIANTS)}
+KNOWN_METHODS = {m.key: m for m in (*PAPER_METHODS.values(), *ABLATION_VARIANTS, *VARIANT_METHODS.values())}
 """Every key a claim may name."""
 
 

@@ -302,6 +302,21 @@ PAPER_METHODS: dict[str, MethodSpec] = {m.key: m for m in (
 each paper method is a pretraining and a transfer method of that registry (the table in the module docstring).
 The key ``finetune`` is the paper's Finetune baseline, the hatrl method ``finetune`` its transfer half."""
 
+VARIANT_METHODS: dict[str, MethodSpec] = {m.key: m for m in (
+    MethodSpec("hat-keep", "HAT, source gating", "hat", "hat",
+               transfer_kwargs={"keep_gating": True, "keep_goal_norm": True}),
+)}
+"""Transfer variants of ours beyond the paper, run only when asked for (``--methods hat,hat-keep``; the demo runs
+``hat-keep``); the report shows them beside the paper's methods and judges no claim of the paper on them.
+``hat-keep``: HAT's transfer keeping the source's gating network and the goal statistics it was trained on, where
+the paper re-initializes the gating (``src/hatrl/methods/hat.py``): at small budgets re-learning the steering is
+what the composite's transfer pays for (``benchmarks/results/transfer_preview.md``)."""
+
+
+def method_spec(key: str) -> MethodSpec:
+    """The paper's method or our variant of key ``key``."""
+    return PAPER_METHODS[key] if key in PAPER_METHODS else VARIANT_METHODS[key]
+
 
 @dataclass(frozen=True)
 class Rollout:
@@ -358,6 +373,8 @@ class Experiment:
     """``(scale, method keys) -> arms``; the method keys default to :attr:`methods`."""
     methods: tuple[str, ...]
     """The method keys the experiment runs by default."""
+    variants: tuple[str, ...] = ()
+    """Keys of :data:`VARIANT_METHODS` it also runs when ``--methods`` names them."""
     section: str | None = None
     """The report section that renders it (:data:`hatrl.analysis.report.SECTIONS`); None: the one of its name.
     An experiment of another name (one built outside this module) names the section whose figures and claims
@@ -385,7 +402,7 @@ def _transfer_arm(m: MethodSpec, source: str, target: str, s: Scale, panel: str,
 
 
 def _comparison(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
-    return [_transfer_arm(PAPER_METHODS[k], src, tgt, s, panel=tgt) for src, tgt in s.comparison_pairs for k in methods]
+    return [_transfer_arm(method_spec(k), src, tgt, s, panel=tgt) for src, tgt in s.comparison_pairs for k in methods]
 
 
 def _transfer_range(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
@@ -456,7 +473,7 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
     Experiment("comparison", "Fig. 4", "Transfer on the three task pairs",
                "Every method pretrained on the source task and transferred to the target (Scratch trains on the "
                "target only). Paper: HAT learns fastest and ends highest on every target task.",
-               _comparison, ALL_METHODS),
+               _comparison, ALL_METHODS, variants=tuple(VARIANT_METHODS)),
     Experiment("transfer-range", "Fig. 3b,c", "Transfer range: arcs 1-4 from the arc [-π/4, π/4]",
                "Pretraining on goals in [-π/4, π/4], transfer to arcs ever farther from it. Paper: MCP is good on "
                "near arcs and falls below Finetune on arc 4; HAT stays on top across the range.",
@@ -501,10 +518,11 @@ def select_methods(exp: Experiment, methods: tuple[str, ...] | None) -> tuple[st
     """The experiment's methods, restricted to ``methods`` when given (unknown keys are an error)."""
     if methods is None:
         return exp.methods
-    unknown = set(methods) - set(PAPER_METHODS)
+    unknown = set(methods) - set(PAPER_METHODS) - set(VARIANT_METHODS)
     if unknown:
-        raise ConfigError(f"unknown --methods {sorted(unknown)}; choose from: {', '.join(PAPER_METHODS)}")
-    return tuple(m for m in exp.methods if m in methods)
+        raise ConfigError(f"unknown --methods {sorted(unknown)}; choose from: {', '.join(PAPER_METHODS)} (the "
+                          f"paper's) or {', '.join(VARIANT_METHODS)} (variants of ours, in the comparison)")
+    return tuple(m for m in (*exp.methods, *exp.variants) if m in methods)
 
 
 def fmt_steps(n: int) -> str:
