@@ -84,3 +84,21 @@ def test_hatrl_transfer_from_a_committed_pretraining_works_right_after_a_clone(n
     prims = [k for k in before if k.startswith("primitives.")]
     assert prims and all(torch.equal(before[k], after[k]) for k in prims)
     assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("gating."))
+
+
+def test_finetune_from_the_committed_flat_pretraining_starts_from_its_parameters(tmp_path, capsys):
+    import torch
+
+    from hatrl.cli import main
+    from hatrl.runs import load_checkpoint
+
+    src = PRETRAINED_DIR / "ant" / "flat"
+    out = tmp_path / "finetune"
+    code = main(["transfer", "--from", str(src), "--task", "hatrl/TransAntContinuousGoal-v0", "--method", "finetune",
+                 "--steps", "512", "--n-steps", "512", "--minibatch-size", "256", "--n-epochs", "1", "--lr", "1e-12",
+                 "--quiet", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    before, after = (load_checkpoint(d)["engine"]["policy"] for d in (src, out))
+    assert before.keys() == after.keys()
+    # one update at a learning rate of 1e-12 moves no parameter by more than Adam's first step (lr * ~1)
+    assert all(torch.allclose(before[k], after[k], atol=1e-9) for k in before)
