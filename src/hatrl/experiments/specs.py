@@ -102,8 +102,9 @@ class Scale:
     """Finished pretrainings to start from instead of training them, by ``"<source task>/<hatrl method>"`` (e.g.
     ``"AntContinuousGoal/hat"``): a run directory (usually packed, ``hatrl pack``) whose config must equal the
     pretraining job's at this scale. Its job copies it into the results directory (kind ``import``), and everything
-    downstream (transfers, the source-task evaluation, the report) reads the copy as it would a trained one. What
-    :mod:`hatrl.demo` uses to start from the committed pretrainings (``pretrained/``)."""
+    downstream (transfers, the source-task evaluation, the report) reads the copy as it would a trained one (on a
+    Ray cluster the path must be one every node sees). What :mod:`hatrl.demo` uses to start from the committed
+    pretrainings (``pretrained/``)."""
     pretrain_seed: int | None = None
     """Every transfer starts from the pretraining of this seed (None: of its own seed). With one committed
     pretraining per method, the seeds of a transfer then differ in the transfer alone."""
