@@ -9,7 +9,7 @@ import pytest
 from toy import TOY_SCALE, toy_experiment
 
 from hatrl.analysis.curves import read_progress
-from hatrl.errors import ConfigError
+from hatrl.errors import ConfigError, RunDirError
 from hatrl.experiments.jobs import plan
 from hatrl.experiments.suite import run_experiments
 from hatrl.pack import pack_run
@@ -93,3 +93,61 @@ def test_a_long_job_id_gets_a_file_name_a_file_system_takes_and_distinct_ids_dis
     long_a, long_b = ("rollouts/evaluate/" + "x" * 300 + "/seed0", "rollouts/evaluate/" + "x" * 300 + "/seed1")
     assert len(safe_name(long_a)) == SAFE_NAME_MAX and safe_name(long_a) != safe_name(long_b)
     assert safe_name(long_a) == safe_name(long_a)
+
+
+def test_a_run_given_with_pretrained_stands_for_the_pretraining_of_its_own_seed_only(trained, tmp_path):
+    from hatrl.experiments.suite import with_pretrained
+
+    full, packed = trained
+    scale, added = with_pretrained(TOY_SCALE, [packed])
+    assert added == {str(packed.resolve()): "Counter/gaussian/seed0"}
+    graph, _ = plan([toy_experiment()], scale)
+    kinds = {j.seed: j.kind for j in graph.jobs.values() if j.id.startswith("runs/pretrain/")}
+    assert kinds == {0: "import", 1: "train"}  # seed 1 trains its own: the committed run is seed 0's
+    out = tmp_path / "res"
+    res = run_experiments([toy_experiment()], TOY_SCALE, out, workers=2, quiet=True, report=False,
+                          pretrained=[packed])
+    assert res is not None and res.ok
+    assert (out / PRE / "checkpoint.pt").read_bytes() == (packed / "checkpoint.pt").read_bytes()
+    pre1 = PRE.replace("seed0", "seed1")
+    assert (read_progress(out / pre1)["policy_loss"] == read_progress(full / pre1)["policy_loss"]).all()
+
+
+def test_a_bad_pretrained_run_fails_before_anything_runs(trained, tmp_path):
+    full, packed = trained
+    seed1 = tmp_path / "seed1"
+    pack_run(full / PRE.replace("seed0", "seed1"), seed1)
+    transfer = next(p.parent for p in (full / "runs/transfer").rglob("config.json"))
+    scratch = full / "runs/scratch/Counter/gaussian/192/seed0"  # Counter/gaussian/seed0 too, another budget
+    cases = ((tmp_path / "nothing", ConfigError, "not a run directory"),
+             (transfer, ConfigError, "is a transfer"),
+             (scratch, RunDirError, "other settings than this experiment's pretraining"))
+    for i, (run, err, message) in enumerate(cases):
+        out = tmp_path / f"res{i}"
+        with pytest.raises(err, match=message):
+            run_experiments([toy_experiment()], TOY_SCALE, out, workers=1, quiet=True, report=False,
+                            pretrained=[run])
+        assert not out.exists()
+    with pytest.raises(ConfigError, match="are both the pretraining Counter/gaussian/seed0"):
+        run_experiments([toy_experiment()], TOY_SCALE, tmp_path / "r", quiet=True, pretrained=[packed, full / PRE])
+    one_seed = replace(TOY_SCALE, seeds=1)
+    with pytest.raises(ConfigError, match="Counter/gaussian/seed1, which this plan does not have"):
+        run_experiments([toy_experiment()], one_seed, tmp_path / "r", quiet=True, pretrained=[seed1])
+    assert not (tmp_path / "r").exists()
+
+
+def test_hatrl_experiment_pretrained_takes_the_committed_runs_and_refuses_a_bad_one(tmp_path, capsys):
+    from hatrl.cli import main
+    from hatrl.demo import PRETRAINED_DIR
+
+    runs = ",".join(str(PRETRAINED_DIR / "ant" / m) for m in ("hat", "mcp", "flat"))
+    argv = ["experiment", "comparison", "--scale", "standard", "--seeds", "1", "--tasks", "TransAntContinuousGoal",
+            "--out", str(tmp_path / "res"), "--dry-run"]
+    assert main([*argv, "--pretrained", runs]) == 0
+    printed = capsys.readouterr().out
+    assert "import         3 jobs" in printed and "pretrain       2 jobs" in printed  # Option-Critic's, MLSH's
+    assert main([*argv, "--pretrained", str(tmp_path / "nope")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+    # the quick scale's pretrainings are other settings: refused up front
+    assert main([*argv[:3], "quick", *argv[4:], "--pretrained", runs]) == 2
+    assert "other settings" in capsys.readouterr().err

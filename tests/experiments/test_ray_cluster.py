@@ -140,6 +140,11 @@ class Cluster:
                                             env=env)
 
     def start(self) -> None:
+        # Ray >= 2.61 starts a cluster with token authentication, and `ray start` refuses to without a token (a
+        # local Ray instance makes one itself, so it depends on which test ran first): the one token every node of
+        # this one-machine cluster and the driver read, ~/.ray/auth_token, made now if it is not there yet
+        subprocess.run([str(Path(sys.executable).with_name("ray")), "get-auth-token", "--generate"], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         self._start("head", ["--head", "--port", str(self.port), "--include-dashboard", "false",
                              "--ray-client-server-port", str(_free_ports(1)[0])])
         self._wait_started("head")

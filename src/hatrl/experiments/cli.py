@@ -23,7 +23,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
     res = run_experiments(args.name, args.scale, args.out, seeds=args.seeds, workers=args.workers,
                           backend=args.backend, address=args.address, retries=args.retries,
                           methods=args.methods, tasks=args.tasks, dry_run=args.dry_run, quiet=args.quiet,
-                          report=not args.no_report)
+                          report=not args.no_report, pretrained=args.pretrained)
     if res is None:
         return 0
     return 130 if res.interrupted else (0 if res.ok else 1)
@@ -85,6 +85,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--dry-run", action="store_true",
                    help="print the jobs, their env steps and CPU-hours, and which of them --out already holds "
                    "finished (and what the rest costs); run nothing")
+    e.add_argument("--pretrained", type=_csv, default=(), metavar="RUN[,RUN...]",
+                   help="finished pretrainings to copy in instead of training them, comma-separated run "
+                   "directories (e.g. the committed pretrained/ant/hat,pretrained/ant/mcp,pretrained/ant/flat): "
+                   "each stands for the pretraining of its own task, method and seed, whose settings it must have")
     e.add_argument("--no-report", action="store_true", help="do not write DIR/report.md at the end")
     e.add_argument("--quiet", action="store_true", help="no live view")
     e.set_defaults(func=_cmd_experiment)

@@ -239,8 +239,9 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
             return {"seed": ps, "config": _config(arm.source, m.pretrain, b, ps, kw, scale, pk)}
 
         # a pretrained run stands for the method's own pretraining: a staged one or a variant's is trained
+        key = f"{short_task(arm.source)}/{m.pretrain}"
         imported = None if arm.pretrain_chain or m.pretrain_kwargs else \
-            scale.pretrained.get(f"{short_task(arm.source)}/{m.pretrain}")
+            scale.pretrained.get(f"{key}/seed{ps}", scale.pretrained.get(key))
         if arm.pretrain_chain:
             pre_id = _chain(graph, base, f"/seed{ps}", arm.pretrain_chain, arm.pretrain_steps, make_pre, (), None)
         elif imported is not None:

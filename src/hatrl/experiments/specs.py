@@ -45,6 +45,7 @@ Budgets (see :data:`SCALES`), and why. What each scale costs (``hatrl experiment
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -100,7 +101,9 @@ class Scale:
     """Updates between checkpoints: what an interrupted job loses at most."""
     pretrained: dict[str, str] = field(default_factory=dict)
     """Finished pretrainings to start from instead of training them, by ``"<source task>/<hatrl method>"`` (e.g.
-    ``"AntContinuousGoal/hat"``): a run directory (usually packed, ``hatrl pack``) whose config must equal the
+    ``"AntContinuousGoal/hat"``: the pretraining of every seed) or ``"<source task>/<hatrl method>/seed<N>"`` (of
+    seed N only; what ``hatrl experiment --pretrained DIR`` sets from the run's config, which wins over the
+    seedless key): a run directory (usually packed, ``hatrl pack``) whose config must equal the
     pretraining job's at this scale. Its job copies it into the results directory (kind ``import``), and everything
     downstream (transfers, the source-task evaluation, the report) reads the copy as it would a trained one (on a
     Ray cluster the path must be one every node sees). What :mod:`hatrl.demo` uses to start from the committed
@@ -114,10 +117,11 @@ class Scale:
             raise ConfigError(f"--seeds must be >= 1, got {self.seeds}")
         if self.pretrain_seed is not None and self.pretrain_seed < 0:
             raise ConfigError(f"pretrain_seed must be None or >= 0, got {self.pretrain_seed}")
-        bad = [k for k in self.pretrained if k.count("/") != 1]
+        bad = [k for k in self.pretrained
+               if not re.fullmatch(r"[^/]+/[^/]+(/seed[0-9]+)?", k)]
         if bad:
-            raise ConfigError(f"pretrained keys are '<source task>/<hatrl method>', e.g. 'AntContinuousGoal/hat'; "
-                              f"got {bad}")
+            raise ConfigError(f"pretrained keys are '<source task>/<hatrl method>' or '<source task>/<hatrl "
+                              f"method>/seed<N>', e.g. 'AntContinuousGoal/hat/seed0'; got {bad}")
 
 
 THROUGHPUT: dict[str, float] = {

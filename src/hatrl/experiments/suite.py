@@ -5,15 +5,16 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 from hatrl.errors import ConfigError
 from hatrl.experiments.backends import make_backend
-from hatrl.experiments.jobs import JobGraph, est_seconds, plan
+from hatrl.experiments.jobs import JobGraph, est_seconds, plan, short_task
 from hatrl.experiments.runner import LiveView, Sweep, SweepResult
 from hatrl.experiments.specs import Experiment, Scale, get_experiments, get_scale
-from hatrl.experiments.work import RESULTS_ID, is_finished
-from hatrl.runs import atomic_write_text
+from hatrl.experiments.work import RESULTS_ID, check_import, is_finished
+from hatrl.runs import CONFIG, atomic_write_text, read_config
 
 
 def manifest_dir(out: Path) -> Path:
@@ -81,20 +82,63 @@ def cost_summary(graph: JobGraph, finished: frozenset[str] = frozenset()) -> str
                               f"(longest chain {longest / 3600:.1f} h)"])
 
 
+def with_pretrained(scale: Scale, runs: Sequence[str | Path]) -> tuple[Scale, dict[str, str]]:
+    """``scale`` with each finished pretraining in ``runs`` (run directories, e.g. the committed
+    ``pretrained/ant/hat``) standing for the pretraining of its own config's source task, method and seed
+    (:attr:`~hatrl.experiments.specs.Scale.pretrained`'s ``"<source>/<method>/seed<N>"``: ``hatrl experiment
+    --pretrained``); also returns the keys added, by run directory."""
+    added: dict[str, str] = {}
+    for r in runs:
+        path = Path(r).resolve()
+        if not (path / CONFIG).exists():
+            raise ConfigError(f"--pretrained {r}: not a run directory (no {CONFIG}); give a finished pretraining's "
+                              "run directory, e.g. pretrained/ant/hat")
+        cfg = read_config(path)
+        if cfg.init_from is not None:
+            raise ConfigError(f"--pretrained {r} is a transfer (from {cfg.init_from}), not a pretraining: give the "
+                              "run it was transferred from, or drop it")
+        key = f"{short_task(cfg.task)}/{cfg.method}/seed{cfg.seed}"
+        if key in added.values():
+            other = next(k for k, v in added.items() if v == key)
+            raise ConfigError(f"--pretrained {other} and {r} are both the pretraining {key}: give one of them")
+        added[str(path)] = key
+    return replace(scale, pretrained={**scale.pretrained, **{k: d for d, k in added.items()}}), added
+
+
+def check_pretrained_runs(graph: JobGraph, out: Path, added: dict[str, str]) -> None:
+    """One clear error before anything runs when a run given with ``--pretrained`` stands for no pretraining of the
+    plan, or differs from the one it stands for (settings, unfinished): :func:`~hatrl.experiments.work.check_import`."""
+    imports = {j.source: j for j in graph.jobs.values() if j.kind == "import"}
+    for path, key in added.items():
+        job = imports.get(path)
+        if job is None:
+            planned = sorted({"/".join(jid.split("/")[2:4]) + "/" + jid.rsplit("/", 1)[1]
+                              for jid, j in graph.jobs.items()
+                              if jid.startswith("runs/pretrain/") and j.kind in ("train", "import")})
+            raise ConfigError(f"--pretrained {path} is the pretraining {key}, which this plan does not have (its "
+                              f"pretrainings: {', '.join(planned) or 'none'}; a variant's, an ablation's or a "
+                              "staged one is always trained): drop it, or check --scale, --seeds and --methods")
+        check_import(job, out)
+
+
 def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: str | Path, seeds: int | None = None,
                     workers: int | None = None, backend: str = "local", address: str | None = None,
                     retries: int = 1, methods: tuple[str, ...] | None = None, tasks: tuple[str, ...] | None = None,
-                    dry_run: bool = False, quiet: bool = False, report: bool = True) -> SweepResult | None:
+                    dry_run: bool = False, quiet: bool = False, report: bool = True,
+                    pretrained: Sequence[str | Path] = ()) -> SweepResult | None:
     """Plan experiment ``name`` (or ``all``, or a list of :class:`Experiment`) at ``scale`` into ``out`` and run it;
-    returns ``None`` for a dry run."""
+    returns ``None`` for a dry run. ``pretrained``: finished pretrainings to copy in instead of training them
+    (:func:`with_pretrained`)."""
     exps = get_experiments(name) if isinstance(name, str) else list(name)
     if not isinstance(name, str):
         name = "+".join(e.name for e in exps)
     sc = scale if isinstance(scale, Scale) else get_scale(scale, seeds)
     if isinstance(scale, Scale) and seeds is not None:
         raise ConfigError("give the seeds in the Scale")
+    sc, added = with_pretrained(sc, pretrained)
     out = Path(out).resolve()
     graph, manifests = plan(exps, sc, methods=methods, tasks=tasks)
+    check_pretrained_runs(graph, out, added)
     label = f"{name}/{sc.name}"
     if dry_run:
         print(f"{label}: {sc.seeds} seeds, pretraining {sc.pretrain_steps:,} and transfer {sc.transfer_steps:,} "

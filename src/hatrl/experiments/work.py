@@ -241,25 +241,32 @@ def _stage_from(job: Job, out: Path, cfg: TrainConfig) -> None:
     os.replace(tmp, run)
 
 
-def _import(job: Job, out: Path) -> None:
-    """Copy ``job.source``, a finished run with ``job``'s config (a committed pretraining), to its place in the
-    results directory, under a temporary name renamed into place (a kill leaves nothing half-copied)."""
+def check_import(job: Job, out: Path) -> None:
+    """Raise :class:`RunDirError` unless ``job.source`` is a finished run with import job ``job``'s config (its
+    ``init_from`` aside): what :func:`_import` copies, checked again before a sweep starts."""
     assert job.source is not None
-    src, run = Path(job.source), out / job.id
+    src = Path(job.source)
     if not (src / CONFIG).exists():
-        raise RunDirError(f"the pretrained run {src} is missing (no {CONFIG}): the demo's pretrained runs are "
-                          "committed under pretrained/ in the repository; run from a clone of it, or pretrain "
-                          "them too (`hatrl demo --full`)")
+        raise RunDirError(f"the pretrained run {src} is missing (no {CONFIG}): the committed pretrainings are under "
+                          "pretrained/ in the repository, so run from a clone of it; or pretrain anew (the "
+                          "demo: `hatrl demo --full`; an experiment: without --pretrained)")
     diff = [d for d in config_diff(read_config(src).to_dict(), job.train_config(out).to_dict())
             if not d.startswith("init_from:")]
     if diff:
         raise RunDirError(f"the pretrained run {src} was trained with other settings than this experiment's "
-                          f"pretraining ({'; '.join(diff)}): pretrain it anew (`hatrl demo --full`), or pack a "
-                          "run with these settings there")
+                          f"pretraining {job.id} ({'; '.join(diff)}): pretrain it anew (the demo: `hatrl demo "
+                          "--full`; an experiment: without --pretrained), or give a run trained with these settings")
     total = TrainConfig.from_dict(job.config or {}).num_updates
     if checkpoint_updates(src) < total:
         raise RunDirError(f"the pretrained run {src} is unfinished ({max(0, checkpoint_updates(src))}/{total} "
-                          "updates in its checkpoint)")
+                          "updates in its checkpoint): finish it (`hatrl train --resume`) before importing it")
+
+
+def _import(job: Job, out: Path) -> None:
+    """Copy ``job.source``, a finished run with ``job``'s config (a committed pretraining), to its place in the
+    results directory, under a temporary name renamed into place (a kill leaves nothing half-copied)."""
+    check_import(job, out)
+    src, run = Path(job.source), out / job.id
     if run.exists() and any(run.iterdir()):
         raise RunDirError(f"{run} exists and is not the finished run {src}: delete it (or use a new --out) to "
                           "copy the pretrained run there")
