@@ -39,11 +39,20 @@ def _cpu() -> str:
     return cpu_name()
 
 
+class StepFailed(Exception):
+    """A timed command exited non-zero; the message holds the end of what it printed (the log goes with the
+    temporary directory)."""
+
+
 def _timed(cmd: list[str], cwd: Path, log: Path) -> float:
     t0 = time.perf_counter()
     with open(log, "a") as fh:
-        subprocess.run(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, check=True,
-                       env={**os.environ, "MUJOCO_GL": "egl"})
+        rc = subprocess.run(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT,
+                            env={**os.environ, "MUJOCO_GL": "egl"}).returncode
+    if rc != 0:
+        tail = "\n".join(log.read_text().splitlines()[-30:])
+        raise StepFailed(f"`{' '.join(cmd)}` exited with status {rc} after {time.perf_counter() - t0:.0f} s; the "
+                         f"end of what it printed:\n{tail}")
     return time.perf_counter() - t0
 
 
@@ -102,4 +111,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except StepFailed as e:
+        print(f"demo_time: {e}\nnothing written to {RESULTS / (NAME + '.md')}", file=sys.stderr)
+        sys.exit(1)

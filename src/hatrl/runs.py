@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import hashlib
 import io
 import json
 import math
@@ -242,11 +243,21 @@ class RunDir:
         save_atomic(state, self.path / CHECKPOINT)
 
 
+NAME_MAX = 255
+"""Bytes per file name on Linux's file systems (ext4, xfs, tmpfs, NFS)."""
+
+
 def _tmp_path(path: Path) -> Path:
     """A temporary name beside ``path`` that no other process or thread uses (several sweeps may write into one
     directory: with one shared name, one sweep's rename took the other's file and it crashed), ending in ``.tmp``
-    (what ``hatrl export`` leaves out)."""
-    return path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
+    (what ``hatrl export`` leaves out), and no longer than :data:`NAME_MAX`: a long name (a sweep's record of a
+    transfer variant's job, ~235 bytes) keeps its start and a digest of itself, so the process and thread ids fit
+    (without it, writing such a record failed with "file name too long")."""
+    suffix = f".{os.getpid()}-{threading.get_ident()}.tmp"
+    name, room = path.name, NAME_MAX - len(suffix)
+    if len(name.encode()) > room:
+        name = name.encode()[:room - 17].decode(errors="ignore") + "~" + hashlib.sha1(name.encode()).hexdigest()[:16]
+    return path.with_name(name + suffix)
 
 
 def write_atomic(path: Path, data: bytes | memoryview, fsync: bool = False) -> None:

@@ -511,3 +511,23 @@ def test_concurrent_writers_never_share_a_temporary_file(tmp_path):
     other.write_text("x")
     atomic_write_text(f, "{}")
     assert f.read_text() == "{}" and other.read_text() == "x"
+
+
+def test_the_longest_names_a_sweep_writes_fit_the_file_system_with_their_temporary_files(tmp_path):
+    """A transfer variant's evaluation at the standard scale has a job id of ~260 characters: its record, outcome,
+    stamp, lock and log names, and the temporary file each atomic write goes through, all fit 255 bytes."""
+    import time as _time
+
+    from hatrl.experiments.work import safe_name
+    from hatrl.runs import NAME_MAX, _tmp_path, atomic_write_text
+
+    ids = ["rollouts/evaluate/episodes10/transfer/" + "x" * 400 + f"/seed{s}" for s in (0, 1)]
+    names = [n for jid in ids for n in (safe_name(jid) + ".json", f"{safe_name(jid)}.{_time.time_ns()}.json",
+                                        safe_name(jid) + ".stamp", safe_name(jid) + ".lock", safe_name(jid) + ".log")]
+    assert max(len(n.encode()) for n in names) <= NAME_MAX
+    tmps = {_tmp_path(tmp_path / n) for n in names}
+    assert len(tmps) == len(names) and all(len(p.name.encode()) <= NAME_MAX for p in tmps)
+    for n in names:
+        atomic_write_text(tmp_path / n, n)  # raised "file name too long" before the temporary names were bounded
+        assert (tmp_path / n).read_text() == n
+    assert not list(tmp_path.glob("*.tmp"))
