@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     cpu = sum(r.get("cpu_s") or 0 for r in jobs)
     lines += [f"The demo's {len(jobs)} jobs on its 2 workers: {cpu / 60:.1f} CPU-minutes in all.\n",
               "| kind | job | wall s | CPU s |", "|---|---|---:|---:|"]
-    lines += [f"| {r['kind']} | `{r['id'].split('/from-')[0]}` | {r.get('wall_s') or 0:.0f} "
+    lines += [f"| {r['kind']} | `{re.sub(r'/from-[^/]+', '/from-...', r['id'])}` | {r.get('wall_s') or 0:.0f} "
               f"| {r.get('cpu_s') or 0:.0f} |" for r in jobs]
     table = [ln for ln in printed.splitlines() if ln.startswith("|")]
     if table:

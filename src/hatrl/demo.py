@@ -36,9 +36,10 @@ DEMO_PRETRAINED = {"AntContinuousGoal/hat": "ant/hat", "AntContinuousGoal/mcp": 
 under :data:`PRETRAINED_DIR`: the standard scale's seed-0 pretrainings, packed."""
 DEMO_TRANSFER_STEPS = 100_000
 """Transfer and Scratch budget: 195 PPO updates of 512 steps (HAT's alternation, P = 5, gets ~20 phases). The
-demo's 8 runs took 17.8 CPU-minutes, the whole demo 9.8 minutes on an idle 2-core AMD EPYC (the composite's
-transfers ~140 s each, Scratch ~110 s; ``benchmarks/results/demo_time.md``): 150k would pass 15 minutes with the
-set-up. At 100k the kept gating reaches 3.7 goals per episode on 2 seeds where the other arms have 0.1-0.2."""
+demo's 20 jobs took 19.4 CPU-minutes, ``make demo`` 10.5 minutes and the set-up 1.2 on an idle 2-core AMD EPYC
+(the composite's transfers 140-165 s each, Scratch 100-115 s; ``benchmarks/results/demo_time.md``): 150k would
+pass 15 minutes with the set-up. At 100k the kept gating reaches 3.8 goals per episode on 2 seeds where the other
+arms have 0.1-0.2."""
 DEMO_SEEDS = 2
 """Seeds of every transfer: the fewest for which the report judges a claim (a CI of one seed means nothing)."""
 DEMO_EVAL_EPISODES = 5
