@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--fresh-clone", action="store_true", help="clone HEAD and time `make demo` there, set-up included")
     ap.add_argument("--out", default=str(HERE / ".cache" / "demo_time"), help="the demo's directory (without "
-                    "--fresh-clone; removed first)")
+                    "--fresh-clone; removed first, so only a new path or a demo's results directory)")
     args = ap.parse_args(argv)
     load = os.getloadavg()[0]
     times: dict[str, float] = {}
@@ -82,6 +82,10 @@ def main(argv: list[str] | None = None) -> int:
             how = "`git clone` of HEAD, then `make .venv/.installed` and `make demo` (timed apart)"
         else:
             demo = Path(args.out)
+            if demo.exists() and not (demo / "experiments" / "demo.json").exists():
+                print(f"demo_time: --out {demo} exists and is not a demo's results directory: it is removed "
+                      "before the run, so give a new path or the default", file=sys.stderr)
+                return 2
             shutil.rmtree(demo, ignore_errors=True)
             demo.parent.mkdir(parents=True, exist_ok=True)
             times["`hatrl demo`"] = _timed([sys.executable, "-m", "hatrl.cli", "demo", "--out", str(demo), "--quiet"],

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -32,12 +33,24 @@ def packed(source, tmp_path_factory):
     return dest
 
 
+def _same(a, b) -> bool:
+    """Nested dicts of arrays, tensors and numbers equal exactly (keys, types and every value)."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b)
+    return type(a) is type(b) and a == b
+
+
 def test_a_packed_checkpoint_keeps_what_acting_and_transfer_read_and_is_smaller(source, packed):
     full, slim = load_checkpoint(source), load_checkpoint(packed)
     assert sorted(slim["engine"]) == sorted(PACKED_ENGINE_KEYS)
     for k in PACKED_ENGINE_KEYS[:1]:
         assert all(torch.equal(slim["engine"][k][p], full["engine"][k][p]) for p in full["engine"][k])
-    assert slim["engine"]["obs_norm"].keys() == full["engine"]["obs_norm"].keys()
+    for k in ("obs_norm", "rew_scaler"):  # the statistics acting and transfer read, value for value
+        assert _same(slim["engine"][k], full["engine"][k]), k
     assert slim["engine"]["counters"] == full["engine"]["counters"]
     assert slim["observation_space"] == full["observation_space"] and slim["config"] == full["config"]
     assert (packed / "checkpoint.pt").stat().st_size < 0.6 * (source / "checkpoint.pt").stat().st_size

@@ -95,6 +95,10 @@ def run_demo(out: Path, steps: int | None = None, quiet: bool = False, full: boo
 
     scale = demo_scale(steps, full=full)
     check_pretrained(scale)
+    if clips:  # before the sweep, not after ten minutes of it
+        from hatrl.video import check_writer_installed
+
+        check_writer_installed()
     src = "pretraining HAT and MCP 2M steps each" if full else f"from {PRETRAINED_DIR}/ant/{{hat,mcp}}"
     print(f"demo: {', '.join(DEMO_METHODS)} on {ANT_PAIR[0]} -> {ANT_PAIR[1]}, {src}; transfer "
           f"{scale.transfer_steps:,} env steps, {scale.seeds} seeds, 2 workers -> {out}", file=sys.stderr)
@@ -102,11 +106,20 @@ def run_demo(out: Path, steps: int | None = None, quiet: bool = False, full: boo
     assert res is not None
     if res.interrupted:
         return 1
-    report = write_report(out, clips=clips, log=None if quiet else lambda m: print(f"demo: {m}", file=sys.stderr))
+    from hatrl.video import RenderError
+
+    render_error = None
+    try:
+        report = write_report(out, clips=clips,
+                              log=None if quiet else lambda m: print(f"demo: {m}", file=sys.stderr))
+    except RenderError as e:  # the report is written without its clips; the goals table is still the demo's end
+        render_error, report = e, out / "report.md"
     table = skill_table(out)
     if table:
         print(table)
     print(f"demo: report {report}\ndemo: figures {report.parent / 'figures'}")
+    if render_error is not None:
+        raise render_error
     return 0 if res.ok else 1
 
 

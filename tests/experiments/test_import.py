@@ -47,9 +47,12 @@ def test_a_sweep_starts_from_the_imported_pretraining_and_trains_the_same_transf
     # seed 0 started from the same pretraining as the full sweep's seed 0, so it is the same run
     for t in _transfers(graph, 0):
         assert (read_progress(out / t)["policy_loss"] == read_progress(full / t)["policy_loss"]).all()
-    # seed 1 started from seed 0's pretraining, not from a pretraining of its own
+    # seed 1 started from seed 0's pretraining, not from a pretraining of its own: another run, under another id
     t1 = _transfers(graph, 1)[0]
-    assert not (read_progress(out / t1)["policy_loss"] == read_progress(full / t1)["policy_loss"]).all()
+    own = t1.replace(".seed0/seed1", "/seed1")
+    assert t1 != own and not (out / own).exists() and (full / own).exists()
+    assert not (read_progress(out / t1)["policy_loss"] == read_progress(full / own)["policy_loss"]).all()
+    assert json.loads((out / PRE / "IMPORTED.json").read_text()) == {"source": str(packed.resolve())}
     assert not (out / PRE.replace("seed0", "seed1")).exists()
     # the report counts the one pretraining once, not once per seed
     from hatrl.analysis.results import load_results
@@ -61,7 +64,9 @@ def test_a_sweep_starts_from_the_imported_pretraining_and_trains_the_same_transf
     assert res is not None and res.ok and sorted(res.skipped) == sorted(graph.jobs)
 
 
-def test_an_import_of_another_config_or_of_a_missing_run_fails_clearly_and_blocks_its_transfers(trained, tmp_path):
+def test_an_import_of_another_config_or_of_a_missing_run_is_refused_before_anything_runs(trained, tmp_path):
+    from hatrl.experiments.work import _import
+
     full, _ = trained
     other = tmp_path / "other"
     pack_run(full / "runs/scratch/Counter/gaussian/192/seed0", other)  # another task budget and seed layout
@@ -69,13 +74,14 @@ def test_an_import_of_another_config_or_of_a_missing_run_fails_clearly_and_block
                             (tmp_path / "missing", "is missing")):
         scale = replace(TOY_SCALE, seeds=1, pretrained={"Counter/gaussian": str(source)})
         out = tmp_path / f"res-{source.name}"
-        res = run_experiments([toy_experiment()], scale, out, workers=1, quiet=True, report=False)
-        assert res is not None and not res.ok
-        assert list(res.failed) == [PRE] and message in res.failed[PRE]
-        assert all(j.startswith("runs/transfer/") or j.startswith("rollouts/") for j in res.blocked)
+        with pytest.raises(RunDirError, match=message):
+            run_experiments([toy_experiment()], scale, out, workers=1, quiet=True, report=False)
+        assert not out.exists()
+        # and the job itself checks again when it runs (a source changed after the sweep started)
+        graph, _ = plan([toy_experiment()], scale)
+        with pytest.raises(RunDirError, match=message):
+            _import(graph.jobs[PRE], out)
         assert not (out / PRE).exists()
-        rec = json.loads(next((out / "sweep" / "jobs").glob("runs__pretrain*.json")).read_text())
-        assert rec["attempts"] == 1  # a user error: not retried
 
 
 def test_a_scale_names_its_pretrained_runs_by_source_and_method():
@@ -131,7 +137,8 @@ def test_a_bad_pretrained_run_fails_before_anything_runs(trained, tmp_path):
     with pytest.raises(ConfigError, match="are both the pretraining Counter/gaussian/seed0"):
         run_experiments([toy_experiment()], TOY_SCALE, tmp_path / "r", quiet=True, pretrained=[packed, full / PRE])
     one_seed = replace(TOY_SCALE, seeds=1)
-    with pytest.raises(ConfigError, match="Counter/gaussian/seed1, which this plan does not have"):
+    with pytest.raises(ConfigError, match=r"Counter/gaussian/seed1, which no pretraining of this plan can stand "
+                                          r"for \(those it can: Counter/gaussian/seed0;"):
         run_experiments([toy_experiment()], one_seed, tmp_path / "r", quiet=True, pretrained=[seed1])
     assert not (tmp_path / "r").exists()
 
@@ -151,3 +158,34 @@ def test_hatrl_experiment_pretrained_takes_the_committed_runs_and_refuses_a_bad_
     # the quick scale's pretrainings are other settings: refused up front
     assert main([*argv[:3], "quick", *argv[4:], "--pretrained", runs]) == 2
     assert "other settings" in capsys.readouterr().err
+
+
+def test_what_a_results_directory_already_holds_at_an_import_or_a_pretraining_is_never_taken_silently(trained,
+                                                                                                        tmp_path):
+    full, packed = trained
+    other = tmp_path / "other"
+    pack_run(full / PRE, other)  # the same run, packed elsewhere: another source
+    out = tmp_path / "res"
+    one = replace(TOY_SCALE, seeds=1)
+    res = run_experiments([toy_experiment()], one, out, workers=2, quiet=True, report=False, pretrained=[packed])
+    assert res is not None and res.ok
+    # the same command again: skipped, nothing refused
+    res = run_experiments([toy_experiment()], one, out, workers=2, quiet=True, report=False, pretrained=[packed])
+    assert res is not None and res.ok and sorted(res.skipped) == sorted(res.done)
+    with pytest.raises(ConfigError, match=f"holds an import of {packed.resolve()}, not the pretrained run"):
+        run_experiments([toy_experiment()], one, out, quiet=True, pretrained=[other])
+    with pytest.raises(ConfigError, match="holds a run imported from .* where this plan trains one"):
+        run_experiments([toy_experiment()], one, out, quiet=True)  # e.g. `hatrl demo --full` after `hatrl demo`
+    trained_here = tmp_path / "trained-here"
+    run_experiments([toy_experiment()], one, trained_here, workers=2, quiet=True, report=False)
+    with pytest.raises(ConfigError, match="holds a run trained there, not the pretrained run"):
+        run_experiments([toy_experiment()], one, trained_here, quiet=True, pretrained=[packed])
+
+
+def test_a_pretrained_key_that_stands_for_no_pretraining_of_the_plan_is_refused(trained, tmp_path):
+    _, packed = trained
+    scale = replace(TOY_SCALE, pretrained={"Counter/mlsh": str(packed)}, pretrain_seed=0)
+    with pytest.raises(ConfigError, match="the pretrained run key 'Counter/mlsh', which no pretraining of this plan "
+                                          "can stand for .*Counter/gaussian/seed0"):
+        run_experiments([toy_experiment()], scale, tmp_path / "res", quiet=True)
+    assert not (tmp_path / "res").exists()

@@ -258,6 +258,9 @@ def test_a_variant_of_ours_runs_in_the_comparison_only_when_asked_for():
     assert "hat-keep" not in select_methods(comp, None)
     assert select_methods(comp, ("hat", "hat-keep")) == ("hat", "hat-keep")
     assert select_methods(EXPERIMENTS["period"], ("hat", "hat-keep")) == ("hat",)
+    with pytest.raises(ConfigError, match="--methods hat-keep: a variant of ours that period does not run"):
+        plan([EXPERIMENTS["period"]], get_scale("quick", seeds=1), methods=("hat", "hat-keep"))
+    plan(list(EXPERIMENTS.values()), get_scale("quick", seeds=1), methods=("hat", "hat-keep"))  # `all`: one has it
     graph, manifests = plan([comp], get_scale("quick", seeds=1), methods=("hat-keep",),
                             tasks=("TransAntContinuousGoal",))
     tr = [j for j in graph.jobs.values() if j.id.startswith("runs/transfer/")]

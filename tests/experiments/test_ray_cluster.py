@@ -112,6 +112,15 @@ def _pids_under(root: str) -> list[int]:
     return pids
 
 
+def _token_auth() -> bool:
+    """Whether this Ray starts clusters with token authentication (2.61 does by default; older ones lack it)."""
+    try:
+        from ray._raylet import AuthenticationMode, get_authentication_mode
+    except ImportError:
+        return False
+    return get_authentication_mode() == AuthenticationMode.TOKEN
+
+
 class Cluster:
     """A head and ``workers`` worker nodes, each ``ray start --block`` in a process group of its own, 1 CPU each,
     every address 127.0.0.1, every port chosen free, every node with a temp dir of its own under ``root``."""
@@ -143,8 +152,9 @@ class Cluster:
         # Ray >= 2.61 starts a cluster with token authentication, and `ray start` refuses to without a token (a
         # local Ray instance makes one itself, so it depends on which test ran first): the one token every node of
         # this one-machine cluster and the driver read, ~/.ray/auth_token, made now if it is not there yet
-        subprocess.run([str(Path(sys.executable).with_name("ray")), "get-auth-token", "--generate"], check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        if _token_auth():
+            subprocess.run([str(Path(sys.executable).with_name("ray")), "get-auth-token", "--generate"],
+                           check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         self._start("head", ["--head", "--port", str(self.port), "--include-dashboard", "false",
                              "--ray-client-server-port", str(_free_ports(1)[0])])
         self._wait_started("head")

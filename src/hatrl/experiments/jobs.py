@@ -8,9 +8,12 @@ experiments run into the same results directory. A job id is also its path under
     runs/pretrain/<source>/<method><kwargs>/<steps>/seed<s>
     runs/pretrain/<source>/<method><kwargs>/staged/<b1>-<b2>-...-<bk>/seed<s>     (stage k of a staged run)
     runs/scratch/<target>/gaussian/<steps>/seed<s>
-    runs/transfer/<target>/<method><kwargs>/<steps>/from-<pretraining>/seed<s>
-    runs/transfer/<target>/<method><kwargs>/staged/<b1>-...-<bk>/from-<pretraining>/seed<s>
+    runs/transfer/<target>/<method><kwargs>/<steps>/from-<pretraining>[.seed<p>]/seed<s>
+    runs/transfer/<target>/<method><kwargs>/staged/<b1>-...-<bk>/from-<pretraining>[.seed<p>]/seed<s>
     rollouts/<kind>/<params>/<run id without runs/>
+
+``.seed<p>``: the transfer of seed s starts from the pretraining of seed p, not its own
+(:attr:`~hatrl.experiments.specs.Scale.pretrain_seed`), so it is another run than one from seed s's.
 
 ``<kwargs>`` lists only the method kwargs that differ from the method's defaults (``hat-alpha0``); the saved
 config holds them all, resolved, so a run is self-describing.
@@ -33,6 +36,8 @@ from typing import Any
 from hatrl.config import PPOConfig, TrainConfig
 from hatrl.errors import ConfigError
 from hatrl.experiments.specs import (
+    EXPERIMENTS,
+    VARIANT_METHODS,
     Arm,
     Experiment,
     MethodSpec,
@@ -128,6 +133,11 @@ class JobGraph:
 
     def __init__(self) -> None:
         self.jobs: dict[str, Job] = {}
+        self.importable: set[str] = set()
+        """``"<source>/<method>/seed<N>"`` of every pretraining a finished run may stand for (not a staged one, not
+        a variant's or an ablation's): what ``--pretrained`` can be given."""
+        self.pretrained_used: set[str] = set()
+        """The :attr:`~hatrl.experiments.specs.Scale.pretrained` keys some import job of the graph came from."""
 
     def add(self, job: Job) -> str:
         old = self.jobs.get(job.id)
@@ -240,8 +250,13 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
 
         # a pretrained run stands for the method's own pretraining: a staged one or a variant's is trained
         key = f"{short_task(arm.source)}/{m.pretrain}"
-        imported = None if arm.pretrain_chain or m.pretrain_kwargs else \
-            scale.pretrained.get(f"{key}/seed{ps}", scale.pretrained.get(key))
+        imported = None
+        if not arm.pretrain_chain and not m.pretrain_kwargs:
+            graph.importable.add(f"{key}/seed{ps}")
+            used = f"{key}/seed{ps}" if f"{key}/seed{ps}" in scale.pretrained else key
+            imported = scale.pretrained.get(used)
+            if imported is not None:
+                graph.pretrained_used.add(used)
         if arm.pretrain_chain:
             pre_id = _chain(graph, base, f"/seed{ps}", arm.pretrain_chain, arm.pretrain_steps, make_pre, (), None)
         elif imported is not None:
@@ -264,6 +279,8 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
         if transfer:
             assert pre_id is not None
             src = "from-" + pre_id.removeprefix("runs/pretrain/").rsplit("/seed", 1)[0].replace("/", ".")
+            if ps != seed:  # from another seed's pretraining (Scale.pretrain_seed): another run than from its own
+                src += f".seed{ps}"
             base, tail, deps = (f"runs/transfer/{short_task(arm.target)}/{m.transfer}{tag}", f"/{src}/seed{seed}",
                                 (pre_id,))
         else:
@@ -305,6 +322,13 @@ def plan(experiments: list[Experiment], scale: Scale, methods: tuple[str, ...] |
     arm, its panel, label, x and the job ids per seed)."""
     graph = graph if graph is not None else JobGraph()
     manifests = []
+    if methods is not None:  # a variant of ours no selected experiment has would be dropped without a word
+        offered = {m for exp in experiments for m in (*exp.methods, *exp.variants)}
+        missing = [m for m in methods if m in VARIANT_METHODS and m not in offered]
+        if missing:
+            raise ConfigError(f"--methods {', '.join(missing)}: a variant of ours that "
+                              f"{' and '.join(e.name for e in experiments)} does not run (variants run in: "
+                              f"{', '.join(e.name for e in EXPERIMENTS.values() if e.variants) or 'none'}); drop it")
     for exp in experiments:
         keys = select_methods(exp, methods)
         arms = [a for a in exp.arms(scale, keys) if _keep(a, tasks)]

@@ -101,10 +101,13 @@ class Scale:
     """Updates between checkpoints: what an interrupted job loses at most."""
     pretrained: dict[str, str] = field(default_factory=dict)
     """Finished pretrainings to start from instead of training them, by ``"<source task>/<hatrl method>"`` (e.g.
-    ``"AntContinuousGoal/hat"``: the pretraining of every seed) or ``"<source task>/<hatrl method>/seed<N>"`` (of
-    seed N only; what ``hatrl experiment --pretrained DIR`` sets from the run's config, which wins over the
-    seedless key): a run directory (usually packed, ``hatrl pack``) whose config must equal the
-    pretraining job's at this scale. Its job copies it into the results directory (kind ``import``), and everything
+    ``"AntContinuousGoal/hat"``: the pretraining every transfer starts from, so one run only with
+    :attr:`pretrain_seed` set, as the demo has it) or ``"<source task>/<hatrl method>/seed<N>"`` (of seed N only;
+    what ``hatrl experiment --pretrained DIR`` sets from the run's config, which wins over the seedless key). A
+    key that stands for no pretraining of the plan, and a run that differs from its job, are refused before a
+    sweep starts (:func:`hatrl.experiments.suite.check_pretrained_runs`). The value: a run directory (usually
+    packed, ``hatrl pack``) whose config must equal the pretraining job's at this scale. Its job copies it into
+    the results directory (kind ``import``), and everything
     downstream (transfers, the source-task evaluation, the report) reads the copy as it would a trained one (on a
     Ray cluster the path must be one every node sees). What :mod:`hatrl.demo` uses to start from the committed
     pretrainings (``pretrained/``)."""

@@ -13,7 +13,7 @@ from hatrl.experiments.backends import make_backend
 from hatrl.experiments.jobs import JobGraph, est_seconds, plan, short_task
 from hatrl.experiments.runner import LiveView, Sweep, SweepResult
 from hatrl.experiments.specs import Experiment, Scale, get_experiments, get_scale
-from hatrl.experiments.work import RESULTS_ID, check_import, is_finished
+from hatrl.experiments.work import RESULTS_ID, check_import, imported_from, is_finished
 from hatrl.runs import CONFIG, atomic_write_text, read_config
 
 
@@ -105,20 +105,45 @@ def with_pretrained(scale: Scale, runs: Sequence[str | Path]) -> tuple[Scale, di
     return replace(scale, pretrained={**scale.pretrained, **{k: d for d, k in added.items()}}), added
 
 
-def check_pretrained_runs(graph: JobGraph, out: Path, added: dict[str, str]) -> None:
-    """One clear error before anything runs when a run given with ``--pretrained`` stands for no pretraining of the
-    plan, or differs from the one it stands for (settings, unfinished): :func:`~hatrl.experiments.work.check_import`."""
-    imports = {j.source: j for j in graph.jobs.values() if j.kind == "import"}
-    for path, key in added.items():
-        job = imports.get(path)
-        if job is None:
-            planned = sorted({"/".join(jid.split("/")[2:4]) + "/" + jid.rsplit("/", 1)[1]
-                              for jid, j in graph.jobs.items()
-                              if jid.startswith("runs/pretrain/") and j.kind in ("train", "import")})
-            raise ConfigError(f"--pretrained {path} is the pretraining {key}, which this plan does not have (its "
-                              f"pretrainings: {', '.join(planned) or 'none'}; a variant's, an ablation's or a "
-                              "staged one is always trained): drop it, or check --scale, --seeds and --methods")
-        check_import(job, out)
+def check_pretrained_runs(graph: JobGraph, out: Path, scale: Scale, added: dict[str, str]) -> None:
+    """One clear error before anything runs, rather than a failed job mid-sweep or a silent no-op, when:
+
+    - a pretrained run (``--pretrained``, ``added``: its path and key; or a :attr:`Scale.pretrained` key) stands for
+      no pretraining of the plan (:attr:`JobGraph.importable`);
+    - an import job's run differs from the pretraining it stands for (settings, unfinished:
+      :func:`~hatrl.experiments.work.check_import`);
+    - ``out`` already holds something else at an import job's place (another import, a run trained there, a
+      leftover), which the sweep would keep or fail on;
+    - ``out`` holds an imported run where the plan trains one (``hatrl demo --full`` into a plain demo's
+      directory), which the sweep would take as trained."""
+    importable = ", ".join(sorted(graph.importable)) or "none"
+    why = ("a staged pretraining (primitive quality, trajectories), a variant's or an ablation's is always "
+           "trained; check --scale, --seeds and --methods")
+    for key in scale.pretrained:
+        if key in graph.pretrained_used:
+            continue
+        given = {k: d for d, k in added.items()}.get(key)
+        what = f"--pretrained {given} is the pretraining {key}" if given else f"the pretrained run key {key!r}"
+        raise ConfigError(f"{what}, which no pretraining of this plan can stand for (those it can: {importable}; "
+                          f"{why}): drop it")
+    for job in graph.jobs.values():
+        run = out / job.id
+        if job.kind == "import":
+            assert job.source is not None
+            check_import(job, out)
+            if not run.exists() or not any(run.iterdir()):
+                continue
+            there = imported_from(run)
+            if is_finished(job, out) and there == str(Path(job.source).resolve()):
+                continue  # imported by an earlier run of this sweep
+            held = (f"an import of {there}" if there else
+                    "a run trained there" if is_finished(job, out) else "an unfinished or other run")
+            raise ConfigError(f"{run} holds {held}, not the pretrained run {job.source}, and the sweep would "
+                              "keep it: use a new --out, or move that run away to import this one")
+        elif job.kind == "train" and job.id.startswith("runs/pretrain/") and imported_from(run) is not None:
+            raise ConfigError(f"{run} holds a run imported from {imported_from(run)}, where this plan trains one "
+                              "(e.g. `hatrl demo --full` into a plain demo's directory): use a new --out, or give "
+                              "that run with --pretrained")
 
 
 def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: str | Path, seeds: int | None = None,
@@ -138,7 +163,7 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
     sc, added = with_pretrained(sc, pretrained)
     out = Path(out).resolve()
     graph, manifests = plan(exps, sc, methods=methods, tasks=tasks)
-    check_pretrained_runs(graph, out, added)
+    check_pretrained_runs(graph, out, sc, added)
     label = f"{name}/{sc.name}"
     if dry_run:
         print(f"{label}: {sc.seeds} seeds, pretraining {sc.pretrain_steps:,} and transfer {sc.transfer_steps:,} "

@@ -40,6 +40,8 @@ from hatrl.experiments.jobs import Job
 from hatrl.runs import CHECKPOINT, CONFIG, PROGRESS, RunDir, atomic_write_text, read_config
 
 ROLLOUT_FILE = "rollout.json"
+IMPORTED = "IMPORTED.json"
+"""Written by an import job into the run it copies in: ``{"source": the run directory it came from}``."""
 RESULTS_ID = "results-id"
 BUSY = "busy"
 """Outcome status of a job whose lock another process holds (another sweep runs it): not a failure."""
@@ -257,9 +259,18 @@ def check_import(job: Job, out: Path) -> None:
                           f"pretraining {job.id} ({'; '.join(diff)}): pretrain it anew (the demo: `hatrl demo "
                           "--full`; an experiment: without --pretrained), or give a run trained with these settings")
     total = TrainConfig.from_dict(job.config or {}).num_updates
-    if checkpoint_updates(src) < total:
-        raise RunDirError(f"the pretrained run {src} is unfinished ({max(0, checkpoint_updates(src))}/{total} "
-                          "updates in its checkpoint): finish it (`hatrl train --resume`) before importing it")
+    done = min(checkpoint_updates(src), last_update(src))  # both, as is_finished reads them once it is copied
+    if done < total:
+        raise RunDirError(f"the pretrained run {src} is unfinished ({max(0, done)}/{total} updates in its checkpoint "
+                          f"and {PROGRESS}): finish it (`hatrl train --resume`) before importing it")
+
+
+def imported_from(run_dir: Path) -> str | None:
+    """The run directory an import job copied ``run_dir`` from (None: trained where it is, or not a run)."""
+    try:
+        return str(json.loads((run_dir / IMPORTED).read_text())["source"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _import(job: Job, out: Path) -> None:
@@ -273,6 +284,7 @@ def _import(job: Job, out: Path) -> None:
     tmp = run.with_name(run.name + ".importing")
     shutil.rmtree(tmp, ignore_errors=True)
     shutil.copytree(src, tmp)
+    atomic_write_text(tmp / IMPORTED, json.dumps({"source": str(src.resolve())}, indent=1))
     if run.exists():
         run.rmdir()
     os.replace(tmp, run)
