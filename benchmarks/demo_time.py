@@ -62,6 +62,21 @@ def _jobs(demo: Path) -> list[dict]:
     return sorted(recs, key=lambda r: (r["kind"], r["id"]))
 
 
+def _claims(report: Path) -> list[str]:
+    """The rows of the report's "The paper's claims" table (what the demo judges), or nothing."""
+    try:
+        text = report.read_text().split("## The paper's claims", 1)[1]
+    except (OSError, IndexError):
+        return []
+    rows = []
+    for ln in text.split("\n## ", 1)[0].splitlines():
+        if ln.startswith("|"):
+            rows.append(ln)
+        elif rows:
+            break
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--fresh-clone", action="store_true", help="clone HEAD and time `make demo` there, set-up included")
@@ -109,6 +124,9 @@ def main(argv: list[str] | None = None) -> int:
     table = [ln for ln in printed.splitlines() if ln.startswith("|")]
     if table:
         lines += ["", "What the demo printed at its end (deterministic evaluation of the final policies):", ""] + table
+    claims = _claims(demo / "report.md")
+    if claims:
+        lines += ["", "The claims table of the demo's `report.md`:", ""] + claims
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{NAME}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
