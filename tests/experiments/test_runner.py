@@ -184,7 +184,10 @@ sys.exit(130 if res.interrupted else 0)
 """
 
 
-def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path):
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path, how):
+    """Ctrl-C (SIGINT to the whole foreground group) and SIGTERM to the sweep's process alone (``kill``, a
+    scheduler's preemption) both stop the sweep cleanly."""
     out = tmp_path / "res"
     # a terminal's Ctrl-C reaches a process whose SIGINT is at its default; a shell runs background jobs (`make test
     # &`, nohup) with SIGINT ignored, which the child would inherit and Python would then never raise
@@ -207,7 +210,10 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path):
         time.sleep(0.05)
     seen = [(e["event"], e["job"].rsplit("/", 3)[-3:], round(e["time"] - t0, 2)) for e in events(out)]
     t_int = time.time() - t0
-    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the whole foreground group, workers included
+    if how == "ctrl-c":
+        os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C sends: the whole foreground group, workers included
+    else:
+        os.kill(proc.pid, signal.SIGTERM)  # the sweep's process only: it stops its workers itself
     code = proc.wait(timeout=30)
     # (the diagnosis if the sweep runs on to the end after the Ctrl-C: it did when SIGINT was inherited ignored)
     assert code == 130, (f"exit {code}; Ctrl-C at {t_int:.2f} s after the events {seen}; events after it: "

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -146,6 +149,26 @@ def check_pretrained_runs(graph: JobGraph, out: Path, scale: Scale, added: dict[
                               "that run with --pretrained")
 
 
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM (``kill``, ``pkill``, a scheduler preempting the job) stops the sweep as Ctrl-C does: its running
+    jobs are stopped and recorded ``interrupted``, the status says so, and a rerun resumes them. Without it the
+    process died at once and left its jobs recorded ``running`` until a later sweep repaired the status. Only in
+    the main thread (Python delivers signals there alone)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: str | Path, seeds: int | None = None,
                     workers: int | None = None, backend: str = "local", address: str | None = None,
                     retries: int = 1, methods: tuple[str, ...] | None = None, tasks: tuple[str, ...] | None = None,
@@ -182,7 +205,8 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
     view = LiveView(quiet=quiet)
     view.event(f"{label}: {len(graph)} jobs on {backend} ({be.slots} at once) -> {out}")
     try:
-        res = Sweep(graph, out, be, retries=retries, view=view, name=label).run()
+        with _sigterm_interrupts():
+            res = Sweep(graph, out, be, retries=retries, view=view, name=label).run()
     finally:
         be.shutdown()
     if res.failed:
