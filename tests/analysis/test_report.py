@@ -329,3 +329,10 @@ def test_ablation_manifests_from_before_variant_keys_still_make_every_claim(tmp_
     rep = (out / "report.md").read_text()
     assert "holds | DR diversifies the primitives: random-w spread HAT > HAT w/o DR |" in rep
     assert "holds | DR diversifies the primitives: random-w spread HAT > HAT w/o DR, UR |" in rep
+
+
+def test_budgets_are_shown_to_three_significant_digits():
+    from hatrl.analysis.report import _steps
+
+    assert [_steps(n) for n in (None, 512, 198_656, 999_936, 1_000_000, 1_999_872, 2_500_000)] == \
+        ["-", "512", "199k", "1M", "1M", "2M", "2.5M"]

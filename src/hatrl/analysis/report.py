@@ -43,7 +43,7 @@ class Section:
 def _steps(n: float | None) -> str:
     if n is None:
         return "-"
-    if n >= 1e6:  # three significant digits: 97 updates of 2048 are 198,656 steps, shown "199k"
+    if n >= 999_500:  # three significant digits: 97 updates of 2048 are 198,656 steps, shown "199k"; 999,936 "1M"
         return f"{n / 1e6:.3g}M"
     return f"{n / 1e3:.3g}k" if n >= 1e3 else f"{n:g}"
 
