@@ -86,6 +86,21 @@ def check_pretrained(scale: Scale) -> None:
                           "them too with `hatrl demo --full`")
 
 
+def check_out(out: Path) -> None:
+    """One clear error when ``out`` holds the results of the demo before it ran as an experiment of its own
+    (``experiments/comparison.json`` at scale ``demo``): its report would show both, the old one on other budgets."""
+    import json
+
+    old = Path(out) / "experiments" / "comparison.json"
+    try:
+        name = json.loads(old.read_text())["scale"]["name"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return
+    if name == "demo":
+        raise ConfigError(f"{out} holds the results of an earlier version of the demo ({old}): give a new --out, "
+                          "or delete that directory")
+
+
 def run_demo(out: Path, steps: int | None = None, quiet: bool = False, full: bool = False,
              clips: bool = True) -> int:
     """Run (or resume) the demo sweep into ``out``, write its report (with a clip of every arm unless not
@@ -95,6 +110,7 @@ def run_demo(out: Path, steps: int | None = None, quiet: bool = False, full: boo
 
     scale = demo_scale(steps, full=full)
     check_pretrained(scale)
+    check_out(out)
     if clips:  # before the sweep, not after ten minutes of it
         from hatrl.video import check_writer_installed
 

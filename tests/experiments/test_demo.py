@@ -66,6 +66,18 @@ def test_a_demo_without_its_committed_runs_says_how_to_go_on(tmp_path, monkeypat
         check_pretrained(demo.demo_scale())
 
 
+def test_a_demo_into_an_older_demos_results_is_refused_before_it_runs(tmp_path, capsys):
+    import json
+
+    from hatrl.cli import main
+
+    (tmp_path / "demo" / "experiments").mkdir(parents=True)
+    (tmp_path / "demo" / "experiments" / "comparison.json").write_text(json.dumps({"scale": {"name": "demo"}}))
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--quiet", "--no-clips"]) == 2
+    assert "earlier version of the demo" in capsys.readouterr().err
+    assert sorted(p.name for p in (tmp_path / "demo").rglob("*")) == ["comparison.json", "experiments"]
+
+
 @pytest.mark.parametrize("name", ["hat", "mcp"])
 def test_hatrl_transfer_from_a_committed_pretraining_works_right_after_a_clone(name, tmp_path, capsys):
     """The README's command, one PPO update: the first updates of both methods train the gating, so the
