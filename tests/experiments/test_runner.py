@@ -222,9 +222,13 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path, 
     assert len(stopped) == 2
     st = json.loads((out / "sweep" / "status.json").read_text())  # says so itself, no repair needed
     assert st["state"] == "interrupted" and st["running"] == [] and set(st["interrupted"]) == stopped
-    sizes = {j: (out / j / "progress.csv").stat().st_size for j in stopped}
+    def sizes() -> dict[str, int | None]:  # None: a job stopped before its first checkpoint is discarded
+        return {j: (out / j / "progress.csv").stat().st_size if (out / j / "progress.csv").exists() else None
+                for j in stopped}
+
+    before = sizes()
     time.sleep(1.0)
-    assert sizes == {j: (out / j / "progress.csv").stat().st_size for j in stopped}  # no worker goes on writing
+    assert sizes() == before  # no worker goes on writing
     graph, _ = plan([slow_experiment()], SLOW_SCALE)
     res = Sweep(graph, out, LocalBackend(out, 2)).run()
     assert res.ok and sorted(res.done) == sorted(graph.jobs)
