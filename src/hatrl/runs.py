@@ -254,10 +254,16 @@ def _tmp_path(path: Path) -> Path:
     transfer variant's job, ~235 bytes) keeps its start and a digest of itself, so the process and thread ids fit
     (without it, writing such a record failed with "file name too long")."""
     suffix = f".{os.getpid()}-{threading.get_ident()}.tmp"
-    name, room = path.name, NAME_MAX - len(suffix)
-    if len(name.encode()) > room:
-        name = name.encode()[:room - 17].decode(errors="ignore") + "~" + hashlib.sha1(name.encode()).hexdigest()[:16]
-    return path.with_name(name + suffix)
+    return path.with_name(fit_name(path.name, NAME_MAX - len(suffix)) + suffix)
+
+
+def fit_name(name: str, limit: int, key: str | None = None) -> str:
+    """``name`` if it has at most ``limit`` bytes, else its start, ``~`` and 16 hex digits of the SHA-1 of ``key``
+    (default ``name``) in ``limit`` bytes: distinct names stay distinct, equal ones equal."""
+    if len(name.encode()) <= limit:
+        return name
+    digest = hashlib.sha1((name if key is None else key).encode()).hexdigest()[:16]
+    return name.encode()[:limit - 17].decode(errors="ignore") + "~" + digest
 
 
 def write_atomic(path: Path, data: bytes | memoryview, fsync: bool = False) -> None:

@@ -122,10 +122,11 @@ def check_pretrained_runs(graph: JobGraph, out: Path, scale: Scale, added: dict[
     importable = ", ".join(sorted(graph.importable)) or "none"
     why = ("a staged pretraining (primitive quality, trajectories), a variant's or an ablation's is always "
            "trained; check --scale, --seeds and --methods")
+    given_as = {k: d for d, k in added.items()}
     for key in scale.pretrained:
         if key in graph.pretrained_used:
             continue
-        given = {k: d for d, k in added.items()}.get(key)
+        given = given_as.get(key)
         what = f"--pretrained {given} is the pretraining {key}" if given else f"the pretrained run key {key!r}"
         raise ConfigError(f"{what}, which no pretraining of this plan can stand for (those it can: {importable}; "
                           f"{why}): drop it")

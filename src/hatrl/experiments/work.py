@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import hashlib
 import json
 import os
 import resource
@@ -37,7 +36,7 @@ from typing import Any
 from hatrl.config import TrainConfig, config_diff
 from hatrl.errors import HatrlError, RunDirError
 from hatrl.experiments.jobs import Job
-from hatrl.runs import CHECKPOINT, CONFIG, PROGRESS, RunDir, atomic_write_text, read_config
+from hatrl.runs import CHECKPOINT, CONFIG, PROGRESS, RunDir, atomic_write_text, fit_name, read_config
 
 ROLLOUT_FILE = "rollout.json"
 IMPORTED = "IMPORTED.json"
@@ -57,10 +56,7 @@ def safe_name(job_id: str) -> str:
     """A job id as one file name (the sweep's records, logs, locks and stamps): ``/`` becomes ``__``, and an id
     longer than :data:`SAFE_NAME_MAX` keeps its start and ends in a digest of the whole id (a transfer variant's
     evaluation at the standard scale has an id of 260 characters)."""
-    name = job_id.replace("/", "__")
-    if len(name) <= SAFE_NAME_MAX:
-        return name
-    return f"{name[:SAFE_NAME_MAX - 17]}~{hashlib.sha1(job_id.encode()).hexdigest()[:16]}"
+    return fit_name(job_id.replace("/", "__"), SAFE_NAME_MAX, key=job_id)
 
 
 def sweep_dir(out: Path) -> Path:
