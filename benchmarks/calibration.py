@@ -215,6 +215,11 @@ CANDIDATES: dict[str, dict] = {
     # +-0.6 on these slopes), the state normalized as before:
     "walker-w2d-ground-rawgoal": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"terrain_reference": "ground"},
                                   "ppo": {**_W2D_PPO, "norm_obs_keys": "state"}, "flat": _ZOO["flat"]},
+    # a terrain curriculum within each episode (Heess et al. 2017): the slopes grow from flat at the flat start's end
+    # to the full +-15 degrees 10 m on, so the gait forms on gentle slopes; otherwise walker-zoo-w2d (the task's
+    # default observation), which falls on the first steep slope
+    "walker-w2d-ramp": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
+                        "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
     # and on flat ground, the control of walker-w2d-flat-look1 (all samples 0 there): is one seed of that luck?
     "walker-w2d-ground-flat": {"task": "hatrl/WalkerTerrain-v0",
                                "env_kwargs": {"terrain_reference": "ground", "slope_range_deg": [0.0, 0.0]},
@@ -346,8 +351,26 @@ def _at(rows: list[dict], steps: int) -> float:
     return got[-1]["skill"] if got and rows[-1]["env_steps"] >= steps * 0.98 else float("nan")
 
 
+def _committed_rows(present: set[tuple[str, str, int]]) -> list[dict]:
+    """The rows of the committed ``calibration.csv`` whose run (candidate, method, seed) is not in ``present``:
+    runs made on another machine (or since deleted), which a rewrite of the results keeps."""
+    f = RESULTS / f"{NAME}.csv"
+    if not f.exists():
+        return []
+    text = {"candidate", "method", "task"}
+    with open(f, newline="") as fh:
+        rows = [{k: (v if k in text else int(v) if k in ("seed", "env_steps") else float(v) if v else float("nan"))
+                 for k, v in r.items() if v != ""} for r in csv.DictReader(fh)]  # "": a term the task lacks
+    return [r for r in rows if (r["candidate"], r["method"], r["seed"]) not in present]
+
+
 def summarize(runs: Path, marks: list[int]) -> str:
+    """Rewrite the results (table, CSV, plot) from every run under ``runs`` and, for runs not there, the rows of
+    the committed CSV, so that no run's curve is lost when its directory is gone (runs live in a git-ignored
+    folder of one machine; the results file is what is committed)."""
     rows = read_evals(runs)
+    rows += _committed_rows({(r["candidate"], r["method"], r["seed"]) for r in rows})
+    rows.sort(key=lambda r: (r["candidate"], r["method"], r["seed"], r["env_steps"]))
     RESULTS.mkdir(exist_ok=True)
     cols = sorted({k for r in rows for k in r}, key=lambda k: (k.startswith("reward_"), k))
     with open(RESULTS / f"{NAME}.csv", "w", newline="") as fh:

@@ -286,3 +286,32 @@ def test_terrain_samples_from_the_ground_are_zero_on_flat_ground() -> None:
     env = gym.make("hatrl/WalkerTerrain-v0", slope_range_deg=(0.0, 0.0), terrain_reference="ground")
     obs, _ = env.reset(seed=0)
     assert obs["goal"].shape == (11,) and np.all(obs["goal"] == 0.0) and obs["state"][0] > 1.0
+
+
+def test_slope_ramp_steepens_the_same_planes_from_flat_to_the_full_range() -> None:
+    """A ramp scales each plane's drawn angle by its middle's distance past the flat start over the ramp: the
+    same plane lengths and the same angles beyond the ramp (the draws do not change), gentler ones within it."""
+    ramp = 10.0
+    plain = gym.make("hatrl/WalkerTerrain-v0").unwrapped
+    ramped = gym.make("hatrl/WalkerTerrain-v0", slope_ramp=ramp).unwrapped
+    plain.reset(seed=3)
+    ramped.reset(seed=3)
+    a, b = plain.terrain, ramped.terrain
+    np.testing.assert_array_equal(a.px, b.px)  # the same plane lengths (no drops, no mirroring this near z=0)
+    start = plain._flat_start
+    mids = 0.5 * (a.px[1:] + a.px[:-1])
+    sa, sb = np.diff(a.pz) / np.diff(a.px), np.diff(b.pz) / np.diff(b.px)
+    beyond, within = mids - start >= ramp, (mids > start) & (mids - start < ramp)
+    assert beyond.sum() > 5 and within.sum() >= 2
+    angle_a, angle_b = np.rad2deg(np.arctan(sa)), np.rad2deg(np.arctan(sb))
+    np.testing.assert_allclose(angle_b[within], angle_a[within] * (mids[within] - start) / ramp, atol=1e-9)
+    mirrored = np.sign(angle_b[beyond]) != np.sign(angle_a[beyond])  # a plane near the height limit flips
+    np.testing.assert_allclose(np.abs(angle_b[beyond]), np.abs(angle_a[beyond]), atol=1e-9)
+    assert not mirrored.all()
+    assert np.all(sb[mids <= start] == 0.0)
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), "10", True])
+def test_slope_ramp_must_be_a_length(bad) -> None:
+    with pytest.raises(ValueError, match="slope_ramp must be a finite length"):
+        gym.make("hatrl/WalkerTerrain-v0", slope_ramp=bad)

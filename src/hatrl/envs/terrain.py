@@ -132,9 +132,13 @@ def sloped_planes(
     slope_range_deg: tuple[float, float],
     drop_range: tuple[float, float] = (0.0, 0.0),
     limit: float,
+    slope_ramp: float = 0.0,
 ) -> Terrain:
     """Flat (z=0) up to ``flat_until``, then planes of length ~U(length_range), slope ~U(slope_range_deg)
-    degrees; with ``drop_range`` > 0 the ground drops by ~U(drop_range) m after each plane, from a LIP-long flat
+    degrees; with ``slope_ramp`` > 0 a plane's drawn slope angle is scaled by min(1, d / slope_ramp), d the
+    distance from ``flat_until`` to the plane's middle, so the slopes grow from flat to the full range over the
+    first ``slope_ramp`` metres (the same draws either way: a ramp changes the angles, not the lengths or drops).
+    With ``drop_range`` > 0 the ground drops by ~U(drop_range) m after each plane, from a LIP-long flat
     ledge (part of the plane's length) whose column gives the cliff an exactly vertical face. A plane that would
     leave [-limit, limit] is mirrored (slope negated); a drop that would is skipped. The ledge's column reaches
     a slab's thickness below the lowest possible foot of its cliff, so no gap opens under the cliff."""
@@ -144,7 +148,10 @@ def sloped_planes(
     while b.end[0] < x_end:
         x0, z0 = b.end
         length = rng.uniform(*length_range)
-        slope = np.tan(np.deg2rad(rng.uniform(*slope_range_deg)))
+        angle = rng.uniform(*slope_range_deg)
+        if slope_ramp > 0:
+            angle *= min(1.0, (x0 + 0.5 * length - flat_until) / slope_ramp)
+        slope = np.tan(np.deg2rad(angle))
         drop = rng.uniform(*drop_range) if drops else 0.0
         run = length - LIP if drops else length
         if abs(z0 + slope * run) > limit:

@@ -78,6 +78,12 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
     - `drop_range=(0, 0)`: cliff heights between planes (m). WalkerHalfSlope uses `(0.1, 0.3)`, up to ~1/3
       of a leg: a step down that a careless gait falls over.
     - `flat_start=2.0`: flat ground before the first plane (m).
+    - `slope_ramp=0`: a terrain curriculum within each episode (m; 0: none). With `slope_ramp` > 0 each plane's
+      drawn slope is scaled by min(1, d / `slope_ramp`), d the distance of its middle past `flat_start`: the
+      planes steepen from flat to the full `slope_range_deg` over the first `slope_ramp` metres, as the
+      courses of Heess et al. 2017 ("Emergence of Locomotion Behaviours in Rich Environments") get harder along
+      their length, so a gait can form on gentle slopes before it meets steep ones. Off by default: it is a
+      calibration candidate (`benchmarks/calibration.py`, `walker-w2d-ramp`), not yet the task.
     - `forward_reward_weight=1`, `healthy_reward=1`, `ctrl_cost_weight=1e-3`: see Rewards (Walker2d-v5's).
     - `terminate_when_unhealthy=True`, `healthy_z_range=(0.8, 2)`, `healthy_angle_range=(-1, 1)`: see Episode
       End (Walker2d-v5's, with the height taken above the ground).
@@ -100,6 +106,7 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
         plane_length_range: tuple[float, float] = (2.0, 5.0),
         drop_range: tuple[float, float] = (0.0, 0.0),
         flat_start: float = 2.0,
+        slope_ramp: float = 0.0,
         forward_reward_weight: float = 1.0,
         healthy_reward: float = 1.0,
         ctrl_cost_weight: float = 1e-3,
@@ -115,7 +122,7 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
         **kwargs,
     ) -> None:
         utils.EzPickle.__init__(
-            self, slope_range_deg, plane_length_range, drop_range, flat_start, forward_reward_weight,
+            self, slope_range_deg, plane_length_range, drop_range, flat_start, slope_ramp, forward_reward_weight,
             healthy_reward, ctrl_cost_weight, terminate_when_unhealthy, healthy_z_range, healthy_angle_range,
             lookahead, terrain_length, height_limit, reset_noise_scale, frame_skip,
             default_camera_config, **kwargs,
@@ -129,6 +136,9 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
         check_range("healthy_angle_range", healthy_angle_range, allow_equal=False)
         if flat_start < 0:
             raise ValueError(f"flat_start must be >= 0 m, got {flat_start!r}")
+        if isinstance(slope_ramp, bool) or not isinstance(slope_ramp, (int, float)) \
+                or not (math.isfinite(slope_ramp) and slope_ramp >= 0):
+            raise ValueError(f"slope_ramp must be a finite length >= 0 m (0: no ramp), got {slope_ramp!r}")
         if drop_range[1] > 0 and plane_length_range[0] < LIP + 0.5:
             raise ValueError(f"plane_length_range={plane_length_range!r}: with cliffs every plane ends in a "
                              f"{LIP} m ledge; make the shortest plane at least {LIP + 0.5} m")
@@ -142,6 +152,7 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
         self._plane_length_range = tuple(plane_length_range)
         self._drop_range = tuple(drop_range)
         self._flat_start = flat_start
+        self._slope_ramp = float(slope_ramp)
         self._forward_reward_weight = forward_reward_weight
         self._healthy_reward = healthy_reward
         self._ctrl_cost_weight = ctrl_cost_weight
@@ -164,7 +175,7 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
         return sloped_planes(
             self.np_random, x_start=self._x_range[0], x_end=self._x_range[1], flat_until=self._flat_start,
             length_range=self._plane_length_range, slope_range_deg=self._slope_range_deg,
-            drop_range=self._drop_range, limit=self._limit,
+            drop_range=self._drop_range, limit=self._limit, slope_ramp=self._slope_ramp,
         )
 
     def _healthy(self, height: float) -> bool:
