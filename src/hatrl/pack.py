@@ -62,7 +62,9 @@ def refuse_packed(ckpt: dict[str, Any], run_dir: str | Path) -> None:
                               f"(`hatrl transfer --from {run_dir} ...`) or evaluate it")
 
 
-def _round_progress(src: Path, dest: Path) -> None:
+def round_progress(src: Path, dest: Path) -> None:
+    """Write ``src`` (a ``progress.csv``) to ``dest`` with its floats at :data:`PROGRESS_DIGITS` significant digits
+    (integers, text and the header as they were), atomically."""
     with open(src, newline="") as fh:
         rows = list(csv.reader(fh))
     out = io.StringIO()
@@ -115,7 +117,7 @@ def pack_run(run_dir: str | Path, dest: str | Path) -> dict[str, Any]:
         save_atomic(slim, tmp / CHECKPOINT)
         shutil.copy2(src / CONFIG, tmp / CONFIG)
         if (src / PROGRESS).exists():
-            _round_progress(src / PROGRESS, tmp / PROGRESS)
+            round_progress(src / PROGRESS, tmp / PROGRESS)
         for f in sorted(src.iterdir()):
             if f.is_file() and (f.name.startswith("eval") and f.suffix == ".json" or f.name in (EVAL_HISTORY, EVALS)):
                 shutil.copy2(f, tmp / f.name)

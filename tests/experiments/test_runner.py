@@ -441,7 +441,7 @@ def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destin
 
     out = tmp_path / "res"
     for rel, text in {"experiments/comparison.json": "{}", "runs/a/seed0/config.json": "{}",
-                      "runs/a/seed0/progress.csv": "update\n1\n", "runs/a/seed0/checkpoint.pt": "x" * 100,
+                      "runs/a/seed0/progress.csv": "update,loss\n1,0.12345678901\n2,-3e-09\n", "runs/a/seed0/checkpoint.pt": "x" * 100,
                       "sweep/status.json": "{}", "sweep/results-id": "0" * 32, "sweep/locks/a.lock": "",
                       "sweep/logs/a.log": "log",
                       "sweep/outcomes/a.json": "{}", "report.md": "# r", "figures/f.png": "png"}.items():
@@ -455,6 +455,7 @@ def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destin
     assert got == ["NOTES.md", "experiments/comparison.json", "figures/f.png", "report.md",
                    "runs/a/seed0/config.json", "runs/a/seed0/progress.csv", "sweep/status.json"] and n == 6
     assert (dest / "NOTES.md").read_text() == "mine"
+    assert (dest / "runs/a/seed0/progress.csv").read_text() == "update,loss\n1,0.123457\n2,-3e-09\n", "as packed"
     for argv in (["export", str(tmp_path / "nothing"), str(dest)], ["export", str(out), str(out / "inside")]):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()

@@ -235,9 +235,13 @@ directory). Temporary files (``*.tmp``, and ``.tmp-*``: a clip whose rendering w
 def export_results(out: str | Path, dest: str | Path) -> tuple[int, int]:
     """Copy results directory ``out`` to ``dest`` without checkpoints and sweep internals: what to commit
     (manifests, configs, progress CSVs, rollouts, figures, report, sweep status and events). Files already in
-    ``dest`` are overwritten by their new versions; files only in ``dest`` (e.g. notes) are kept. Returns
-    ``(files copied, bytes)``."""
+    ``dest`` are overwritten by their new versions; files only in ``dest`` (e.g. notes) are kept. Progress CSVs
+    are written as ``hatrl pack`` writes them, floats at :data:`hatrl.pack.PROGRESS_DIGITS` significant digits
+    (half the size; the report and the figures read the same values to the pixel). Returns ``(files copied,
+    bytes written)``."""
     import shutil
+
+    from hatrl.pack import round_progress
 
     out, dest = Path(out).resolve(), Path(dest).resolve()
     if not (out / "experiments").is_dir():
@@ -253,6 +257,9 @@ def export_results(out: str | Path, dest: str | Path) -> tuple[int, int]:
             continue
         target = dest / rel
         target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(f, target)
-        n, size = n + 1, size + f.stat().st_size
+        if f.name == "progress.csv":
+            round_progress(f, target)
+        else:
+            shutil.copy2(f, target)
+        n, size = n + 1, size + target.stat().st_size
     return n, size
