@@ -425,6 +425,26 @@ def summarize(runs: Path, marks: list[int]) -> str:
     return text
 
 
+def _row_key(line: str) -> tuple[str, ...] | None:
+    """(candidate, method, seed) of a results table's row, None for any other line."""
+    cells = [c.strip() for c in line.strip().strip("|").split("|")]
+    return tuple(cells[:3]) if line.startswith("| ") and len(cells) > 3 and cells[2].isdigit() else None
+
+
+def _write_table(f: Path, lines: list[str]) -> str:
+    """Write ``lines`` (a heading, text and one table whose rows start with candidate | method | seed) to ``f``,
+    keeping the rows of the file already there whose run was not measured again: each ``--gap``, ``--steering``
+    or ``--walk`` measures the runs of the candidates it is given (on this machine), and the others' rows are
+    results too. A row measured again replaces the old one in place; new rows follow the old ones."""
+    new = {k: ln for ln in lines if (k := _row_key(ln))}
+    old = [ln for ln in (f.read_text().splitlines() if f.exists() else []) if _row_key(ln)]
+    rows = [new.pop(k, ln) for ln in old for k in [_row_key(ln)]] + list(new.values())
+    head = [ln for ln in lines if not _row_key(ln)]
+    text = "\n".join(head + rows) + "\n"
+    f.write_text(text)
+    return text
+
+
 def _shown(path: Path) -> str:
     """``path`` relative to the repository when inside it (what a reader of the results file can find)."""
     try:
@@ -501,9 +521,7 @@ def transfer_gap(runs: Path, cands: list[str]) -> str:
             lines.append(f"| {cand} | {d.parent.name} | {d.name[4:]} | {steps} | {c['task'].split('/')[-1]} | "
                          f"{_end(src, key):.2f} | {TARGETS[c['task']].split('/')[-1]} | {_end(tgt, key):.2f} | "
                          f"{src['return_mean']:.0f} / {tgt['return_mean']:.0f} |")
-    text = "\n".join(lines) + "\n"
-    (RESULTS / f"{NAME}_gap.md").write_text(text)
-    return text
+    return _write_table(RESULTS / f"{NAME}_gap.md", lines)
 
 
 STEER_DIRECTIONS = 8
@@ -570,9 +588,7 @@ def steering(runs: Path, cands: list[str]) -> str:
             steer_cell = f"{steer:.3f}" if ant else "–"
             lines.append(f"| {cand} | {d.parent.name} | {d.name[4:]} | {st['counters']['env_steps']} | "
                          f"{steer_cell} | {float(np.sqrt((act ** 2).mean())):.3f} | {prim} | {gates[0]} | {gates[1]} |")
-    text = "\n".join(lines) + "\n"
-    (RESULTS / f"{NAME}_steering.md").write_text(text)
-    return text
+    return _write_table(RESULTS / f"{NAME}_steering.md", lines)
 
 
 def _load_final(d: Path) -> tuple[Any, Any, dict]:
@@ -655,9 +671,7 @@ def walking(runs: Path, cands: list[str]) -> str:
             ratio = f"{max(prims) / own[0]:.2f}" if prims and own[0] > 0 else "–"
             lines.append(f"| {cand} | {d.parent.name} | {d.name[4:]} | {st['counters']['env_steps']} | "
                          f"{own[0]:.1f}, {own[1]:.0f}, {own[2]:.2f} | {prim_cell} | {ratio} |")
-    text = "\n".join(lines) + "\n"
-    (RESULTS / f"{NAME}_walk.md").write_text(text)
-    return text
+    return _write_table(RESULTS / f"{NAME}_walk.md", lines)
 
 
 LEARNING_CHECK = (("ant-v5costs-zoo", "ant-v5costs-zoo-8env", "flat"),

@@ -1,0 +1,63 @@
+"""benchmarks/calibration.py rewrites its committed results without losing the runs it cannot see: the runs live in
+a git-ignored folder of one machine, the results files are what the project keeps."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture()
+def calibration(tmp_path, monkeypatch):
+    spec = importlib.util.spec_from_file_location("calibration_under_test", ROOT / "benchmarks" / "calibration.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr(mod, "RESULTS", tmp_path / "results")
+    (tmp_path / "results").mkdir()
+    yield mod
+    sys.modules.pop(spec.name, None)
+
+
+def test_a_measured_table_keeps_the_rows_of_runs_it_did_not_measure(calibration, tmp_path):
+    f = tmp_path / "results" / "t.md"
+    f.write_text("# old\n\n| candidate | method | seed | x |\n|---|---|---:|---:|\n| a | flat | 0 | 1 |\n"
+                 "| b | flat | 0 | 2 |\n| b | flat | 1 | 4 |\n")
+    text = calibration._write_table(f, ["# new", "", "| candidate | method | seed | x |", "|---|---|---:|---:|",
+                                        "| b | flat | 0 | 9 |", "| c | hat | 1 | 3 |"])
+    assert f.read_text() == text == ("# new\n\n| candidate | method | seed | x |\n|---|---|---:|---:|\n"
+                                     "| a | flat | 0 | 1 |\n| b | flat | 0 | 9 |\n| b | flat | 1 | 4 |\n"
+                                     "| c | hat | 1 | 3 |\n")
+
+
+def test_summarize_keeps_the_committed_curves_of_runs_not_on_disk(calibration, tmp_path):
+    """A run on disk replaces its committed rows; a committed run not on disk stays, its values as they were."""
+    results = tmp_path / "results"
+    (results / "calibration.csv").write_text(
+        "candidate,env_steps,length,method,return,second,seed,skill,task,reward_forward,reward_progress\n"
+        "gone,51200,300.0,flat,120.5,2.5,0,1.0,hatrl/WalkerTerrain-v0,80.0,\n"
+        "gone,102400,400.0,flat,150.5,3.5,0,2.0,hatrl/WalkerTerrain-v0,90.0,\n"
+        "here,51200,1000.0,flat,1.0,nan,0,0.0,hatrl/AntContinuousGoal-v0,,5.0\n")
+    runs = tmp_path / "runs"
+    run = runs / "here" / "flat" / "seed0"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"config": {"task": "hatrl/AntContinuousGoal-v0"}}))
+    (run / "evals.jsonl").write_text(json.dumps({"env_steps": 51200, "return_mean": 900.0, "length_mean": 1000.0,
+                                                 "info_at_end_mean": {"goals_reached": 3.0},
+                                                 "reward_terms_mean": {"reward_progress": 40.0}}) + "\n")
+    calibration.summarize(runs, [51200, 102400])
+    import csv
+
+    rows = list(csv.DictReader(open(results / "calibration.csv")))
+    assert [(r["candidate"], r["env_steps"], r["skill"]) for r in rows] == [
+        ("gone", "51200", "1.0"), ("gone", "102400", "2.0"), ("here", "51200", "3.0")]
+    table = (results / "calibration.md").read_text()
+    gone = next(ln for ln in table.splitlines() if ln.startswith("| gone |"))
+    assert "2.00 [2.00, 2.00]" in gone and "forward 90" in gone and "progress" not in gone
+    assert "| here | flat | 1 | 3.00" in table
