@@ -161,7 +161,7 @@ def policy_family(method: str) -> str:
     return "composite" if method in COMPOSITE_METHODS else "flat"
 
 
-_FLAT_CALIBRATED = {"gaussian": 0.72, "finetune": 0.72, "option-critic": 0.72, "mlsh": 0.72}
+_FLAT_CALIBRATED = {"gaussian": 0.72, "finetune": 0.72, "option-critic": 0.46, "mlsh": 0.58}
 CALIBRATED_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
     ("numpy-flat", False): {**_FLAT_CALIBRATED, "hat": 0.75, "mcp": 0.69},
     ("numpy", False): {**_FLAT_CALIBRATED, "hat": 1.03, "mcp": 0.96},
@@ -176,8 +176,13 @@ policy 968 against 700 us per env step on the default path, HAT 2057 against 154
 closed-form gradient, ...; MCP's taken as HAT's transfer, which also trains without DR and UR). The calibrated
 flat policy is ~1.4x slower per step (four times the first layers' width, twice the minibatches per epoch); the
 composite loses less, and its closed-form gradient gains more at the smaller minibatch (autograd's per-op cost
-weighs more). Option-Critic and MLSH (not measured there; no closed-form kernels): the flat policy's factor, since their
-networks are the flat policy's."""
+weighs more). Option-Critic and MLSH (no closed-form kernels; 4 options or sub-policies of the flat policy's size,
+plus their terminations, policy over options or master) from the standard sweep itself (2026-12-19, AMD EPYC, the
+CPU time of its worker processes over 5 minutes): 184 and 250 env steps per CPU-second, against the flat policy's
+1004 in the same sweep on the same machine the day before (its pretraining's median), i.e. 0.18x and 0.25x the
+flat policy's rate, which these factors keep relative to the flat policy's (0.72 x 2380 x 0.18 / 680 = 0.46). That
+machine runs every method at ~0.6x :data:`THROUGHPUT`'s base (measured on the Intel machine), so there a
+``--dry-run`` under-estimates the CPU-hours by that much (``benchmarks/results/experiment_costs.md``)."""
 
 
 def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1, calibrated: bool = False) -> float:
