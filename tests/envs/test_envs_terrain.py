@@ -315,3 +315,31 @@ def test_slope_ramp_steepens_the_same_planes_from_flat_to_the_full_range() -> No
 def test_slope_ramp_must_be_a_length(bad) -> None:
     with pytest.raises(ValueError, match="slope_ramp must be a finite length"):
         gym.make("hatrl/WalkerTerrain-v0", slope_ramp=bad)
+
+
+@pytest.mark.parametrize("x0", [0.0, 1.0, 2.0, 5.3])
+def test_flat_walker_terrain_follows_walker2d_from_any_start(x0: float) -> None:
+    """With every plane flat (slope_range_deg (0, 0)) the terrain is the stock floor in pieces: from the same state
+    at any x, the same actions give Walker2d-v5's trajectory to rounding (the flat start and a flat plane once
+    both collided as planes, two contacts per foot, which left the stock trajectory by 0.1 rad of pitch within
+    70 steps from x >= 1 m)."""
+    stock, ours = gym.make("Walker2d-v5").unwrapped, gym.make("hatrl/WalkerTerrain-v0",
+                                                               slope_range_deg=(0.0, 0.0)).unwrapped
+    actions = np.random.default_rng(0).uniform(-0.5, 0.5, size=(80, 6))
+    paths = []
+    for u in (stock, ours):
+        u.reset(seed=0)
+        qpos, qvel = u.init_qpos.copy(), u.init_qvel.copy()
+        qpos[0] = x0
+        if u is ours:
+            u.pool.sync(x0)
+        u.set_state(qpos, qvel)
+        path = []
+        for a in actions:
+            *_, terminated, _, _ = u.step(a)
+            path.append(u.data.qpos.copy())
+            if terminated:
+                break
+        paths.append(np.array(path))
+    assert len(paths[0]) == len(paths[1]) > 20
+    np.testing.assert_allclose(paths[1], paths[0], atol=1e-9)

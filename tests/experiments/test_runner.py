@@ -441,7 +441,8 @@ def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destin
 
     out = tmp_path / "res"
     for rel, text in {"experiments/comparison.json": "{}", "runs/a/seed0/config.json": "{}",
-                      "runs/a/seed0/progress.csv": "update,loss\n1,0.12345678901\n2,-3e-09\n", "runs/a/seed0/checkpoint.pt": "x" * 100,
+                      "runs/a/seed0/progress.csv": "update,loss\n1,0.12345678901\n2,-3e-09\n",
+                      "runs/a/seed0/checkpoint.pt": "x" * 100,
                       "sweep/status.json": "{}", "sweep/results-id": "0" * 32, "sweep/locks/a.lock": "",
                       "sweep/logs/a.log": "log",
                       "sweep/outcomes/a.json": "{}", "report.md": "# r", "figures/f.png": "png"}.items():

@@ -124,7 +124,7 @@ class BoxPool:
         self._key: tuple[int, int] = (-1, -1)
         self._slot_box = np.full(n, -2)  # the box each slot holds (as a box or a plane), -1 when off
         self._slot_mode = ["?"] * n
-        self._cache: dict[tuple[int, int], tuple[bool, ...]] = {}
+        self._cache: dict[tuple[int, int], tuple[str, ...]] = {}
 
     @property
     def n_slots(self) -> int:
@@ -165,8 +165,8 @@ class BoxPool:
         k = self.n_slots
         for box in range(first, first + k):
             slot = box % k
-            if box < last:
-                mode = "plane" if modes[box - first] else "box"
+            if box < last and modes[box - first] != "off":
+                mode = modes[box - first]
                 if self._slot_box[slot] != box or self._slot_mode[slot] != mode:
                     self._place(slot, self.boxes[box], mode)
                     self._slot_box[slot], self._slot_mode[slot] = box, mode
@@ -174,23 +174,38 @@ class BoxPool:
                 self._place(slot, _PARK, "off")
                 self._slot_box[slot], self._slot_mode[slot] = -1, "off"
 
-    def _modes(self, first: int, last: int) -> tuple[bool, ...]:
-        """For each box in [first, last): may it collide as the plane through its top face?
+    def _modes(self, first: int, last: int) -> tuple[str, ...]:
+        """For each box in [first, last): ``"plane"`` (it may collide as the plane through its top face),
+        ``"off"`` (that plane is an earlier box's: it adds nothing) or ``"box"``.
 
-        Exact where the plane never rises above the surface of the window: then the half-space below it lies
+        A plane is exact where it never rises above the surface of the window: then the half-space below it lies
         inside the terrain's solid, and the union of these half-spaces and the remaining boxes is the solid
         again. Boxes [first, last) cover the window and tile the surface (``planes``), so it suffices that the
         plane lies below every end point of their top faces (the surface is linear in between; at a vertical
         face both its ends are end points). So: a single box, the lower platforms of a terrace, the planes of
         a valley; not a ridge, a ledge, a wall.
+
+        Coplanar boxes (flat ground made of several pieces: the flat start and planes of slope 0) make one
+        plane: MuJoCo makes a contact per geom pair, so two coincident planes would give every foot two
+        contacts at one point, a contact twice as stiff as the stock floor's (measured: WalkerTerrain with
+        ``slope_range_deg=(0, 0)`` left Walker2d-v5's trajectory wherever the flat start and the first plane
+        were both in the window). The second one's half-space is the first's, so dropping it keeps the solid.
         """
         if not self.planes:
-            return (False,) * (last - first)
+            return ("box",) * (last - first)
         ends = self._ends[first:last]
-        out = []
+        out: list[str] = []
+        kept: list[tuple[float, float]] = []  # (slope, height at x = 0) of the planes so far
         for tx, tz, slope in self._line[first:last]:
-            out.append(all(tz + slope * (x0 - tx) <= z0 + 1e-9 and tz + slope * (x1 - tx) <= z1 + 1e-9
-                           for x0, z0, x1, z1 in ends))
+            if not all(tz + slope * (x0 - tx) <= z0 + 1e-9 and tz + slope * (x1 - tx) <= z1 + 1e-9
+                       for x0, z0, x1, z1 in ends):
+                out.append("box")
+                continue
+            line = (slope, tz - slope * tx)
+            same = any(abs(line[0] - s) <= 1e-12 and abs(line[1] - c) <= 1e-9 for s, c in kept)
+            out.append("off" if same else "plane")
+            if not same:
+                kept.append(line)
         return tuple(out)
 
     def _place(self, slot: int, box: Sequence[float], mode: str) -> None:
