@@ -21,7 +21,8 @@ stopping this script and starting it again loses at most the updates since each 
 
 Writes ``benchmarks/results/calibration.md`` (table: skill at fixed steps, mean and range over seeds),
 ``calibration.csv`` (every evaluation of every run) and ``calibration.png`` (skill curves, one panel per task);
-``--gap`` writes ``calibration_gap.md``.
+``--gap`` writes ``calibration_gap.md``. A rewrite keeps the committed rows of runs not under ``--runs`` (the runs
+are one machine's, git-ignored; the results are what the project keeps): to drop a run, delete its rows.
 Everything from the results file's "## Findings" heading on is kept when it is rewritten.
 """
 
@@ -369,7 +370,9 @@ def summarize(runs: Path, marks: list[int]) -> str:
     the committed CSV, so that no run's curve is lost when its directory is gone (runs live in a git-ignored
     folder of one machine; the results file is what is committed)."""
     rows = read_evals(runs)
-    rows += _committed_rows({(r["candidate"], r["method"], r["seed"]) for r in rows})
+    kept = _committed_rows({(r["candidate"], r["method"], r["seed"]) for r in rows})
+    n_kept = len({(r["candidate"], r["method"], r["seed"]) for r in kept})
+    rows += kept
     rows.sort(key=lambda r: (r["candidate"], r["method"], r["seed"], r["env_steps"]))
     RESULTS.mkdir(exist_ok=True)
     cols = sorted({k for r in rows for k in r}, key=lambda k: (k.startswith("reward_"), k))
@@ -387,7 +390,9 @@ def summarize(runs: Path, marks: list[int]) -> str:
     lines = [
         "# Calibration: skill curves of flat PPO and HAT pretraining", "",
         f"`python benchmarks/calibration.py --summarize-only` over `{_shown(runs)}`; {cpu}, Python "
-        f"{platform.python_version()}; {dt.date.today().isoformat()}.", "",
+        f"{platform.python_version()}; {dt.date.today().isoformat()}"
+        + (f"; with the committed rows of {n_kept} runs not there (made earlier, possibly on other machines: "
+           "`calibration.csv` keeps them; delete a run's rows there to drop it)" if n_kept else "") + ".", "",
         "Skill = the deterministic policy's own task measure, mean over 5 evaluation episodes (seeded 0) at the "
         "last evaluation at or before the given env steps: goals reached per 1000-step episode (ant), obstacles "
         "passed (walker: sloped planes; cheetah: walls). Each cell: mean over seeds [min, max], then the seeds. "

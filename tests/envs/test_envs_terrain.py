@@ -68,6 +68,15 @@ def test_terrain_ahead_observation_matches_the_collision_geometry(env_id: str) -
             assert obs["state"][0] == pytest.approx(tz - _ray_heights(u, tx)[0], abs=1e-9)
 
 
+def _assert_loaded(pool, needed: np.ndarray, x: float) -> None:
+    """Every box the window at ``x`` meets is in the window and loaded in a slot, but for those coplanar with an
+    earlier plane of the window (mode "off": that plane collides for them)."""
+    modes = pool.window_modes()
+    assert set(needed.tolist()) <= set(modes), f"boxes {needed} not all in the window at x={x}"
+    missing = [b for b in needed.tolist() if modes[b] != "off" and b not in pool._slot_box.tolist()]
+    assert not missing, f"boxes {missing} not loaded at x={x}"
+
+
 @pytest.mark.parametrize("env_id", TERRAIN_IDS)
 def test_the_loaded_boxes_cover_the_window_and_the_robot_touches_only_the_surface(env_id: str) -> None:
     env = gym.make(env_id)
@@ -77,7 +86,7 @@ def test_the_loaded_boxes_cover_the_window_and_the_robot_touches_only_the_surfac
     for x in np.random.default_rng(1).uniform(-4.0, 60.0, 200):
         u.pool.sync(x)
         needed = np.flatnonzero((xmax > x - u.pool.behind) & (xmin < x + u.pool.ahead))
-        assert set(needed) <= set(u.pool._slot_box.tolist()), f"boxes {needed} not all loaded at x={x}"
+        _assert_loaded(u.pool, needed, x)
     # random rollout: every robot-terrain contact lies on the terrain surface (away from vertical faces)
     terrain_geoms = set(u.pool.geoms.tolist()) | {i for i in range(u.model.ngeom) if u.model.geom(i).name == "floor"}
     rng = np.random.default_rng(2)
@@ -244,6 +253,7 @@ def test_obstacles_passed_counts_the_obstacles_behind_the_torso(name):
     {"slope_range_deg": (-10.0, 10.0), "plane_length_range": (1.5, 3.0)},  # half the window: 4 slots, not 3
     {"slope_range_deg": (-15.0, 15.0), "plane_length_range": (1.0, 1.5)},  # the shortest planes allowed
     {"slope_range_deg": (-15.0, 15.0), "plane_length_range": (1.0, 2.0), "drop_range": (0.1, 0.3)},  # cliffs
+    {"slope_range_deg": (0.0, 0.0), "plane_length_range": (1.0, 1.5)},  # flat: coplanar pieces, one plane
 ])
 def test_short_planes_get_the_slots_their_window_needs(kwargs: dict) -> None:
     """Every box a window meets is loaded, however short the planes: their tilted slabs reach past the planes'
@@ -256,7 +266,7 @@ def test_short_planes_get_the_slots_their_window_needs(kwargs: dict) -> None:
         for x in np.random.default_rng(seed).uniform(-4.0, 55.0, 50):
             u.pool.sync(x)
             needed = np.flatnonzero((xmax > x - u.pool.behind) & (xmin < x + u.pool.ahead))
-            assert set(needed) <= set(u.pool._slot_box.tolist()), f"boxes {needed} not all loaded at x={x}"
+            _assert_loaded(u.pool, needed, x)
     env.close()
 
 
@@ -297,7 +307,7 @@ def test_slope_ramp_steepens_the_same_planes_from_flat_to_the_full_range() -> No
     plain.reset(seed=3)
     ramped.reset(seed=3)
     a, b = plain.terrain, ramped.terrain
-    np.testing.assert_array_equal(a.px, b.px)  # the same plane lengths (no drops, no mirroring this near z=0)
+    np.testing.assert_array_equal(a.px, b.px)  # the same plane lengths (a ramp changes slopes only)
     start = plain._flat_start
     mids = 0.5 * (a.px[1:] + a.px[:-1])
     sa, sb = np.diff(a.pz) / np.diff(a.px), np.diff(b.pz) / np.diff(b.px)

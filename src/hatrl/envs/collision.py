@@ -174,6 +174,12 @@ class BoxPool:
                 self._place(slot, _PARK, "off")
                 self._slot_box[slot], self._slot_mode[slot] = -1, "off"
 
+    def window_modes(self) -> dict[int, str]:
+        """The boxes of the window last synced, each with its mode: ``"box"``, ``"plane"`` (both loaded in a slot)
+        or ``"off"`` (coplanar with an earlier plane of the window, which collides for it: not loaded)."""
+        first, last = self._key
+        return dict(zip(range(first, last), self._cache.get(self._key, ()), strict=True)) if first >= 0 else {}
+
     def _modes(self, first: int, last: int) -> tuple[str, ...]:
         """For each box in [first, last): ``"plane"`` (it may collide as the plane through its top face),
         ``"off"`` (that plane is an earlier box's: it adds nothing) or ``"box"``.
@@ -190,6 +196,10 @@ class BoxPool:
         contacts at one point, a contact twice as stiff as the stock floor's (measured: WalkerTerrain with
         ``slope_range_deg=(0, 0)`` left Walker2d-v5's trajectory wherever the flat start and the first plane
         were both in the window). The second one's half-space is the first's, so dropping it keeps the solid.
+        Planes at slightly different slopes (a shallow valley) both stay: a foot near their joint touches both,
+        as a foot on the seam of two boxes does, but also up to about (penetration / slope difference) from it,
+        where boxes would give one contact (on the default WalkerTerrain ~1% of positions have two planes within
+        3 mm of the surface, ~2% with ``slope_ramp`` 10; measured 2026-12-19, not shown to matter).
         """
         if not self.planes:
             return ("box",) * (last - first)

@@ -137,7 +137,8 @@ def sloped_planes(
     """Flat (z=0) up to ``flat_until``, then planes of length ~U(length_range), slope ~U(slope_range_deg)
     degrees; with ``slope_ramp`` > 0 a plane's drawn slope angle is scaled by min(1, d / slope_ramp), d the
     distance from ``flat_until`` to the plane's middle, so the slopes grow from flat to the full range over the
-    first ``slope_ramp`` metres (the same draws either way: a ramp changes the angles, not the lengths or drops).
+    first ``slope_ramp`` metres (the same random draws either way: the lengths and drops are those drawn, though
+    the changed heights can change which planes are mirrored and which drops skipped at the height limit).
     With ``drop_range`` > 0 the ground drops by ~U(drop_range) m after each plane, from a LIP-long flat
     ledge (part of the plane's length) whose column gives the cliff an exactly vertical face. A plane that would
     leave [-limit, limit] is mirrored (slope negated); a drop that would is skipped. The ledge's column reaches

@@ -79,8 +79,9 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
       of a leg: a step down that a careless gait falls over.
     - `flat_start=2.0`: flat ground before the first plane (m).
     - `slope_ramp=0`: a terrain curriculum within each episode (m; 0: none). With `slope_ramp` > 0 each plane's
-      drawn slope is scaled by min(1, d / `slope_ramp`), d the distance of its middle past `flat_start`: the
-      planes steepen from flat to the full `slope_range_deg` over the first `slope_ramp` metres, as the
+      drawn slope angle is scaled by min(1, d / `slope_ramp`), d the distance of its middle past `flat_start`:
+      the planes steepen from gentle (the first at 10-25% of its drawn angle with the default lengths and a 10 m
+      ramp) to the full `slope_range_deg` over the first `slope_ramp` metres, as the
       courses of Heess et al. 2017 ("Emergence of Locomotion Behaviours in Rich Environments") get harder along
       their length, so a gait can form on gentle slopes before it meets steep ones. Off by default: it is a
       calibration candidate (`benchmarks/calibration.py`, `walker-w2d-ramp`), not yet the task.

@@ -180,7 +180,8 @@ weighs more). Option-Critic and MLSH (no closed-form kernels; 4 options or sub-p
 plus their terminations, policy over options or master) from the standard sweep itself (2026-12-19, AMD EPYC, the
 CPU time of its worker processes over 5 minutes): 184 and 250 env steps per CPU-second, against the flat policy's
 1004 in the same sweep on the same machine the day before (its pretraining's median), i.e. 0.18x and 0.25x the
-flat policy's rate, which these factors keep relative to the flat policy's (0.72 x 2380 x 0.18 / 680 = 0.46). That
+flat policy's rate, which these factors keep relative to the flat policy's (0.72 x 2380 x 184/1004 / 680 = 0.46,
+0.72 x 2380 x 250/1004 / 740 = 0.58). That
 machine runs every method at ~0.6x :data:`THROUGHPUT`'s base (measured on the Intel machine), so there a
 ``--dry-run`` under-estimates the CPU-hours by that much (``benchmarks/results/experiment_costs.md``)."""
 

@@ -237,7 +237,8 @@ def export_results(out: str | Path, dest: str | Path) -> tuple[int, int]:
     (manifests, configs, progress CSVs, rollouts, figures, report, sweep status and events). Files already in
     ``dest`` are overwritten by their new versions; files only in ``dest`` (e.g. notes) are kept. Progress CSVs
     are written as ``hatrl pack`` writes them, floats at :data:`hatrl.pack.PROGRESS_DIGITS` significant digits
-    (half the size; the report and the figures read the same values to the pixel). Returns ``(files copied,
+    (half the size; the figures are the same to the pixel, a report written from the copy may differ in a last
+    printed digit). Returns ``(files copied,
     bytes written)``."""
     import shutil
 
