@@ -216,6 +216,12 @@ CANDIDATES: dict[str, dict] = {
     # +-0.6 on these slopes), the state normalized as before:
     "walker-w2d-ground-rawgoal": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"terrain_reference": "ground"},
                                   "ppo": {**_W2D_PPO, "norm_obs_keys": "state"}, "flat": _ZOO["flat"]},
+    # walker-w2d-ground-flat again after the coplanar-contact fix of 2026-12-19 (findings item 19): its flat pieces
+    # collided twice before, so it was not the stock walker's physics; now it is (tested), and its observation is
+    # the stock one's in all but name: does it walk like walker2d-stock-w2d (8.8 m at 1M)?
+    "walker-w2d-ground-flat-v2": {"task": "hatrl/WalkerTerrain-v0",
+                                  "env_kwargs": {"terrain_reference": "ground", "slope_range_deg": [0.0, 0.0]},
+                                  "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
     # a terrain curriculum within each episode (Heess et al. 2017): the slopes grow from flat at the flat start's end
     # to the full +-15 degrees 10 m on, so the gait forms on gentle slopes; otherwise walker-zoo-w2d (the task's
     # default observation), which falls on the first steep slope
