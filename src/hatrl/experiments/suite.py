@@ -238,8 +238,7 @@ def export_results(out: str | Path, dest: str | Path) -> tuple[int, int]:
     ``dest`` are overwritten by their new versions; files only in ``dest`` (e.g. notes) are kept. Progress CSVs
     are written as ``hatrl pack`` writes them, floats at :data:`hatrl.pack.PROGRESS_DIGITS` significant digits
     (half the size; the figures are the same to the pixel, a report written from the copy may differ in a last
-    printed digit). Returns ``(files copied,
-    bytes written)``."""
+    printed digit). Returns ``(files copied, bytes written)``."""
     import shutil
 
     from hatrl.pack import round_progress
