@@ -190,6 +190,30 @@ def test_the_standard_scale_runs_every_method_with_the_calibration():
     assert hat.config["ppo"]["n_steps"] == 2048
 
 
+def test_mlsh_masters_live_as_many_env_steps_at_every_scale():
+    """MLSH's schedule is counted in updates of ~2000 env steps: at the standard scale's 512-step updates its
+    pretraining gets 4x the updates per master (80 + 120), the quick scale keeps MLSH's own 20 + 30, and both give a
+    master the same env steps before its reset."""
+    from hatrl.experiments.specs import mlsh_schedule
+    from hatrl.methods.mlsh import METHOD_KWARGS
+
+    assert mlsh_schedule(2048) == {"warmup_updates": METHOD_KWARGS["warmup_updates"],
+                                   "joint_updates": METHOD_KWARGS["joint_updates"]}
+    assert mlsh_schedule(512) == {"warmup_updates": 80, "joint_updates": 120}
+    assert mlsh_schedule(100_000) == {"warmup_updates": 0, "joint_updates": 1}
+    with pytest.raises(ValueError, match="n_steps"):
+        mlsh_schedule(0)
+    lifetimes = set()
+    for name in ("quick", "standard"):
+        graph, _ = plan(get_experiments("comparison"), get_scale(name), methods=("mlsh",),
+                        tasks=("TransAntContinuousGoal",))
+        (pre,) = [j for j in graph.jobs.values() if j.id.startswith("runs/pretrain/") and j.id.endswith("/seed0")]
+        mk, n = pre.config["method_kwargs"], pre.config["ppo"]["n_steps"]
+        lifetimes.add((mk["warmup_updates"] + mk["joint_updates"]) * n)
+        assert ("warmup_updates80" in pre.id) == (name == "standard"), pre.id
+    assert lifetimes == {50 * 2048}
+
+
 def test_policy_kwargs_of_a_spec_reach_its_runs_and_name_them():
     graph, _ = plan(get_experiments("comparison"), get_scale("quick"), methods=CORE,
                     tasks=("TransAntContinuousGoal",))

@@ -235,11 +235,32 @@ a fixed sum (item 7) whose output layer starts at gain 1 (a symmetric start stal
 primitives at log-std -2 + ln(4)/2, so that 8 gates of 1/2 start the composite at the flat policy's std exp(-2).
 Every method starts at the same noise, as :data:`FLAT_LOG_STD_INIT` says why."""
 
-CALIBRATED_METHODS: dict[str, dict[str, Any]] = {"hat": {"kl_max": 10.0}}
+MLSH_ROLLOUT_STEPS = 2048
+"""The rollout MLSH's schedule is counted in (openai/mlsh's Ant runs: ``--num_rollouts 2000`` env steps per
+update; hatrl's default ``n_steps`` 2048): :func:`mlsh_schedule` keeps a master's lifetime in env steps."""
+
+
+def mlsh_schedule(n_steps: int, warmup: int = 20, joint: int = 30) -> dict[str, int]:
+    """MLSH's ``warmup_updates``/``joint_updates`` for PPO updates of ``n_steps`` env steps, so that a master
+    lives as many env steps as in MLSH (20 + 30 updates of ~2000 steps, ~100k steps per task sample) whatever the
+    update size: 80 + 120 at the calibrated 512. Counted in updates at 512 steps, the defaults gave the master a
+    quarter of MLSH's experience before each reset (25.6k steps) and the sub-policies four times as many resets."""
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+    f = MLSH_ROLLOUT_STEPS / n_steps
+    return {"warmup_updates": max(0, round(warmup * f)), "joint_updates": max(1, round(joint * f))}
+
+
+CALIBRATED_METHODS: dict[str, dict[str, Any]] = {"hat": {"kl_max": 10.0}, "mlsh": mlsh_schedule(512)}
 """HAT's pretraining with DR bounded at 10 nats per pair and action dimension (``calibration.md`` findings item 11:
 at bound 2 the composite with DR on reached 0-0.6 goals up to 1.2M steps on the ant, at bound 10 it reaches the flat
 policy's skill by 1.5M). The library default since 2026-12-18, named here so that the scale states its whole
-calibration (job ids name only the kwargs that differ from the defaults)."""
+calibration (job ids name only the kwargs that differ from the defaults).
+
+MLSH's schedule at the calibrated 512-step updates (:func:`mlsh_schedule`: 80 warmup + 120 joint updates, MLSH's
+~100k env steps per master). Decided from MLSH's definition, not from a result: its master is reset per task
+sample and must have time to learn before it is; the first standard seed, run with the per-update defaults (a
+master every 25.6k steps), stood in its source task after 2M steps (0 goals; ``results/standard/NOTES.md``)."""
 
 SCALES: dict[str, Scale] = {
     "quick": Scale(
