@@ -87,6 +87,9 @@ _W2D_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 5.05e-5, "n_epochs": 20,
             "clip_coef": 0.1, "max_grad_norm": 1.0, "vf_coef": 0.872, "ent_coef": 5.85e-4}
 """rl-baselines3-zoo's PPO for Walker2d (hyperparams/ppo.yml)."""
 
+_SB3_POLICY = {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0}
+"""SB3's default ``MlpPolicy`` for PPO (what the zoo's Walker2d entry uses, naming no ``policy_kwargs``)."""
+
 CANDIDATES_K4_HAT = {**_PSTD, "gating_std_grad": False, "n_primitives": 4,
                      "log_std_init": round(-2.0 + math.log(2.0) / 2, 3)}
 """4 primitives, the gates' gradient through the mean only; the composite starts at std exp(-2) (4 gates at 1/2)."""
@@ -172,7 +175,8 @@ CANDIDATES: dict[str, dict] = {
     # the ant's calibrated PPO and flat policy on the other two pairs, their tasks as they are
     "walker-zoo": {**_ZOO, "task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     # rl-baselines3-zoo's PPO for Walker2d (hyperparams/ppo.yml: n_steps 512, batch 32, lr 5.05e-5, 20 epochs,
-    # gamma 0.99, lambda 0.95, clip 0.1, max-grad-norm 1, vf 0.872, ent 5.85e-4; 256x256 ReLU, log-std -2):
+    # gamma 0.99, lambda 0.95, clip 0.1, max-grad-norm 1, vf 0.872, ent 5.85e-4), with the ant's 256x256 ReLU at
+    # log-std -2 (not the zoo walker's policy: see walker-w2d-sb3pol below):
     # the ant's settings fall after ~150 steps on WalkerTerrain
     "walker-zoo-w2d": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {},
                        "ppo": _W2D_PPO,
@@ -231,6 +235,22 @@ CANDIDATES: dict[str, dict] = {
     "walker-w2d-ground-flat": {"task": "hatrl/WalkerTerrain-v0",
                                "env_kwargs": {"terrain_reference": "ground", "slope_range_deg": [0.0, 0.0]},
                                "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
+    # rl-baselines3-zoo's Walker2d entry sets no policy_kwargs, so its PPO runs SB3's default MlpPolicy: 64x64 tanh
+    # networks (actor and critic apart), orthogonal init, log-std 0 (std 1), which are GaussianPolicy's defaults
+    # (flat {}). Every walker candidate above took the zoo's Hopper/HalfCheetah policy instead (256x256 ReLU,
+    # log-std -2: std 0.14, a seventh of the zoo walker's exploration noise). The zoo's walker as it is, on
+    # WalkerTerrain and on Walker2d-v5 (the peer):
+    "walker-w2d-sb3pol": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}, "ppo": _W2D_PPO, "flat": _SB3_POLICY},
+    "walker2d-stock-w2d-sb3pol": {"task": "Walker2d-v5", "env_kwargs": {}, "ppo": _W2D_PPO, "flat": _SB3_POLICY},
+    # the zoo walker walks Walker2d-v5 (~3000 return, 16-18 m from 665k) and falls on WalkerTerrain's first slopes
+    # (x 3.5-4.8 m): the same policy with the slopes ramped in over 10 m, with +-10 degree slopes, and on flat
+    # ground with the task's own observation (the control: does it walk like the stock walker there?)
+    "walker-w2d-sb3pol-ramp": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
+                               "ppo": _W2D_PPO, "flat": _SB3_POLICY},
+    "walker-w2d-sb3pol-s10": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_range_deg": [-10.0, 10.0]},
+                              "ppo": _W2D_PPO, "flat": _SB3_POLICY},
+    "walker-w2d-sb3pol-flat": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_range_deg": [0.0, 0.0]},
+                               "ppo": _W2D_PPO, "flat": _SB3_POLICY},
     "cheetah-zoo-ground": {**_ZOO, "task": CHEETAH, "env_kwargs": {"terrain_reference": "ground"}},
     # the walker's normalizer flaw on the cheetah: its 16 samples are 0 on the flat stretches between walls (from the
     # ground), so a wall ahead normalizes far beyond anything trained on until the cheetah crosses walls often
