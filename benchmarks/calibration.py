@@ -90,6 +90,13 @@ _W2D_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 5.05e-5, "n_epochs": 20,
 _SB3_POLICY = {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0}
 """SB3's default ``MlpPolicy`` for PPO (what the zoo's Walker2d entry uses, naming no ``policy_kwargs``)."""
 
+_SB3_COMPOSITE = {"primitive_trunk": [64, 64], "gating_hidden": [64, 64], "activation": "tanh",
+                  "critic_hidden": [64, 64], "critic_activation": "tanh", "state_dependent_std": False,
+                  "gating_normalized": True, "gating_init_gain": 1.0, "log_std_init": round(math.log(4.0) / 2, 3)}
+"""The composite at :data:`_SB3_POLICY`'s sizes and noise: 64x64 tanh primitive trunk, gating and critic; 8
+primitives at log-std ln(4)/2 under gates of 1/2 make the composite's std 1, the flat policy's. Otherwise the ant's
+calibrated composite (parameter stds, rescaled gates at gain 1)."""
+
 CANDIDATES_K4_HAT = {**_PSTD, "gating_std_grad": False, "n_primitives": 4,
                      "log_std_init": round(-2.0 + math.log(2.0) / 2, 3)}
 """4 primitives, the gates' gradient through the mean only; the composite starts at std exp(-2) (4 gates at 1/2)."""
@@ -246,7 +253,13 @@ CANDIDATES: dict[str, dict] = {
     # (x 3.5-4.8 m): the same policy with the slopes ramped in over 10 m, with +-10 degree slopes, and on flat
     # ground with the task's own observation (the control: does it walk like the stock walker there?)
     "walker-w2d-sb3pol-ramp": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
-                               "ppo": _W2D_PPO, "flat": _SB3_POLICY},
+                               "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
+                               "hat": _SB3_COMPOSITE, "hat_method": {"kl_max": 10.0}},
+    # HAT there with the ant's composite networks (256x256 ReLU trunk, gating and critic) at the same initial noise
+    "walker-w2d-sb3pol-ramp-hat256": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
+                                      "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
+                                      "hat": {**_NORM_G1, "log_std_init": _SB3_COMPOSITE["log_std_init"]},
+                                      "hat_method": {"kl_max": 10.0}},
     "walker-w2d-sb3pol-s10": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_range_deg": [-10.0, 10.0]},
                               "ppo": _W2D_PPO, "flat": _SB3_POLICY},
     "walker-w2d-sb3pol-flat": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_range_deg": [0.0, 0.0]},
@@ -305,7 +318,8 @@ flat policy 256x256 ReLU, initial std exp(-2)): the default PPO's policy std col
 
 A candidate may also set ``ppo`` (PPO flags, every method), ``train`` (other ``hatrl train`` flags, e.g.
 ``n_envs``), ``flat`` (the flat policy's kwargs) and ``hat`` (the composite's) and ``hat_method`` (HAT's
-``--method-kwargs``: alpha, beta, kl_max, ...)."""
+``--method-kwargs``: alpha, beta, kl_max, ...) and ``hat_ppo`` (PPO flags of HAT's runs only, e.g. the composite's
+``kernels``, so that adding HAT to a candidate leaves its flat runs' configs as they were)."""
 
 METHODS = {"flat": ("gaussian", "flat"), "hat": ("hat", None)}
 """Method key -> (``--method``, policy-kwargs preset): ``flat`` starts at the composite's initial std 0.5."""
@@ -326,7 +340,8 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
     c = CANDIDATES[cand]
     m, preset = METHODS[method]
     policy = {"log_std_init": FLAT_LOG_STD_INIT, **c.get("flat", {})} if preset == "flat" else c.get("hat", {})
-    ppo = [a for k, v in {**c.get("ppo", {}), **c.get("train", {})}.items()
+    hat_ppo = c.get("hat_ppo", {}) if preset != "flat" else {}
+    ppo = [a for k, v in {**c.get("ppo", {}), **hat_ppo, **c.get("train", {})}.items()
            for a in (f"--{k.replace('_', '-')}", str(v))]
     # evaluations every eval_every updates of the default 2048 steps, whatever the candidate's rollout length
     rollout = int(c.get("ppo", {}).get("n_steps", 2048)) * int(c.get("train", {}).get("n_envs", 1))
