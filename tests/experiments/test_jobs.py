@@ -190,6 +190,41 @@ def test_the_standard_scale_runs_every_method_with_the_calibration():
     assert hat.config["ppo"]["n_steps"] == 2048
 
 
+def test_a_task_calibration_reaches_the_runs_on_that_task_and_no_other():
+    """``Scale.task_ppo`` sets the PPO of every run on its task (pretraining on the source, transfer and Scratch on
+    the target); ``Scale.task_policy_kwargs`` the networks of the runs built on it (the pretraining, Scratch),
+    while a transfer keeps its source's networks; the ant pair's runs stay as the scale has them."""
+    from dataclasses import replace
+
+    from hatrl.experiments.specs import CALIBRATED_POLICIES, CALIBRATED_PPO
+
+    walker_ppo = {"lr": 5e-5, "n_epochs": 20}
+    flat_pk = {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0}
+    sc = replace(get_scale("standard"), task_ppo={"WalkerTerrain": walker_ppo, "WalkerHalfSlope": walker_ppo},
+                 task_policy_kwargs={"WalkerTerrain": {"flat": flat_pk}, "WalkerHalfSlope": {"flat": flat_pk}})
+    graph, _ = plan(get_experiments("comparison"), sc, methods=("finetune", "scratch", "hat"),
+                    tasks=("WalkerHalfSlope", "TransAntContinuousGoal"))
+    jobs = [j for j in graph.jobs.values() if j.config and j.id.endswith("/seed0")]
+    by = {(j.config["task"].split("/")[-1], j.config["method"], j.id.split("/")[1]): j for j in jobs}
+    for key in [("WalkerTerrain-v0", "gaussian", "pretrain"), ("WalkerHalfSlope-v0", "finetune", "transfer"),
+                ("WalkerHalfSlope-v0", "gaussian", "scratch"), ("WalkerHalfSlope-v0", "hat", "transfer"),
+                ("WalkerTerrain-v0", "hat", "pretrain")]:
+        ppo = by[key].config["ppo"]
+        assert ppo["lr"] == 5e-5 and ppo["n_epochs"] == 20 and ppo["n_steps"] == 512, key
+        assert ppo["minibatch_size"] == CALIBRATED_PPO["minibatch_size"], key  # the scale's, under the task's
+    for key in [("WalkerTerrain-v0", "gaussian", "pretrain"), ("WalkerHalfSlope-v0", "finetune", "transfer"),
+                ("WalkerHalfSlope-v0", "gaussian", "scratch")]:
+        assert by[key].config["policy_kwargs"] == flat_pk, key  # the transfer's: its source's
+    assert by[("WalkerTerrain-v0", "gaussian", "pretrain")].id in by[("WalkerHalfSlope-v0", "finetune",
+                                                                       "transfer")].init_from
+    assert by[("WalkerTerrain-v0", "hat", "pretrain")].config["policy_kwargs"] == CALIBRATED_POLICIES["composite"]
+    assert "hidden64x64" in by[("WalkerTerrain-v0", "gaussian", "pretrain")].id
+    for key in [("AntContinuousGoal-v0", "gaussian", "pretrain"), ("TransAntContinuousGoal-v0", "gaussian",
+                                                                    "scratch")]:
+        cfg = by[key].config
+        assert cfg["ppo"]["lr"] == CALIBRATED_PPO["lr"] and cfg["policy_kwargs"] == CALIBRATED_POLICIES["flat"], key
+
+
 def test_mlsh_masters_live_as_many_env_steps_at_every_scale():
     """MLSH's schedule is counted in updates of ~2000 env steps: at the standard scale's 512-step updates its
     pretraining gets 4x the updates per master (80 + 120), the quick scale keeps MLSH's own 20 + 30, and both give a

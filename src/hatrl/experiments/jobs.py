@@ -203,7 +203,8 @@ def _config(task: str, method: str, steps: int, seed: int, kwargs: dict[str, Any
     # tensorboard off: progress.csv holds the same numbers and the sweep writes many runs.
     cfg = TrainConfig(task=task_id(task), method=method, total_steps=steps, seed=seed, method_kwargs=kwargs,
                       policy_kwargs=dict(policy_kwargs), tensorboard=False, checkpoint_every=scale.checkpoint_every,
-                      ppo=PPOConfig(**{**scale.ppo, "n_steps": scale.n_steps}))
+                      ppo=PPOConfig(**{**scale.ppo, **scale.task_ppo.get(short_task(task), {}),
+                                       "n_steps": scale.n_steps}))
     return cfg.to_dict()
 
 
@@ -225,18 +226,22 @@ def _chain(graph: JobGraph, base: str, tail: str, chain: tuple[int, ...], upto: 
     return prev
 
 
-def spec_policy_kwargs(m: MethodSpec, scale: Scale) -> dict[str, Any]:
-    """The policy kwargs of method spec ``m``'s first run at ``scale``: the spec's, with the scale's calibration of
-    the policy's family (:func:`~hatrl.experiments.specs.policy_family`) on top."""
+def spec_policy_kwargs(m: MethodSpec, scale: Scale, task: str | None = None) -> dict[str, Any]:
+    """The policy kwargs of method spec ``m``'s first run at ``scale``, on ``task`` (the task it builds its networks
+    on): the spec's, with the scale's calibration of the policy's family
+    (:func:`~hatrl.experiments.specs.policy_family`) on top, and the task's (:attr:`Scale.task_policy_kwargs`)
+    on top of that."""
     first = m.pretrain if m.pretrain is not None else m.transfer
     assert first is not None, f"{m.key}: a method spec needs a pretraining or a transfer method"
-    return {**m.policy_kwargs, **scale.policy_kwargs.get(policy_family(first), {})}
+    family = policy_family(first)
+    by_task = scale.task_policy_kwargs.get(short_task(task), {}) if task is not None else {}
+    return {**m.policy_kwargs, **scale.policy_kwargs.get(family, {}), **by_task.get(family, {})}
 
 
 def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any]:
     """Add the jobs of one arm and seed; returns ``{"run", "pretrain", "rollouts": {kind: id}}`` (job ids)."""
     m = arm.method
-    pk = spec_policy_kwargs(m, scale)
+    pk = spec_policy_kwargs(m, scale, arm.source if m.pretrain is not None else arm.target)
     pre_id: str | None = None
     ps = seed if scale.pretrain_seed is None else scale.pretrain_seed  # the seed of the pretraining it starts from
     if m.pretrain is not None:

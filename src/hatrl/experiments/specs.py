@@ -94,6 +94,15 @@ class Scale:
     come from one Gaussian network, ``"composite"`` for HAT's and MCP's): the scale's calibration of the
     networks. Where it sets a key it wins over the method spec's :attr:`MethodSpec.policy_kwargs` (whose one key
     today, the flat methods' initial noise, is itself a calibration). Non-empty ones are part of the job ids."""
+    task_ppo: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """PPOConfig fields by task (its short name, e.g. ``"WalkerTerrain"``) on top of :attr:`ppo` for every run on
+    that task (a pretraining on its source, a transfer or Scratch on its target): a task pair whose skill needs
+    other PPO settings than the rest (``n_steps`` stays the scale's). Part of the job ids only through the
+    configs, which the sweep compares."""
+    task_policy_kwargs: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    """Policy kwargs by task and policy family on top of :attr:`policy_kwargs` for the runs that build their
+    networks on that task: a pretraining on its source, Scratch on its target (a transfer builds its networks as
+    its source did). Part of the job ids, as :attr:`policy_kwargs` is."""
     method_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Pretraining method kwargs of every run by hatrl method (e.g. ``{"hat": {"kl_max": 10.0}}``), under the
     method spec's own :attr:`MethodSpec.pretrain_kwargs` (an ablation's ``alpha = 0`` still wins)."""
