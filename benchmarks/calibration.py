@@ -87,6 +87,11 @@ _W2D_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 5.05e-5, "n_epochs": 20,
             "clip_coef": 0.1, "max_grad_norm": 1.0, "vf_coef": 0.872, "ent_coef": 5.85e-4}
 """rl-baselines3-zoo's PPO for Walker2d (hyperparams/ppo.yml)."""
 
+_HC_PPO = {"n_steps": 512, "minibatch_size": 64, "lr": 2.0633e-5, "n_epochs": 20, "gamma": 0.98, "gae_lambda": 0.92,
+           "clip_coef": 0.1, "max_grad_norm": 0.8, "vf_coef": 0.58096, "ent_coef": 4.01762e-4}
+"""rl-baselines3-zoo's PPO for HalfCheetah (hyperparams/ppo.yml; its policy is the ant's: 256x256 ReLU, log-std
+-2, ``_ZOO["flat"]``)."""
+
 _SB3_POLICY = {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0}
 """SB3's default ``MlpPolicy`` for PPO (what the zoo's Walker2d entry uses, naming no ``policy_kwargs``)."""
 
@@ -270,6 +275,9 @@ CANDIDATES: dict[str, dict] = {
     "cheetah-zoo-rawgoal": {**_ZOO, "task": CHEETAH, "env_kwargs": {"terrain_reference": "ground"},
                             "ppo": {**_ZOO["ppo"], "norm_obs_keys": "state"}},
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
+    # the ant's PPO on the cheetah learns on seed 0 (10.8 walls at 1M) and stands on seeds 1 and 2 (findings item
+    # 15); rl-baselines3-zoo's own HalfCheetah PPO (minibatch 64, 20 epochs, lambda 0.92, ...; the same policy):
+    "cheetah-zoo-hc": {**_ZOO, "task": CHEETAH, "env_kwargs": {}, "ppo": _HC_PPO},
     # the composite on the cheetah: its task information is the terrain ahead (16 heights), which the gating reads
     # and the primitives do not, so it must time its jumps through the gates as the ant steers through them;
     # the exact gradient as it is, and the rescaled gates that start varying with (s, g)
