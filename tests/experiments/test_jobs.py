@@ -191,16 +191,19 @@ def test_the_standard_scale_runs_every_method_with_the_calibration():
 
 
 def test_a_task_calibration_reaches_the_runs_on_that_task_and_no_other():
-    """``Scale.task_ppo`` sets the PPO of every run on its task (pretraining on the source, transfer and Scratch on
-    the target); ``Scale.task_policy_kwargs`` the networks of the runs built on it (the pretraining, Scratch),
-    while a transfer keeps its source's networks; the ant pair's runs stay as the scale has them."""
+    """``Scale.task_ppo`` and ``task_env_kwargs`` set the PPO and task keywords of every run on their task
+    (pretraining on the source, transfer and Scratch on the target); ``Scale.task_policy_kwargs`` the networks
+    of the runs built on it (the pretraining, Scratch), while a transfer keeps its source's networks; the ant
+    pair's runs stay as the scale has them."""
     from dataclasses import replace
 
     from hatrl.experiments.specs import CALIBRATED_POLICIES, CALIBRATED_PPO
 
     walker_ppo = {"lr": 5e-5, "n_epochs": 20}
     flat_pk = {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0}
+    ramp = {"slope_ramp": 10.0}
     sc = replace(get_scale("standard"), task_ppo={"WalkerTerrain": walker_ppo, "WalkerHalfSlope": walker_ppo},
+                 task_env_kwargs={"WalkerTerrain": ramp, "WalkerHalfSlope": ramp},
                  task_policy_kwargs={"WalkerTerrain": {"flat": flat_pk}, "WalkerHalfSlope": {"flat": flat_pk}})
     graph, _ = plan(get_experiments("comparison"), sc, methods=("finetune", "scratch", "hat"),
                     tasks=("WalkerHalfSlope", "TransAntContinuousGoal"))
@@ -212,6 +215,7 @@ def test_a_task_calibration_reaches_the_runs_on_that_task_and_no_other():
         ppo = by[key].config["ppo"]
         assert ppo["lr"] == 5e-5 and ppo["n_epochs"] == 20 and ppo["n_steps"] == 512, key
         assert ppo["minibatch_size"] == CALIBRATED_PPO["minibatch_size"], key  # the scale's, under the task's
+        assert by[key].config["env_kwargs"] == ramp, key
     for key in [("WalkerTerrain-v0", "gaussian", "pretrain"), ("WalkerHalfSlope-v0", "finetune", "transfer"),
                 ("WalkerHalfSlope-v0", "gaussian", "scratch")]:
         assert by[key].config["policy_kwargs"] == flat_pk, key  # the transfer's: its source's
@@ -223,6 +227,7 @@ def test_a_task_calibration_reaches_the_runs_on_that_task_and_no_other():
                                                                     "scratch")]:
         cfg = by[key].config
         assert cfg["ppo"]["lr"] == CALIBRATED_PPO["lr"] and cfg["policy_kwargs"] == CALIBRATED_POLICIES["flat"], key
+        assert cfg["env_kwargs"] == {}, key
 
 
 def test_mlsh_masters_live_as_many_env_steps_at_every_scale():

@@ -202,6 +202,7 @@ def _config(task: str, method: str, steps: int, seed: int, kwargs: dict[str, Any
             policy_kwargs: dict[str, Any]) -> dict[str, Any]:
     # tensorboard off: progress.csv holds the same numbers and the sweep writes many runs.
     cfg = TrainConfig(task=task_id(task), method=method, total_steps=steps, seed=seed, method_kwargs=kwargs,
+                      env_kwargs=dict(scale.task_env_kwargs.get(short_task(task), {})),
                       policy_kwargs=dict(policy_kwargs), tensorboard=False, checkpoint_every=scale.checkpoint_every,
                       ppo=PPOConfig(**{**scale.ppo, **scale.task_ppo.get(short_task(task), {}),
                                        "n_steps": scale.n_steps}))

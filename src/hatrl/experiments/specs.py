@@ -99,6 +99,10 @@ class Scale:
     that task (a pretraining on its source, a transfer or Scratch on its target): a task pair whose skill needs
     other PPO settings than the rest (``n_steps`` stays the scale's). Part of the job ids only through the
     configs, which the sweep compares."""
+    task_env_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Task keywords (``gymnasium.make``) by task short name for every run on that task, e.g. the walker's
+    ``slope_ramp``: a calibration of the task that the scale states and every run's config records, so that the
+    task's own defaults, and every run made with them, keep their meaning."""
     task_policy_kwargs: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
     """Policy kwargs by task and policy family on top of :attr:`policy_kwargs` for the runs that build their
     networks on that task: a pretraining on its source, Scratch on its target (a transfer builds its networks as
