@@ -124,10 +124,13 @@ def test_dry_run_prints_the_plan(tmp_path, capsys):
     assert not (tmp_path / "r").exists()  # a dry run writes nothing
 
 
-@pytest.mark.parametrize(("scale", "std"), [("quick", 0.5), ("standard", math.exp(-2.0))])
-def test_every_method_of_the_experiments_starts_at_the_composites_action_noise(scale, std):
-    """The comparison must not turn on initial noise: each spec's first policy at each scale (its calibration of the
-    networks included) has the composite's initial std."""
+@pytest.mark.parametrize(("scale", "task", "std"), [("quick", "AntContinuousGoal", 0.5),
+                                                     ("standard", "AntContinuousGoal", math.exp(-2.0)),
+                                                     ("standard", "WalkerTerrain", 1.0)])
+def test_every_method_of_the_experiments_starts_at_the_composites_action_noise(scale, task, std):
+    """The comparison must not turn on initial noise: each spec's first policy at each scale on each task (its
+    calibration of the networks included, the walker's own at the standard scale) has the composite's initial
+    std."""
     import gymnasium as gym
     import numpy as np
     import torch
@@ -136,7 +139,7 @@ def test_every_method_of_the_experiments_starts_at_the_composites_action_noise(s
     from hatrl.methods import METHODS as REGISTERED
     from hatrl.methods import get_method
 
-    env = gym.make("hatrl/AntContinuousGoal-v0")
+    env = gym.make(f"hatrl/{task}-v0")
     obs_space, act_space = env.observation_space, env.action_space
     env.close()
     torch.manual_seed(0)
@@ -149,7 +152,7 @@ def test_every_method_of_the_experiments_starts_at_the_composites_action_noise(s
         if name not in REGISTERED:
             continue
         m = get_method(name)
-        pol = m.make_policy(obs_space, act_space, spec_policy_kwargs(spec, get_scale(scale)),
+        pol = m.make_policy(obs_space, act_space, spec_policy_kwargs(spec, get_scale(scale), task),
                             m.resolve_kwargs(spec.pretrain_kwargs))
         with torch.no_grad():
             step = pol.act(obs, pol.initial_state(n))
@@ -172,18 +175,27 @@ def test_the_standard_scale_runs_every_method_with_the_calibration():
     plan(get_experiments("ablation"), sc, graph=graph)
     jobs = [j for j in graph.jobs.values() if j.config]
     assert {j.config["method"] for j in jobs} >= {"hat", "mcp", "gaussian", "finetune", "option-critic", "mlsh"}
+    walker = 0
     for j in jobs:
-        ppo = j.config["ppo"]
-        assert ppo["n_steps"] == 512 and all(ppo[k] == v for k, v in CALIBRATED_PPO.items()), j.id
+        ppo, task = j.config["ppo"], j.config["task"].split("/")[-1][:-3]
+        built_on = j.id.split("/")[2] if j.id.startswith(("runs/pretrain/", "runs/scratch/")) else \
+            j.id.split("/from-")[1].split(".")[0]  # a transfer's networks are its source's
+        walker += task in ("WalkerTerrain", "WalkerHalfSlope")
+        assert ppo["n_steps"] == 512 and all(ppo[k] == v for k, v in {**CALIBRATED_PPO,
+                                                                        **sc.task_ppo.get(task, {})}.items()), j.id
+        assert j.config["env_kwargs"] == sc.task_env_kwargs.get(task, {}), j.id
         family = "composite" if j.config["method"] in ("hat", "mcp") else "flat"
-        assert j.config["policy_kwargs"] == CALIBRATED_POLICIES[family], j.id
+        assert j.config["policy_kwargs"] == {**CALIBRATED_POLICIES[family],
+                                             **sc.task_policy_kwargs.get(built_on, {}).get(family, {})}, j.id
+    assert walker  # the ablation's walker pair: the walker's own calibration
     pre = {j.id: j for j in jobs if j.id.startswith("runs/pretrain/") and j.config["method"] == "hat"}
     assert pre and all(j.config["method_kwargs"]["kl_max"] == CALIBRATED_METHODS["hat"]["kl_max"]
                        for j in pre.values())
     no_dr = [j for j in pre.values() if j.config["method_kwargs"]["alpha"] == 0.0]
     assert no_dr and all(j.config["method_kwargs"]["kl_max"] == 10.0 and "/hat-alpha0-" in j.id
                          for j in no_dr)  # the ablation's own kwarg over the scale's
-    assert all("critic_hidden256x256" in j.id for j in pre.values())  # list values named readably
+    assert all(("critic_hidden64x64" if "/Walker" in j.id else "critic_hidden256x256") in j.id
+               for j in pre.values())  # list values named readably
     quick, _ = plan(get_experiments("comparison"), get_scale("quick"), tasks=("TransAntContinuousGoal",))
     hat = quick.jobs["runs/pretrain/AntContinuousGoal/hat/300k/seed0"]
     assert hat.config["policy_kwargs"] == {} and hat.config["method_kwargs"]["kl_max"] == DEFAULT_KL_MAX

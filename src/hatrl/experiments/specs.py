@@ -275,6 +275,31 @@ MLSH's schedule at the calibrated 512-step updates (:func:`mlsh_schedule`: 80 wa
 sample and must have time to learn before it is; the first standard seed, run with the per-update defaults (a
 master every 25.6k steps), stood in its source task after 2M steps (0 goals; ``results/standard/NOTES.md``)."""
 
+WALKER_PPO: dict[str, Any] = {"lr": 5.05e-5, "n_epochs": 20, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.1,
+                              "max_grad_norm": 1.0, "vf_coef": 0.872, "ent_coef": 5.85e-4}
+"""The walker pair's PPO (on :data:`CALIBRATED_PPO`'s 512 steps and minibatch 32): rl-baselines3-zoo's Walker2d
+settings (lr 5.05e-5, 20 epochs, gamma 0.99, lambda 0.95, clip 0.1, max-grad-norm 1, vf 0.872, entropy 5.85e-4),
+which on Gymnasium's Walker2d-v5 walk 18 m in 1000 steps at 1M here (return 3248, the zoo's level; ``calibration.md``
+findings item 20) where the ant's settings fall on WalkerTerrain's first slope."""
+
+WALKER_POLICIES: dict[str, dict[str, Any]] = {
+    "flat": {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0},
+    "composite": {"primitive_trunk": [64, 64], "gating_hidden": [64, 64], "activation": "tanh",
+                  "critic_hidden": [64, 64], "critic_activation": "tanh", "log_std_init": round(math.log(4.0) / 2, 3)},
+}
+"""The walker pair's networks, on :data:`CALIBRATED_POLICIES`: the zoo's Walker2d entry names no policy, so SB3's
+default (64x64 tanh actor and critic, initial std 1), which walks where the ant's 256x256 ReLU at std exp(-2) did
+not (findings item 20); the composite at the same sizes, its 8 primitives at log-std ln(4)/2 under gates of 1/2
+making the flat policy's std 1 (the rest: the calibrated composite's parameter stds and rescaled gates)."""
+
+WALKER_TASK_KWARGS: dict[str, Any] = {"slope_ramp": 10.0}
+"""The walker pair's terrain at the standard scale: slopes ramped in over the first 10 m past the flat start
+(``WalkerTerrainEnv``'s ``slope_ramp``; the task's default is 0, no ramp). With it the zoo walker passes 2.2
+slopes at 1M (3 seeds: 2.4, 1.6, 2.6; 8.9-12.4 m), without it 0.4 (one seed), with +-10 degree slopes 0.6 (findings
+item 20)."""
+
+_WALKER_TASKS = ("WalkerTerrain", "WalkerHalfSlope")
+
 SCALES: dict[str, Scale] = {
     "quick": Scale(
         name="quick", seeds=3, pretrain_steps=300_000, transfer_steps=200_000,
@@ -292,6 +317,9 @@ SCALES: dict[str, Scale] = {
         trajectory_stages=(100_000, 300_000, 1_000_000),
         trajectory_episodes=3, eval_episodes=10,
         n_steps=512, ppo=CALIBRATED_PPO, policy_kwargs=CALIBRATED_POLICIES, method_kwargs=CALIBRATED_METHODS,
+        task_ppo={t: WALKER_PPO for t in _WALKER_TASKS},
+        task_policy_kwargs={t: WALKER_POLICIES for t in _WALKER_TASKS},
+        task_env_kwargs={t: WALKER_TASK_KWARGS for t in _WALKER_TASKS},
     ),
     "paper": Scale(
         name="paper", seeds=10, pretrain_steps=5_000_000, transfer_steps=1_000_000,
