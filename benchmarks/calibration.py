@@ -260,6 +260,11 @@ CANDIDATES: dict[str, dict] = {
     "walker-w2d-sb3pol-ramp": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
                                "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
                                "hat": _SB3_COMPOSITE, "hat_method": {"kl_max": 10.0}},
+    # HAT there without DR and UR (the composite alone, MCP's pretraining): do the regularizers slow it, as DR did
+    # the cheetah's at bound 2 (findings item 10), or the composite itself?
+    "walker-w2d-sb3pol-ramp-nodr": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
+                                    "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
+                                    "hat": _SB3_COMPOSITE, "hat_method": {"alpha": 0.0, "beta": 0.0}},
     # HAT there with the ant's composite networks (256x256 ReLU trunk, gating and critic) at the same initial noise
     "walker-w2d-sb3pol-ramp-hat256": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
                                       "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
