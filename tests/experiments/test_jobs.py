@@ -211,26 +211,30 @@ def test_a_task_calibration_reaches_the_runs_on_that_task_and_no_other():
 
     from hatrl.experiments.specs import CALIBRATED_POLICIES, CALIBRATED_PPO
 
-    walker_ppo = {"lr": 5e-5, "n_epochs": 20}
-    flat_pk = {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0}
-    ramp = {"slope_ramp": 10.0}
-    sc = replace(get_scale("standard"), task_ppo={"WalkerTerrain": walker_ppo, "WalkerHalfSlope": walker_ppo},
-                 task_env_kwargs={"WalkerTerrain": ramp, "WalkerHalfSlope": ramp},
-                 task_policy_kwargs={"WalkerTerrain": {"flat": flat_pk}, "WalkerHalfSlope": {"flat": flat_pk}})
+    # different settings per task, so that a run taking its source's where it should take its target's shows
+    src_ppo, tgt_ppo = {"lr": 5e-5, "n_epochs": 20}, {"lr": 4e-5, "n_epochs": 15}
+    src_env, tgt_env = {"slope_ramp": 10.0}, {"slope_ramp": 8.0}
+    src_pk = {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0}
+    tgt_pk = {"hidden": [32, 32], "activation": "tanh", "log_std_init": 0.0}
+    sc = replace(get_scale("standard"), task_ppo={"WalkerTerrain": src_ppo, "WalkerHalfSlope": tgt_ppo},
+                 task_env_kwargs={"WalkerTerrain": src_env, "WalkerHalfSlope": tgt_env},
+                 task_policy_kwargs={"WalkerTerrain": {"flat": src_pk}, "WalkerHalfSlope": {"flat": tgt_pk}})
     graph, _ = plan(get_experiments("comparison"), sc, methods=("finetune", "scratch", "hat"),
                     tasks=("WalkerHalfSlope", "TransAntContinuousGoal"))
     jobs = [j for j in graph.jobs.values() if j.config and j.id.endswith("/seed0")]
     by = {(j.config["task"].split("/")[-1], j.config["method"], j.id.split("/")[1]): j for j in jobs}
-    for key in [("WalkerTerrain-v0", "gaussian", "pretrain"), ("WalkerHalfSlope-v0", "finetune", "transfer"),
-                ("WalkerHalfSlope-v0", "gaussian", "scratch"), ("WalkerHalfSlope-v0", "hat", "transfer"),
-                ("WalkerTerrain-v0", "hat", "pretrain")]:
-        ppo = by[key].config["ppo"]
-        assert ppo["lr"] == 5e-5 and ppo["n_epochs"] == 20 and ppo["n_steps"] == 512, key
-        assert ppo["minibatch_size"] == CALIBRATED_PPO["minibatch_size"], key  # the scale's, under the task's
-        assert by[key].config["env_kwargs"] == ramp, key
-    for key in [("WalkerTerrain-v0", "gaussian", "pretrain"), ("WalkerHalfSlope-v0", "finetune", "transfer"),
-                ("WalkerHalfSlope-v0", "gaussian", "scratch")]:
-        assert by[key].config["policy_kwargs"] == flat_pk, key  # the transfer's: its source's
+    on_source = [("WalkerTerrain-v0", "gaussian", "pretrain"), ("WalkerTerrain-v0", "hat", "pretrain")]
+    on_target = [("WalkerHalfSlope-v0", "finetune", "transfer"), ("WalkerHalfSlope-v0", "gaussian", "scratch"),
+                 ("WalkerHalfSlope-v0", "hat", "transfer")]
+    for keys, ppo_want, env_want in ((on_source, src_ppo, src_env), (on_target, tgt_ppo, tgt_env)):
+        for key in keys:
+            ppo = by[key].config["ppo"]
+            assert all(ppo[k] == v for k, v in ppo_want.items()) and ppo["n_steps"] == 512, key
+            assert ppo["minibatch_size"] == CALIBRATED_PPO["minibatch_size"], key  # the scale's, under the task's
+            assert by[key].config["env_kwargs"] == env_want, key
+    assert by[("WalkerTerrain-v0", "gaussian", "pretrain")].config["policy_kwargs"] == src_pk
+    assert by[("WalkerHalfSlope-v0", "finetune", "transfer")].config["policy_kwargs"] == src_pk  # its source's
+    assert by[("WalkerHalfSlope-v0", "gaussian", "scratch")].config["policy_kwargs"] == tgt_pk  # built on the target
     assert by[("WalkerTerrain-v0", "gaussian", "pretrain")].id in by[("WalkerHalfSlope-v0", "finetune",
                                                                        "transfer")].init_from
     assert by[("WalkerTerrain-v0", "hat", "pretrain")].config["policy_kwargs"] == CALIBRATED_POLICIES["composite"]
@@ -283,7 +287,7 @@ def test_policy_kwargs_of_a_spec_reach_its_runs_and_name_them():
 def test_running_an_experiment_in_parts_accumulates_its_arms_in_the_manifest(tmp_path):
     import json
 
-    from hatrl.experiments.suite import write_manifests
+    from hatrl.experiments.suite import fingerprints, write_manifests
 
     sc = get_scale("quick")
     exp = get_experiments("comparison")
@@ -291,13 +295,14 @@ def test_running_an_experiment_in_parts_accumulates_its_arms_in_the_manifest(tmp
     _, walker = plan(exp, sc, methods=("hat",), tasks=("WalkerHalfSlope",))
     _, ant_again = plan(exp, sc, methods=("hat",), tasks=("TransAntContinuousGoal",))
     for m in (ant, walker, ant_again):
-        write_manifests(tmp_path, m)
+        write_manifests(tmp_path, m, fingerprints(exp, sc))
     got = json.loads((tmp_path / "experiments" / "comparison.json").read_text())
     arms = sorted((s["panel"], s["label"]) for s in got["series"])
     assert arms == [("TransAntContinuousGoal", "HAT"), ("TransAntContinuousGoal", "Scratch"),
                     ("WalkerHalfSlope", "HAT")]  # planned again: replaced, not doubled
-    _, other_scale = plan(exp, get_scale("quick", seeds=1), methods=("hat",), tasks=("WalkerHalfSlope",))
-    write_manifests(tmp_path, other_scale)  # a different scale's arms are other runs: replaced
+    one_seed = get_scale("quick", seeds=1)
+    _, other_scale = plan(exp, one_seed, methods=("hat",), tasks=("WalkerHalfSlope",))
+    write_manifests(tmp_path, other_scale, fingerprints(exp, one_seed))  # other runs: replaced
     got = json.loads((tmp_path / "experiments" / "comparison.json").read_text())
     assert [s["label"] for s in got["series"]] == ["HAT"] and got["scale"]["seeds"] == 1
     (tmp_path / "experiments" / "comparison.json").write_text("{not json")
@@ -310,7 +315,7 @@ def test_a_manifest_written_before_scales_had_policy_and_method_kwargs_is_the_sa
     results/quick) lack them: they are read as empty, the quick scale's, so running more arms accumulates."""
     import json
 
-    from hatrl.experiments.suite import write_manifests
+    from hatrl.experiments.suite import fingerprints, write_manifests
 
     exp, sc = get_experiments("comparison"), get_scale("quick")
     _, ant = plan(exp, sc, methods=("hat",), tasks=("TransAntContinuousGoal",))
@@ -318,13 +323,40 @@ def test_a_manifest_written_before_scales_had_policy_and_method_kwargs_is_the_sa
     f = tmp_path / "experiments" / "comparison.json"
     old = json.loads(f.read_text())
     del old["scale"]["policy_kwargs"], old["scale"]["method_kwargs"]
+    for s in old["series"]:
+        del s["fingerprint"]  # as written before arms had one
     f.write_text(json.dumps(old))
     _, walker = plan(exp, sc, methods=("hat",), tasks=("WalkerHalfSlope",))
-    write_manifests(tmp_path, walker)
+    write_manifests(tmp_path, walker, fingerprints(exp, sc))
     assert len(json.loads(f.read_text())["series"]) == 2  # merged, not replaced
-    _, std = plan(exp, get_scale("standard"), methods=("hat",), tasks=("WalkerHalfSlope",))
-    write_manifests(tmp_path, std)  # another scale (its calibration differs): replaced
-    assert len(json.loads(f.read_text())["series"]) == 1
+    std = get_scale("standard")
+    _, walker_std = plan(exp, std, methods=("hat",), tasks=("WalkerHalfSlope",))
+    write_manifests(tmp_path, walker_std, fingerprints(exp, std))  # another scale (its calibration differs)
+    got = json.loads(f.read_text())["series"]
+    assert len(got) == 1 and got[0]["fingerprint"] == walker_std[0]["series"][0]["fingerprint"]
+
+
+def test_a_changed_setting_drops_the_arms_it_changes_and_keeps_the_others(tmp_path):
+    """Arms accumulate across runs in parts while the scale plans the same runs for them; a setting changed in
+    between (here MLSH's schedule, as on 2026-12-19) drops the arms whose runs it changes, not every arm."""
+    import json
+    from dataclasses import replace
+
+    from hatrl.experiments.suite import fingerprints, write_manifests
+
+    exp, sc = get_experiments("comparison"), get_scale("standard", seeds=1)
+    before = replace(sc, method_kwargs={**sc.method_kwargs, "mlsh": {"warmup_updates": 20, "joint_updates": 30}})
+    _, first = plan(exp, before, methods=("hat", "mcp", "mlsh"), tasks=("TransAntContinuousGoal",))
+    write_manifests(tmp_path, first, fingerprints(exp, before))
+    _, oc = plan(exp, sc, methods=("option-critic",), tasks=("TransAntContinuousGoal",))
+    write_manifests(tmp_path, oc, fingerprints(exp, sc))
+    got = json.loads((tmp_path / "experiments" / "comparison.json").read_text())
+    assert sorted(s["label"] for s in got["series"]) == ["HAT", "MCP", "Option-Critic"]  # MLSH's runs changed
+    _, mlsh = plan(exp, sc, methods=("mlsh",), tasks=("TransAntContinuousGoal",))
+    write_manifests(tmp_path, mlsh, fingerprints(exp, sc))
+    got = json.loads((tmp_path / "experiments" / "comparison.json").read_text())
+    assert sorted(s["label"] for s in got["series"]) == ["HAT", "MCP", "MLSH", "Option-Critic"]
+    assert "warmup_updates80" in next(s for s in got["series"] if s["label"] == "MLSH")["seeds"]["0"]["pretrain"]
 
 
 def test_a_variant_of_ours_runs_in_the_comparison_only_when_asked_for():

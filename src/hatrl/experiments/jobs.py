@@ -29,6 +29,8 @@ b_k, and the chain costs b_K env steps, not the sum of the stages.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -227,11 +229,11 @@ def _chain(graph: JobGraph, base: str, tail: str, chain: tuple[int, ...], upto: 
     return prev
 
 
-def spec_policy_kwargs(m: MethodSpec, scale: Scale, task: str | None = None) -> dict[str, Any]:
-    """The policy kwargs of method spec ``m``'s first run at ``scale``, on ``task`` (the task it builds its networks
-    on): the spec's, with the scale's calibration of the policy's family
-    (:func:`~hatrl.experiments.specs.policy_family`) on top, and the task's (:attr:`Scale.task_policy_kwargs`)
-    on top of that."""
+def spec_policy_kwargs(m: MethodSpec, scale: Scale, task: str | None) -> dict[str, Any]:
+    """The policy kwargs of method spec ``m``'s first run at ``scale``, on ``task`` (the task it builds its
+    networks on; required, so that no caller loses a task's calibration unawares): the spec's, with the scale's
+    calibration of the policy's family (:func:`~hatrl.experiments.specs.policy_family`) on top, and the task's
+    (:attr:`Scale.task_policy_kwargs`) on top of that."""
     first = m.pretrain if m.pretrain is not None else m.transfer
     assert first is not None, f"{m.key}: a method spec needs a pretraining or a transfer method"
     family = policy_family(first)
@@ -322,6 +324,18 @@ def _keep(arm: Arm, tasks: tuple[str, ...] | None) -> bool:
     return any(t is not None and short_task(task_id(t)) in names for t in (arm.target, arm.source, arm.panel))
 
 
+def series_fingerprint(graph: JobGraph, seeds: dict[str, dict[str, Any]]) -> str:
+    """What one arm's runs are, as a short hash: every job id of its seeds (run, pretraining, rollouts) with its
+    config, source run and rollout parameters, not how it is obtained (a pretraining imported or trained is the
+    same run). Two plans give an arm the same fingerprint exactly when they would run the same jobs."""
+    items = []
+    for _, ids in sorted(seeds.items()):
+        for jid in sorted({ids["run"], ids.get("pretrain"), *ids.get("rollouts", {}).values()} - {None}):
+            j = graph.jobs[jid]
+            items.append([jid, j.config, j.init_from, j.extends, j.rollout])
+    return hashlib.sha256(json.dumps(items, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
 def plan(experiments: list[Experiment], scale: Scale, methods: tuple[str, ...] | None = None,
          tasks: tuple[str, ...] | None = None, graph: JobGraph | None = None) -> tuple[JobGraph, list[dict]]:
     """The job graph of ``experiments`` at ``scale`` and their manifests (what the report reads: for every
@@ -348,7 +362,7 @@ def plan(experiments: list[Experiment], scale: Scale, methods: tuple[str, ...] |
                            "pretrain_method": arm.method.pretrain, "transfer_method": arm.method.transfer,
                            "source": arm.source, "target": arm.target, "x": arm.x,
                            "pretrain_steps": arm.pretrain_steps, "transfer_steps": arm.transfer_steps,
-                           "seeds": seeds})
+                           "seeds": seeds, "fingerprint": series_fingerprint(graph, seeds)})
         manifests.append({"experiment": exp.name, "section": exp.section or exp.name, "figure": exp.figure,
                           "title": exp.title,
                           "description": exp.description, "scale": dataclasses.asdict(scale),

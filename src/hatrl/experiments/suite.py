@@ -25,46 +25,67 @@ def manifest_dir(out: Path) -> Path:
 
 
 SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps", "ppo", "policy_kwargs",
-                  "method_kwargs")
-"""The Scale fields that make two manifests the same scale (other fields, e.g. rollout sizes, may be added)."""
+                  "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs")
+"""The Scale fields that made two manifests the same scale, for manifests written before each arm recorded its
+``fingerprint`` (:func:`~hatrl.experiments.jobs.series_fingerprint`); a field a manifest lacks was empty."""
+
+_EMPTY_BY_DEFAULT = ("policy_kwargs", "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs")
 
 
 def _series_key(s: dict) -> tuple:
     return s["panel"], s["label"], s["x"]
 
 
-def merge_manifest(old: dict, new: dict) -> dict:
+def merge_manifest(old: dict, new: dict, current: dict[tuple, str] | None = None) -> dict:
     """``new`` with the arms of ``old`` that it does not plan again: running an experiment in parts into one
     results directory (``--tasks``/``--methods`` one after another) accumulates its arms, and the report reads
-    them all. An arm planned again replaces its old entry (same panel, label and x). Only a manifest of the same
-    scale is merged (same name, seeds, budgets and PPO settings: :data:`SCALE_IDENTITY`): a different scale's arms
-    are other runs, and the new scale replaces them."""
+    them all. An arm planned again replaces its old entry (same panel, label and x). An old arm is kept only if
+    the scale run now would plan exactly its runs: ``current`` maps each arm the whole experiment has at that scale
+    (every method and task) to its fingerprint, and an old arm's must equal it; so a change of settings drops the
+    arms it changes (their runs are other runs now) and keeps the others. An old arm without a fingerprint (a
+    manifest written before arms had one) is kept if the scale is the same (:data:`SCALE_IDENTITY`)."""
     def ident(m: dict) -> dict:
         sc = json.loads(json.dumps(m.get("scale") or {}))  # as read back: tuples are lists
-        # a manifest written before the scale had policy_kwargs and method_kwargs: it had none of them
-        return {k: sc.get(k, {} if k in ("policy_kwargs", "method_kwargs") else None) for k in SCALE_IDENTITY}
+        return {k: sc.get(k, {} if k in _EMPTY_BY_DEFAULT else None) for k in SCALE_IDENTITY}
 
-    if ident(old) != ident(new):
-        return new
+    same_scale = ident(old) == ident(new)
+    current = current or {}
     planned = {_series_key(s) for s in new["series"]}
-    kept = [s for s in old.get("series", []) if _series_key(s) not in planned]
+
+    def keep(s: dict) -> bool:
+        key = _series_key(s)
+        if key in planned:
+            return False
+        fp = s.get("fingerprint")
+        return same_scale if fp is None else current.get(key) == fp
+
+    kept = [s for s in old.get("series", []) if keep(s)]
     return {**new, "series": kept + list(new["series"])}
 
 
-def write_manifests(out: Path, manifests: list[dict]) -> None:
+def write_manifests(out: Path, manifests: list[dict], current: dict[str, dict[tuple, str]] | None = None) -> None:
     """``<out>/experiments/<name>.json``: what the report reads to group runs into figures; merged with the
-    manifest already there (:func:`merge_manifest`)."""
+    manifest already there (:func:`merge_manifest`, ``current[experiment]`` its arms' fingerprints at this
+    scale)."""
     d = manifest_dir(out)
     d.mkdir(parents=True, exist_ok=True)
     for m in manifests:
         path = d / f"{m['experiment']}.json"
         if path.exists():
             try:
-                m = merge_manifest(json.loads(path.read_text()), m)
+                m = merge_manifest(json.loads(path.read_text()), m, (current or {}).get(m["experiment"]))
             except (OSError, ValueError, KeyError, TypeError) as e:
                 raise ConfigError(f"{path} is not a readable experiment manifest ({e}); move it away and rerun "
                                   f"(the runs themselves are kept and skipped when done)") from e
         atomic_write_text(d / f"{m['experiment']}.json", json.dumps(m, indent=1))
+
+
+def fingerprints(exps: Sequence[Experiment], scale: Scale) -> dict[str, dict[tuple, str]]:
+    """Every arm's fingerprint by experiment, for all the experiments' methods and variants and every task, at
+    ``scale``: what :func:`merge_manifest` compares the arms of a manifest already there with."""
+    every = tuple(dict.fromkeys(m for e in exps for m in (*e.methods, *e.variants)))
+    _, manifests = plan(list(exps), scale, methods=every)
+    return {m["experiment"]: {_series_key(s): s["fingerprint"] for s in m["series"]} for m in manifests}
 
 
 def cost_summary(graph: JobGraph, finished: frozenset[str] = frozenset()) -> str:
@@ -201,7 +222,7 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
             print(f"  {jid}" + ("  (finished)" if jid in done else ""))
         return None
     out.mkdir(parents=True, exist_ok=True)
-    write_manifests(out, manifests)
+    write_manifests(out, manifests, fingerprints(exps, sc))
     be = make_backend(backend, out, workers, address)
     view = LiveView(quiet=quiet)
     view.event(f"{label}: {len(graph)} jobs on {backend} ({be.slots} at once) -> {out}")
