@@ -211,7 +211,12 @@ def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1, calibr
 def is_calibrated(config: dict[str, Any]) -> bool:
     """Whether a run's config (``TrainConfig.to_dict()``) trains at the calibrated settings' cost: the
     calibrated minibatch and its method's calibrated networks (:data:`CALIBRATED_POLICIES`). What decides the cost
-    is the network widths and the minibatch; the other calibrated values (learning rate, gamma, ...) cost nothing."""
+    is the network widths and the minibatch; the learning rate, gamma and the like cost nothing. Not modelled: the
+    epochs per update. The walker pair's runs (:data:`WALKER_PPO`: 20 epochs at minibatch 32, 64x64 networks) are
+    costed at the default settings' rates, which they happen to match (measured on the AMD EPYC, 2-3 jobs on 2
+    cores: the flat walker ~1600 env steps per second, HAT ~710, against ~1430 and ~700 that the model gives
+    there): four times the default's gradient steps per env step on small networks, on a cheaper simulator than
+    the ant's."""
     ppo, kwargs = config.get("ppo", {}), config.get("policy_kwargs", {})
     calibrated = CALIBRATED_POLICIES[policy_family(config["method"])]
     return (ppo.get("minibatch_size") == CALIBRATED_PPO["minibatch_size"]
