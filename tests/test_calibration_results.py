@@ -61,3 +61,21 @@ def test_summarize_keeps_the_committed_curves_of_runs_not_on_disk(calibration, t
     gone = next(ln for ln in table.splitlines() if ln.startswith("| gone |"))
     assert "2.00 [2.00, 2.00]" in gone and "forward 90" in gone and "progress" not in gone
     assert "| here | flat | 1 | 3.00" in table
+
+
+def test_the_standard_scales_walker_is_the_candidate_it_was_chosen_from(calibration):
+    """The candidates stay records of what their runs were made with, and the scale holds the choice: the standard
+    scale's walker runs must train what `walker-w2d-sb3pol-ramp` measured (findings item 20), flat and HAT."""
+    from hatrl.experiments.jobs import plan
+    from hatrl.experiments.specs import get_experiments, get_scale
+
+    cand = calibration.CANDIDATES["walker-w2d-sb3pol-ramp"]
+    graph, _ = plan(get_experiments("comparison"), get_scale("standard", 1), methods=("finetune", "hat"),
+                    tasks=("WalkerHalfSlope",))
+    pre = {j.config["method"]: j.config for j in graph.jobs.values()
+           if j.id.startswith("runs/pretrain/WalkerTerrain/") and j.config}
+    for method, policy in (("gaussian", cand["flat"]), ("hat", cand["hat"])):
+        cfg = pre[method]
+        assert cfg["env_kwargs"] == cand["env_kwargs"] and cfg["policy_kwargs"] == policy, method
+        assert all(cfg["ppo"][k] == v for k, v in cand["ppo"].items()), method
+        assert cfg["method_kwargs"].get("kl_max", 10.0) == cand["hat_method"]["kl_max"], method
