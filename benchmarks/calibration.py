@@ -270,6 +270,13 @@ CANDIDATES: dict[str, dict] = {
                                       "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
                                       "hat": {**_NORM_G1, "log_std_init": _SB3_COMPOSITE["log_std_init"]},
                                       "hat_method": {"kl_max": 10.0}},
+    # HAT there with DR's gradient on the means only (dr_std_grad false): at the walker's initial noise (primitive
+    # std 2, composite 1) the composite's noise stays high (std ~0.72 per dimension at 1M, the flat policy's 0.27)
+    # while DR sits at its bound; past the bound DR's reflection raises the stds. Does the composite sharpen, and
+    # learn the slopes sooner, when DR must buy its diversity with the means alone?
+    "walker-w2d-sb3pol-ramp-drmean": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
+                                      "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
+                                      "hat": _SB3_COMPOSITE, "hat_method": {"kl_max": 10.0, "dr_std_grad": False}},
     "walker-w2d-sb3pol-s10": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_range_deg": [-10.0, 10.0]},
                               "ppo": _W2D_PPO, "flat": _SB3_POLICY},
     "walker-w2d-sb3pol-flat": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_range_deg": [0.0, 0.0]},
@@ -733,6 +740,81 @@ def walking(runs: Path, cands: list[str]) -> str:
     return _write_table(RESULTS / f"{NAME}_walk.md", lines)
 
 
+NOISE_STEPS = 400
+
+
+def noise(runs: Path, cands: list[str], run_dirs: list[Path] = ()) -> str:
+    """How noisy each run's final policy still is, and where its means sit against the action box, on the states
+    of one ``NOISE_STEPS``-step deterministic episode from ``reset(seed=0)``: the std of the policy's action
+    distribution (the geometric mean over the action dimensions, from its entropy; mean over the states), the
+    share of the deterministic action's dimensions past the box's edge (clipped by the env), and for a composite
+    its primitives' own means and stds and its gates. Writes ``calibration_noise.md``. Why: the composite's skill
+    lagged the flat policy's while its exploration noise stayed ~2.5x the flat policy's (findings item 21).
+    ``run_dirs``: other run directories measured too (e.g. a sweep's pretrainings), each row named by its path's
+    task folder and its config's method."""
+    import torch
+
+    torch.set_num_threads(1)
+    lines = ["# Noise: how wide each final policy's action distribution still is", "",
+             f"`python benchmarks/calibration.py --noise --candidates ...`: the states of one {NOISE_STEPS}-step "
+             "episode of each run's final deterministic policy from `reset(seed=0)` (shorter if it falls). Std: "
+             "the policy's action std (from its entropy: the geometric mean over the action dimensions), mean "
+             "over the states. "
+             "Past the box: share of the deterministic action's dimensions beyond the action box (the env clips "
+             "them). A composite's primitives: their own means' mean |mean|, the share past the box, their mean "
+             "std; its gates' mean.", "",
+             "| candidate | method | seed | env steps | steps | std | past the box | primitives: "
+             "mean abs mean, past the box, std | gates mean |",
+             "|---|---|---:|---:|---:|---|---:|---|---:|"]
+    from hatrl.runs import read_config
+
+    found = [(cand, d.parent.name, d) for cand in cands for d in sorted((runs / cand).glob("*/seed*"))]
+    for d in run_dirs:
+        if not (d / "checkpoint.pt").exists():
+            raise SystemExit(f"--run-dirs: {d} holds no checkpoint.pt (give a run directory, the folder with "
+                             "config.json and checkpoint.pt)")
+        cfg, parts = read_config(d), _shown(d).split("/")
+        where = "/".join(parts[:parts.index("pretrain") - 1]) if "pretrain" in parts[1:] else _shown(d.parent)
+        found.append((f"{where}: {cfg.task.split('/')[-1]}", cfg.method, d))
+    for cand, method, d in found:
+        if not (d / "checkpoint.pt").exists():
+            continue
+        engine, envs, st = _load_final(d)
+        pol = engine.policy
+        raw, _ = envs.reset(seed=0)
+        seen = []
+        with torch.no_grad():
+            for _ in range(NOISE_STEPS):
+                o = {k: torch.from_numpy(v) for k, v in engine.obs_norm.normalize(raw).items()} \
+                    if isinstance(raw, dict) else torch.from_numpy(engine.obs_norm.normalize(raw))
+                seen.append(o)
+                raw, _, term, trunc, _ = envs.step(pol.act(o, {}, deterministic=True).actions.numpy())
+                if term[0] or trunc[0]:
+                    break
+            o = {k: torch.cat([x[k] for x in seen]) for k in seen[0]} if isinstance(seen[0], dict) \
+                else torch.cat(seen)
+            det = pol.act(o, {}, deterministic=True)
+            ent = pol.evaluate(o, det.actions, det.extras).entropy
+        envs.close()
+        mean = det.actions.numpy()
+        a_dim = mean.shape[-1]
+        # a Gaussian's entropy is sum(log std) + A/2 log(2 pi e): the std's geometric mean over the dimensions
+        std = np.exp((ent.numpy() - 0.5 * a_dim * np.log(2 * np.pi * np.e)) / a_dim)
+        low, high = engine.act_low, engine.act_high
+        past = float(((mean < low) | (mean > high)).mean())
+        prim, gates = "–", "–"
+        if hasattr(pol, "primitive_params"):
+            with torch.no_grad():
+                mu, pls = pol.primitive_params((o["state"] if isinstance(o, dict) else o).float())
+            mu = mu.numpy()
+            prim = (f"{float(np.abs(mu).mean()):.2f}, {float(((mu < low) | (mu > high)).mean()):.2f}, "
+                    f"{float(np.exp(pls.numpy()).mean()):.2f}")
+            gates = f"{float(det.extras['weights'].mean()):.2f}"
+        lines.append(f"| {cand} | {method} | {d.name[4:]} | {st['counters']['env_steps']} | {len(seen)} | "
+                     f"{float(std.mean()):.2f} | {past:.2f} | {prim} | {gates} |")
+    return _write_table(RESULTS / f"{NAME}_noise.md", lines)
+
+
 LEARNING_CHECK = (("ant-v5costs-zoo", "ant-v5costs-zoo-8env", "flat"),
                   ("cheetah-zoo-hat-norm-g1-nodr", "cheetah-zoo-hat-norm-g1-nodr-8env", "hat"))
 """Issue 16's learning check: (candidate on 1 env x 512 steps, the same on 8 envs x 64, method)."""
@@ -809,18 +891,26 @@ def main(argv: list[str] | None = None) -> None:
                     "steer by the goal (calibration_steering.md); train nothing")
     ap.add_argument("--walk", action="store_true", help="how far the candidates' final policies, and each "
                     "composite's primitives alone, move the robot (calibration_walk.md); train nothing")
+    ap.add_argument("--noise", action="store_true", help="how wide the candidates' final policies' action "
+                    "distributions still are, and where their (and their primitives') means sit against the action "
+                    "box (calibration_noise.md); train nothing")
+    ap.add_argument("--run-dirs", default="", help="--noise: other run directories to measure too, "
+                    "comma-separated (e.g. a sweep's pretrainings)")
     ap.add_argument("--learning-check", action="store_true", help="issue 16's 8-env learning check from the runs "
                     "(calibration_learning_check.md); train nothing")
     a = ap.parse_args(argv)
     if a.learning_check:
         print(learning_check(a.runs))
         return
-    if a.steering or a.gap or a.walk:
+    if a.steering or a.gap or a.walk or a.noise:
         cands = [c for c in a.candidates.split(",") if c]
         bad = [c for c in cands if c not in CANDIDATES]
         if bad or not cands:
             ap.error(f"unknown or missing --candidates {bad}: candidates are {', '.join(CANDIDATES)}")
-        print((steering if a.steering else walking if a.walk else transfer_gap)(a.runs, cands))
+        if a.noise:
+            print(noise(a.runs, cands, [Path(d) for d in a.run_dirs.split(",") if d]))
+        else:
+            print((steering if a.steering else walking if a.walk else transfer_gap)(a.runs, cands))
         return
     if not a.summarize_only:
         cands = [c for c in a.candidates.split(",") if c]
