@@ -274,6 +274,22 @@ CANDIDATES: dict[str, dict] = {
     # std 2, composite 1) the composite's noise stays high (std ~0.72 per dimension at 1M, the flat policy's 0.27)
     # while DR sits at its bound; past the bound DR's reflection raises the stds. Does the composite sharpen, and
     # learn the slopes sooner, when DR must buy its diversity with the means alone?
+    # the composite without DR and UR with 1 primitive: does it sharpen (lose its noise) as fast as the flat policy,
+    # which the 8-primitive composite does at about half the rate from the first updates (findings item 21)? One
+    # primitive under a gate of 1/2 has the sum k/2 = 1/2, so its log-std starts at -ln(2)/2 for a composite std 1
+    "walker-w2d-sb3pol-ramp-nodr-k1": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
+                                       "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
+                                       "hat": {**_SB3_COMPOSITE, "n_primitives": 1,
+                                               "log_std_init": round(-math.log(2.0) / 2, 3)},
+                                       "hat_method": {"alpha": 0.0, "beta": 0.0}},
+    # HAT there with the primitives' log-stds learning the composite's sharpness only (log_std_mean_grad false): the
+    # exact gradient also moves them through the mean's precision weights, a term several times the std path's once
+    # the means are apart, and of random sign, so under Adam the composite sharpens ~2x slower than one primitive
+    # alone or the flat policy (findings item 21)
+    "walker-w2d-sb3pol-ramp-lsstd": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
+                                     "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
+                                     "hat": {**_SB3_COMPOSITE, "log_std_mean_grad": False},
+                                     "hat_method": {"kl_max": 10.0}},
     "walker-w2d-sb3pol-ramp-drmean": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
                                       "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
                                       "hat": _SB3_COMPOSITE, "hat_method": {"kl_max": 10.0, "dr_std_grad": False}},
@@ -765,10 +781,13 @@ def noise(runs: Path, cands: list[str], run_dirs: list[Path] = ()) -> str:
              "over the states. "
              "Past the box: share of the deterministic action's dimensions beyond the action box (the env clips "
              "them). A composite's primitives: their own means' mean |mean|, the share past the box, their mean "
-             "std; its gates' mean.", "",
+             "std; its gates' mean. Mean path / std path: the rms over the states, of one action each sampled "
+             "from the policy (torch seed 0), of the log-prob's gradient on the primitives' log-std parameters "
+             "through the composite's mean (its precision weights), over that through its std "
+             "(`log_std_mean_grad`: what `False` drops).", "",
              "| candidate | method | seed | env steps | steps | std | past the box | primitives: "
-             "mean abs mean, past the box, std | gates mean |",
-             "|---|---|---:|---:|---:|---|---:|---|---:|"]
+             "mean abs mean, past the box, std | gates mean | log-std gradient: mean path / std path |",
+             "|---|---|---:|---:|---:|---|---:|---|---:|---:|"]
     from hatrl.runs import read_config
 
     found = [(cand, d.parent.name, d) for cand in cands for d in sorted((runs / cand).glob("*/seed*"))]
@@ -805,7 +824,7 @@ def noise(runs: Path, cands: list[str], run_dirs: list[Path] = ()) -> str:
         std = np.exp((ent.numpy() - 0.5 * a_dim * np.log(2 * np.pi * np.e)) / a_dim)
         low, high = engine.act_low, engine.act_high
         past = float(((mean < low) | (mean > high)).mean())
-        prim, gates = "–", "–"
+        prim, gates, paths = "–", "–", "–"
         if hasattr(pol, "primitive_params"):
             with torch.no_grad():
                 mu, pls = pol.primitive_params((o["state"] if isinstance(o, dict) else o).float())
@@ -813,9 +832,40 @@ def noise(runs: Path, cands: list[str], run_dirs: list[Path] = ()) -> str:
             prim = (f"{float(np.abs(mu).mean()):.2f}, {float(((mu < low) | (mu > high)).mean()):.2f}, "
                     f"{float(np.exp(pls.numpy()).mean()):.2f}")
             gates = f"{float(det.extras['weights'].mean()):.2f}"
+            paths = f"{_log_std_paths(pol, o):.2f}"
         lines.append(f"| {cand} | {method} | {d.name[4:]} | {st['counters']['env_steps']} | {len(seen)} | "
-                     f"{float(std.mean()):.2f} | {past:.2f} | {prim} | {gates} |")
+                     f"{float(std.mean()):.2f} | {past:.2f} | {prim} | {gates} | {paths} |")
     return _write_table(RESULTS / f"{NAME}_noise.md", lines)
+
+
+def _log_std_paths(pol: Any, obs: Any) -> float:
+    """rms over the states ``obs`` (one action each, sampled with torch seed 0) of the log-prob's gradient on
+    a composite's state-independent log-std parameters through its mean, over that through its std: the exact
+    gradient minus the one with ``log_std_mean_grad`` off, over the latter. NaN for state-dependent stds."""
+    import torch
+
+    param = getattr(pol.primitives, "log_std", None)
+    if param is None:
+        return float("nan")
+    torch.manual_seed(0)
+    with torch.no_grad():
+        actions = pol.act(obs, {}).actions
+    kept = pol.log_std_mean_grad
+    per = {}
+    try:
+        for flag in (True, False):
+            pol.log_std_mean_grad = flag
+            rows = []
+            for i in range(len(actions)):
+                pol.zero_grad(set_to_none=True)
+                one = {k: v[i:i + 1] for k, v in obs.items()} if isinstance(obs, dict) else obs[i:i + 1]
+                pol.evaluate(one, actions[i:i + 1], {}).log_prob.sum().backward()
+                rows.append(param.pre.grad.flatten().clone())
+            per[flag] = torch.stack(rows)
+    finally:
+        pol.log_std_mean_grad = kept
+        pol.zero_grad(set_to_none=True)
+    return float((per[True] - per[False]).pow(2).mean().sqrt() / per[False].pow(2).mean().sqrt())
 
 
 LEARNING_CHECK = (("ant-v5costs-zoo", "ant-v5costs-zoo-8env", "flat"),

@@ -432,6 +432,57 @@ def test_gating_std_grad_false_stops_only_the_gates_path_through_the_std() -> No
         make(gating_std_grad=0)  # type: ignore[arg-type]
 
 
+def test_log_std_mean_grad_false_stops_only_the_log_stds_path_through_the_mean() -> None:
+    """``log_std_mean_grad=False``: the same distribution and the same gradients into the means, the gating and
+    the critic; the log-stds' gradient is that of the numerical product rule with the log-stds detached in the
+    mean's precision weights only, so a loss of the mean alone sends them nothing."""
+    obs = batch()
+    kw = {"state_dependent_std": False, "log_std_init": -1.0}
+    exact, stopped = make(**kw), make(**kw, log_std_mean_grad=False)
+    with torch.no_grad():  # stds apart, gates apart: both paths into the log-stds carry a gradient
+        for p in (exact, stopped):
+            p.primitives["log_std"].pre.copy_(torch.linspace(-0.8, 0.8, K * A).view(K, A, 1))
+            linear_layers(p.gating["head"])[-1].bias.copy_(torch.linspace(-1.0, 1.0, K))
+    actions = exact.act(obs, {}).actions.detach()
+    grads = {}
+    for name, p in (("exact", exact), ("stopped", stopped)):
+        p.zero_grad(set_to_none=True)
+        ev = p.evaluate(obs, actions, {})
+        (ev.log_prob.mean() + 0.3 * ev.entropy.mean()).backward()
+        grads[name] = ({n: q.grad.clone() for n, q in p.named_parameters() if q.grad is not None},
+                       ev.log_prob.detach(), ev.entropy.detach())
+    ge, gs = grads["exact"][0], grads["stopped"][0]
+    torch.testing.assert_close(grads["exact"][1], grads["stopped"][1])
+    torch.testing.assert_close(grads["exact"][2], grads["stopped"][2])
+    std_param = "primitives.log_std.pre"
+    for n in ge:
+        if n != std_param:
+            torch.testing.assert_close(ge[n], gs[n], msg=n)
+    assert not torch.allclose(ge[std_param], gs[std_param])
+
+    ref = make(**kw)  # the reference: the product of Gaussians, computed directly, log-stds detached in the mean
+    ref.load_state_dict(stopped.state_dict())
+    ref.zero_grad(set_to_none=True)
+    s, g = obs["state"], obs["goal"]
+    mu, log_std = ref.primitive_params(s)
+    w = torch.sigmoid(ref.gating_logits(s, g))[..., None]  # [B, k, 1]
+    inv_var = torch.exp(-2.0 * log_std)
+    mean = (w * inv_var.detach() * mu).sum(1) / (w * inv_var.detach()).sum(1)
+    dist = Normal(mean, (w * inv_var).sum(1).rsqrt())
+    (dist.log_prob(actions).sum(-1).mean() + 0.3 * dist.entropy().sum(-1).mean()).backward()
+    torch.testing.assert_close(ref.primitives["log_std"].pre.grad, gs[std_param], rtol=1e-4, atol=1e-6)
+
+    stopped.zero_grad(set_to_none=True)  # a loss of the mean alone: nothing reaches the log-stds
+    mean_only, _, _, _, _, _ = stopped._forward(obs)
+    mean_only.pow(2).sum().backward()
+    got = stopped.primitives["log_std"].pre.grad
+    assert got is None or torch.count_nonzero(got) == 0
+    assert any(q.grad is not None and torch.count_nonzero(q.grad) > 0 for n, q in stopped.named_parameters()
+               if n.startswith("primitives.") and n != std_param)  # while the means do get it
+    with pytest.raises(ValueError, match="log_std_mean_grad"):
+        make(log_std_mean_grad=1)  # type: ignore[arg-type]
+
+
 def test_normalized_gates_mix_the_primitives_but_do_not_set_the_sharpness() -> None:
     """``gating_normalized``: the composite is MCP's product with the gates rescaled to sum ``k * w0`` (against
     the numerical product rule); with equal primitive stds its std is the same whatever the gates are; at

@@ -228,7 +228,9 @@ class CompositeKernels(PolicyKernels):
             self._gating_backward(g_keep, logits, d_log_w * (1.0 - w), grads)
         if train_prim:
             d_mu = p * d_mean
-            d_ls = -2.0 * d_log_prec
+            # log_std_mean_grad=False: the log-stds' gradient through the composite's std only (the mean's
+            # precision-weight term dropped)
+            d_ls = -2.0 * (d_log_prec if pol.log_std_mean_grad else p * d_big_l)
             if g_m is not None:
                 d_mu = d_mu - np.float32(alpha) * g_m.reshape(mu.shape)
                 if g_l is not None:

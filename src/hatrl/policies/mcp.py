@@ -215,6 +215,17 @@ class MCPPolicy(Policy):
             gates' common level, so once they spread apart the composite can grow noisier than the PPO objective
             would have it. Measured on the ant: entropy -6.7 -> -4.0 between 768k and 1M steps, while the
             primitives' log-stds kept falling.
+        log_std_mean_grad: whether the primitives' log-stds get the gradient of the composite's *mean* too
+            (``True``, the exact gradient): the mean weights each primitive by its precision ``w_i / sigma_i^2``,
+            so a log-std also moves the mean, by ``-2 c_i (mu_i - mean)``. ``False`` stops that path: the same
+            distribution, the same gradients into the means, the gating and the critic, and the log-stds learn
+            only how sharp the composite is. Why it exists: once the primitives' means are apart by several of
+            the composite's stds (DR's bound holds them ~4.5 std apart), the mean path's term is several times
+            the std path's and of random sign (it goes with the sampled noise ``z``, the std path with
+            ``z^2 - 1``). Adam divides by the gradient's running size, so the log-stds then move a few times
+            slower than the flat policy's one log-std: on the ramped walker the composite kept ~2.5x the flat
+            policy's noise at 1M steps, while one primitive alone sharpens as fast as the flat policy
+            (``benchmarks/results/calibration.md``, findings item 21).
         gating_normalized: whether the composite reads the gates rescaled to a fixed sum, ``k *
             gating_init_weight`` (``True``), instead of as they are (``False``, MCP's rule). Rescaled, the gates
             set only how the primitives are mixed, not how sharp their product is: ``pi ~ prod_i
@@ -267,7 +278,8 @@ class MCPPolicy(Policy):
                  alpha: float = 0.0, beta: float = 0.0, kl_max: float | None = DEFAULT_KL_MAX,
                  ur_mode: URMode = DEFAULT_UR_MODE, dr_std_grad: bool = DEFAULT_DR_STD_GRAD,
                  state_dependent_std: bool = True, gating_init_weight: float = 0.5,
-                 gating_std_grad: bool = True, gating_normalized: bool = False, gating_init_gain: float = 0.01,
+                 gating_std_grad: bool = True, log_std_mean_grad: bool = True, gating_normalized: bool = False,
+                 gating_init_gain: float = 0.01,
                  gating_temperature: float = 1.0,
                  state_key: str = "state",
                  goal_key: str = "goal") -> None:
@@ -349,6 +361,9 @@ class MCPPolicy(Policy):
         if not isinstance(gating_std_grad, bool):
             raise ValueError(f"gating_std_grad must be true or false, got {gating_std_grad!r}")
         self.gating_std_grad = gating_std_grad
+        if not isinstance(log_std_mean_grad, bool):
+            raise ValueError(f"log_std_mean_grad must be true or false, got {log_std_mean_grad!r}")
+        self.log_std_mean_grad = log_std_mean_grad
         if not isinstance(gating_normalized, bool):
             raise ValueError(f"gating_normalized must be true or false, got {gating_normalized!r}")
         self.gating_normalized = gating_normalized
@@ -422,7 +437,8 @@ class MCPPolicy(Policy):
         # logsigmoid is exact where sigmoid underflows to 0, so the composite never sees log(0).
         log_w = F.logsigmoid(self.gating_logits(s, g, sg))
         mean, log_std = composite_gaussian_log_w(mu, prim_log_std, self.composite_log_weights(log_w),
-                                                 self.composite_log_std_max, weights_std_grad=self.gating_std_grad)
+                                                 self.composite_log_std_max, weights_std_grad=self.gating_std_grad,
+                                                 log_std_mean_grad=self.log_std_mean_grad)
         return mean, log_std, log_w.exp(), mu, prim_log_std, self.critic.forward(sg).squeeze(-1)
 
     def composite_log_weights(self, log_w: Tensor) -> Tensor:
