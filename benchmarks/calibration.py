@@ -332,6 +332,10 @@ CANDIDATES: dict[str, dict] = {
     # DR's gradient on the means only (walker-w2d-sb3pol-ramp-drmean's question on the ant: at 2M the standard
     # scale's HAT composite is 1.4x as noisy as the flat policy and MCP's, calibration_noise.md)
     "ant-zoo-hat-norm-g1-kl10-drmean": _norm_g1(ANT, {"kl_max": 10.0, "dr_std_grad": False}),
+    # the primitives' log-stds by the std path only (walker-w2d-sb3pol-ramp-lsstd's question on the ant: its
+    # composites' log-std gradient through the mean is ~4.8x that through the std at 2M, calibration_noise.md)
+    "ant-zoo-hat-norm-g1-kl10-lsstd": _norm_g1(ANT, {"kl_max": 10.0},
+                                               hat={**_NORM_G1, "log_std_mean_grad": False}),
     # the cheetah's better DR weight at bound 10 (findings item 14) on the ant, before it can be HAT's default
     "ant-zoo-hat-norm-g1-kl10-a001": _norm_g1(ANT, {"kl_max": 10.0, "alpha": 0.001}),
     # the gates mix primitives that walk alone (findings item 11): a gating that learns 4x faster, DR on; gain
