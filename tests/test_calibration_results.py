@@ -79,3 +79,31 @@ def test_the_standard_scales_walker_is_the_candidate_it_was_chosen_from(calibrat
         assert cfg["env_kwargs"] == cand["env_kwargs"] and cfg["policy_kwargs"] == policy, method
         assert all(cfg["ppo"][k] == v for k, v in cand["ppo"].items()), method
         assert cfg["method_kwargs"].get("kl_max", 10.0) == cand["hat_method"]["kl_max"], method
+
+
+def test_the_log_std_gradient_paths_measure_what_log_std_mean_grad_drops(calibration):
+    """``--noise``'s last column: 0 with one primitive (the mean does not depend on its log-std), > 0 once the
+    primitives' means and stds are apart, the policy's own setting left as it was; NaN for state-dependent stds."""
+    import gymnasium as gym
+    import numpy as np
+    import torch
+
+    from hatrl.policies.mcp import MCPPolicy
+
+    box = lambda n: gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)  # noqa: E731
+    obs_space, act_space = gym.spaces.Dict({"state": box(5), "goal": box(2)}), gym.spaces.Box(-1, 1, (3,), np.float32)
+    g = torch.Generator().manual_seed(0)
+    obs = {"state": torch.randn(12, 5, generator=g), "goal": torch.randn(12, 2, generator=g)}
+    small = dict(primitive_trunk=(8,), primitive_branch=(), gating_hidden=(8,), gating_state_hidden=(),
+                 gating_goal_hidden=(), critic_hidden=(8,), state_dependent_std=False, mean_init_gain=1.0)
+    torch.manual_seed(0)
+    one = MCPPolicy(obs_space, act_space, n_primitives=1, **small)
+    assert calibration._log_std_paths(one, obs) == 0.0
+    torch.manual_seed(0)
+    many = MCPPolicy(obs_space, act_space, n_primitives=4, log_std_mean_grad=False, **small)
+    with torch.no_grad():  # stds apart, so that the precision weights depend on them
+        many.primitives["log_std"].pre.copy_(torch.linspace(-0.5, 0.5, 12).view(4, 3, 1))
+    assert calibration._log_std_paths(many, obs) > 0.1
+    assert many.log_std_mean_grad is False
+    state_std = MCPPolicy(obs_space, act_space, n_primitives=2, **{**small, "state_dependent_std": True})
+    assert np.isnan(calibration._log_std_paths(state_std, obs))  # no log-std parameter to measure
