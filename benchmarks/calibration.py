@@ -35,6 +35,7 @@ import json
 import math
 import os
 import platform
+import re
 import subprocess
 import sys
 import time
@@ -270,12 +271,8 @@ CANDIDATES: dict[str, dict] = {
                                       "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
                                       "hat": {**_NORM_G1, "log_std_init": _SB3_COMPOSITE["log_std_init"]},
                                       "hat_method": {"kl_max": 10.0}},
-    # HAT there with DR's gradient on the means only (dr_std_grad false): at the walker's initial noise (primitive
-    # std 2, composite 1) the composite's noise stays high (std ~0.72 per dimension at 1M, the flat policy's 0.27)
-    # while DR sits at its bound; past the bound DR's reflection raises the stds. Does the composite sharpen, and
-    # learn the slopes sooner, when DR must buy its diversity with the means alone?
     # the composite without DR and UR with 1 primitive: does it sharpen (lose its noise) as fast as the flat policy,
-    # which the 8-primitive composite does at about half the rate from the first updates (findings item 21)? One
+    # which the 8-primitive composite does at about half the rate over the first 200k steps (findings item 21)? One
     # primitive under a gate of 1/2 has the sum k/2 = 1/2, so its log-std starts at -ln(2)/2 for a composite std 1
     "walker-w2d-sb3pol-ramp-nodr-k1": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
                                        "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
@@ -283,13 +280,17 @@ CANDIDATES: dict[str, dict] = {
                                                "log_std_init": round(-math.log(2.0) / 2, 3)},
                                        "hat_method": {"alpha": 0.0, "beta": 0.0}},
     # HAT there with the primitives' log-stds learning the composite's sharpness only (log_std_mean_grad false): the
-    # exact gradient also moves them through the mean's precision weights, a term several times the std path's once
-    # the means are apart, and of random sign, so under Adam the composite sharpens ~2x slower than one primitive
-    # alone or the flat policy (findings item 21)
+    # exact gradient also moves them through the mean's precision weights, a term several times the std path's in
+    # size once the means are apart, and of random sign, so under Adam the composite sharpens slower than one
+    # primitive alone or the flat policy (findings item 21)
     "walker-w2d-sb3pol-ramp-lsstd": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
                                      "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
                                      "hat": {**_SB3_COMPOSITE, "log_std_mean_grad": False},
                                      "hat_method": {"kl_max": 10.0}},
+    # HAT there with DR's gradient on the means only (dr_std_grad false): at the walker's initial noise (primitive
+    # std 2, composite 1) the composite's noise stays high (std ~0.72 per dimension at 1M, the flat policy's 0.27)
+    # while DR sits at its bound; past the bound DR's reflection raises the stds. Does the composite sharpen, and
+    # learn the slopes sooner, when DR must buy its diversity with the means alone?
     "walker-w2d-sb3pol-ramp-drmean": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
                                       "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
                                       "hat": _SB3_COMPOSITE, "hat_method": {"kl_max": 10.0, "dr_std_grad": False}},
@@ -773,8 +774,8 @@ def noise(runs: Path, cands: list[str], run_dirs: list[Path] = ()) -> str:
     share of the deterministic action's dimensions past the box's edge (clipped by the env), and for a composite
     its primitives' own means and stds and its gates. Writes ``calibration_noise.md``. Why: the composite's skill
     lagged the flat policy's while its exploration noise stayed ~2.5x the flat policy's (findings item 21).
-    ``run_dirs``: other run directories measured too (e.g. a sweep's pretrainings), each row named by its path's
-    task folder and its config's method."""
+    ``run_dirs``: other run directories measured too (e.g. a sweep's pretrainings), each row named by its path up
+    to the seed folder and its config's method."""
     import torch
 
     torch.set_num_threads(1)
@@ -799,9 +800,12 @@ def noise(runs: Path, cands: list[str], run_dirs: list[Path] = ()) -> str:
         if not (d / "checkpoint.pt").exists():
             raise SystemExit(f"--run-dirs: {d} holds no checkpoint.pt (give a run directory, the folder with "
                              "config.json and checkpoint.pt)")
-        cfg, parts = read_config(d), _shown(d).split("/")
-        where = "/".join(parts[:parts.index("pretrain") - 1]) if "pretrain" in parts[1:] else _shown(d.parent)
-        found.append((f"{where}: {cfg.task.split('/')[-1]}", cfg.method, d))
+        if not re.fullmatch(r"seed\d+", d.name):
+            raise SystemExit(f"--run-dirs: {d} is not a seed's run directory (its name must be seed<N>, e.g. "
+                             ".../pretrain/AntContinuousGoal/hat-.../2M/seed0)")
+        cfg = read_config(d)
+        # the path up to the seed names the run: its sweep, task, variant and budget
+        found.append((_shown(d.parent), cfg.method, d))
     for cand, method, d in found:
         if not (d / "checkpoint.pt").exists():
             continue
@@ -959,10 +963,12 @@ def main(argv: list[str] | None = None) -> None:
     if a.learning_check:
         print(learning_check(a.runs))
         return
+    if a.run_dirs and not a.noise:
+        ap.error("--run-dirs goes with --noise (the only measure of other run directories)")
     if a.steering or a.gap or a.walk or a.noise:
         cands = [c for c in a.candidates.split(",") if c]
         bad = [c for c in cands if c not in CANDIDATES]
-        if bad or not cands:
+        if bad or not (cands or (a.noise and a.run_dirs)):
             ap.error(f"unknown or missing --candidates {bad}: candidates are {', '.join(CANDIDATES)}")
         if a.noise:
             print(noise(a.runs, cands, [Path(d) for d in a.run_dirs.split(",") if d]))

@@ -104,6 +104,6 @@ def test_the_log_std_gradient_paths_measure_what_log_std_mean_grad_drops(calibra
     with torch.no_grad():  # stds apart, so that the precision weights depend on them
         many.primitives["log_std"].pre.copy_(torch.linspace(-0.5, 0.5, 12).view(4, 3, 1))
     assert calibration._log_std_paths(many, obs) > 0.1
-    assert many.log_std_mean_grad is False
+    assert many.log_std_mean_grad is False and one.log_std_mean_grad is True  # each left as it was built
     state_std = MCPPolicy(obs_space, act_space, n_primitives=2, **{**small, "state_dependent_std": True})
     assert np.isnan(calibration._log_std_paths(state_std, obs))  # no log-std parameter to measure

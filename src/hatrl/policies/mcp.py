@@ -216,16 +216,16 @@ class MCPPolicy(Policy):
             would have it. Measured on the ant: entropy -6.7 -> -4.0 between 768k and 1M steps, while the
             primitives' log-stds kept falling.
         log_std_mean_grad: whether the primitives' log-stds get the gradient of the composite's *mean* too
-            (``True``, the exact gradient): the mean weights each primitive by its precision ``w_i / sigma_i^2``,
-            so a log-std also moves the mean, by ``-2 c_i (mu_i - mean)``. ``False`` stops that path: the same
-            distribution, the same gradients into the means, the gating and the critic, and the log-stds learn
-            only how sharp the composite is. Why it exists: once the primitives' means are apart by several of
-            the composite's stds (DR's bound holds them ~4.5 std apart), the mean path's term is several times
-            the std path's and of random sign (it goes with the sampled noise ``z``, the std path with
-            ``z^2 - 1``). Adam divides by the gradient's running size, so the log-stds then move a few times
-            slower than the flat policy's one log-std: on the ramped walker the composite kept ~2.5x the flat
-            policy's noise at 1M steps, while one primitive alone sharpens as fast as the flat policy
-            (``benchmarks/results/calibration.md``, findings item 21).
+            (``True``, the exact gradient): the mean weights primitive ``i`` by ``p_i = (w_i / sigma_i^2) /
+            sum_j (w_j / sigma_j^2)``, so its log-std also moves the mean, by ``-2 p_i (mu_i - mean)``.
+            ``False`` stops that path: the same distribution, the same gradients into the means, the gating and
+            the critic, and the log-stds learn only how sharp the composite is. Why it exists: once the
+            primitives' means are apart (DR's bound holds them ~4.5 of their own stds apart), the mean path's
+            term is several times the std path's in size and of random sign (it goes with the sampled noise
+            ``z``, the std path with ``z^2 - 1``). Adam divides by the gradient's running size, so the log-stds
+            then move a few times slower than the flat policy's one log-std: on the ramped walker the composite
+            kept ~2.5x the flat policy's noise at 1M steps, while one primitive alone sharpens as fast as the
+            flat policy (``benchmarks/results/calibration.md``, findings item 21).
         gating_normalized: whether the composite reads the gates rescaled to a fixed sum, ``k *
             gating_init_weight`` (``True``), instead of as they are (``False``, MCP's rule). Rescaled, the gates
             set only how the primitives are mixed, not how sharp their product is: ``pi ~ prod_i
