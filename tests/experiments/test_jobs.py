@@ -286,6 +286,7 @@ def test_policy_kwargs_of_a_spec_reach_its_runs_and_name_them():
 
 def test_running_an_experiment_in_parts_accumulates_its_arms_in_the_manifest(tmp_path):
     import json
+    from dataclasses import replace
 
     from hatrl.experiments.suite import fingerprints, write_manifests
 
@@ -300,11 +301,12 @@ def test_running_an_experiment_in_parts_accumulates_its_arms_in_the_manifest(tmp
     arms = sorted((s["panel"], s["label"]) for s in got["series"])
     assert arms == [("TransAntContinuousGoal", "HAT"), ("TransAntContinuousGoal", "Scratch"),
                     ("WalkerHalfSlope", "HAT")]  # planned again: replaced, not doubled
-    one_seed = get_scale("quick", seeds=1)
-    _, other_scale = plan(exp, one_seed, methods=("hat",), tasks=("WalkerHalfSlope",))
-    write_manifests(tmp_path, other_scale, fingerprints(exp, one_seed))  # other runs: replaced
+    other = replace(sc, transfer_steps=sc.transfer_steps // 2)
+    _, other_scale = plan(exp, other, methods=("hat",), tasks=("WalkerHalfSlope",))
+    write_manifests(tmp_path, other_scale, fingerprints(exp, other, tmp_path))  # other runs: replaced
     got = json.loads((tmp_path / "experiments" / "comparison.json").read_text())
-    assert [s["label"] for s in got["series"]] == ["HAT"] and got["scale"]["seeds"] == 1
+    assert [s["label"] for s in got["series"]] == ["HAT"]
+    assert got["scale"]["transfer_steps"] == sc.transfer_steps // 2
     (tmp_path / "experiments" / "comparison.json").write_text("{not json")
     with pytest.raises(ConfigError, match="not a readable experiment manifest"):
         write_manifests(tmp_path, walker)
@@ -357,6 +359,34 @@ def test_a_changed_setting_drops_the_arms_it_changes_and_keeps_the_others(tmp_pa
     got = json.loads((tmp_path / "experiments" / "comparison.json").read_text())
     assert sorted(s["label"] for s in got["series"]) == ["HAT", "MCP", "MLSH", "Option-Critic"]
     assert "warmup_updates80" in next(s for s in got["series"] if s["label"] == "MLSH")["seeds"]["0"]["pretrain"]
+
+
+def test_an_arm_of_fewer_seeds_stays_when_the_next_run_plans_more(tmp_path):
+    """Seed 0 of every arm first (``--seeds 1``), then seeds 0-4 of some arms (the scale's 5): the arms not run
+    again keep their one seed, as on 2026-12-20 (the whole-plan fingerprint of 5 seeds had dropped them); and
+    the arms of five seeds stay when a later run plans one."""
+    import json
+    from dataclasses import replace
+
+    from hatrl.experiments.suite import fingerprints, write_manifests
+
+    exp = get_experiments("comparison")
+    one, five = get_scale("standard", seeds=1), get_scale("standard")
+    _, first = plan(exp, one, methods=("hat", "mcp", "scratch"), tasks=("TransAntContinuousGoal",))
+    write_manifests(tmp_path, first, fingerprints(exp, one, tmp_path))
+    _, more = plan(exp, five, methods=("mcp",), tasks=("TransAntContinuousGoal",))
+    write_manifests(tmp_path, more, fingerprints(exp, five, tmp_path))
+    f = tmp_path / "experiments" / "comparison.json"
+    got = {s["label"]: len(s["seeds"]) for s in json.loads(f.read_text())["series"]}
+    assert got == {"HAT": 1, "Scratch": 1, "MCP": 5}
+    _, again = plan(exp, one, methods=("scratch",), tasks=("TransAntContinuousGoal",))
+    write_manifests(tmp_path, again, fingerprints(exp, one, tmp_path))  # plans 1 seed: MCP's 5 are checked too
+    got = {s["label"]: len(s["seeds"]) for s in json.loads(f.read_text())["series"]}
+    assert got == {"HAT": 1, "Scratch": 1, "MCP": 5}
+    changed = replace(five, transfer_steps=five.transfer_steps // 2)  # other runs for every arm
+    _, hat = plan(exp, changed, methods=("hat",), tasks=("TransAntContinuousGoal",))
+    write_manifests(tmp_path, hat, fingerprints(exp, changed, tmp_path))
+    assert [s["label"] for s in json.loads(f.read_text())["series"]] == ["HAT"]
 
 
 def test_a_variant_of_ours_runs_in_the_comparison_only_when_asked_for():

@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -324,16 +325,25 @@ def _keep(arm: Arm, tasks: tuple[str, ...] | None) -> bool:
     return any(t is not None and short_task(task_id(t)) in names for t in (arm.target, arm.source, arm.panel))
 
 
-def series_fingerprint(graph: JobGraph, seeds: dict[str, dict[str, Any]]) -> str:
-    """What one arm's runs are, as a short hash: every job id of its seeds (run, pretraining, rollouts) with its
-    config, source run and rollout parameters, not how it is obtained (a pretraining imported or trained is the
-    same run). Two plans give an arm the same fingerprint exactly when they would run the same jobs."""
-    items = []
-    for _, ids in sorted(seeds.items()):
-        for jid in sorted({ids["run"], ids.get("pretrain"), *ids.get("rollouts", {}).values()} - {None}):
-            j = graph.jobs[jid]
-            items.append([jid, j.config, j.init_from, j.extends, j.rollout])
+def seed_items(graph: JobGraph, ids: dict[str, Any]) -> list[list[Any]]:
+    """What one seed of an arm runs: every job id of it (run, pretraining, rollouts) with its config, source run
+    and rollout parameters, not how it is obtained (a pretraining imported or trained is the same run)."""
+    return [[jid, graph.jobs[jid].config, graph.jobs[jid].init_from, graph.jobs[jid].extends,
+             graph.jobs[jid].rollout]
+            for jid in sorted({ids["run"], ids.get("pretrain"), *ids.get("rollouts", {}).values()} - {None})]
+
+
+def fingerprint_of(items_by_seed: Mapping[str, list[list[Any]]], seeds: Iterable[str]) -> str:
+    """The fingerprint of the seeds ``seeds`` of an arm whose :func:`seed_items` are ``items_by_seed``."""
+    items = [it for s in sorted(seeds) for it in items_by_seed[s]]
     return hashlib.sha256(json.dumps(items, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def series_fingerprint(graph: JobGraph, seeds: dict[str, dict[str, Any]]) -> str:
+    """What one arm's runs are, as a short hash of its seeds' :func:`seed_items`. Two plans give an arm the same
+    fingerprint exactly when they would run the same jobs; a plan with more seeds gives the same one over the
+    seeds both have (:func:`fingerprint_of`), so an arm run with fewer seeds stays comparable."""
+    return fingerprint_of({s: seed_items(graph, ids) for s, ids in seeds.items()}, seeds)
 
 
 def plan(experiments: list[Experiment], scale: Scale, methods: tuple[str, ...] | None = None,

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from hatrl.errors import ConfigError
 from hatrl.experiments.backends import make_backend
-from hatrl.experiments.jobs import JobGraph, est_seconds, plan, short_task
+from hatrl.experiments.jobs import JobGraph, est_seconds, fingerprint_of, plan, seed_items, short_task
 from hatrl.experiments.runner import LiveView, Sweep, SweepResult
 from hatrl.experiments.specs import Experiment, Scale, get_experiments, get_scale
 from hatrl.experiments.work import RESULTS_ID, check_import, imported_from, is_finished
@@ -36,13 +36,15 @@ def _series_key(s: dict) -> tuple:
     return s["panel"], s["label"], s["x"]
 
 
-def merge_manifest(old: dict, new: dict, current: dict[tuple, str] | None = None) -> dict:
+def merge_manifest(old: dict, new: dict, current: dict[tuple, dict[str, list]] | None = None) -> dict:
     """``new`` with the arms of ``old`` that it does not plan again: running an experiment in parts into one
     results directory (``--tasks``/``--methods`` one after another) accumulates its arms, and the report reads
     them all. An arm planned again replaces its old entry (same panel, label and x). An old arm is kept only if
     the scale run now would plan exactly its runs: ``current`` maps each arm the whole experiment has at that scale
-    (every method and task) to its fingerprint, and an old arm's must equal it; so a change of settings drops the
-    arms it changes (their runs are other runs now) and keeps the others. An old arm without a fingerprint (a
+    (every method and task) to its seeds' :func:`~hatrl.experiments.jobs.seed_items`, and an old arm's
+    fingerprint must equal theirs over the old arm's seeds; so a change of settings drops the arms it changes
+    (their runs are other runs now) and keeps the others, and so does a change of the number of seeds (an arm
+    run with one seed stays while the next run plans five). An old arm without a fingerprint (a
     manifest written before arms had one) is kept if the scale is the same (:data:`SCALE_IDENTITY`)."""
     def ident(m: dict) -> dict:
         sc = json.loads(json.dumps(m.get("scale") or {}))  # as read back: tuples are lists
@@ -57,16 +59,20 @@ def merge_manifest(old: dict, new: dict, current: dict[tuple, str] | None = None
         if key in planned:
             return False
         fp = s.get("fingerprint")
-        return same_scale if fp is None else current.get(key) == fp
+        if fp is None:
+            return same_scale
+        cur, seeds = current.get(key), list(s.get("seeds") or {})
+        return cur is not None and all(x in cur for x in seeds) and fingerprint_of(cur, seeds) == fp
 
     kept = [s for s in old.get("series", []) if keep(s)]
     return {**new, "series": kept + list(new["series"])}
 
 
-def write_manifests(out: Path, manifests: list[dict], current: dict[str, dict[tuple, str]] | None = None) -> None:
+def write_manifests(out: Path, manifests: list[dict],
+                    current: dict[str, dict[tuple, dict[str, list]]] | None = None) -> None:
     """``<out>/experiments/<name>.json``: what the report reads to group runs into figures; merged with the
-    manifest already there (:func:`merge_manifest`, ``current[experiment]`` its arms' fingerprints at this
-    scale)."""
+    manifest already there (:func:`merge_manifest`, ``current[experiment]`` its arms' seed items at this
+    scale, :func:`fingerprints`)."""
     d = manifest_dir(out)
     d.mkdir(parents=True, exist_ok=True)
     for m in manifests:
@@ -80,12 +86,27 @@ def write_manifests(out: Path, manifests: list[dict], current: dict[str, dict[tu
         atomic_write_text(d / f"{m['experiment']}.json", json.dumps(m, indent=1))
 
 
-def fingerprints(exps: Sequence[Experiment], scale: Scale) -> dict[str, dict[tuple, str]]:
-    """Every arm's fingerprint by experiment, for all the experiments' methods and variants and every task, at
-    ``scale``: what :func:`merge_manifest` compares the arms of a manifest already there with."""
+def fingerprints(exps: Sequence[Experiment], scale: Scale, out: Path | None = None
+                 ) -> dict[str, dict[tuple, dict[str, list]]]:
+    """Every arm's seeds' :func:`~hatrl.experiments.jobs.seed_items` by experiment, for all the experiments'
+    methods and variants and every task, at ``scale``: what :func:`merge_manifest` compares the arms of a manifest
+    already there with. ``out``: a results directory whose manifests may hold arms of more seeds than
+    ``scale`` has; the plan then covers those seeds too."""
+    seeds = max([scale.seeds, *(_recorded_seeds(out, e.name) for e in exps)] if out is not None else [scale.seeds])
     every = tuple(dict.fromkeys(m for e in exps for m in (*e.methods, *e.variants)))
-    _, manifests = plan(list(exps), scale, methods=every)
-    return {m["experiment"]: {_series_key(s): s["fingerprint"] for s in m["series"]} for m in manifests}
+    graph, manifests = plan(list(exps), replace(scale, seeds=seeds), methods=every)
+    return {m["experiment"]: {_series_key(s): {x: seed_items(graph, ids) for x, ids in s["seeds"].items()}
+                              for s in m["series"]} for m in manifests}
+
+
+def _recorded_seeds(out: Path, experiment: str) -> int:
+    """The most seeds an arm of ``experiment``'s manifest in ``out`` has (0 if none or unreadable: writing it
+    then says what is wrong)."""
+    try:
+        m = json.loads((manifest_dir(out) / f"{experiment}.json").read_text())
+        return max((len(s.get("seeds") or {}) for s in m.get("series", [])), default=0)
+    except (OSError, ValueError, AttributeError, TypeError):
+        return 0
 
 
 def cost_summary(graph: JobGraph, finished: frozenset[str] = frozenset()) -> str:
@@ -222,7 +243,7 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
             print(f"  {jid}" + ("  (finished)" if jid in done else ""))
         return None
     out.mkdir(parents=True, exist_ok=True)
-    write_manifests(out, manifests, fingerprints(exps, sc))
+    write_manifests(out, manifests, fingerprints(exps, sc, out))
     be = make_backend(backend, out, workers, address)
     view = LiveView(quiet=quiet)
     view.event(f"{label}: {len(graph)} jobs on {backend} ({be.slots} at once) -> {out}")
