@@ -225,7 +225,9 @@ class MCPPolicy(Policy):
             ``z``, the std path with ``z^2 - 1``). Adam divides by the gradient's running size, so the log-stds
             then move a few times slower than the flat policy's one log-std: on the ramped walker the composite
             kept ~2.5x the flat policy's noise at 1M steps, while one primitive alone sharpens as fast as the
-            flat policy (``benchmarks/results/calibration.md``, findings item 21).
+            flat policy (``benchmarks/results/calibration.md``, findings item 21). Measured with it: the noise
+            follows the flat policy's, but the skill at 1M did not rise (walker 0.93 against 0.73 slopes over
+            3 seeds, ant 4.5 against 6.0 goals over 2), so the default stays the exact gradient.
         gating_normalized: whether the composite reads the gates rescaled to a fixed sum, ``k *
             gating_init_weight`` (``True``), instead of as they are (``False``, MCP's rule). Rescaled, the gates
             set only how the primitives are mixed, not how sharp their product is: ``pi ~ prod_i
