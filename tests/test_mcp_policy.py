@@ -377,29 +377,34 @@ def test_reset_group_touches_only_that_group(group: str) -> None:
         p.reset_group("actor")
 
 
+def _exact_and_stopped(obs, **stop: bool):
+    """Two composites alike but for the gradient path ``stop`` turns off (primitive stds apart, gates apart, so
+    that every path carries a gradient), actions sampled from the first, and each one's parameter gradients of
+    ``mean log_prob + 0.3 mean entropy``; asserts that both have the same log-probs and entropies."""
+    kw = {"state_dependent_std": False, "log_std_init": -1.0}
+    exact, stopped = make(**kw), make(**kw, **stop)
+    with torch.no_grad():
+        for p in (exact, stopped):
+            p.primitives["log_std"].pre.copy_(torch.linspace(-0.8, 0.8, K * A).view(K, A, 1))
+            linear_layers(p.gating["head"])[-1].bias.copy_(torch.linspace(-1.0, 1.0, K))
+    actions = exact.act(obs, {}).actions.detach()
+    grads, values = [], []
+    for p in (exact, stopped):
+        p.zero_grad(set_to_none=True)
+        ev = p.evaluate(obs, actions, {})
+        (ev.log_prob.mean() + 0.3 * ev.entropy.mean()).backward()
+        grads.append({n: q.grad.clone() for n, q in p.named_parameters() if q.grad is not None})
+        values.append((ev.log_prob.detach(), ev.entropy.detach()))
+    torch.testing.assert_close(values[0], values[1])  # the same distribution
+    return exact, stopped, actions, grads[0], grads[1]
+
+
 def test_gating_std_grad_false_stops_only_the_gates_path_through_the_std() -> None:
     """``gating_std_grad=False``: the same distribution and the same primitive and critic gradients; the gating's
     gradient is that of a reference built from the numerical product rule with the weights detached in the
     precision only, and the entropy (a function of the std alone) sends the gating nothing."""
     obs = batch()
-    exact, stopped = make(state_dependent_std=False, log_std_init=-1.0), make(state_dependent_std=False,
-                                                                              log_std_init=-1.0,
-                                                                              gating_std_grad=False)
-    with torch.no_grad():  # primitives apart, gates apart, so that both gating paths carry a gradient
-        for p in (exact, stopped):
-            p.primitives["log_std"].pre.copy_(torch.linspace(-0.8, 0.8, K * A).view(K, A, 1))
-            linear_layers(p.gating["head"])[-1].bias.copy_(torch.linspace(-1.0, 1.0, K))
-    actions = exact.act(obs, {}).actions.detach()
-    grads = {}
-    for name, p in (("exact", exact), ("stopped", stopped)):
-        p.zero_grad(set_to_none=True)
-        ev = p.evaluate(obs, actions, {})
-        (ev.log_prob.mean() + 0.3 * ev.entropy.mean()).backward()
-        grads[name] = ({n: q.grad.clone() for n, q in p.named_parameters() if q.grad is not None},
-                       ev.log_prob.detach(), ev.entropy.detach())
-    ge, gs = grads["exact"][0], grads["stopped"][0]
-    torch.testing.assert_close(grads["exact"][1], grads["stopped"][1])
-    torch.testing.assert_close(grads["exact"][2], grads["stopped"][2])
+    exact, stopped, actions, ge, gs = _exact_and_stopped(obs, gating_std_grad=False)
     for n in ge:
         if not n.startswith("gating."):
             torch.testing.assert_close(ge[n], gs[n], msg=n)
@@ -438,22 +443,7 @@ def test_log_std_mean_grad_false_stops_only_the_log_stds_path_through_the_mean()
     mean's precision weights only, so a loss of the mean alone sends them nothing."""
     obs = batch()
     kw = {"state_dependent_std": False, "log_std_init": -1.0}
-    exact, stopped = make(**kw), make(**kw, log_std_mean_grad=False)
-    with torch.no_grad():  # stds apart, gates apart: both paths into the log-stds carry a gradient
-        for p in (exact, stopped):
-            p.primitives["log_std"].pre.copy_(torch.linspace(-0.8, 0.8, K * A).view(K, A, 1))
-            linear_layers(p.gating["head"])[-1].bias.copy_(torch.linspace(-1.0, 1.0, K))
-    actions = exact.act(obs, {}).actions.detach()
-    grads = {}
-    for name, p in (("exact", exact), ("stopped", stopped)):
-        p.zero_grad(set_to_none=True)
-        ev = p.evaluate(obs, actions, {})
-        (ev.log_prob.mean() + 0.3 * ev.entropy.mean()).backward()
-        grads[name] = ({n: q.grad.clone() for n, q in p.named_parameters() if q.grad is not None},
-                       ev.log_prob.detach(), ev.entropy.detach())
-    ge, gs = grads["exact"][0], grads["stopped"][0]
-    torch.testing.assert_close(grads["exact"][1], grads["stopped"][1])
-    torch.testing.assert_close(grads["exact"][2], grads["stopped"][2])
+    exact, stopped, actions, ge, gs = _exact_and_stopped(obs, log_std_mean_grad=False)
     std_param = "primitives.log_std.pre"
     for n in ge:
         if n != std_param:
