@@ -399,6 +399,16 @@ def _exact_and_stopped(obs, **stop: bool):
     return exact, stopped, actions, grads[0], grads[1]
 
 
+def _reference_parts(like: MCPPolicy, obs):
+    """A fresh exact-gradient copy of ``like`` and, on ``obs``, its primitives' means ``[B, k, A]``, gates
+    ``[B, k, 1]`` and precisions ``1 / sigma^2``: the pieces of the product of Gaussians computed directly."""
+    ref = make(state_dependent_std=False, log_std_init=-1.0)
+    ref.load_state_dict(like.state_dict())
+    ref.zero_grad(set_to_none=True)
+    mu, log_std = ref.primitive_params(obs["state"])
+    return ref, mu, torch.sigmoid(ref.gating_logits(obs["state"], obs["goal"]))[..., None], torch.exp(-2.0 * log_std)
+
+
 def test_gating_std_grad_false_stops_only_the_gates_path_through_the_std() -> None:
     """``gating_std_grad=False``: the same distribution and the same primitive and critic gradients; the gating's
     gradient is that of a reference built from the numerical product rule with the weights detached in the
@@ -413,13 +423,7 @@ def test_gating_std_grad_false_stops_only_the_gates_path_through_the_std() -> No
 
     # The reference: MCP's product of Gaussians, computed directly (precision = sum w / sigma^2), weights detached
     # in the precision only.
-    ref = make(state_dependent_std=False, log_std_init=-1.0)
-    ref.load_state_dict(stopped.state_dict())
-    ref.zero_grad(set_to_none=True)
-    s, g = obs["state"], obs["goal"]
-    mu, log_std = ref.primitive_params(s)
-    w = torch.sigmoid(ref.gating_logits(s, g))[..., None]  # [B, k, 1]
-    inv_var = torch.exp(-2.0 * log_std)
+    ref, mu, w, inv_var = _reference_parts(stopped, obs)
     mean = (w * inv_var * mu).sum(1) / (w * inv_var).sum(1)
     std = (w.detach() * inv_var).sum(1).rsqrt()
     dist = Normal(mean, std)
@@ -442,7 +446,6 @@ def test_log_std_mean_grad_false_stops_only_the_log_stds_path_through_the_mean()
     the critic; the log-stds' gradient is that of the numerical product rule with the log-stds detached in the
     mean's precision weights only, so a loss of the mean alone sends them nothing."""
     obs = batch()
-    kw = {"state_dependent_std": False, "log_std_init": -1.0}
     exact, stopped, actions, ge, gs = _exact_and_stopped(obs, log_std_mean_grad=False)
     std_param = "primitives.log_std.pre"
     for n in ge:
@@ -450,13 +453,8 @@ def test_log_std_mean_grad_false_stops_only_the_log_stds_path_through_the_mean()
             torch.testing.assert_close(ge[n], gs[n], msg=n)
     assert not torch.allclose(ge[std_param], gs[std_param])
 
-    ref = make(**kw)  # the reference: the product of Gaussians, computed directly, log-stds detached in the mean
-    ref.load_state_dict(stopped.state_dict())
-    ref.zero_grad(set_to_none=True)
-    s, g = obs["state"], obs["goal"]
-    mu, log_std = ref.primitive_params(s)
-    w = torch.sigmoid(ref.gating_logits(s, g))[..., None]  # [B, k, 1]
-    inv_var = torch.exp(-2.0 * log_std)
+    # the reference: the product of Gaussians, computed directly, log-stds detached in the mean
+    ref, mu, w, inv_var = _reference_parts(stopped, obs)
     mean = (w * inv_var.detach() * mu).sum(1) / (w * inv_var.detach()).sum(1)
     dist = Normal(mean, (w * inv_var).sum(1).rsqrt())
     (dist.log_prob(actions).sum(-1).mean() + 0.3 * dist.entropy().sum(-1).mean()).backward()
