@@ -328,9 +328,8 @@ def _keep(arm: Arm, tasks: tuple[str, ...] | None) -> bool:
 def seed_items(graph: JobGraph, ids: dict[str, Any]) -> list[list[Any]]:
     """What one seed of an arm runs: every job id of it (run, pretraining, rollouts) with its config, source run
     and rollout parameters, not how it is obtained (a pretraining imported or trained is the same run)."""
-    return [[jid, graph.jobs[jid].config, graph.jobs[jid].init_from, graph.jobs[jid].extends,
-             graph.jobs[jid].rollout]
-            for jid in sorted({ids["run"], ids.get("pretrain"), *ids.get("rollouts", {}).values()} - {None})]
+    jids = sorted({ids["run"], ids.get("pretrain"), *ids.get("rollouts", {}).values()} - {None})
+    return [[jid, j.config, j.init_from, j.extends, j.rollout] for jid in jids for j in (graph.jobs[jid],)]
 
 
 def fingerprint_of(items_by_seed: Mapping[str, list[list[Any]]], seeds: Iterable[str]) -> str:

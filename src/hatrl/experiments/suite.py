@@ -92,7 +92,8 @@ def fingerprints(exps: Sequence[Experiment], scale: Scale, out: Path | None = No
     methods and variants and every task, at ``scale``: what :func:`merge_manifest` compares the arms of a manifest
     already there with. ``out``: a results directory whose manifests may hold arms of more seeds than
     ``scale`` has; the plan then covers those seeds too."""
-    seeds = max([scale.seeds, *(_recorded_seeds(out, e.name) for e in exps)] if out is not None else [scale.seeds])
+    recorded = [_recorded_seeds(out, e.name) for e in exps] if out is not None else []
+    seeds = max([scale.seeds, *recorded])
     every = tuple(dict.fromkeys(m for e in exps for m in (*e.methods, *e.variants)))
     graph, manifests = plan(list(exps), replace(scale, seeds=seeds), methods=every)
     return {m["experiment"]: {_series_key(s): {x: seed_items(graph, ids) for x, ids in s["seeds"].items()}
