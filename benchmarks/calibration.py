@@ -83,6 +83,10 @@ def _norm_g1(task: str = ANT, hat_method: dict | None = None, ppo: dict | None =
 CANDIDATE_KL_MAX = 2.0
 """DR's bound of every HAT candidate that does not name its own: the library default when they were defined (it is
 10 since findings item 11), so that each candidate means what its runs were made with."""
+CANDIDATE_DR_STD_GRAD = True
+"""Whether DR's gradient reaches the stds, for every HAT candidate that does not name its own: the library default
+when they were defined (findings item 21 measured the alternative), so that each candidate means what its runs were
+made with whatever HAT's default becomes."""
 
 _W2D_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 5.05e-5, "n_epochs": 20, "gamma": 0.99, "gae_lambda": 0.95,
             "clip_coef": 0.1, "max_grad_norm": 1.0, "vf_coef": 0.872, "ent_coef": 5.85e-4}
@@ -333,6 +337,9 @@ CANDIDATES: dict[str, dict] = {
     # DR's gradient on the means only (walker-w2d-sb3pol-ramp-drmean's question on the ant: at 2M the standard
     # scale's HAT composite is 1.4x as noisy as the flat policy and MCP's, calibration_noise.md)
     "ant-zoo-hat-norm-g1-kl10-drmean": _norm_g1(ANT, {"kl_max": 10.0, "dr_std_grad": False}),
+    # the same on the cheetah (ant-zoo-hat-norm-g1-kl10-drmean reached 110% of the flat policy at 1M, findings
+    # item 21), before it can be HAT's default
+    "cheetah-zoo-hat-norm-g1-kl10-drmean": _norm_g1(CHEETAH, {"kl_max": 10.0, "dr_std_grad": False}),
     # the primitives' log-stds by the std path only (walker-w2d-sb3pol-ramp-lsstd's question on the ant: its
     # composites' log-std gradient through the mean is ~4.8x that through the std at 2M, calibration_noise.md)
     "ant-zoo-hat-norm-g1-kl10-lsstd": _norm_g1(ANT, {"kl_max": 10.0},
@@ -391,8 +398,10 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
     rollout = int(c.get("ppo", {}).get("n_steps", 2048)) * int(c.get("train", {}).get("n_envs", 1))
     every = max(1, eval_every * 2048 // rollout)
     if preset != "flat":
-        # the candidates were defined when DR's default bound was 2 nats: they keep it unless they name theirs
-        ppo += ["--method-kwargs", json.dumps({"kl_max": CANDIDATE_KL_MAX, **c.get("hat_method", {})})]
+        # the candidates were defined when DR's default bound was 2 nats and its gradient reached the stds: they
+        # keep both unless they name theirs
+        ppo += ["--method-kwargs", json.dumps({"kl_max": CANDIDATE_KL_MAX, "dr_std_grad": CANDIDATE_DR_STD_GRAD,
+                                                    **c.get("hat_method", {})})]
     cmd = [sys.executable, "-m", "hatrl.cli", "train", "--task", c["task"], "--method", m, "--steps", str(steps),
            "--seed", str(seed), "--env-kwargs", json.dumps(c["env_kwargs"]), "--policy-kwargs", json.dumps(policy),
            "--eval-every", str(every), "--eval-episodes", "5", "--tensorboard", "false", "--quiet",

@@ -81,6 +81,20 @@ def test_the_standard_scales_walker_is_the_candidate_it_was_chosen_from(calibrat
         assert cfg["method_kwargs"].get("kl_max", 10.0) == cand["hat_method"]["kl_max"], method
 
 
+def test_a_candidate_keeps_the_regularizer_settings_of_its_time(calibration, tmp_path):
+    """HAT's defaults move (DR's bound 2 -> 10, findings item 11); a candidate that names no setting must still train
+    what its committed rows measured, and one that names its own gets it."""
+    def method_kwargs(cand):
+        cmd = calibration.train_cmd(cand, "hat", 0, 2048, 1, tmp_path / "r")
+        return json.loads(cmd[cmd.index("--method-kwargs") + 1])
+
+    assert method_kwargs("ant-zoo-hat-norm-g1") == {"kl_max": 2.0, "dr_std_grad": True}
+    assert method_kwargs("ant-zoo-hat-norm-g1-kl10") == {"kl_max": 10.0, "dr_std_grad": True}
+    assert method_kwargs("ant-zoo-hat-norm-g1-kl10-drmean") == {"kl_max": 10.0, "dr_std_grad": False}
+    flat = calibration.train_cmd("ant-zoo-hat-norm-g1", "flat", 0, 2048, 1, tmp_path / "r")
+    assert "--method-kwargs" not in flat
+
+
 def test_the_log_std_gradient_paths_measure_what_log_std_mean_grad_drops(calibration):
     """``--noise``'s last column: 0 with one primitive (the mean does not depend on its log-std), > 0 once the
     primitives' means and stds are apart, the policy's own setting left as it was; NaN for state-dependent stds."""
