@@ -50,7 +50,11 @@ defined once, here:
   (:func:`hatrl.distributions.softmax_entropy`), so its gradient is weak; ``"normalized"`` (entropy of
   ``w / sum w``, range ``[0, log k]``) is offered as a stronger alternative.
 * :data:`DEFAULT_DR_STD_GRAD` ``= True``: DR's gradient reaches the means and the stds, as the KL's does;
-  ``False`` makes diversity be bought by distinct means only.
+  ``False`` makes diversity be bought by distinct means only. **Measured, and kept** (``calibration.md``, findings
+  item 22; HAT at bound 10, 1M steps, the calibrated PPO): means only reached 9.2, 12.2 and 0.0 goals on
+  AntContinuousGoal (mean 7.1, 73% of the flat policy's 9.7) against the exact gradient's 6.6, 5.4 and
+  6.8; on HalfCheetahWall 0.4 walls (seed 0; exact 8.2) and on WalkerTerrain 0.4 slopes (seed 0; exact 1.0).
+  Better on two ant seeds, worse on every other seed measured: not a robust gain, so the paper's plain KL stays.
 """
 
 from __future__ import annotations
