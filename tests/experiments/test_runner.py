@@ -465,6 +465,23 @@ def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destin
     assert "exported 6 files" in capsys.readouterr().out
 
 
+def test_the_repository_commits_what_export_writes_and_ignores_the_sweep_directories():
+    """An export under results/ is what a clone rebuilds the report from: its runs' progress CSVs and configs must
+    not fall under the ignore rule meant for the top-level sweep directory (``runs/`` once matched them too)."""
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+
+    def ignored(rel: str) -> bool:
+        return subprocess.run(["git", "check-ignore", "-q", rel], cwd=root).returncode == 0
+
+    for rel in ("results/standard/runs/pretrain/T/m/2M/seed0/progress.csv",
+                "results/quick/runs/transfer/T/m/1M/from-S/seed0/config.json"):
+        assert not ignored(rel), rel
+    assert ignored("runs/standard/runs/pretrain/T/m/2M/seed0/progress.csv")
+    assert ignored("results/standard/runs/pretrain/T/m/2M/seed0/checkpoint.pt")
+
+
 def test_a_transfer_arm_evaluates_its_final_and_its_pretrained_policy(tmp_path):
     """The comparison's arms evaluate the final policy on the target and the pretrained one on the source task
     (``evaluate-source``); the report tabulates both."""
