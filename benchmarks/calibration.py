@@ -337,8 +337,8 @@ CANDIDATES: dict[str, dict] = {
     # DR's gradient on the means only (walker-w2d-sb3pol-ramp-drmean's question on the ant: at 2M the standard
     # scale's HAT composite is 1.4x as noisy as the flat policy and MCP's, calibration_noise.md)
     "ant-zoo-hat-norm-g1-kl10-drmean": _norm_g1(ANT, {"kl_max": 10.0, "dr_std_grad": False}),
-    # the same on the cheetah (ant-zoo-hat-norm-g1-kl10-drmean reached 110% of the flat policy at 1M, findings
-    # item 21), before it can be HAT's default
+    # the same on the cheetah (ant-zoo-hat-norm-g1-kl10-drmean's first two seeds reached 110% of the flat policy at
+    # 1M, findings item 21); with the ant's third seed it decided against it as HAT's default (item 22)
     "cheetah-zoo-hat-norm-g1-kl10-drmean": _norm_g1(CHEETAH, {"kl_max": 10.0, "dr_std_grad": False}),
     # the primitives' log-stds by the std path only (walker-w2d-sb3pol-ramp-lsstd's question on the ant: its
     # composites' log-std gradient through the mean is ~4.8x that through the std at 2M, calibration_noise.md)
@@ -400,8 +400,8 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
     if preset != "flat":
         # the candidates were defined when DR's default bound was 2 nats and its gradient reached the stds: they
         # keep both unless they name theirs
-        ppo += ["--method-kwargs", json.dumps({"kl_max": CANDIDATE_KL_MAX, "dr_std_grad": CANDIDATE_DR_STD_GRAD,
-                                                    **c.get("hat_method", {})})]
+        kwargs = {"kl_max": CANDIDATE_KL_MAX, "dr_std_grad": CANDIDATE_DR_STD_GRAD, **c.get("hat_method", {})}
+        ppo += ["--method-kwargs", json.dumps(kwargs)]
     cmd = [sys.executable, "-m", "hatrl.cli", "train", "--task", c["task"], "--method", m, "--steps", str(steps),
            "--seed", str(seed), "--env-kwargs", json.dumps(c["env_kwargs"]), "--policy-kwargs", json.dumps(policy),
            "--eval-every", str(every), "--eval-episodes", "5", "--tensorboard", "false", "--quiet",
