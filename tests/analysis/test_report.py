@@ -163,6 +163,38 @@ def test_report_tabulates_the_pretrained_policies_on_their_source_task(tmp_path)
     assert "| Scratch |" not in rep.split("on its source task")[1].split("\n\n")[1]  # no pretraining, no row
 
 
+def test_the_comparison_draws_the_skill_reached_beside_what_each_pretraining_reached(tmp_path):
+    """The skill figure's data are each arm's per-seed goals after the transfer and its pretraining's on the
+    source task; an arm without evaluations is left out, Scratch has no source values."""
+    from hatrl.analysis.report import skill_panels
+
+    out = tmp_path / "res"
+    write_experiment(out, "comparison", [
+        {"panel": "TransAntContinuousGoal", "label": "HAT", "finals": [900.0, 905.0],
+         "source": "AntContinuousGoal", "pretrain_finals": [950.0, 960.0],
+         "rollouts": {"evaluate": [_evaluation(1.0, 900.0, g) for g in (13.7, 17.9)],
+                      "evaluate-source": [_evaluation(1.0, 900.0, g) for g in (11.0, 19.0)]}},
+        {"panel": "TransAntContinuousGoal", "label": "Scratch", "finals": [500.0, 505.0],
+         "rollouts": {"evaluate": [_evaluation(1.0, 900.0, g) for g in (6.9, 13.7)]}},
+        {"panel": "TransAntContinuousGoal", "label": "MCP", "finals": [500.0, 505.0]},
+    ], seeds=2)
+    exp = next(e for e in load_results(out) if e.name == "comparison")
+    [(panel, measure, arms)] = skill_panels([(p, [s for s in exp.series if s.panel == p]) for p in exp.panels()])
+    assert (panel, measure) == ("TransAntContinuousGoal", "goals reached")
+    assert [(a.label, a.target, a.source) for a in arms] == [("HAT", (13.7, 17.9), (11.0, 19.0)),
+                                                           ("Scratch", (6.9, 13.7), ())]
+    assert main(["report", str(out)]) == 0
+    rep = (out / "report.md").read_text()
+    assert "](figures/comparison_skill.png)" in rep
+    assert (out / "figures/comparison_skill.png").stat().st_size > 1000
+    # without any deterministic evaluation there is no skill figure (the return curves stay)
+    out2 = tmp_path / "res2"
+    write_experiment(out2, "comparison", [{"panel": "TransAntContinuousGoal", "label": "HAT", "finals": [1.0]}],
+                     seeds=1)
+    assert main(["report", str(out2)]) == 0
+    assert "comparison_skill" not in (out2 / "report.md").read_text()
+
+
 def test_ablation_tabulates_evaluations_claims_on_task_reward_and_each_variants_pretraining(tmp_path):
     out = tmp_path / "res"
     ev = lambda prog: [_evaluation(p, 900.0, 0.0) for p in prog]  # noqa: E731

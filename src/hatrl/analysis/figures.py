@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -90,6 +91,53 @@ def plot_curves(panels: Sequence[tuple[str, Sequence[Series]]], out_base: Path, 
             ax.legend(fontsize=8)
     fig.suptitle("EMA-smoothed return: mean over seeds, " +
                  ("min-max band" if band == "minmax" else "95% bootstrap CI of the mean"), fontsize=10)
+    return save(fig, out_base)
+
+
+@dataclass(frozen=True)
+class SkillArm:
+    """One arm of :func:`plot_skill`: its label and, per seed, its skill measure after the transfer and that of
+    the pretrained policy it started from on the source task (empty: no pretraining, as Scratch)."""
+
+    label: str
+    target: tuple[float, ...]
+    source: tuple[float, ...] = ()
+
+
+def plot_skill(panels: Sequence[tuple[str, str, Sequence[SkillArm]]], out_base: Path) -> list[Path]:
+    """One axes per ``(title, measure label, arms)`` panel: each arm's skill measure on the target task (one
+    filled dot per seed, the mean and its 95% bootstrap CI as a bar), beside the skill of its pretrained policies
+    on the source task (open dots, mean as a tick), so the return curves' reader sees what was transferred and
+    what was reached. Panels without an arm with a value are left out; with none anywhere, an empty axes says so."""
+    from hatrl.analysis.stats import Summary
+
+    panels = [(t, m, [a for a in arms if a.target]) for t, m, arms in panels]
+    panels = [p for p in panels if p[2]] or [("no deterministic evaluations yet", "", [])]
+    fig, axes = _grid(len(panels), width=max(5.0, 1.0 + 0.9 * max(len(p[2]) for p in panels)))
+    rng = np.random.default_rng(0)  # the dots' jitter only: the same figure for the same results
+    for ax, (title, measure, arms) in zip(axes.flat, panels, strict=False):
+        for i, a in enumerate(arms):
+            c = color(a.label, i)
+            t = Summary.of(a.target)
+            ax.bar(i + 0.12, t.mean, width=0.36, color=c, alpha=0.35)
+            if t.n > 1:
+                ax.errorbar(i + 0.12, t.mean, yerr=[[t.mean - t.ci_lo], [t.ci_hi - t.mean]], color=c,
+                            capsize=4, linewidth=1.5)
+            ax.plot(i + 0.12 + rng.uniform(-0.08, 0.08, t.n), t.values, "o", color=c, markersize=5)
+            if a.source:
+                s = Summary.of(a.source)
+                ax.plot(i - 0.22 + rng.uniform(-0.05, 0.05, s.n), s.values, "o", mfc="none", color=c,
+                        markersize=5)
+                ax.plot([i - 0.32, i - 0.12], [s.mean, s.mean], color=c, linewidth=1.5)
+        ax.set_xticks(range(len(arms)), [a.label for a in arms], rotation=20, ha="right", fontsize=8)
+        ax.set_title(title)
+        ax.set_ylabel(f"{measure} per episode" if measure else "")
+        ax.set_ylim(bottom=min(0.0, *(v for a in arms for v in (*a.target, *a.source))))
+        ax.grid(alpha=0.3, axis="y")
+        if not arms:
+            ax.text(0.5, 0.5, "no deterministic evaluations yet", transform=ax.transAxes, ha="center")
+    fig.suptitle("Deterministic evaluation: after the transfer on the target task (filled: seeds; bar: mean, 95% "
+                 "CI)\nand the pretrained policy on its source task (open: seeds; tick: mean)", fontsize=9)
     return save(fig, out_base)
 
 

@@ -95,6 +95,23 @@ def eval_summaries(s: Series, kind: str = "evaluate") -> dict[str, Summary]:
     return out
 
 
+def skill_panels(panels: list[tuple[str, list[Series]]]) -> list[tuple[str, str, list[fg.SkillArm]]]:
+    """Per panel, its task's skill measure (:data:`~hatrl.analysis.results.PROGRESS_KEYS`, the first one its
+    arms' deterministic evaluations have) and, per arm that has it, the per-seed values after the transfer and
+    of its pretrained policies on the source task (:func:`hatrl.analysis.figures.plot_skill`'s input)."""
+    out = []
+    for panel, series in panels:
+        evals = [(s, eval_summaries(s), eval_summaries(s, "evaluate-source")) for s in series]
+        measures = [k for _, e, _ in evals for k in e if k not in ("return", "task reward")]
+        if not measures:
+            out.append((panel, "", []))
+            continue
+        m = measures[0]
+        out.append((panel, m, [fg.SkillArm(s.label, e[m].values, src[m].values if m in src else ())
+                               for s, e, src in evals if m in e]))
+    return out
+
+
 def eval_table(series: list[Series], x_name: str | None = None, kind: str = "evaluate") -> str | None:
     """Markdown table of the deterministic evaluations (``kind`` rollouts: ``evaluate`` of the final policies,
     ``evaluate-source`` of the pretrained ones on their source tasks); None when there are none."""
@@ -224,6 +241,10 @@ def comparison(exp: ExperimentResults, fig_dir: Path) -> Section:
     if pre:
         _fig(sec, "Pretraining on the source tasks (what each transfer starts from)",
              fg.plot_curves(pre, fig_dir / "comparison_pretraining", runs="pretrain"))
+    skill = skill_panels(panels)
+    if any(arms for _, _, arms in skill):
+        _fig(sec, "The skill reached on the target tasks, beside what each pretraining reached on its source task",
+             fg.plot_skill(skill, fig_dir / "comparison_skill"))
     _result_tables(sec, exp.series, sources=[s for _, ss in pre for s in ss])
     for panel, series in panels:
         for s in series:
