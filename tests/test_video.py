@@ -40,6 +40,50 @@ def test_video_decodes_with_the_expected_frames_and_size(ant_run, tmp_path, caps
     assert "wrote" in capsys.readouterr().out and (ant_run / "eval.json").exists()
 
 
+def test_an_evaluation_cut_from_its_kth_episode_runs_the_ones_before_whole(ant_run):
+    """``run_episodes(cut_from=k)``: the episodes before the k-th run whole, so the k-th starts where it starts in
+    the uncut evaluation (what a video of an evaluation's median episode relies on), and only it is cut."""
+    from hatrl.evaluation import run_episodes
+    from hatrl.runs import load_checkpoint, read_config
+    from hatrl.train import build
+
+    def steps(**kw):
+        engine, envs = build(read_config(ant_run), n_envs=1, vector="sync")
+        st = load_checkpoint(ant_run)["engine"]
+        engine.policy.load_state_dict(st["policy"])
+        engine.obs_norm.load_state_dict(st["obs_norm"])
+        seen = []
+        res = run_episodes(engine, envs, 2, 3, True, on_step=lambda e, t, r, info, end: seen.append((e, t, r)),
+                           **kw)
+        envs.close()
+        return res, seen
+
+    whole, seen_whole = steps()
+    cut, seen_cut = steps(max_steps=6, cut_from=1)
+    first = [x for x in seen_whole if x[0] == 0]
+    assert len(first) > 6 and [x for x in seen_cut if x[0] == 0] == first  # episode 1 whole, step for step
+    assert cut["returns"][0] == whole["returns"][0]
+    assert [x for x in seen_cut if x[0] == 1] == [x for x in seen_whole if x[0] == 1][:7]  # episode 2: its start
+    # cut everywhere (the default cut_from 0): the first episode stops at 6 steps and the second starts elsewhere
+    early, seen_early = steps(max_steps=6)
+    assert [x for x in seen_early if x[0] == 0] == first[:7]
+
+
+def test_the_video_of_the_kth_episode_is_that_episode_of_the_evaluation(ant_run, tmp_path, capsys):
+    import imageio.v2 as imageio
+
+    args = ["evaluate", str(ant_run), "--episodes", "1", "--video-steps", "4", "--video-size", "64x48"]
+    assert main([*args, "--video", str(tmp_path / "k2.gif"), "--video-first-episode", "2"]) == 0
+    assert main([*args, "--video", str(tmp_path / "k1.gif")]) == 0
+    k2, k1 = imageio.mimread(tmp_path / "k2.gif"), imageio.mimread(tmp_path / "k1.gif")
+    assert len(k2) == len(k1) == 4  # one episode, cut at 4 steps, not the whole first one
+    assert any((a != b).any() for a, b in zip(k1, k2, strict=True))  # another episode (its label, its start)
+    capsys.readouterr()
+    assert main([*args, "--video", str(tmp_path / "k0.gif"), "--video-first-episode", "0"]) == 2
+    assert "--video-first-episode 0: episodes count from 1" in capsys.readouterr().err
+    assert not (tmp_path / "k0.gif").exists()
+
+
 def test_bad_video_arguments_fail_before_the_evaluation(ant_run, tmp_path, capsys):
     assert main(["evaluate", str(ant_run), "--video", str(tmp_path / "clip.avi")]) == 2
     assert "name the file .mp4 or .gif" in capsys.readouterr().err

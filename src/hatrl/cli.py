@@ -146,6 +146,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         if Path(args.video).suffix not in FORMATS:  # before the episodes run, not after
             raise ConfigError(f"--video {args.video}: name the file .mp4 or .gif")
         check_writer_installed()
+        if args.video_first_episode < 1:
+            raise ConfigError(f"--video-first-episode {args.video_first_episode}: episodes count from 1")
     if args.env_kwargs is not None and args.task is None:
         raise ConfigError("--env-kwargs needs --task (the run's own task keeps its own keywords)")
     env_kwargs = args.env_kwargs
@@ -166,7 +168,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         width, height = _size(args.video_size)
         v = record_video(args.run_dir, args.video, episodes=args.video_episodes, max_steps=args.video_steps,
                          fps=args.fps, width=width, height=height, seed=args.seed,
-                         deterministic=not args.stochastic, shadows=args.shadows)
+                         deterministic=not args.stochastic, shadows=args.shadows,
+                         first_episode=args.video_first_episode - 1)
         print(f"wrote {v['path']}: {v['frames']} frames, {v['width']}x{v['height']} at {v['fps']} fps")
     return 0
 
@@ -279,6 +282,9 @@ def make_parser() -> argparse.ArgumentParser:
                    help="also render the policy's episodes (the same seeds) into PATH: .mp4 or .gif")
     v.add_argument("--video-episodes", type=int, default=1, help="episodes in the video (default: 1)")
     v.add_argument("--video-steps", type=int, default=None, help="cut each episode after this many steps")
+    v.add_argument("--video-first-episode", type=int, default=1, metavar="K",
+                   help="start the video at the K-th episode of the evaluation (the ones before run whole, "
+                        "unrendered; default: 1)")
     v.add_argument("--fps", type=int, default=None, help="frame rate (default: real time, at most 50 for GIF)")
     v.add_argument("--video-size", default="480x360", help="WIDTHxHEIGHT in pixels (default: 480x360)")
     v.add_argument("--shadows", action="store_true", help="render shadows and reflections (~6x slower)")

@@ -110,11 +110,14 @@ def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0, dete
 
 
 def run_episodes(engine: PPO, envs: Any, episodes: int, seed: int, deterministic: bool,
-                 max_steps: int | None = None, on_step: Callable[..., None] | None = None) -> dict[str, Any]:
+                 max_steps: int | None = None, on_step: Callable[..., None] | None = None,
+                 cut_from: int = 0) -> dict[str, Any]:
     """``episodes`` episodes of ``engine``'s policy (its mean action when ``deterministic``) on the one-env
     vector env ``envs``, reset with ``seed``, through the engine's observation normalizer (read only).
 
-    ``max_steps`` cuts every episode after that many steps (the next starts from a reset). ``on_step(episode,
+    ``max_steps`` cuts every episode from the ``cut_from``-th (0-based) on after that many steps (the next starts
+    from a reset); the episodes before it run whole, as an evaluation's, so that episode ``cut_from`` is the one
+    ``hatrl evaluate`` with this ``seed`` runs at that place. ``on_step(episode,
     t, episode_return, info, end)`` is called at every episode's start (``t`` 0, ``info`` empty) and after every
     step (``info``: env 0's scalar info; ``end``: the episode ended or was cut, and the env has already reset).
 
@@ -150,7 +153,7 @@ def run_episodes(engine: PPO, envs: Any, episodes: int, seed: int, deterministic
             for k, v in step_info.items():
                 if k.startswith("reward_"):
                     ep_terms[k] = ep_terms.get(k, 0.0) + v
-            if max_steps is not None and ep_len >= max_steps and not end[0]:
+            if max_steps is not None and ep_len >= max_steps and not end[0] and len(returns) >= cut_from:
                 raw, _ = envs.reset()  # cut: the next episode starts fresh, as after an end
                 end = np.ones_like(end)
             state = policy.reset_state(step.state, torch.from_numpy(end)) if step.state else step.state

@@ -90,23 +90,28 @@ def _writer(path: Path, fps: int) -> Any:
 
 def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, max_steps: int | None = None,
                  fps: int | None = None, width: int = 480, height: int = 360, seed: int = 0,
-                 deterministic: bool = True, shadows: bool = False, max_fps: float | None = None) -> dict[str, Any]:
+                 deterministic: bool = True, shadows: bool = False, max_fps: float | None = None,
+                 first_episode: int = 0) -> dict[str, Any]:
     """Render ``episodes`` episodes (each cut at ``max_steps`` steps if given) of the policy of ``run_dir`` into
-    ``path`` (``.mp4`` or ``.gif``); returns ``{"path", "frames", "fps", "width", "height", "episodes", "every"}``.
+    ``path`` (``.mp4`` or ``.gif``); returns ``{"path", "frames", "fps", "width", "height", "episodes",
+    "first_episode", "every"}``.
 
     ``fps`` defaults to the task's real-time rate (1/dt: 20 for the ant and the cheetah, 125 for the walker),
     capped at 50 for GIFs (browsers slow down faster GIFs). ``max_fps``: where the real-time rate is higher,
     only every ``every``-th step is drawn (the smallest ``every`` that brings the rate to ``max_fps`` or below),
     and ``fps`` defaults to the rate that still plays in real time: a lighter file, rendered faster. The
-    episodes are those of ``hatrl evaluate`` with the same ``seed``. ``shadows`` False (default) turns MuJoCo's
-    shadows and reflections off: software rendering (Mesa's llvmpipe, what ``MUJOCO_GL=egl`` gives on a machine
-    without a GPU) is then about 6x faster per frame, and the robot is as easy to see. Raises
+    episodes are those of ``hatrl evaluate`` with the same ``seed``, from its ``first_episode``-th (0-based; the
+    ones before run whole and unrendered, so the video shows e.g. the median episode of an evaluation).
+    ``shadows`` False (default) turns MuJoCo's shadows and reflections off: software rendering (Mesa's llvmpipe,
+    what ``MUJOCO_GL=egl`` gives on a machine without a GPU) is then about 6x faster per frame, and the robot is
+    as easy to see. Raises
     :class:`RenderError` with a clear message when MuJoCo cannot render."""
     path = Path(path)
     if path.suffix not in FORMATS:
         raise ConfigError(f"--video {path}: name the file .mp4 or .gif")
-    if episodes < 1 or (max_steps is not None and max_steps < 1) or width < 16 or height < 16:
-        raise ConfigError("video episodes and steps must be >= 1, width and height >= 16 pixels")
+    if episodes < 1 or (max_steps is not None and max_steps < 1) or width < 16 or height < 16 or first_episode < 0:
+        raise ConfigError("video episodes and steps must be >= 1, the first episode's index >= 0, width and "
+                          "height >= 16 pixels")
     check_writer_installed()
     os.environ.setdefault("MUJOCO_GL", "egl")  # read when mujoco is first imported: the CLI sets it earlier
 
@@ -131,8 +136,8 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
 
     def frame(episode: int, t: int, ret: float, info: dict[str, Any], end: bool) -> None:
         nonlocal writer, frames
-        if end or t % every:  # end: the env has reset already, the next frame is the next episode's first
-            return
+        if end or t % every or episode < first_episode:  # end: the env has reset already, the next frame is
+            return  # the next episode's first
         try:
             image = _render(env, u, family, first=frames == 0, shadows=shadows)
         except Exception as e:  # GL context errors come as several types (mujoco.FatalError, ...)
@@ -144,7 +149,8 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
         if writer is None:
             writer = _writer(path, fps)
         image = _overlay(image, [
-            f"{cfg.method} on {cfg.task.split('/')[-1]}  episode {episode + 1}/{episodes}",
+            f"{cfg.method} on {cfg.task.split('/')[-1]}  episode {episode + 1}"
+            + (f"/{episodes}" if first_episode == 0 else f" ({episode - first_episode + 1}/{episodes})"),
             f"step {t}  return {ret:.0f}", _measure(info, family)])
         writer.append_data(_few_colors(image) if path.suffix == ".gif" else image)
         frames += 1
@@ -153,7 +159,8 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
         engine.policy.load_state_dict(ckpt["engine"]["policy"])
         engine.obs_norm.load_state_dict(ckpt["engine"]["obs_norm"])
         path.parent.mkdir(parents=True, exist_ok=True)
-        run_episodes(engine, envs, episodes, seed, deterministic, max_steps=max_steps, on_step=frame)
+        run_episodes(engine, envs, first_episode + episodes, seed, deterministic, max_steps=max_steps,
+                     on_step=frame, cut_from=first_episode)
         if writer is not None:
             writer.close()
     except BaseException:
@@ -164,7 +171,7 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
     finally:
         envs.close()
     return {"path": str(path), "frames": frames, "fps": fps, "width": width, "height": height,
-            "episodes": episodes, "every": every}
+            "episodes": episodes, "first_episode": first_episode, "every": every}
 
 
 def _drop_quietly(e: BaseException) -> None:

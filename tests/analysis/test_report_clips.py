@@ -12,7 +12,7 @@ import shutil
 import pytest
 from synth import write_experiment
 
-from hatrl.analysis.clips import CLIP_FPS, pick_seeds, seed_measure
+from hatrl.analysis.clips import CLIP_FPS, median_episode, pick_seeds, seed_measure
 from hatrl.analysis.results import load_results
 from hatrl.cli import main
 from tests.conftest import tiny_config
@@ -25,6 +25,8 @@ PANEL = "AntContinuousGoal"
 GOALS = {"HAT": [0.4, 1.2, 0.8], "MCP": [0.2, 0.2]}
 """Goals reached per seed in each arm's (synthetic) evaluation: HAT's best is seed 1, its median seed 2; MCP's
 two seeds tie, the lower seed is the best and the other the median."""
+RETURNS = {("HAT", 2): [5.0, 1.0, 3.0]}
+"""Episode returns of an evaluation (the others list none): HAT seed 2's median episode is its third."""
 
 
 # ------------------------------------------------------------------------------------------------ the picks
@@ -48,10 +50,19 @@ def test_pick_seeds_breaks_ties_by_the_tiebreak_then_by_the_lower_seed():
     assert pick_seeds(dict(reversed(list(goals.items())))) == (0, 2)
 
 
-def _ev(goals: float) -> dict:
+def _ev(goals: float, returns: list[float] | None = None) -> dict:
     return {"return_mean": 100.0, "episodes": 5, "length_mean": 1000.0,
             "reward_terms_mean": {"reward_progress": 1.0, "reward_survive": 99.0},
-            "info_at_end_mean": {"goals_reached": goals}}
+            "info_at_end_mean": {"goals_reached": goals}, **({"returns": returns} if returns else {})}
+
+
+def test_the_median_episode_by_return_is_the_worse_middle_one_and_the_first_without_returns():
+    assert median_episode({"returns": [936.0, 2448.0, 2041.0, 2486.0, 2321.0, 2164.0, 2356.0, 2285.0, 2641.0,
+                                       2665.0]}) == 4  # ranked 9 8 3 1 6 4 7 5 2 0: rank 5 is 2321 (episode 5)
+    assert median_episode({"returns": [1.0, 3.0, 2.0]}) == 2
+    assert median_episode({"returns": [2.0, 2.0, 1.0, 2.0]}) == 3  # ties: the earlier episode ranks first
+    assert median_episode({"returns": [7.0]}) == 0
+    assert median_episode({"returns": []}) == 0 and median_episode({}) == 0 and median_episode(None) == 0
 
 
 def test_seeds_are_ranked_by_the_progress_measure_where_every_seed_has_it_else_by_the_final_return(tmp_path):
@@ -78,7 +89,7 @@ def _manifest(out, runs: dict[str, list[str]]) -> None:
         for s, rid in enumerate(ids):
             jid = f"rollouts/evaluate/{rid}"
             (out / jid).mkdir(parents=True)
-            (out / jid / "rollout.json").write_text(json.dumps(_ev(GOALS[label][s])))
+            (out / jid / "rollout.json").write_text(json.dumps(_ev(GOALS[label][s], RETURNS.get((label, s)))))
             seeds[str(s)] = {"run": rid, "pretrain": None, "rollouts": {"evaluate": jid}}
         series.append({"panel": PANEL, "label": label, "method": label.lower(), "target": PANEL, "x": None,
                        "seeds": seeds})
@@ -143,9 +154,12 @@ def test_clips_of_the_best_and_median_seeds_decode_and_are_linked_from_the_repor
     clips = rep.split("### Clips")[1]
     links = re.findall(r"!\[([^\]]+)\]\(([^)]+\.gif)\)", clips)
     assert [path for _, path in links] == EXPECTED  # relative to report.md, which sits in the results directory
-    assert links[0][0] == "HAT, best: seed 1, goals reached 1.20"
-    assert "*MCP, median: seed 1, goals reached 0.20*" in clips
-    assert "by goals reached" in clips and f"first {STEPS} steps" in clips
+    assert links[0][0] == "HAT, best: seed 1, goals reached 1.20; episode 1"
+    assert "*HAT, median: seed 2, goals reached 0.80; episode 3*" in clips  # its median episode by return
+    assert "*MCP, median: seed 1, goals reached 0.20; episode 1*" in clips
+    assert "by goals reached" in clips and f"first {STEPS} steps of the seed's median evaluation episode" in clips
+    index = json.loads((rendered / "clips" / "index.json").read_text())
+    assert index[EXPECTED[1]]["episode"] == 2 and index[EXPECTED[0]]["episode"] == 0
     assert rep.index("### Clips") > rep.index("| method | mean |")  # in the experiment's section, after its tables
 
 
@@ -166,11 +180,26 @@ def test_a_second_report_keeps_the_clips_and_renders_only_what_a_newer_checkpoin
     os.utime(ckpt, (later, later))  # the run was trained on after its clip was made
     assert main(["report", str(out), *CLIP_ARGS]) == 0
     assert calls == [out / "runs" / "hat" / "seed2"] and _gifs(out) == EXPECTED
+    # the seed's evaluation was rerun and its median episode is another: that clip again, of the new episode
+    os.utime(ckpt, (later - 3600, later - 3600))  # (back to before its clip, which the mtimes would redo again)
+    firsts = []
+    monkeypatch.setattr(hatrl.video, "record_video", lambda run, path, **kw: (calls.append(run), firsts.append(
+        kw["first_episode"]), record(run, path, **kw))[2])
+    ro = out / "rollouts" / "evaluate" / "runs" / "hat" / "seed0" / "rollout.json"
+    ro.write_text(json.dumps(_ev(GOALS["HAT"][0], [1.0, 2.0])))
+    calls.clear()
+    assert main(["report", str(out), *CLIP_ARGS]) == 0
+    assert calls == [] and firsts == []  # seed 0 is neither the best nor the median: no clip of it
+    ro = out / "rollouts" / "evaluate" / "runs" / "hat" / "seed2" / "rollout.json"
+    ro.write_text(json.dumps(_ev(GOALS["HAT"][2], [1.0, 2.0])))  # median episode now the first (worse middle)
+    assert main(["report", str(out), *CLIP_ARGS]) == 0
+    assert calls == [out / "runs" / "hat" / "seed2"] and firsts == [0]
     # other settings: every clip again (not rendered here: only counted)
+    calls.clear()
     monkeypatch.setattr(hatrl.video, "record_video", lambda run, path, **kw: (calls.append(run), path.write_bytes(
         b"GIF89a"))[0])
     assert main(["report", str(out), "--clips", "--clip-steps", "3", "--clip-size", f"{W}x{H}", "--quiet"]) == 0
-    assert len(calls) == 5
+    assert len(calls) == len(EXPECTED)
 
 
 def test_a_run_without_a_checkpoint_is_listed_as_not_rendered(rendered, tmp_path):

@@ -9,8 +9,11 @@ and even seed counts are settled. Which arms: every series with a target task (t
 ablation's random-weights arms have none (they are pretrained primitives, not a policy on a task).
 
 What a clip shows: :func:`hatrl.video.record_video` of the run's final policy, deterministic, the first
-``steps`` steps of the first of ``hatrl evaluate``'s episodes (seed 0, the one the experiments' evaluations start
-with), in real time at :data:`CLIP_FPS` frames per second.
+``steps`` steps of the seed's **median episode** of its evaluation (by return, :func:`median_episode`: the
+experiments' evaluations are ``hatrl evaluate``'s episodes from seed 0, and the ones before the median run
+unrendered, so the clip is that very episode), in real time at :data:`CLIP_FPS` frames per second. The median
+episode and not the first: one seed's episodes differ (a standard-scale HAT seed that reaches 13.7 goals per
+episode stands still in its first), and a clip should show what the number means.
 
 Rendering costs seconds per clip on a CPU (software OpenGL), so it is opt-in, and a clip is rendered again only
 when its run's checkpoint is newer than it or the clip settings changed (``DIR/clips/index.json`` records them);
@@ -58,6 +61,8 @@ class Clip:
     """What the seeds were ranked by: a progress measure's label (``goals reached``) or ``final return``."""
     value: float
     path: str
+    episode: int = 0
+    """The evaluation episode shown (0-based): the seed's median by return (:func:`median_episode`)."""
     """Relative to the results directory (POSIX), as the report links it."""
     skipped: str = ""
     """Why it was not rendered (:data:`NO_CHECKPOINT`, a broken checkpoint's error); empty when it was."""
@@ -85,6 +90,17 @@ def pick_seeds(values: dict[int, float], tiebreak: dict[int, float] | None = Non
 
     ranked = sorted(values, key=key)
     return ranked[0], ranked[len(ranked) // 2]
+
+
+def median_episode(rollout: dict[str, Any] | None) -> int:
+    """The median episode (0-based) of an evaluation by its episode ``returns``: ranked best first (equal returns:
+    the earlier episode first), the one at rank ``n // 2``, the worse of the middle two for an even count, as
+    :func:`pick_seeds`. 0 when the evaluation lists no returns."""
+    returns = [float(r) for r in (rollout or {}).get("returns", [])]
+    if not returns:
+        return 0
+    ranked = sorted(range(len(returns)), key=lambda i: (math.isnan(returns[i]), -returns[i], i))
+    return ranked[len(ranked) // 2]
 
 
 def seed_measure(s: Series) -> tuple[str, dict[int, float], dict[int, float]]:
@@ -122,9 +138,10 @@ def plan_clips(exp: ExperimentResults) -> list[Clip]:
             stem += f"-{_slug(s.label)}"
         stems.add(stem)
         picks = [("best", best), ("median", median)] if best != median else [("best, median", best)]
+        evs = s.rollouts.get("evaluate", {})
         for pick, seed in picks:
             clips.append(Clip(s, pick, seed, measure, values[seed],
-                              f"{stem}_{pick.split(',')[0]}_seed{seed}.gif"))
+                              f"{stem}_{pick.split(',')[0]}_seed{seed}.gif", median_episode(evs.get(seed))))
     return clips
 
 
@@ -157,15 +174,15 @@ def render_clips(out: Path, clips: list[Clip], steps: int = CLIP_STEPS, size: tu
         stale.unlink(missing_ok=True)
     index = _read_index(root)
     settings = {"steps": steps, "width": size[0], "height": size[1], "fps": CLIP_FPS}
-    done: dict[str, Path] = {}  # run id -> a clip of it valid now (rendered or kept), to copy for another experiment
+    done: dict[tuple[str, int], Path] = {}  # (run id, episode) -> a clip valid now, to copy for another experiment
     todo = []
     for c in clips:
         path, ckpt = out / c.path, out / c.run_id / CHECKPOINT
         entry = index.get(c.path, {})
-        fresh = path.exists() and entry.get("run") == c.run_id and entry.get("settings") == settings and (
-            not ckpt.exists() or ckpt.stat().st_mtime <= path.stat().st_mtime)
+        fresh = path.exists() and entry.get("run") == c.run_id and entry.get("settings") == settings and \
+            entry.get("episode", 0) == c.episode and (not ckpt.exists() or ckpt.stat().st_mtime <= path.stat().st_mtime)
         if fresh:
-            done.setdefault(c.run_id, path)
+            done.setdefault((c.run_id, c.episode), path)
         elif not ckpt.exists():
             c.skipped = NO_CHECKPOINT
         else:
@@ -175,7 +192,7 @@ def render_clips(out: Path, clips: list[Clip], steps: int = CLIP_STEPS, size: tu
         for i, (c, path) in enumerate(todo, start=1):
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = _tmp(path)
-            copy = done.get(c.run_id)
+            copy = done.get((c.run_id, c.episode))
             if log is not None:
                 log(f"clip {i}/{len(todo)}: {c.path}" + (f" (a copy of {copy.relative_to(out)})" if copy else ""))
             try:
@@ -183,7 +200,7 @@ def render_clips(out: Path, clips: list[Clip], steps: int = CLIP_STEPS, size: tu
                     shutil.copyfile(copy, tmp)
                 else:
                     record_video(out / c.run_id, tmp, max_steps=steps, width=size[0], height=size[1],
-                                 max_fps=CLIP_FPS)
+                                 max_fps=CLIP_FPS, first_episode=c.episode)
                 tmp.replace(path)
             except RenderError as e:
                 error = str(e)
@@ -193,8 +210,8 @@ def render_clips(out: Path, clips: list[Clip], steps: int = CLIP_STEPS, size: tu
                 continue
             finally:
                 tmp.unlink(missing_ok=True)
-            done.setdefault(c.run_id, path)
-            index[c.path] = {"run": c.run_id, "settings": settings}
+            done.setdefault((c.run_id, c.episode), path)
+            index[c.path] = {"run": c.run_id, "settings": settings, "episode": c.episode}
         if error is None:  # clips of earlier picks (a seed finished since, and the median moved): linked nowhere
             wanted = {c.path for c in clips}
             for rel in [k for k in index if k not in wanted]:
@@ -215,7 +232,7 @@ def render_clips(out: Path, clips: list[Clip], steps: int = CLIP_STEPS, size: tu
 
 def _caption(c: Clip) -> str:
     value = f"{c.value:.1f}" if c.measure == "final return" else f"{c.value:.2f}"
-    return f"{c.series.label}, {c.pick}: seed {c.seed}, {c.measure} {value}"
+    return f"{c.series.label}, {c.pick}: seed {c.seed}, {c.measure} {value}; episode {c.episode + 1}"
 
 
 def _arm(s: Series) -> str:
@@ -241,8 +258,10 @@ def clips_markdown(clips: list[Clip], steps: int = CLIP_STEPS, error: str | None
     lines += [f"Each arm's best and median seed by {measures} (as in the tables above; ties go to the higher "
               "final return, then to the lower seed; the median of an even number of seeds is the worse of the "
               "middle two). A clip shows the final policy, deterministic: "
-              f"the first {steps} steps of its first evaluation episode (seed 0), in real time at {CLIP_FPS} "
-              "frames per second. Rendered by `hatrl report --clips`.", "", "| arm | best | median |", "|---|---|---|"]
+              f"the first {steps} steps of the seed's median evaluation episode by return (the worse of the "
+              "middle two for an even count; the episodes of `hatrl evaluate` from seed 0, the ones before it "
+              f"unrendered), in real time at {CLIP_FPS} frames per second. Rendered by `hatrl report --clips`.", "",
+              "| arm | best | median |", "|---|---|---|"]
     by_arm: dict[int, list[Clip]] = {}
     for c in clips:
         by_arm.setdefault(id(c.series), []).append(c)
