@@ -91,6 +91,10 @@ def test_bad_video_arguments_fail_before_the_evaluation(ant_run, tmp_path, capsy
                  "--video-size", "big"]) == 2
     assert "WIDTHxHEIGHT" in capsys.readouterr().err
     assert not (tmp_path / "clip.avi").exists() and not (tmp_path / "c.gif").exists()
+    (ant_run / "eval.json").unlink(missing_ok=True)
+    assert main(["evaluate", str(ant_run), "--episodes", "1", "--video-steps", "5", "--shadows"]) == 2
+    assert "--video-steps, --shadows set the video: add --video PATH" in capsys.readouterr().err
+    assert not (ant_run / "eval.json").exists()  # refused before the evaluation
 
 
 def test_without_imageio_one_clear_error_before_the_evaluation(ant_run, tmp_path, capsys, monkeypatch):

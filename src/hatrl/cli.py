@@ -148,6 +148,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         check_writer_installed()
         if args.video_first_episode < 1:
             raise ConfigError(f"--video-first-episode {args.video_first_episode}: episodes count from 1")
+    else:
+        given = [flag for flag, value, default in (
+            ("--video-episodes", args.video_episodes, 1), ("--video-steps", args.video_steps, None),
+            ("--video-first-episode", args.video_first_episode, 1), ("--fps", args.fps, None),
+            ("--video-size", args.video_size, "480x360"), ("--shadows", args.shadows, False)) if value != default]
+        if given:
+            raise ConfigError(f"{', '.join(given)} set the video: add --video PATH")
     if args.env_kwargs is not None and args.task is None:
         raise ConfigError("--env-kwargs needs --task (the run's own task keeps its own keywords)")
     env_kwargs = args.env_kwargs

@@ -61,9 +61,9 @@ class Clip:
     """What the seeds were ranked by: a progress measure's label (``goals reached``) or ``final return``."""
     value: float
     path: str
+    """Relative to the results directory (POSIX), as the report links it."""
     episode: int = 0
     """The evaluation episode shown (0-based): the seed's median by return (:func:`median_episode`)."""
-    """Relative to the results directory (POSIX), as the report links it."""
     skipped: str = ""
     """Why it was not rendered (:data:`NO_CHECKPOINT`, a broken checkpoint's error); empty when it was."""
 
