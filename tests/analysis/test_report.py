@@ -66,6 +66,12 @@ def test_report_statistics_claims_and_figures(results, capsys):
     assert "inconclusive | HAT > MCP on TransAntContinuousGoal" in rep
     assert "reversed | HAT > Scratch on TransAntContinuousGoal" in rep
     assert "insufficient data | HAT > MCP on WalkerHalfSlope" in rep
+    # how fast: the mean return over the run, by hand 0.775 x the final (a linear rise to it over the first 10 of
+    # 20 updates: (5.5 + 10) / 20), so HAT's mean of the three is 0.775 x 100
+    r = row(rep, "| HAT learns faster than Finetune on TransAntContinuousGoal (mean return over the run) |")
+    assert "✅ holds" in r and "HAT 77.5 [" in r and "Finetune 38.8 [" in r
+    assert "inconclusive | HAT learns faster than MCP on TransAntContinuousGoal" in rep
+    assert "reversed | HAT learns faster than Scratch on TransAntContinuousGoal" in rep
     assert "holds | MCP falls below Finetune on arc 4" in rep  # MCP 30 vs Finetune 60 on arc 4
     assert "reversed | HAT > MCP on arc 1" in rep and "holds | HAT > MCP on arc 4" in rep
     assert "holds | MCP's return falls from arc 1 to arc 4" in rep
@@ -87,6 +93,16 @@ def test_unfinished_runs_do_not_count(results):
     exp = next(e for e in load_results(results) if e.name == "comparison")
     s = exp.find("TransAntContinuousGoal", "finetune")
     assert sorted(s.runs) == [1, 2] and s.planned == 3 and s.finals().mean == pytest.approx(50.0)
+
+
+def test_the_mean_return_over_a_run_leaves_out_the_rows_before_the_first_episode(tmp_path):
+    from hatrl.analysis.results import load_run
+
+    write_run(tmp_path, "a", [None, 2.0, 4.0, 9.0])
+    r = load_run(tmp_path, "a")
+    assert r.mean_return() == pytest.approx(5.0) and r.final_return() == pytest.approx(9.0)
+    write_run(tmp_path, "b", [None, None])
+    assert np.isnan(load_run(tmp_path, "b").mean_return())
 
 
 def test_plot_learning_curves_still_works(tmp_path):

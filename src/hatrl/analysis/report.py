@@ -247,9 +247,13 @@ def comparison(exp: ExperimentResults, fig_dir: Path) -> Section:
              fg.plot_skill(skill, fig_dir / "comparison_skill"))
     _result_tables(sec, exp.series, sources=[s for _, ss in pre for s in ss])
     for panel, series in panels:
+        hat = exp.find(panel, "hat")
         for s in series:
             if s.method != "hat" and s.method in PAPER_METHODS:  # a variant of ours is shown, not a paper claim
                 _vs(exp, sec, panel, "hat", s.method, f"HAT > {s.label} on {panel}")
+                if hat is not None:  # the paper's "learns fastest": the area under the curve, not its end
+                    sec.claims.append(Claim(exp.name, f"HAT learns faster than {s.label} on {panel} (mean return "
+                                            "over the run)", greater(hat.learning(), s.learning(), "HAT", s.label)))
     return sec
 
 

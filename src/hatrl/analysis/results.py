@@ -7,6 +7,10 @@ them still make the whole report (only its optional clips, :mod:`hatrl.analysis.
 **Final return** of a run: the mean of ``episode_return_mean`` (itself the mean of the last episodes) over the
 rows in the last 10% of the run's env steps. One row is one noisy update; a tenth of the run (~15 updates at
 quick scale, ~50 at paper scale) averages the noise without reaching back into the learning phase.
+
+**Mean return over the run** (how fast it learned, the paper's "learns fastest"): the mean of
+``episode_return_mean`` over every row, which, rows being updates of equal env steps, is the area under the
+learning curve divided by its length; rows before the first episode ended (NaN) are left out.
 """
 
 from __future__ import annotations
@@ -66,6 +70,12 @@ class Run:
         return float(tail.mean()) if tail.size else math.nan
 
 
+    def mean_return(self) -> float:
+        """The mean return over the whole run (the normalized area under its learning curve)."""
+        r = self.returns[~np.isnan(self.returns)]
+        return float(r.mean()) if r.size else math.nan
+
+
 def load_run(out: Path, run_id: str) -> Run | None:
     """The run ``run_id`` under ``out``; None when it has no config or no progress row yet."""
     d = out / run_id
@@ -111,6 +121,10 @@ class Series:
     def finals(self) -> Summary:
         """Final return across the finished seeds."""
         return Summary.of([r.final_return() for r in self.runs.values()])
+
+    def learning(self) -> Summary:
+        """Mean return over the run (:meth:`Run.mean_return`, how fast it learned) across the finished seeds."""
+        return Summary.of([r.mean_return() for r in self.runs.values()])
 
     @property
     def budget(self) -> int | None:
