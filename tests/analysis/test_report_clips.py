@@ -273,3 +273,9 @@ def test_export_leaves_out_the_clip_of_a_rendering_killed_midway(rendered, tmp_p
     export_results(out, tmp_path / "exported")
     assert _gifs(tmp_path / "exported") == EXPECTED
     assert not list((tmp_path / "exported").rglob(".tmp-*"))
+    # a clip of an earlier pick, exported before and since removed by the report: gone from the export too
+    old = tmp_path / "exported" / "clips" / "comparison" / PANEL / "hat_median_seed0.gif"
+    old.write_bytes(b"GIF89a")
+    (tmp_path / "exported" / "NOTES.md").write_text("kept")
+    export_results(out, tmp_path / "exported")
+    assert _gifs(tmp_path / "exported") == EXPECTED and (tmp_path / "exported" / "NOTES.md").exists()

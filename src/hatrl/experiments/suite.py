@@ -278,7 +278,9 @@ directory). Temporary files (``*.tmp``, and ``.tmp-*``: a clip whose rendering w
 def export_results(out: str | Path, dest: str | Path) -> tuple[int, int]:
     """Copy results directory ``out`` to ``dest`` without checkpoints and sweep internals: what to commit
     (manifests, configs, progress CSVs, rollouts, figures, report, sweep status and events). Files already in
-    ``dest`` are overwritten by their new versions; files only in ``dest`` (e.g. notes) are kept. Progress CSVs
+    ``dest`` are overwritten by their new versions; files only in ``dest`` (e.g. notes) are kept, but for the
+    clips of earlier picks (a GIF under ``dest/clips/`` that ``out/clips/`` no longer has: the report renders
+    each arm's best and median seed, and a new seed moves them), which the report links nowhere. Progress CSVs
     are written as ``hatrl pack`` writes them, floats at :data:`hatrl.pack.PROGRESS_DIGITS` significant digits
     (half the size; the figures are the same to the pixel, a report written from the copy may differ in a last
     printed digit). Returns ``(files copied, bytes written)``."""
@@ -305,4 +307,10 @@ def export_results(out: str | Path, dest: str | Path) -> tuple[int, int]:
         else:
             shutil.copy2(f, target)
         n, size = n + 1, size + target.stat().st_size
+    from hatrl.analysis.clips import CLIPS_DIR
+
+    if (out / CLIPS_DIR).is_dir():
+        for gif in (dest / CLIPS_DIR).rglob("*.gif"):
+            if not (out / gif.relative_to(dest)).exists():
+                gif.unlink()
     return n, size
