@@ -137,6 +137,11 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
     return 0
 
 
+VIDEO_DEFAULTS = {"video_episodes": 1, "video_steps": None, "video_first_episode": 1, "fps": None,
+                  "video_size": "480x360", "shadows": False}
+"""``hatrl evaluate``'s video options (by their argparse names) and defaults: set without ``--video``, refused."""
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from hatrl.evaluation import evaluate
 
@@ -149,10 +154,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         if args.video_first_episode < 1:
             raise ConfigError(f"--video-first-episode {args.video_first_episode}: episodes count from 1")
     else:
-        given = [flag for flag, value, default in (
-            ("--video-episodes", args.video_episodes, 1), ("--video-steps", args.video_steps, None),
-            ("--video-first-episode", args.video_first_episode, 1), ("--fps", args.fps, None),
-            ("--video-size", args.video_size, "480x360"), ("--shadows", args.shadows, False)) if value != default]
+        given = ["--" + k.replace("_", "-") for k, default in VIDEO_DEFAULTS.items() if getattr(args, k) != default]
         if given:
             raise ConfigError(f"{', '.join(given)} set the video: add --video PATH")
     if args.env_kwargs is not None and args.task is None:
@@ -287,15 +289,15 @@ def make_parser() -> argparse.ArgumentParser:
     v = e.add_argument_group("video (rendered headless: MUJOCO_GL=egl if unset)")
     v.add_argument("--video", metavar="PATH", default=None,
                    help="also render the policy's episodes (the same seeds) into PATH: .mp4 or .gif")
-    v.add_argument("--video-episodes", type=int, default=1, help="episodes in the video (default: 1)")
-    v.add_argument("--video-steps", type=int, default=None, help="cut each episode after this many steps")
-    v.add_argument("--video-first-episode", type=int, default=1, metavar="K",
+    v.add_argument("--video-episodes", type=int, help="episodes in the video (default: 1)")
+    v.add_argument("--video-steps", type=int, help="cut each episode after this many steps")
+    v.add_argument("--video-first-episode", type=int, metavar="K",
                    help="start the video at the K-th episode of the evaluation (the ones before run whole, "
                         "unrendered; default: 1)")
-    v.add_argument("--fps", type=int, default=None, help="frame rate (default: real time, at most 50 for GIF)")
-    v.add_argument("--video-size", default="480x360", help="WIDTHxHEIGHT in pixels (default: 480x360)")
+    v.add_argument("--fps", type=int, help="frame rate (default: real time, at most 50 for GIF)")
+    v.add_argument("--video-size", help="WIDTHxHEIGHT in pixels (default: 480x360)")
     v.add_argument("--shadows", action="store_true", help="render shadows and reflections (~6x slower)")
-    e.set_defaults(func=_cmd_evaluate)
+    e.set_defaults(func=_cmd_evaluate, **VIDEO_DEFAULTS)
 
     ta = sub.add_parser("tasks", help="list the registered tasks", description="List the hatrl tasks (spaces, "
                         "keywords), or with --snapshot write one PNG per task (MUJOCO_GL=egl if unset).")

@@ -96,11 +96,8 @@ def median_episode(rollout: dict[str, Any] | None) -> int:
     """The median episode (0-based) of an evaluation by its episode ``returns``: ranked best first (equal returns:
     the earlier episode first), the one at rank ``n // 2``, the worse of the middle two for an even count, as
     :func:`pick_seeds`. 0 when the evaluation lists no returns."""
-    returns = [float(r) for r in (rollout or {}).get("returns", [])]
-    if not returns:
-        return 0
-    ranked = sorted(range(len(returns)), key=lambda i: (math.isnan(returns[i]), -returns[i], i))
-    return ranked[len(ranked) // 2]
+    returns = (rollout or {}).get("returns", [])
+    return pick_seeds({i: float(r) for i, r in enumerate(returns)})[1] if returns else 0
 
 
 def seed_measure(s: Series) -> tuple[str, dict[int, float], dict[int, float]]:

@@ -69,7 +69,6 @@ class Run:
         tail = tail[~np.isnan(tail)]
         return float(tail.mean()) if tail.size else math.nan
 
-
     def mean_return(self) -> float:
         """The mean return over the whole run (the normalized area under its learning curve)."""
         r = self.returns[~np.isnan(self.returns)]
