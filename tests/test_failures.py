@@ -93,6 +93,27 @@ def test_resume_starts_over_a_run_killed_before_its_first_checkpoint(tmp_path, c
     assert load_checkpoint(out)["engine"]["counters"]["update_idx"] == 2
 
 
+def test_a_finished_run_without_its_checkpoint_is_kept_not_trained_over(tmp_path, capsys):
+    """A run as `hatrl export` copies it (config.json, the whole progress.csv, no checkpoint) is not a run killed
+    before its first checkpoint: neither the command nor --resume discards it or trains into it."""
+    out = tmp_path / "run"
+    code, _, err = run_cli(train_args(out, steps=128), capsys)
+    assert code == 0, err
+    (out / CHECKPOINT).unlink()
+    before = {f.name: f.read_bytes() for f in out.iterdir()}
+    for extra in ((), ("--resume",)):
+        code, _, err = run_cli(train_args(out, *extra, steps=128), capsys)
+        assert code == 2
+        assert_one_line(err, "finished run's results without its checkpoint", "another --out")
+        assert {f.name: f.read_bytes() for f in out.iterdir()} == before
+    # one update short of its budget, it is a run killed before its first checkpoint again: --resume starts over
+    lines = (out / "progress.csv").read_text().splitlines(keepends=True)
+    (out / "progress.csv").write_text("".join(lines[:-1]))
+    code, _, err = run_cli(train_args(out, "--resume", steps=128), capsys)
+    assert code == 0, err
+    assert load_checkpoint(out)["engine"]["counters"]["update_idx"] == 2
+
+
 # ---------------------------------------------------------------- file systems
 
 

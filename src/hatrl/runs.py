@@ -114,6 +114,7 @@ class RunDir:
     def check_creatable(path: Path) -> None:
         """Raise unless ``path`` is absent or an empty directory."""
         path = Path(path)
+        refuse_results_only(path)
         if never_started(path):
             raise RunDirError(f"{path} holds a run that stopped before its first checkpoint; pass --resume to "
                               "start it over (with any options), or choose another --out")
@@ -326,9 +327,58 @@ def check_writable(path: Path, what: str) -> None:
         raise StorageError(os_error_message(e, "writing", Path(path) / what)) from e
 
 
+def last_update(run_dir: Path) -> int:
+    """The ``update`` of the last complete row of ``progress.csv`` (0 when there is none); reads only the tail."""
+    f = run_dir / PROGRESS
+    try:
+        with open(f, "rb") as fh:
+            header = fh.readline().decode().rstrip("\n").split(",")
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 8192))
+            lines = fh.read().decode(errors="replace").split("\n")
+    except OSError:
+        return 0
+    if "update" not in header:
+        return 0
+    col = header.index("update")
+    for line in reversed(lines[:-1]):  # the last piece is "" or a row still being written
+        parts = line.split(",")
+        if len(parts) == len(header):
+            try:
+                return int(float(parts[col]))
+            except ValueError:
+                return 0
+    return 0
+
+
+def results_only(path: Path) -> bool:
+    """Whether ``path`` holds a finished run's results without its checkpoint: config.json, a ``progress.csv``
+    with every update of the config, no checkpoint.pt (as ``hatrl export`` copies a run). Nothing to continue from,
+    and not a run that stopped before its first checkpoint either: what is there must not be discarded."""
+    path = Path(path)
+    if not (path / CONFIG).exists() or (path / CHECKPOINT).exists():
+        return False
+    try:
+        total = read_config(path).num_updates
+    except HatrlError:
+        return False
+    return last_update(path) >= total > 0
+
+
+def refuse_results_only(path: Path) -> None:
+    """Raise :class:`RunDirError` if ``path`` holds a finished run's results without its checkpoint."""
+    if results_only(path):
+        raise RunDirError(f"{path} holds a finished run's results without its checkpoint (as `hatrl export` "
+                          "copies them): there is nothing to resume, and they are kept; train into another --out "
+                          "(a sweep: a new --out, or --only-seeds for the seeds not there), or delete the "
+                          "directory to train it again")
+
+
 def never_started(path: Path) -> bool:
-    """Whether ``path`` holds a run that stopped before its first checkpoint (config.json, no checkpoint.pt)."""
-    return (Path(path) / CONFIG).exists() and not (Path(path) / CHECKPOINT).exists()
+    """Whether ``path`` holds a run that stopped before its first checkpoint (config.json, no checkpoint.pt, not
+    :func:`results_only`)."""
+    return (Path(path) / CONFIG).exists() and not (Path(path) / CHECKPOINT).exists() and not results_only(path)
 
 
 def discard_unstarted(path: Path, remove_dir: bool = False) -> bool:
@@ -337,7 +387,7 @@ def discard_unstarted(path: Path, remove_dir: bool = False) -> bool:
     when ``remove_dir`` and nothing else is in it. Files hatrl did not write are left alone. Returns whether
     ``path`` held such a run."""
     path = Path(path)
-    if not path.is_dir() or (path / CHECKPOINT).exists():
+    if not path.is_dir() or (path / CHECKPOINT).exists() or results_only(path):
         return False
     held = (path / CONFIG).exists()
     for f in path.iterdir() if held else ():

@@ -20,7 +20,7 @@ from hatrl.errors import ConfigError, NonFiniteError, StorageError
 from hatrl.evaluation import periodic_evaluation
 from hatrl.methods import get_method
 from hatrl.pack import refuse_packed
-from hatrl.runs import CHECKPOINT, RunDir, discard_unstarted, load_checkpoint, read_config
+from hatrl.runs import CHECKPOINT, RunDir, discard_unstarted, load_checkpoint, read_config, refuse_results_only
 from hatrl.threads import limit_threads
 from hatrl.transfer import check_transfer_source, init_transfer, transfer_config
 from hatrl.vec import make_vector_env
@@ -65,6 +65,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     out = Path(out)
     cfg = transfer_config(cfg)
     run: RunDir | None = None
+    if resume:
+        refuse_results_only(out)  # an exported run: complete progress, no checkpoint; never discarded
     if resume and discard_unstarted(out):  # killed before its first checkpoint: nothing to continue, start over
         resume = False
     method = get_method(cfg.method, transfer=cfg.init_from is not None)

@@ -407,3 +407,34 @@ def test_a_variant_of_ours_runs_in_the_comparison_only_when_asked_for():
     assert [s["method"] for s in manifests[0]["series"]] == ["hat-keep"]
     assert VARIANT_METHODS["hat-keep"].pretrain == "hat"  # it shares HAT's pretraining
     assert any(j.startswith("runs/pretrain/AntContinuousGoal/hat") for j in graph.jobs)
+
+
+def test_a_graph_restricted_to_seeds_keeps_the_jobs_those_seeds_need_in_order():
+    from dataclasses import replace
+
+    graph, _ = plan([toy_experiment()], TOY_SCALE)
+    one = graph.restricted([1])
+    assert list(one.jobs) == [j for j in graph.jobs if graph.jobs[j].seed == 1]  # the graph's order kept
+    assert one.jobs and all(j.seed == 1 for j in one.jobs.values())
+    assert len(graph.restricted([0, 1])) == len(graph) and len(graph.restricted([7])) == 0
+    # every transfer starting from seed 0's pretraining: seed 1's transfers keep it (and nothing else of seed 0's)
+    shared, _ = plan([toy_experiment()], replace(TOY_SCALE, pretrain_seed=0))
+    kept = shared.restricted([1])
+    pre = "runs/pretrain/Counter/gaussian/256/seed0"
+    assert pre in kept.jobs and {j.seed for j in kept.jobs.values()} == {0, 1}
+    assert [j for j in kept.jobs.values() if j.seed == 0] == [shared.jobs[pre]]
+    assert all(d in kept.jobs for j in kept.jobs.values() for d in j.deps)
+
+
+def test_only_seeds_out_of_range_or_not_numbers_is_one_clear_error(tmp_path, capsys):
+    for argv in (["experiment", "comparison", "--seeds", "2", "--only-seeds", "2", "--out", str(tmp_path / "r")],
+                 ["experiment", "comparison", "--only-seeds", ",", "--out", str(tmp_path / "r")],
+                 ["experiment", "comparison", "--only-seeds", "three", "--out", str(tmp_path / "r")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err and "--only-seeds" in err[-1], err
+    assert not (tmp_path / "r").exists()  # refused before anything is written
+    assert main(["experiment", "comparison", "--scale", "quick", "--out", str(tmp_path / "r"), "--dry-run",
+                 "--methods", "hat", "--tasks", "TransAntContinuousGoal", "--only-seeds", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "(seeds 2)" in out and "hat/300k/seed2" in out and "seed0" not in out and "seed1" not in out

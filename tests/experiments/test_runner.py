@@ -20,6 +20,7 @@ from toy import SLOW_SCALE, TOY_SCALE, register_flaky, slow_experiment, toy_expe
 
 from hatrl.analysis.curves import read_progress
 from hatrl.cli import main
+from hatrl.errors import ConfigError
 from hatrl.experiments import specs
 from hatrl.experiments.backends import LocalBackend
 from hatrl.experiments.jobs import plan
@@ -560,3 +561,62 @@ def test_the_longest_names_a_sweep_writes_fit_the_file_system_with_their_tempora
         atomic_write_text(tmp_path / n, n)  # raised "file name too long" before the temporary names were bounded
         assert (tmp_path / n).read_text() == n
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_seeds_run_apart_and_exported_into_one_directory_make_the_report_of_one_sweep(tmp_path):
+    """``--only-seeds``: each part runs its seeds' jobs alone (the manifest still plans every seed); the parts
+    exported into one directory give the report and the results of the whole sweep run in one place."""
+    from hatrl.analysis.report import write_report
+    from hatrl.analysis.results import load_results
+    from hatrl.experiments.suite import export_results
+
+    exp = toy_experiment()
+    graph, _ = plan([exp], TOY_SCALE)
+    whole, merged, exported = tmp_path / "whole", tmp_path / "merged" / "res", tmp_path / "exported" / "res"
+    assert run_experiments([exp], TOY_SCALE, whole, workers=2, quiet=True, report=False).ok
+    for seed in range(TOY_SCALE.seeds):
+        part = tmp_path / f"seed{seed}"
+        res = run_experiments([exp], TOY_SCALE, part, workers=2, quiet=True, report=False, only_seeds=[seed])
+        assert res.ok and sorted(res.done) == sorted(j for j in graph.jobs if graph.jobs[j].seed == seed)
+        assert not any((part / j).exists() for j in graph.jobs if graph.jobs[j].seed != seed)
+        manifest = json.loads((part / "experiments" / "toy.json").read_text())
+        assert all(sorted(s["seeds"]) == ["0", "1"] for s in manifest["series"])
+        export_results(part, merged)
+    write_report(merged)
+    export_results(whole, exported)  # the same rounding of the progress CSVs
+    write_report(exported)
+
+    def finals(out: Path) -> dict:
+        return {(s.panel, s.label, seed): r.final_return() for e in load_results(out) for s in e.series
+                for seed, r in s.runs.items()}
+
+    got, want = finals(merged), finals(exported)
+    assert len(want) == 3 * TOY_SCALE.seeds and got == want
+
+    def report(out: Path) -> str:  # but for the minute it was written and the line on the last sweep (a part)
+        text = re.sub(r"on \d{4}-\d\d-\d\d \d\d:\d\d", "", (out / "report.md").read_text())
+        return re.sub(r"Last sweep \(.*", "", text)
+
+    assert report(merged) == report(exported)
+
+
+def test_a_sweep_into_exported_results_refuses_to_train_over_them(tmp_path, capsys):
+    """`hatrl export`'s copy holds finished runs without checkpoints: a sweep into it would have trained them
+    again over the exported results (a run without a checkpoint looked unstarted). It refuses, changing nothing;
+    the seeds not there run with --only-seeds."""
+    from hatrl.experiments.suite import export_results
+
+    exp, out, dest = toy_experiment(), tmp_path / "res", tmp_path / "exported"
+    assert run_experiments([exp], replace_seeds(1), out, workers=2, quiet=True, report=False).ok
+    export_results(out, dest)
+    files = {f: f.read_bytes() for f in dest.rglob("*") if f.is_file()}
+    with pytest.raises(ConfigError, match="finished results without their checkpoints.*--only-seeds"):
+        run_experiments([exp], TOY_SCALE, dest, workers=2, quiet=True, report=False)
+    assert {f: f.read_bytes() for f in dest.rglob("*") if f.is_file()} == files
+    res = run_experiments([exp], TOY_SCALE, dest, workers=2, quiet=True, report=False, only_seeds=[1])
+    assert res.ok and all(f.read_bytes() == b for f, b in files.items() if "sweep" not in f.parts
+                          and "experiments" not in f.parts)
+
+
+def replace_seeds(n: int):
+    return dataclasses.replace(TOY_SCALE, seeds=n)

@@ -18,12 +18,20 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 
     if args.seeds is not None and args.seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
+    only = None
+    if args.only_seeds is not None:
+        try:
+            only = tuple(int(x) for x in _csv(args.only_seeds))
+        except ValueError:
+            only = ()
+        if not only:
+            raise ConfigError(f"--only-seeds {args.only_seeds!r}: give seed numbers, comma-separated, e.g. 3,4")
     if args.retries < 0:
         raise ConfigError(f"--retries must be >= 0, got {args.retries}")
     res = run_experiments(args.name, args.scale, args.out, seeds=args.seeds, workers=args.workers,
                           backend=args.backend, address=args.address, retries=args.retries,
                           methods=args.methods, tasks=args.tasks, dry_run=args.dry_run, quiet=args.quiet,
-                          report=not args.no_report, pretrained=args.pretrained)
+                          report=not args.no_report, pretrained=args.pretrained, only_seeds=only)
     if res is None:
         return 0
     return 130 if res.interrupted else (0 if res.ok else 1)
@@ -72,6 +80,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--scale", default="quick", help=f"{' or '.join(SCALES)} (default: quick)")
     e.add_argument("--out", required=True, help="results directory (shared by experiments: equal jobs run once)")
     e.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the scale's)")
+    e.add_argument("--only-seeds", default=None, metavar="S[,S...]",
+                   help="run only these seeds' jobs (and the jobs they need); the manifests and the report still "
+                   "cover every seed: split one sweep's seeds across machines or sessions, then `hatrl export` "
+                   "each into one directory")
     e.add_argument("--workers", type=int, default=None,
                    help="jobs at once (default: local: CPU count; ray: the cluster's CPUs)")
     e.add_argument("--backend", default="local", help="local (worker processes, default) or ray")

@@ -154,6 +154,23 @@ class JobGraph:
         self.jobs[job.id] = job
         return job.id
 
+    def restricted(self, seeds: Iterable[int]) -> JobGraph:
+        """The jobs of ``seeds`` and every job they (transitively) need, in this graph's order: a transfer of
+        seed 3 from seed 0's pretraining (:attr:`~hatrl.experiments.specs.Scale.pretrain_seed`) keeps that
+        pretraining. ``importable`` and ``pretrained_used`` are the whole graph's (what the plan was made with)."""
+        want = set(seeds)
+        keep: set[str] = set()
+        stack = [jid for jid, j in self.jobs.items() if j.seed in want]
+        while stack:
+            jid = stack.pop()
+            if jid not in keep:
+                keep.add(jid)
+                stack.extend(self.jobs[jid].deps)
+        g = JobGraph()
+        g.jobs = {jid: j for jid, j in self.jobs.items() if jid in keep}
+        g.importable, g.pretrained_used = set(self.importable), set(self.pretrained_used)
+        return g
+
     def dependents(self) -> dict[str, list[str]]:
         out: dict[str, list[str]] = {j: [] for j in self.jobs}
         for job in self.jobs.values():

@@ -193,6 +193,21 @@ def check_pretrained_runs(graph: JobGraph, out: Path, scale: Scale, added: dict[
                               "that run with --pretrained")
 
 
+def check_no_results_only(graph: JobGraph, out: Path) -> None:
+    """Refuse, before anything runs, a sweep whose training jobs lie on finished runs exported without their
+    checkpoints (:func:`hatrl.runs.results_only`: e.g. ``hatrl export``'s copy used as ``--out``): it could neither
+    resume them nor train them again without losing those results. Imports are copied in again from their source."""
+    from hatrl.runs import results_only
+
+    held = [jid for jid, j in graph.jobs.items() if j.kind in ("train", "extend") and results_only(out / jid)]
+    if held:
+        seeds = sorted({graph.jobs[j].seed for j in held})
+        raise ConfigError(
+            f"{len(held)} runs this sweep would train are in {out} as finished results without their checkpoints "
+            f"(as `hatrl export` copies them), e.g. {held[0]}: they are kept, not trained again. Run only the "
+            f"other seeds (--only-seeds; these are of seeds {','.join(map(str, seeds))}), or use a new --out")
+
+
 @contextlib.contextmanager
 def _sigterm_interrupts() -> Iterator[None]:
     """SIGTERM (``kill``, ``pkill``, a scheduler preempting the job) stops the sweep as Ctrl-C does: its running
@@ -217,10 +232,13 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
                     workers: int | None = None, backend: str = "local", address: str | None = None,
                     retries: int = 1, methods: tuple[str, ...] | None = None, tasks: tuple[str, ...] | None = None,
                     dry_run: bool = False, quiet: bool = False, report: bool = True,
-                    pretrained: Sequence[str | Path] = ()) -> SweepResult | None:
+                    pretrained: Sequence[str | Path] = (),
+                    only_seeds: Sequence[int] | None = None) -> SweepResult | None:
     """Plan experiment ``name`` (or ``all``, or a list of :class:`Experiment`) at ``scale`` into ``out`` and run it;
     returns ``None`` for a dry run. ``pretrained``: finished pretrainings to copy in instead of training them
-    (:func:`with_pretrained`)."""
+    (:func:`with_pretrained`). ``only_seeds``: run only these seeds' jobs and the jobs they need
+    (:meth:`JobGraph.restricted`); the manifests still hold every seed, so the report covers whatever of them is
+    finished in ``out``: one sweep's seeds split across machines or sessions, merged with ``hatrl export``."""
     exps = get_experiments(name) if isinstance(name, str) else list(name)
     if not isinstance(name, str):
         name = "+".join(e.name for e in exps)
@@ -231,7 +249,16 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
     out = Path(out).resolve()
     graph, manifests = plan(exps, sc, methods=methods, tasks=tasks)
     check_pretrained_runs(graph, out, sc, added)
+    if only_seeds is not None:
+        bad = sorted({s for s in only_seeds if not 0 <= s < sc.seeds})
+        if bad or not only_seeds:  # (the CLI refuses an empty list itself)
+            raise ConfigError(f"--only-seeds {','.join(map(str, only_seeds))}: give seeds from 0 to {sc.seeds - 1} "
+                              f"(the scale's {sc.seeds} seeds; --seeds changes how many)")
+        graph = graph.restricted(only_seeds)
     label = f"{name}/{sc.name}"
+    if only_seeds is not None:
+        label += f" (seeds {','.join(map(str, sorted(set(only_seeds))))})"
+    check_no_results_only(graph, out)
     if dry_run:
         print(f"{label}: {sc.seeds} seeds, pretraining {sc.pretrain_steps:,} and transfer {sc.transfer_steps:,} "
               f"env steps\n{cost_summary(graph)}")

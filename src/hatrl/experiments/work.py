@@ -36,7 +36,7 @@ from typing import Any
 from hatrl.config import TrainConfig, config_diff
 from hatrl.errors import HatrlError, RunDirError
 from hatrl.experiments.jobs import Job
-from hatrl.runs import CHECKPOINT, CONFIG, PROGRESS, RunDir, atomic_write_text, fit_name, read_config
+from hatrl.runs import CHECKPOINT, CONFIG, PROGRESS, RunDir, atomic_write_text, fit_name, last_update, read_config
 
 ROLLOUT_FILE = "rollout.json"
 IMPORTED = "IMPORTED.json"
@@ -61,31 +61,6 @@ def safe_name(job_id: str) -> str:
 
 def sweep_dir(out: Path) -> Path:
     return out / "sweep"
-
-
-def last_update(run_dir: Path) -> int:
-    """The ``update`` of the last complete row of ``progress.csv`` (0 when there is none); reads only the tail."""
-    f = run_dir / PROGRESS
-    try:
-        with open(f, "rb") as fh:
-            header = fh.readline().decode().rstrip("\n").split(",")
-            fh.seek(0, os.SEEK_END)
-            size = fh.tell()
-            fh.seek(max(0, size - 8192))
-            lines = fh.read().decode(errors="replace").split("\n")
-    except OSError:
-        return 0
-    if "update" not in header:
-        return 0
-    col = header.index("update")
-    for line in reversed(lines[:-1]):  # the last piece is "" or a row still being written
-        parts = line.split(",")
-        if len(parts) == len(header):
-            try:
-                return int(float(parts[col]))
-            except ValueError:
-                return 0
-    return 0
 
 
 def checkpoint_updates(run_dir: Path) -> int:
