@@ -30,6 +30,9 @@ class PPOConfig:
     n_epochs: int = _f(10, "passes over the rollout per update")
     minibatch_size: int = _f(64, "samples per gradient step")
     lr: float = _f(3e-4, "Adam learning rate")
+    group_lr: dict = _f({}, "JSON dict of learning rates of the policy's named parameter groups, e.g. "
+                            "'{\"gating\": 1e-3}' (groups: see the method's policy; HAT/MCP: primitives, gating, "
+                            "critic); the groups not named use --lr. --anneal-lr scales every group alike")
     anneal_lr: bool = _f(False, "linearly anneal the learning rate to 0 over the run")
     gamma: float = _f(0.99, "discount factor")
     gae_lambda: float = _f(0.95, "GAE lambda")
@@ -75,6 +78,11 @@ class PPOConfig:
         for name in ["vf_coef", "ent_coef"]:
             if getattr(self, name) < 0:
                 raise ConfigError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)!r}")
+        for name, v in self.group_lr.items():
+            if not (isinstance(name, str) and name) or isinstance(v, bool) or not isinstance(v, int | float) \
+                    or not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"--group-lr takes parameter-group names and learning rates > 0, e.g. "
+                                  f"'{{\"gating\": 1e-3}}'; got {name!r}: {v!r}")
         from hatrl.kernels import KERNELS
 
         if self.kernels not in KERNELS:

@@ -133,11 +133,21 @@ class PPO:
         self._check_groups()
         # One Adam over every parameter: the schedule freezes groups by withholding their gradients (Adam skips a
         # parameter whose .grad is None). A single param group is one fused kernel per step; fused: ~20% faster.
-        params = [q for ps in self.groups.values() for q in ps]
+        # --group-lr: one Adam param group per learning rate (the policy's groups not named share --lr).
+        unknown = sorted(set(self.p.group_lr) - set(self.groups))
+        if unknown:
+            raise ConfigError(f"--group-lr names {unknown}, which this policy lacks; its parameter groups are "
+                              f"{sorted(self.groups)}")
+        by_lr: dict[float, list[torch.nn.Parameter]] = {}
+        for name, ps in self.groups.items():
+            by_lr.setdefault(float(self.p.group_lr.get(name, self.p.lr)), []).extend(ps)
+        params: Any = [{"params": ps, "lr": lr} for lr, ps in by_lr.items()] if len(by_lr) > 1 \
+            else [q for ps in self.groups.values() for q in ps]
         try:
             self.optimizer = torch.optim.Adam(params, lr=self.p.lr, eps=self.p.adam_eps, fused=True)
         except RuntimeError:  # a torch without the fused CPU kernel: the same update, foreach-implemented
             self.optimizer = torch.optim.Adam(params, lr=self.p.lr, eps=self.p.adam_eps)
+        self._base_lrs = [pg["lr"] for pg in self.optimizer.param_groups]
         try:
             self.obs_norm = ObsNormalizer(obs_shapes(envs.single_observation_space), clip=self.p.clip_obs,
                                           enabled=self.p.norm_obs, keys=self.p.obs_norm_keys())
@@ -369,10 +379,11 @@ class PPO:
     def _anneal_lr(self) -> float:
         """The learning rate of this update (set into the optimizer when annealed)."""
         if self.p.anneal_lr:
-            lr = self.p.lr * (1.0 - self.update_idx / max(self.cfg.num_updates, 1))
-            for pg in self.optimizer.param_groups:
-                pg["lr"] = lr
-        return self.optimizer.param_groups[0]["lr"]
+            frac = 1.0 - self.update_idx / max(self.cfg.num_updates, 1)
+            for pg, base in zip(self.optimizer.param_groups, self._base_lrs, strict=True):
+                pg["lr"] = base * frac
+            return self.p.lr * frac
+        return self.p.lr
 
     def _minibatches(self, batch: RolloutBatch, as_numpy: bool) -> Any:
         """One epoch's minibatches ``(obs, {actions, log_probs, advantages, values, returns}, extras)``: the batch

@@ -105,17 +105,17 @@ def _hooks(opt: torch.optim.Optimizer) -> tuple | None:
 
 
 def fast_adam_ok(opt: torch.optim.Optimizer) -> bool:
-    """Whether :func:`adam_step` may skip ``opt.step()``: one fused CPU Adam group with plain options, no hooks,
-    and the private kernels present."""
-    if (type(opt) is not torch.optim.Adam or len(opt.param_groups) != 1 or PRIVATE["fused_adam_"] is None
-            or PRIVATE["foreach_add_"] is None):
+    """Whether :func:`adam_step` may skip ``opt.step()``: fused CPU Adam groups with plain options (one group, or
+    one per learning rate: ``--group-lr``), no hooks, and the private kernels present."""
+    if type(opt) is not torch.optim.Adam or PRIVATE["fused_adam_"] is None or PRIVATE["foreach_add_"] is None:
         return False
     hooks = _hooks(opt)
-    g = opt.param_groups[0]
-    return (hooks is not None and not any(hooks) and bool(g.get("fused")) and not g.get("amsgrad")
-            and not g.get("maximize") and not g.get("capturable") and not g.get("differentiable")
-            and not g.get("decoupled_weight_decay", False) and not isinstance(g["lr"], Tensor)
-            and all(q.device.type == "cpu" and q.dtype == torch.float32 for q in g["params"]))
+    return hooks is not None and not any(hooks) and all(
+        bool(g.get("fused")) and not g.get("amsgrad") and not g.get("maximize") and not g.get("capturable")
+        and not g.get("differentiable") and not g.get("decoupled_weight_decay", False)
+        and not isinstance(g["lr"], Tensor)
+        and all(q.device.type == "cpu" and q.dtype == torch.float32 for q in g["params"])
+        for g in opt.param_groups)
 
 
 def bump_versions(params: list[torch.nn.Parameter]) -> None:
@@ -148,15 +148,19 @@ def adam_step(opt: torch.optim.Adam, params: list[torch.nn.Parameter], fast: boo
         return
     if fast and all(opt.state.get(q) for q in stepped):
         state = opt.state
-        sts = [state[q] for q in stepped]
-        g = opt.param_groups[0]
-        beta1, beta2 = g["betas"]
-        steps = [st["step"] for st in sts]
-        PRIVATE["foreach_add_"](steps, 1)
-        PRIVATE["fused_adam_"](stepped, [q.grad for q in stepped], [st["exp_avg"] for st in sts],
-                               [st["exp_avg_sq"] for st in sts], [], steps, amsgrad=False, lr=g["lr"],
-                               beta1=beta1, beta2=beta2, weight_decay=g["weight_decay"], eps=g["eps"],
-                               maximize=False, grad_scale=None, found_inf=None)
+        chosen = set(stepped)
+        for g in opt.param_groups:  # one kernel call per learning rate (one group: the whole step)
+            mine = [q for q in g["params"] if q in chosen] if len(opt.param_groups) > 1 else stepped
+            if not mine:
+                continue
+            sts = [state[q] for q in mine]
+            beta1, beta2 = g["betas"]
+            steps = [st["step"] for st in sts]
+            PRIVATE["foreach_add_"](steps, 1)
+            PRIVATE["fused_adam_"](mine, [q.grad for q in mine], [st["exp_avg"] for st in sts],
+                                   [st["exp_avg_sq"] for st in sts], [], steps, amsgrad=False, lr=g["lr"],
+                                   beta1=beta1, beta2=beta2, weight_decay=g["weight_decay"], eps=g["eps"],
+                                   maximize=False, grad_scale=None, found_inf=None)
     else:
         opt.step()
     bump_versions(stepped)

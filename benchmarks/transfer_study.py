@@ -1,0 +1,325 @@
+"""Which transfer settings let each method's transfer learn fastest on the ant pair? Skill curves of transfers.
+
+Each *candidate* is one arm's transfer from a committed pretraining (``pretrained/ant/...``) to
+TransAntContinuousGoal (goals behind the ant) with the standard scale's PPO plus a few overrides: a learning rate
+of the gating's own (``--group-lr``), the transfer's lr as a whole, the gating's initialization, the exploration
+noise, the alternation period, the critic kept or fresh. Every run evaluates its deterministic policy on 10 fresh
+episodes every ``EVAL_EVERY`` updates (``evals.jsonl``: the skill curve, ~50k env steps apart); the skill is goals
+reached per 1000-step episode, never the return.
+
+Fairness: every arm (HAT, MCP, Finetune, Scratch) gets the same grid over its own learning rate(s), and every run
+uses **tuning seeds** (100+) that the comparison's seeds (0-4) never use.
+
+Runs are resumable: a run directory that holds a run is continued with ``--resume`` (a finished one is skipped),
+so stopping this script and starting it again loses at most the updates since each run's last checkpoint. The run
+directories (checkpoints) are git-ignored under ``runs/transfer_study``; what the project keeps is copied under
+``benchmarks/results/transfer_study/`` as each run finishes (config, evals, a thinned progress.csv).
+
+    nohup nice -n 19 .venv/bin/python benchmarks/transfer_study.py --jobs 2 > runs/transfer_study.log 2>&1 &
+    python benchmarks/transfer_study.py --list                 # the candidates and what is done
+    python benchmarks/transfer_study.py --summarize-only       # re-read the kept results, train nothing
+
+Writes ``benchmarks/results/transfer_study.md`` (table: goals at fixed steps, the first evaluation with a goal per
+episode, the training return), ``transfer_study.csv`` (every evaluation of every run) and ``transfer_study.png``.
+Everything from the results file's "## Findings" heading on is kept when it is rewritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as dt
+import json
+import os
+import shutil
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+RESULTS = HERE / "results"
+KEPT = RESULTS / "transfer_study"
+NAME = "transfer_study"
+FINDINGS = "## Findings"
+TARGET = "hatrl/TransAntContinuousGoal-v0"
+EVAL_EVERY = 98  # updates of 512 env steps: 50,176 env steps; 196 updates ~ 100k, 490 ~ 250k
+EVAL_EPISODES = 10
+STANDING = 1100.0
+"""Training return above which the ant has left the standing level: standing earns ~950 (survival 1000 minus
+control), one goal ~110 more (100 of progress, 10 for reaching it)."""
+
+STANDARD_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 2e-5, "gamma": 0.98, "gae_lambda": 0.8,
+                "clip_coef": 0.1, "max_grad_norm": 0.6, "vf_coef": 0.677, "kernels": "numpy"}
+"""The standard scale's PPO (``hatrl.experiments.specs.CALIBRATED_PPO`` with its 512 steps): every candidate's
+base. Kept here as data so the study's results stay readable if the scale's settings change."""
+SOURCES = {"hat": ("pretrained/ant/hat", "pretrained/ant/seed3/hat"),
+           "mcp": ("pretrained/ant/mcp", "pretrained/ant/seed3/mcp"),
+           "finetune": ("pretrained/ant/flat", "pretrained/ant/seed3/flat")}
+"""Each arm's committed pretrainings: seed 0's and seed 3's. Tuning seed 100 + i transfers from the i-th."""
+SCRATCH_POLICY = {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0}
+TUNING_SEEDS = (100, 101)
+
+
+@dataclass(frozen=True)
+class Candidate:
+    name: str
+    arm: str  # hat, mcp, finetune, scratch
+    ppo: dict[str, Any] = field(default_factory=dict)
+    method_kwargs: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Overrides of the source's policy kwargs (a transfer builds its kept networks as the source's)."""
+    why: str = ""
+
+
+def _c(name: str, arm: str, why: str, **kw: Any) -> Candidate:
+    return Candidate(name, arm, why=why, **kw)
+
+
+CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
+    # Each arm's own learning rate(s), the same grid size for every arm: 3 values.
+    _c("hat-base", "hat", "the standard scale's transfer (every group at 2e-5)"),
+    _c("hat-glr2e-4", "hat", "the fresh gating at 10x", ppo={"group_lr": {"gating": 2e-4}}),
+    _c("hat-glr1e-3", "hat", "the fresh gating at 50x", ppo={"group_lr": {"gating": 1e-3}}),
+    _c("mcp-base", "mcp", "the standard scale's transfer"),
+    _c("mcp-glr2e-4", "mcp", "the fresh gating at 10x", ppo={"group_lr": {"gating": 2e-4}}),
+    _c("mcp-glr1e-3", "mcp", "the fresh gating at 50x", ppo={"group_lr": {"gating": 1e-3}}),
+    _c("finetune-base", "finetune", "the standard scale's transfer"),
+    _c("finetune-lr6e-5", "finetune", "every weight at 3x", ppo={"lr": 6e-5}),
+    _c("finetune-lr2e-4", "finetune", "every weight at 10x", ppo={"lr": 2e-4}),
+    _c("scratch-base", "scratch", "the standard scale's Scratch"),
+    _c("scratch-lr6e-5", "scratch", "3x", ppo={"lr": 6e-5}),
+    _c("scratch-lr2e-4", "scratch", "10x", ppo={"lr": 2e-4}),
+    # HAT's other levers, each at the better gating lr once it is known (2e-4 until then).
+    _c("hat-glr2e-4-clr2e-4", "hat", "the fresh critic at 10x too",
+       ppo={"group_lr": {"gating": 2e-4, "critic": 2e-4}}),
+    _c("hat-glr2e-4-keepcritic", "hat", "the source's critic kept", ppo={"group_lr": {"gating": 2e-4}},
+       method_kwargs={"keep_critic": True}),
+    _c("hat-glr2e-4-gain0.01", "hat", "the fresh gating starts uniform (logits ~ their bias)",
+       ppo={"group_lr": {"gating": 2e-4}}, policy_kwargs={"gating_init_gain": 0.01}),
+    _c("hat-glr2e-4-p1", "hat", "alternation period 1 update", ppo={"group_lr": {"gating": 2e-4}},
+       method_kwargs={"period": 1}),
+    _c("hat-glr2e-4-p20", "hat", "alternation period 20 updates", ppo={"group_lr": {"gating": 2e-4}},
+       method_kwargs={"period": 20}),
+    _c("hat-glr2e-4-ent", "hat", "an entropy bonus of 0.01 (exploration)",
+       ppo={"group_lr": {"gating": 2e-4}, "ent_coef": 0.01}),
+    _c("hat-lr2e-4", "hat", "every group at 10x (the earlier probe's setting)", ppo={"lr": 2e-4}),
+)}
+
+
+def run_dir(runs: Path, cand: str, seed: int) -> Path:
+    return runs / cand / f"seed{seed}"
+
+
+def _source(c: Candidate, seed: int) -> Path | None:
+    return None if c.arm == "scratch" else ROOT / SOURCES[c.arm][seed - TUNING_SEEDS[0]]
+
+
+def train_cmd(c: Candidate, seed: int, steps: int, out: Path) -> list[str]:
+    ppo = {**STANDARD_PPO, **c.ppo}
+    exe = [sys.executable, "-m", "hatrl.cli"]
+    common = ["--task", TARGET, "--steps", str(steps), "--seed", str(seed), "--out", str(out), "--quiet",
+              "--eval-every", str(EVAL_EVERY), "--eval-episodes", str(EVAL_EPISODES), "--tensorboard", "false"]
+    for k, v in ppo.items():
+        common += [f"--{k.replace('_', '-')}", json.dumps(v) if isinstance(v, dict) else str(v)]
+    if c.method_kwargs:
+        common += ["--method-kwargs", json.dumps(c.method_kwargs)]
+    src = _source(c, seed)
+    if src is None:
+        return [*exe, "train", "--method", "gaussian", "--policy-kwargs", json.dumps(SCRATCH_POLICY), *common]
+    if c.policy_kwargs:
+        pk = {**json.loads((src / "config.json").read_text())["config"]["policy_kwargs"], **c.policy_kwargs}
+        common += ["--policy-kwargs", json.dumps(pk)]
+    return [*exe, "transfer", "--from", str(src), "--method", c.arm, *common]
+
+
+def _updates_done(d: Path) -> int:
+    p = d / "progress.csv"
+    if not p.exists():
+        return 0
+    with p.open() as f:
+        return max(0, sum(1 for _ in f) - 1)
+
+
+def keep(d: Path, dest: Path) -> None:
+    """Copy what the project keeps of a finished run: config, evaluations, a thinned progress.csv."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("config.json", "evals.jsonl"):
+        if (d / name).exists():
+            shutil.copy2(d / name, dest / name)
+    with (d / "progress.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    cols = [k for k in rows[0] if k in ("update", "env_steps", "episode_return_mean", "approx_kl", "entropy",
+                                        "explained_variance", "phase", "sps") or k.startswith("hat/weight_")]
+    with (dest / "progress.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, cols, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{float(r[k]):.6g}" if r[k] not in ("", "nan") and k != "phase" else r[k])
+                        for k in cols})
+
+
+def run_one(c: Candidate, seed: int, steps: int, runs: Path) -> str:
+    out = run_dir(runs, c.name, seed)
+    need = steps // STANDARD_PPO["n_steps"]
+    if _updates_done(out) >= need:
+        keep(out, KEPT / c.name / f"seed{seed}")
+        return f"{c.name} seed {seed}: done"
+    cmd = train_cmd(c, seed, steps, out)
+    if (out / "config.json").exists():
+        cmd.append("--resume")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with (out.parent / f"seed{seed}.log").open("a") as log:
+        rc = subprocess.run(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                            env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}).returncode
+    if rc == 0:
+        keep(out, KEPT / c.name / f"seed{seed}")
+    return f"{c.name} seed {seed}: {'finished' if rc == 0 else f'failed ({rc}), see {out.parent}/seed{seed}.log'}"
+
+
+# ---------------------------------------------------------------- summary
+
+MARKS = (50_176, 100_352, 150_528, 200_704, 250_880, 501_760, 1_003_520)
+
+
+def read_kept() -> list[dict[str, Any]]:
+    """One row per (candidate, seed) in ``KEPT``: its evaluations and training-return curve."""
+    out = []
+    for d in sorted(KEPT.glob("*/seed*")):
+        evals = [json.loads(line) for line in (d / "evals.jsonl").read_text().splitlines() if line.strip()] \
+            if (d / "evals.jsonl").exists() else []
+        with (d / "progress.csv").open() as f:
+            prog = list(csv.DictReader(f))
+        out.append({"cand": d.parent.name, "seed": int(d.name[4:]), "evals": evals, "progress": prog})
+    return out
+
+
+def _goals(ev: dict[str, Any]) -> float:
+    return float(ev["info_at_end_mean"]["goals_reached"])
+
+
+def _row_summary(r: dict[str, Any]) -> dict[str, Any]:
+    by_steps = {int(e["env_steps"]): _goals(e) for e in r["evals"]}
+    first_goal = next((s for s, g in sorted(by_steps.items()) if g >= 1.0), None)
+    ret = [(int(float(p["env_steps"])), float(p["episode_return_mean"])) for p in r["progress"]
+           if p["episode_return_mean"] not in ("", "nan")]
+    # Left the standing level: the first update from which 10 consecutive rows (~5k env steps) exceed STANDING.
+    left = next((ret[i][0] for i in range(len(ret) - 9) if all(v > STANDING for _, v in ret[i:i + 10])), None)
+    kl = [float(p["approx_kl"]) for p in r["progress"][:196] if p["approx_kl"] not in ("", "nan")]
+    return {"goals": by_steps, "first_goal": first_goal, "left_standing": left,
+            "kl100k": sum(kl) / len(kl) if kl else float("nan"), "steps": ret[-1][0] if ret else 0}
+
+
+def summarize() -> str:
+    rows = read_kept()
+    with (RESULTS / f"{NAME}.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["candidate", "arm", "seed", "env_steps", "goals_reached", "return_mean"])
+        for r in rows:
+            arm = CANDIDATES[r["cand"]].arm if r["cand"] in CANDIDATES else ""
+            for e in r["evals"]:
+                w.writerow([r["cand"], arm, r["seed"], e["env_steps"], f"{_goals(e):.3g}",
+                            f"{e['return_mean']:.6g}"])
+    marks = [m for m in MARKS if any(m in _row_summary(r)["goals"] for r in rows)] or list(MARKS[:5])
+    head = ["candidate", "arm", "seed", "what", *[f"goals @{m // 1000}k" for m in marks],
+            "first eval >= 1 goal", "return > 1100 from", "approx-KL, first 100k"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in sorted(rows, key=lambda r: (list(CANDIDATES).index(r["cand"]) if r["cand"] in CANDIDATES else 99,
+                                         r["seed"])):
+        s = _row_summary(r)
+        c = CANDIDATES.get(r["cand"])
+        cells = [r["cand"], c.arm if c else "?", str(r["seed"]), c.why if c else ""]
+        cells += [f"{s['goals'][m]:.1f}" if m in s["goals"] else "" for m in marks]
+        cells += [f"{s['first_goal'] // 1000}k" if s["first_goal"] else f"never (to {s['steps'] // 1000}k)",
+                  f"{s['left_standing'] // 1000}k" if s["left_standing"] else f"never (to {s['steps'] // 1000}k)",
+                  f"{s['kl100k']:.4f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    _plot(rows)
+    md = RESULTS / f"{NAME}.md"
+    findings = ""
+    if md.exists() and FINDINGS in md.read_text():
+        findings = md.read_text()[md.read_text().index(FINDINGS):]
+    text = (f"# Transfer study: TransAntContinuousGoal from the committed ant pretrainings\n\n"
+            f"Written by `benchmarks/transfer_study.py` ({dt.date.today()}, {_cpu()}). Goals reached per "
+            f"1000-step episode of the deterministic policy, {EVAL_EPISODES} fresh episodes per evaluation, every "
+            f"{EVAL_EVERY} updates of 512 env steps. Tuning seeds {TUNING_SEEDS[0]} "
+            f"(from the seed-0 pretrainings) and {TUNING_SEEDS[1]} (seed 3's); the comparison's seeds are 0-4. "
+            f"Base PPO: the standard scale's (`{json.dumps(STANDARD_PPO)}`). \"return > 1100 from\": the first env "
+            f"step from which 10 consecutive training-return rows exceed {STANDING:.0f} (standing earns ~950).\n\n"
+            + "\n".join(lines) + "\n\n![skill curves](transfer_study.png)\n\n" + findings)
+    md.write_text(text)
+    return text
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip() + f", {os.cpu_count()} cores"
+    except OSError:
+        pass
+    return f"{os.cpu_count()} cores"
+
+
+def _plot(rows: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    arms = ["hat", "mcp", "finetune", "scratch"]
+    fig, axes = plt.subplots(1, len(arms), figsize=(4.2 * len(arms), 3.4), sharey=True)
+    for ax, arm in zip(axes, arms, strict=True):
+        for r in rows:
+            c = CANDIDATES.get(r["cand"])
+            if not c or c.arm != arm or not r["evals"]:
+                continue
+            xs = [0] + [int(e["env_steps"]) / 1e3 for e in r["evals"]]
+            ys = [0.0] + [_goals(e) for e in r["evals"]]
+            ax.plot(xs, ys, marker=".", label=f"{r['cand'].removeprefix(arm + '-')} s{r['seed']}")
+        ax.set_title(arm)
+        ax.set_xlabel("transfer env steps (k)")
+        ax.legend(fontsize=6)
+    axes[0].set_ylabel("goals per episode (deterministic)")
+    fig.tight_layout()
+    fig.savefig(RESULTS / f"{NAME}.png", dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--candidates", default=",".join(CANDIDATES), help="comma-separated (default: all, in order)")
+    ap.add_argument("--seeds", default=str(TUNING_SEEDS[0]), help=f"tuning seeds, of {TUNING_SEEDS}")
+    ap.add_argument("--steps", type=int, default=250_880, help="env steps per transfer (490 updates: ~250k)")
+    ap.add_argument("--jobs", type=int, default=1, help="runs at a time")
+    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / NAME)
+    ap.add_argument("--summarize-only", action="store_true")
+    ap.add_argument("--list", action="store_true", help="the candidates, their commands and what is done")
+    a = ap.parse_args(argv)
+    names = [n.strip() for n in a.candidates.split(",") if n.strip()]
+    bad = [n for n in names if n not in CANDIDATES]
+    seeds = [int(s) for s in a.seeds.split(",")]
+    if bad or not set(seeds) <= set(TUNING_SEEDS) or a.jobs < 1 or a.steps < 512:
+        sys.exit(f"transfer_study: unknown candidates {bad} (see --list), seeds outside {TUNING_SEEDS}, --jobs < 1 "
+                 f"or --steps < 512")
+    if a.list:
+        for n in names:
+            for s in seeds:
+                d = run_dir(a.runs, n, s)
+                cmd = " ".join(train_cmd(CANDIDATES[n], s, a.steps, d))
+                print(f"{n} seed {s}: {_updates_done(d)} updates done; {cmd}")
+        return
+    if not a.summarize_only:
+        work = [(CANDIDATES[n], s) for n in names for s in seeds]
+        with ThreadPoolExecutor(a.jobs) as pool:
+            for fut in as_completed([pool.submit(run_one, c, s, a.steps, a.runs) for c, s in work]):
+                print(fut.result(), flush=True)
+                summarize()
+    print(summarize())
+
+
+if __name__ == "__main__":
+    main()
