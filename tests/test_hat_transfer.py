@@ -163,7 +163,9 @@ def test_the_api_and_the_cli_set_up_a_transfer_alike(hat_source, tmp_path, capsy
     assert code == 0, capsys.readouterr().err
     configs = [read_config(d) for d in (api, tmp_path / "cli")]
     assert configs[0].policy_kwargs == configs[1].policy_kwargs == SMALL
-    assert configs[0].to_dict() == {**configs[1].to_dict(), "init_from": configs[0].init_from}
+    # the CLI records which preset it filled the unset values from (here the source's PPO; a stock task's preset)
+    assert configs[0].preset is None and configs[1].preset == "sb3-defaults"
+    assert configs[0].to_dict() == {**configs[1].to_dict(), "init_from": configs[0].init_from, "preset": None}
     a, b = (load_checkpoint(d)["engine"]["policy"] for d in (api, tmp_path / "cli"))
     assert all(torch.equal(a[k], b[k]) for k in a)
     train(cfg, api, resume=True, progress=False)  # the same config: already complete, nothing to refuse

@@ -92,13 +92,54 @@ def _add_dataclass_args(parser: argparse.ArgumentParser, cls: type, skip: set[st
                            help=f"{f.metadata.get('help', '')} (default: {default})")
 
 
-def _train_config(args: argparse.Namespace, **override: Any) -> TrainConfig:
+_MERGED = ("policy_kwargs", "method_kwargs", "env_kwargs")
+"""Dict fields where the keys given on the command line go over the preset's (or the resumed run's) keys."""
+
+
+def _train_config(args: argparse.Namespace, source: Path | None = None) -> TrainConfig:
+    """The run's config: the values given on the command line over a base. The base of a new run is its preset
+    (:mod:`hatrl.presets`: ``--preset``, else the task's default), and for a transfer the source run's PPO with
+    the preset's transfer settings over it; the base of ``--resume`` is the run's own saved config, so a run
+    resumes with the values it was made with whatever the presets say today."""
+    from hatrl import presets
+    from hatrl.runs import CONFIG, never_started, read_config
+
     ppo = {f.name: getattr(args, f.name) for f in dataclasses.fields(PPOConfig)
            if getattr(args, f.name, None) is not None}
     top = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
            if f.name not in _SKIP and getattr(args, f.name, None) is not None}
-    top.update(override)
-    return TrainConfig(**top, ppo=PPOConfig(**ppo))
+    if source is not None:
+        top["init_from"] = str(source)
+    out = Path(args.out)
+    if args.resume and (out / CONFIG).exists() and not never_started(out):
+        saved = read_config(out).to_dict()
+        base_ppo, base = saved.pop("ppo"), saved
+        base.pop("init_from", None)
+    else:
+        name = top.get("preset") or presets.default_preset(top["task"])
+        method = top.get("method", TrainConfig.method)
+        p = presets.resolve(name, top["task"], method, transfer=source is not None)
+        if source is not None and not args.preset:  # a transfer trains as its source did, unless told otherwise
+            base_ppo = {**read_config(source).ppo.__dict__, **p["transfer_ppo"]}
+        else:
+            base_ppo = {**p["ppo"], **p["transfer_ppo"]}
+        base = {"preset": name, **{k: p[k] for k in _MERGED}}
+    for k in _MERGED:
+        if k in base and k in top:
+            top[k] = {**base[k], **top[k]}
+    return TrainConfig(**{**base, **top}, ppo=PPOConfig(**{**base_ppo, **ppo}))
+
+
+def _announce(cfg: TrainConfig, source: Path | None) -> None:
+    """The run's first line: the preset and the values it runs that differ from the engine's defaults
+    (``source``: the run whose PPO a transfer took)."""
+    d = PPOConfig()
+    ppo = ", ".join(f"{k} {v}" for k, v in cfg.ppo.__dict__.items() if getattr(d, k) != v) or "the engine's"
+    where = f"preset {cfg.preset}" + (f", PPO from {source}" if source is not None else "")
+    pk = json.dumps(cfg.policy_kwargs) if cfg.policy_kwargs else ("the source's" if source else "the defaults")
+    print(f"{cfg.method} on {cfg.task} ({where}): PPO {ppo}; policy {pk}"
+          + (f"; method {json.dumps(cfg.method_kwargs)}" if cfg.method_kwargs else "")
+          + (f"; task {json.dumps(cfg.env_kwargs)}" if cfg.env_kwargs else ""), flush=True)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -109,6 +150,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ConfigError("--task is required, e.g. --task HalfCheetah-v5 (see `hatrl tasks`)")
     check_task(args.task)
     cfg = _train_config(args)
+    _announce(cfg, None)
     out = train(cfg, args.out, resume=args.resume, progress=not args.quiet)
     print(f"run directory: {out}")
     return 0
@@ -131,7 +173,8 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
             raise ConfigError("--period and --method-kwargs '{\"period\": ...}' disagree; give one")
         mk["period"] = args.period
     args.method_kwargs = mk
-    cfg = _train_config(args, init_from=str(Path(args.source)))  # train() takes the source's policy kwargs
+    cfg = _train_config(args, source=Path(args.source))  # train() takes the source's policy kwargs
+    _announce(cfg, None if args.preset or args.resume else Path(args.source))
     out = train(cfg, args.out, resume=args.resume, progress=not args.quiet)
     print(f"run directory: {out}")
     return 0
@@ -215,6 +258,17 @@ def _cmd_tasks(args: argparse.Namespace) -> int:
     if args.all:
         print("\nother Gymnasium ids (any with a Box action space works too):")
         print("\n".join(sorted(k for k in gym.registry if not k.startswith("hatrl/"))))
+    return 0
+
+
+def _cmd_presets(args: argparse.Namespace) -> int:
+    from hatrl.presets import PRESETS_FILE, presets
+
+    for name, p in presets().items():
+        print(f"{name}: {p.pop('description', '')}")
+        for key, value in p.items():
+            print(f"    {key}: {json.dumps(value)}")
+    print(f"(defaults: standard for the hatrl tasks, sb3-defaults for other ids; the data: {PRESETS_FILE})")
     return 0
 
 
@@ -320,6 +374,8 @@ def make_parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("methods", help="list the training methods")
     m.set_defaults(func=_cmd_methods)
+    ps = sub.add_parser("presets", help="list the settings presets (--preset) and their values")
+    ps.set_defaults(func=_cmd_presets)
 
     d = sub.add_parser("demo", help="skill transfer on the ant pair from the committed pretrainings (`make demo`)",
                        description="Transfer HAT (also keeping its source gating) and MCP from the committed "

@@ -56,11 +56,11 @@ class PPOConfig:
                                      "the behaviour before; for measuring what the freezing does)")
     clip_obs: float = _f(10.0, "clip normalized observations to [-clip_obs, clip_obs]")
     clip_reward: float = _f(10.0, "clip scaled rewards to [-clip_reward, clip_reward]")
-    kernels: str = _f("numpy-flat", "the engine's fast path (hatrl.kernels): numpy (numpy rollout inference and "
-                                    "closed-form numpy gradients for the flat and the composite policy: fastest), "
-                                    "numpy-flat (the same, the composite's gradient by autograd: the path of runs "
-                                    "made before this option) or torch (torch and autograd only: the reference); "
-                                    "the fast paths change float32 rounding, not the distribution")
+    kernels: str = _f("numpy", "the engine's fast path (hatrl.kernels): numpy (numpy rollout inference and "
+                               "closed-form numpy gradients for the flat and the composite policy: fastest), "
+                               "numpy-flat (the same, the composite's gradient by autograd: the default of runs "
+                               "made before numpy was) or torch (torch and autograd only: the reference); the fast "
+                               "paths change float32 rounding, not the distribution")
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # an inf or NaN passes the range tests below and poisons the update
@@ -113,6 +113,9 @@ class TrainConfig:
     env_kwargs: dict = _f({}, "JSON dict of keyword arguments for gymnasium.make")
     policy_kwargs: dict = _f({}, "JSON dict of keyword arguments for the method's policy")
     method_kwargs: dict = _f({}, "JSON dict of keyword arguments for the method (e.g. alpha, beta, period)")
+    preset: str | None = _f(None, "settings preset the unset values came from (hatrl presets; default: standard for "
+                                  "the hatrl tasks, sb3-defaults for other ids; a transfer starts from its source "
+                                  "run's PPO). A record: every value it gave is in this config")
     checkpoint_every: int = _f(10, "write checkpoint.pt every this many updates (and at the end)")
     torch_threads: int = _f(1, "threads of torch's intra-op pool and of numpy's BLAS (1 is fastest for these small "
                                "networks, and several runs on a machine would contend for its cores)")
@@ -181,9 +184,12 @@ class TrainConfig:
 
 
 def config_diff(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
-    """Human-readable list of differing keys between two nested config dicts."""
+    """Human-readable list of differing keys between two nested config dicts (``preset`` left out: it says where
+    the values came from, and two runs with equal values are the same run)."""
     out = []
     for k in sorted(set(a) | set(b)):
+        if not prefix and k == "preset":  # where the values came from, not a value: runs compare by their values
+            continue
         va, vb = a.get(k, "<missing>"), b.get(k, "<missing>")
         if isinstance(va, dict) and isinstance(vb, dict) and k == "ppo":
             out += config_diff(va, vb, prefix=f"{prefix}{k}.")

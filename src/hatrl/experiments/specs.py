@@ -52,6 +52,7 @@ from typing import Any
 
 from hatrl.envs import ANT_GOAL_ARCS
 from hatrl.errors import ConfigError
+from hatrl.presets import policy_family, preset
 
 
 @dataclass(frozen=True)
@@ -164,16 +165,6 @@ taken as HAT's transfer, which like it trains without DR and UR gradients). The 
 calibrated settings they learn worse (``hat_cost.md``, the learning check), so no scale uses them."""
 
 
-COMPOSITE_METHODS = frozenset({"hat", "mcp"})
-"""The hatrl methods whose policy is the composite (:class:`~hatrl.policies.mcp.MCPPolicy`)."""
-
-
-def policy_family(method: str) -> str:
-    """``"composite"`` for a hatrl method in :data:`COMPOSITE_METHODS`, ``"flat"`` for the others (a Gaussian
-    policy, Option-Critic's options, MLSH's sub-policies: networks of one Gaussian each)."""
-    return "composite" if method in COMPOSITE_METHODS else "flat"
-
-
 _FLAT_CALIBRATED = {"gaussian": 0.72, "finetune": 0.72, "option-critic": 0.46, "mlsh": 0.58}
 CALIBRATED_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
     ("numpy-flat", False): {**_FLAT_CALIBRATED, "hat": 0.75, "mcp": 0.69},
@@ -232,26 +223,20 @@ TRAJECTORY_ARC = "AntArc3"
 TRAJECTORY_THETA = 0.5 * sum(ANT_GOAL_ARCS[TRAJECTORY_ARC])
 """The fixed goal direction of the trajectories experiment: the middle of arc 3 (2π/3, behind-left)."""
 
-CALIBRATED_PPO: dict[str, Any] = {"minibatch_size": 32, "lr": 2e-5, "gamma": 0.98, "gae_lambda": 0.8,
-                                   "clip_coef": 0.1, "max_grad_norm": 0.6, "vf_coef": 0.677, "kernels": "numpy"}
-"""The calibrated PPO (with ``n_steps`` 512), the same for every method: rl-baselines3-zoo's PPO for Ant (lr 2e-5,
-512 steps per update, minibatch 32, gamma 0.98, lambda 0.8, clip 0.1, max-grad-norm 0.6, vf 0.677), under which
-flat PPO learns the ant's and the cheetah's skills within 1M steps where hatrl's default PPO (the SB3/CleanRL
-MuJoCo settings) collapses its noise and learns neither (``benchmarks/results/calibration.md``, flat PPO).
-``kernels`` numpy: the closed-form composite gradient, which changes float32 rounding only (``hat_cost.md``)."""
+_STANDARD = preset("standard")
+"""The ``standard`` preset (``src/hatrl/presets.toml``): the one place its values are written; the scale reads
+them here, and ``hatrl train`` on a hatrl task gets the same (why each value:
+``docs/decisions/calibrated-settings.md``)."""
+CALIBRATED_PPO: dict[str, Any] = {k: v for k, v in _STANDARD["ppo"].items() if k != "n_steps"}
+"""The calibrated PPO (with ``n_steps`` 512, :attr:`Scale.n_steps`), the same for every method: rl-baselines3-zoo's
+PPO for Ant, under which flat PPO learns the ant's and the cheetah's skills within 1M steps where hatrl's default
+PPO collapses its noise and learns neither."""
 
-CALIBRATED_POLICIES: dict[str, dict[str, Any]] = {
-    "flat": {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0},
-    "composite": {"log_std_init": round(-2.0 + math.log(4.0) / 2, 3), "state_dependent_std": False,
-                  "critic_hidden": [256, 256], "critic_activation": "relu", "gating_normalized": True,
-                  "gating_init_gain": 1.0},
-}
-"""The calibrated networks by :func:`policy_family` (``calibration.md``): the zoo's 256x256 ReLU Gaussian at
-initial std exp(-2) for every flat method; the composite with one log-std parameter per primitive and action
-dimension (state-dependent stds collapsed its noise, findings item 1), the flat policy's critic, gates rescaled to
-a fixed sum (item 7) whose output layer starts at gain 1 (a symmetric start stalls the gating, item 8), and
-primitives at log-std -2 + ln(4)/2, so that 8 gates of 1/2 start the composite at the flat policy's std exp(-2).
-Every method starts at the same noise, as :data:`FLAT_LOG_STD_INIT` says why."""
+CALIBRATED_POLICIES: dict[str, dict[str, Any]] = _STANDARD["policy"]
+"""The calibrated networks by :func:`policy_family`: the zoo's 256x256 ReLU Gaussian at initial std exp(-2) for
+every flat method; the composite with one log-std parameter per primitive and action dimension, the flat policy's
+critic, gates rescaled to a fixed sum whose output layer starts at gain 1, and primitives at log-std
+-2 + ln(4)/2, so that 8 gates of 1/2 start the composite at the flat policy's std exp(-2)."""
 
 MLSH_ROLLOUT_STEPS = 2048
 """The rollout MLSH's schedule is counted in (openai/mlsh's Ant runs: ``--num_rollouts 2000`` env steps per
@@ -269,45 +254,26 @@ def mlsh_schedule(n_steps: int, warmup: int = 20, joint: int = 30) -> dict[str, 
     return {"warmup_updates": max(0, round(warmup * f)), "joint_updates": max(1, round(joint * f))}
 
 
-CALIBRATED_METHODS: dict[str, dict[str, Any]] = {"hat": {"kl_max": 10.0}, "mlsh": mlsh_schedule(512)}
-"""HAT's pretraining with DR bounded at 10 nats per pair and action dimension (``calibration.md`` findings item 11:
-at bound 2 the composite with DR on reached 0-0.6 goals up to 1.2M steps on the ant, at bound 10 it reaches the flat
-policy's skill by 1.5M). The library default since 2026-12-18, named here so that the scale states its whole
-calibration (job ids name only the kwargs that differ from the defaults).
+CALIBRATED_METHODS: dict[str, dict[str, Any]] = _STANDARD["method"]
+"""HAT's pretraining with DR bounded at 10 nats per pair and action dimension (the library default, named so that
+the scale states its whole calibration) and MLSH's schedule at the calibrated 512-step updates
+(:func:`mlsh_schedule`'s 80 warmup + 120 joint updates, MLSH's ~100k env steps per master)."""
 
-MLSH's schedule at the calibrated 512-step updates (:func:`mlsh_schedule`: 80 warmup + 120 joint updates, MLSH's
-~100k env steps per master). Decided from MLSH's definition, not from a result: its master is reset per task
-sample and must have time to learn before it is; the first standard seed, run with the per-update defaults (a
-master every 25.6k steps), stood in its source task after 2M steps (0 goals; ``results/standard/NOTES.md``)."""
-
-WALKER_PPO: dict[str, Any] = {"lr": 5.05e-5, "n_epochs": 20, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.1,
-                              "max_grad_norm": 1.0, "vf_coef": 0.872, "ent_coef": 5.85e-4}
+_WALKER = _STANDARD["tasks"]["WalkerTerrain"]
+WALKER_PPO: dict[str, Any] = _WALKER["ppo"]
 """The walker pair's PPO (on :data:`CALIBRATED_PPO`'s 512 steps and minibatch 32): rl-baselines3-zoo's Walker2d
-settings (lr 5.05e-5, 20 epochs, gamma 0.99, lambda 0.95, clip 0.1, max-grad-norm 1, vf 0.872, entropy 5.85e-4),
-which on Gymnasium's Walker2d-v5 walk 18 m in 1000 steps at 1M here (return 3248, the zoo's level; ``calibration.md``
-findings item 20) where the ant's settings fall on WalkerTerrain's first slope."""
+settings, under which the ant's settings fall on WalkerTerrain's first slope."""
+WALKER_POLICIES: dict[str, dict[str, Any]] = _WALKER["policy"]
+"""The walker pair's networks: SB3's default 64x64 tanh actor and critic at initial std 1, the composite at the
+same sizes with its 8 primitives at log-std ln(4)/2 under gates of 1/2."""
+WALKER_TASK_KWARGS: dict[str, Any] = _WALKER["env"]
+"""The walker pair's terrain: slopes ramped in over the first 10 m past the flat start (``slope_ramp``)."""
 
-WALKER_POLICIES: dict[str, dict[str, Any]] = {
-    "flat": {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0},
-    "composite": {"primitive_trunk": [64, 64], "gating_hidden": [64, 64], "activation": "tanh",
-                  "critic_hidden": [64, 64], "critic_activation": "tanh", "log_std_init": round(math.log(4.0) / 2, 3)},
-}
-"""The walker pair's networks, on :data:`CALIBRATED_POLICIES`: the zoo's Walker2d entry names no policy, so SB3's
-default (64x64 tanh actor and critic, initial std 1), which walks where the ant's 256x256 ReLU at std exp(-2) did
-not (findings item 20); the composite at the same sizes, its 8 primitives at log-std ln(4)/2 under gates of 1/2
-making the flat policy's std 1 (the rest: the calibrated composite's parameter stds and rescaled gates)."""
-
-WALKER_TASK_KWARGS: dict[str, Any] = {"slope_ramp": 10.0}
-"""The walker pair's terrain at the standard scale: slopes ramped in over the first 10 m past the flat start
-(``WalkerTerrainEnv``'s ``slope_ramp``; the task's default is 0, no ramp). With it the zoo walker passes 2.2
-slopes at 1M (3 seeds: 2.4, 1.6, 2.6; 8.9-12.4 m), without it 0.4 (one seed), with +-10 degree slopes 0.6 (findings
-item 20)."""
-
-_WALKER_TASKS = ("WalkerTerrain", "WalkerHalfSlope")
+_TASKS = _STANDARD.get("tasks", {})
 
 SCALES: dict[str, Scale] = {
     "quick": Scale(
-        name="quick", seeds=3, pretrain_steps=300_000, transfer_steps=200_000,
+        name="quick", seeds=3, pretrain_steps=300_000, transfer_steps=200_000, ppo={"kernels": "numpy-flat"},
         comparison_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
         periods=(1, 5, 20), period_pairs=(ANT_PAIR,),
         quality_stages=(50_000, 100_000, 300_000),
@@ -322,9 +288,9 @@ SCALES: dict[str, Scale] = {
         trajectory_stages=(100_000, 300_000, 1_000_000),
         trajectory_episodes=3, eval_episodes=10,
         n_steps=512, ppo=CALIBRATED_PPO, policy_kwargs=CALIBRATED_POLICIES, method_kwargs=CALIBRATED_METHODS,
-        task_ppo={t: WALKER_PPO for t in _WALKER_TASKS},
-        task_policy_kwargs={t: WALKER_POLICIES for t in _WALKER_TASKS},
-        task_env_kwargs={t: WALKER_TASK_KWARGS for t in _WALKER_TASKS},
+        task_ppo={t: e["ppo"] for t, e in _TASKS.items() if "ppo" in e},
+        task_policy_kwargs={t: e["policy"] for t, e in _TASKS.items() if "policy" in e},
+        task_env_kwargs={t: e["env"] for t, e in _TASKS.items() if "env" in e},
     ),
     "paper": Scale(
         name="paper", seeds=10, pretrain_steps=5_000_000, transfer_steps=1_000_000,

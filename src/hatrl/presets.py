@@ -1,0 +1,76 @@
+"""Settings presets: the values a run gets for what its command does not set, from ``presets.toml`` (data).
+
+A preset holds PPO fields, policy kwargs by policy family, pretraining method kwargs, a transfer's PPO by method and
+per-task calibrations (the file's header says its layout). :func:`resolve` turns a preset, a task and a method into
+the four dicts a :class:`~hatrl.config.TrainConfig` is built from; the command line fills only what it was not
+given (:func:`hatrl.cli` ``_train_config``). Which preset applies by default: :func:`default_preset`.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+from hatrl.errors import ConfigError
+
+PRESETS_FILE = Path(__file__).with_name("presets.toml")
+COMPOSITE_METHODS = frozenset({"hat", "mcp"})
+"""The hatrl methods whose policy is the composite (:class:`~hatrl.policies.mcp.MCPPolicy`)."""
+
+
+@cache
+def _load() -> dict[str, Any]:
+    with PRESETS_FILE.open("rb") as f:
+        return tomllib.load(f)
+
+
+def presets() -> dict[str, dict[str, Any]]:
+    """Every preset by name (a copy: callers may change it)."""
+    return copy.deepcopy(_load())
+
+
+def preset(name: str) -> dict[str, Any]:
+    """The preset ``name`` (a copy); a ConfigError names the presets when it is unknown."""
+    table = _load()
+    if name not in table:
+        raise ConfigError(f"--preset {name!r} is not a preset; choose one of: {', '.join(table)} (see `hatrl presets`)")
+    return copy.deepcopy(table[name])
+
+
+def policy_family(method: str) -> str:
+    """``"composite"`` for a hatrl method in :data:`COMPOSITE_METHODS`, ``"flat"`` for the others (a Gaussian
+    policy, Option-Critic's options, MLSH's sub-policies: networks of one Gaussian each)."""
+    return "composite" if method in COMPOSITE_METHODS else "flat"
+
+
+def task_short_name(task: str) -> str:
+    """``"hatrl/WalkerTerrain-v0"`` -> ``"WalkerTerrain"``: the key of a task's entry in a preset."""
+    name = task.split("/", 1)[1] if "/" in task else task
+    return name.rsplit("-v", 1)[0] if "-v" in name else name
+
+
+def default_preset(task: str) -> str:
+    """``standard`` for hatrl's own tasks (their calibrated settings), ``sb3-defaults`` for every other id."""
+    return "standard" if task.startswith("hatrl/") else "sb3-defaults"
+
+
+def resolve(name: str, task: str, method: str, transfer: bool = False) -> dict[str, dict[str, Any]]:
+    """The preset's values for a run of ``method`` on ``task``: ``{"ppo", "policy_kwargs", "method_kwargs",
+    "env_kwargs", "transfer_ppo"}``. A task's own entry wins over the preset's common values. For a transfer
+    the networks come from the source run and its method kwargs are the transfer's, so ``policy_kwargs`` and
+    ``method_kwargs`` are empty; ``transfer_ppo`` holds the PPO fields a transfer by ``method`` sets over the
+    source run's."""
+    p = preset(name)
+    task_entry = p.get("tasks", {}).get(task_short_name(task), {})
+    family = policy_family(method)
+    return {
+        "ppo": {**p.get("ppo", {}), **task_entry.get("ppo", {})},
+        "policy_kwargs": {} if transfer else {**p.get("policy", {}).get(family, {}),
+                                              **task_entry.get("policy", {}).get(family, {})},
+        "method_kwargs": {} if transfer else dict(p.get("method", {}).get(method, {})),
+        "env_kwargs": dict(task_entry.get("env", {})),
+        "transfer_ppo": dict(p.get("transfer", {}).get(method, {}).get("ppo", {})) if transfer else {},
+    }

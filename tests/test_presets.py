@@ -1,0 +1,132 @@
+"""Settings presets: a plain command on a hatrl task runs the standard scale's settings, a transfer its source's
+PPO, a resume its own saved values; the scale and the CLI read one file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hatrl.cli import main
+from hatrl.config import PPOConfig
+from hatrl.presets import default_preset, preset, resolve, task_short_name
+from hatrl.runs import read_config
+
+ANT, TRANS = "hatrl/AntContinuousGoal-v0", "hatrl/TransAntContinuousGoal-v0"
+SMALL_NETS = '{"primitive_trunk": [16], "gating_hidden": [16], "critic_hidden": [16], "n_primitives": 2}'
+
+
+def run_cli(args, capsys):
+    code = main([str(a) for a in args])
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def test_the_scale_and_the_presets_are_one_source():
+    from hatrl.experiments.specs import (
+        CALIBRATED_METHODS,
+        CALIBRATED_POLICIES,
+        CALIBRATED_PPO,
+        SCALES,
+        WALKER_PPO,
+        mlsh_schedule,
+    )
+
+    std = preset("standard")
+    assert {**CALIBRATED_PPO, "n_steps": SCALES["standard"].n_steps} == std["ppo"]
+    assert CALIBRATED_POLICIES == std["policy"] and CALIBRATED_METHODS == std["method"]
+    assert SCALES["standard"].task_ppo == {"WalkerTerrain": WALKER_PPO, "WalkerHalfSlope": WALKER_PPO}
+    assert std["method"]["mlsh"] == mlsh_schedule(std["ppo"]["n_steps"])  # the data follows MLSH's rule
+    for p in (preset(n) for n in ("sb3-defaults", "standard")):  # every PPO key is a PPOConfig field
+        PPOConfig(**p.get("ppo", {}))
+        for t in p.get("tasks", {}).values():
+            PPOConfig(**{**p.get("ppo", {}), **t.get("ppo", {})})
+
+
+def test_resolve_by_task_and_method():
+    assert default_preset(ANT) == "standard" and default_preset("HalfCheetah-v5") == "sb3-defaults"
+    assert task_short_name("hatrl/WalkerHalfSlope-v0") == "WalkerHalfSlope" and task_short_name("Ant-v5") == "Ant"
+    walker = resolve("standard", "hatrl/WalkerTerrain-v0", "hat")
+    assert walker["ppo"]["lr"] == 5.05e-5 and walker["ppo"]["minibatch_size"] == 32  # the task's over the common
+    assert walker["policy_kwargs"]["activation"] == "tanh" and walker["policy_kwargs"]["gating_normalized"] is True
+    assert walker["env_kwargs"] == {"slope_ramp": 10.0} and walker["method_kwargs"] == {"kl_max": 10.0}
+    t = resolve("standard", TRANS, "hat", transfer=True)
+    assert t["policy_kwargs"] == {} and t["method_kwargs"] == {}  # the source's networks, the transfer's kwargs
+    assert resolve("sb3-defaults", "Ant-v5", "gaussian") == {"ppo": {}, "policy_kwargs": {}, "method_kwargs": {},
+                                                             "env_kwargs": {}, "transfer_ppo": {}}
+
+
+def test_a_plain_train_on_a_hatrl_task_runs_the_standard_settings(tmp_path, capsys):
+    out = tmp_path / "hat"
+    code, stdout, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 512, "--out", out, "--quiet"],
+                                capsys)
+    assert code == 0, err
+    cfg = read_config(out)
+    std = preset("standard")
+    assert cfg.preset == "standard"
+    assert all(getattr(cfg.ppo, k) == v for k, v in std["ppo"].items())
+    assert cfg.policy_kwargs == std["policy"]["composite"] and cfg.method_kwargs["kl_max"] == 10.0
+    first = stdout.splitlines()[0]
+    assert first.startswith(f"hat on {ANT} (preset standard): PPO n_steps 512") and "lr 2e-05" in first
+
+
+def test_a_stock_task_keeps_the_engine_defaults_and_given_values_win(tmp_path, capsys):
+    out = tmp_path / "pend"
+    code, _, err = run_cli(["train", "--task", "InvertedPendulum-v5", "--steps", 128, "--n-steps", 64,
+                            "--minibatch-size", 32, "--out", out, "--quiet"], capsys)
+    assert code == 0, err
+    cfg = read_config(out)
+    assert cfg.preset == "sb3-defaults" and cfg.policy_kwargs == {}
+    assert cfg.ppo == PPOConfig(n_steps=64, minibatch_size=32)
+    out = tmp_path / "ant"  # given policy kwargs go over the preset's, key by key
+    code, _, err = run_cli(["train", "--task", ANT, "--steps", 512, "--out", out, "--quiet", "--lr", "1e-4",
+                            "--policy-kwargs", '{"hidden": [32, 32]}'], capsys)
+    assert code == 0, err
+    cfg = read_config(out)
+    assert cfg.ppo.lr == 1e-4 and cfg.ppo.n_steps == 512
+    assert cfg.policy_kwargs == {"hidden": [32, 32], "activation": "relu", "log_std_init": -2.0}
+
+
+def test_a_transfer_takes_its_source_runs_ppo_unless_told_otherwise(tmp_path, capsys):
+    src = tmp_path / "src"
+    code, _, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 256, "--preset", "sb3-defaults",
+                            "--n-steps", 128, "--minibatch-size", 64, "--lr", "7e-5", "--policy-kwargs", SMALL_NETS,
+                            "--out", src, "--quiet"], capsys)
+    assert code == 0, err
+    t = ["transfer", "--from", src, "--task", TRANS, "--method", "hat", "--steps", 256, "--quiet"]
+    code, stdout, err = run_cli([*t, "--out", tmp_path / "t1"], capsys)
+    assert code == 0, err
+    cfg = read_config(tmp_path / "t1")
+    assert cfg.ppo == read_config(src).ppo  # lr 7e-5, 128 steps: the source's, not the standard preset's
+    assert f"PPO from {src}" in stdout.splitlines()[0]
+    code, _, err = run_cli([*t, "--out", tmp_path / "t2", "--lr", "3e-5"], capsys)
+    assert code == 0, err
+    assert read_config(tmp_path / "t2").ppo.lr == 3e-5 and read_config(tmp_path / "t2").ppo.n_steps == 128
+    code, _, err = run_cli([*t, "--out", tmp_path / "t3", "--preset", "standard", "--steps", 512], capsys)
+    assert code == 0, err
+    assert read_config(tmp_path / "t3").ppo.lr == 2e-5 and read_config(tmp_path / "t3").ppo.n_steps == 512
+
+
+def test_resume_runs_the_saved_values_whatever_the_presets_say(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    base = ["train", "--task", ANT, "--method", "hat", "--steps", 256, "--out", out, "--quiet",
+            "--policy-kwargs", SMALL_NETS]
+    code, _, err = run_cli([*base, "--preset", "sb3-defaults", "--n-steps", 128, "--minibatch-size", 64], capsys)
+    assert code == 0, err
+    saved = json.loads(Path(out, "config.json").read_text())["config"]
+    code, _, err = run_cli([*base, "--steps", 384, "--resume"], capsys)  # the short command: its own values
+    assert code == 0, err
+    cfg = json.loads(Path(out, "config.json").read_text())["config"]
+    assert cfg == {**saved, "total_steps": 384}
+    code, _, err = run_cli([*base, "--steps", 384, "--resume", "--lr", "1e-3"], capsys)  # a value given differently
+    assert code == 2 and "ppo.lr" in err and "differs" in err
+
+
+@pytest.mark.parametrize("cmd", ["train", "transfer"])
+def test_an_unknown_preset_is_one_clear_line(tmp_path, capsys, cmd):
+    extra = ["--from", Path(__file__).parents[1] / "pretrained" / "ant" / "hat", "--method", "hat"] \
+        if cmd == "transfer" else []
+    code, _, err = run_cli([cmd, "--task", TRANS, *extra, "--preset", "nope", "--out", tmp_path / "x"], capsys)
+    assert code == 2 and err.count("\n") == 1 and "choose one of: sb3-defaults, standard" in err
+    assert not (tmp_path / "x").exists()
