@@ -471,6 +471,9 @@ def _markdown(out: Path, stamp: str, sections: list[tuple[ExperimentResults, Sec
              "directory. Final return = mean episode return over the last 10% of a run's env steps; statistics "
              "across seeds: mean, IQM (interquartile mean) and 95% percentile-bootstrap CI of the mean. Only "
              "finished runs count.", ""]
+    for name, purpose in dict.fromkeys((e.scale.get("name", "?"), e.scale.get("purpose")) for e in exps):
+        if purpose:  # a scale that answers no question of the paper says so above every number
+            lines += [f"> **What this report is:** the `{name}` scale, {purpose}.", ""]
     for text in (_sweep_status(out), versions_text(exps)):
         if text:
             lines += [text, ""]

@@ -125,6 +125,9 @@ class Scale:
     downstream (transfers, the source-task evaluation, the report) reads the copy as it would a trained one (on a
     Ray cluster the path must be one every node sees). What :mod:`hatrl.demo` uses to start from the committed
     pretrainings (``pretrained/``)."""
+    purpose: str = ""
+    """What the scale is for, when it is not for the paper's questions: the report says it above every result
+    (the tiny scale checks the pipeline; its numbers answer nothing)."""
     pretrain_seed: int | None = None
     """Every transfer starts from the pretraining of this seed (None: of its own seed). With one committed
     pretraining per method, the seeds of a transfer then differ in the transfer alone."""
@@ -272,6 +275,17 @@ WALKER_TASK_KWARGS: dict[str, Any] = _WALKER["env"]
 _TASKS = _STANDARD.get("tasks", {})
 
 SCALES: dict[str, Scale] = {
+    "tiny": Scale(
+        name="tiny", seeds=2, pretrain_steps=2048, transfer_steps=1024,
+        comparison_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
+        periods=(1, 2), period_pairs=(ANT_PAIR,),
+        quality_stages=(512, 1024, 2048),
+        trajectory_stages=(256, 512, 1024),
+        trajectory_episodes=1, eval_episodes=1, random_weight_samples=2, random_weight_steps=50,
+        n_steps=256, ppo={"minibatch_size": 64, "n_epochs": 2}, checkpoint_every=2,
+        purpose="a check of the pipeline end to end in minutes (every job, figure and table), not of the paper: "
+                "no policy learns a skill in these budgets",
+    ),
     "quick": Scale(
         name="quick", seeds=3, pretrain_steps=300_000, transfer_steps=200_000, ppo={"kernels": "numpy-flat"},
         comparison_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
