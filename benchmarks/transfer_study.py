@@ -73,6 +73,8 @@ class Candidate:
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     """Overrides of the source's policy kwargs (a transfer builds its kept networks as the source's)."""
     why: str = ""
+    source: str | None = None
+    """Whose pretraining the arm transfers from (a key of :data:`SOURCES`; None: the arm's own)."""
 
 
 def _c(name: str, arm: str, why: str, **kw: Any) -> Candidate:
@@ -107,6 +109,10 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
     _c("hat-glr2e-4-ent", "hat", "an entropy bonus of 0.01 (exploration)",
        ppo={"group_lr": {"gating": 2e-4}, "ent_coef": 0.01}),
     _c("hat-lr2e-4", "hat", "every group at 10x (the earlier probe's setting)", ppo={"lr": 2e-4}),
+    # Whose primitives: HAT's transfer from MCP's pretraining (no DR, no UR), whose primitives walk under any fixed
+    # blend where HAT's barely move (benchmarks/results/primitive_walks.md).
+    _c("hat-from-mcp", "hat", "HAT's transfer from MCP's primitives (the ablation's HAT w/o DR, UR)",
+       source="mcp"),
 )}
 
 
@@ -115,7 +121,7 @@ def run_dir(runs: Path, cand: str, seed: int) -> Path:
 
 
 def _source(c: Candidate, seed: int) -> Path | None:
-    return None if c.arm == "scratch" else ROOT / SOURCES[c.arm][seed - TUNING_SEEDS[0]]
+    return None if c.arm == "scratch" else ROOT / SOURCES[c.source or c.arm][seed - TUNING_SEEDS[0]]
 
 
 def train_cmd(c: Candidate, seed: int, steps: int, out: Path) -> list[str]:
