@@ -384,3 +384,32 @@ def test_budgets_are_shown_to_three_significant_digits():
 
     assert [_steps(n) for n in (None, 512, 198_656, 999_936, 1_000_000, 1_999_872, 2_500_000)] == \
         ["-", "512", "199k", "1M", "1M", "2M", "2.5M"]
+
+
+def test_a_scale_with_a_purpose_says_it_above_every_number(tmp_path):
+    """The tiny scale's report says first that it checks the pipeline, not the paper; the paper's scales do not."""
+    import json
+
+    from hatrl.analysis.report import write_report
+    from tests.analysis.synth import write_experiment
+
+    arms = [{"panel": "T", "label": "HAT", "finals": [1.0, 2.0, 3.0]},
+            {"panel": "T", "label": "MCP", "finals": [1.0, 1.5, 2.0]}]
+    write_experiment(tmp_path, "comparison", arms, seeds=3)
+    assert "What this report is" not in write_report(tmp_path).read_text()
+    m = tmp_path / "experiments" / "comparison.json"
+    manifest = json.loads(m.read_text())
+    manifest["scale"].update(name="tiny", purpose="a check of the pipeline, not of the paper")
+    m.write_text(json.dumps(manifest))
+    text = write_report(tmp_path).read_text()
+    assert text.index("> **What this report is:** the `tiny` scale, a check of the pipeline") < text.index("## Scales")
+
+
+def test_the_tiny_scale_plans_every_experiment_in_small_budgets():
+    from hatrl.experiments.specs import SCALES, get_experiments
+
+    tiny = SCALES["tiny"]
+    assert tiny.purpose and tiny.pretrain_steps <= 4096 and tiny.transfer_steps <= 2048
+    names = {e.name for e in get_experiments("all")}
+    assert names == {"comparison", "transfer-range", "period", "ablation", "primitive-quality", "trajectories"}
+    assert all(tiny.pretrain_steps >= tiny.n_steps and b <= tiny.pretrain_steps for b in tiny.quality_stages)
