@@ -114,7 +114,7 @@ def test_transfer_errors(hat_source, tmp_path, capsys):
     assert code == 2 and "period must be a positive integer" in err, err
     code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
                     "--method-kwargs", '{"alpha": 0.1}', "--out", tmp_path / "c", *common)
-    assert code == 2 and "accepts ['keep_critic', 'keep_gating', 'keep_goal_norm', 'period']" in err, err
+    assert code == 2 and "accepts ['keep_critic', 'keep_gating', 'keep_goal_norm', 'period', 'period_unit']" in err, err
     code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
                     "--policy-kwargs", '{"n_primitives": 3}', "--out", tmp_path / "d", *common)
     assert code == 2 and "primitives" in err, err
@@ -187,3 +187,57 @@ def test_transfer_policy_kwargs_given_are_kept(hat_source, tmp_path):
     assert transfer_config(replace(cfg, policy_kwargs={})).policy_kwargs == SMALL
     scratch = tiny_config("hatrl_test/DictCounter-v0", method="hat")
     assert transfer_config(scratch) is scratch
+
+
+def test_alternating_in_gradient_steps_schedule():
+    from hatrl.algos.schedules import Alternating
+
+    s = Alternating(period=3, phases=(("gating", "critic"), ("primitives", "critic")), unit="step")
+    groups = ["primitives", "gating", "critic"]
+    seq = [s.trainable_step(u, j, 4, groups) for u in range(2) for j in range(4)]  # 8 steps, runs across updates
+    g, p = {"gating", "critic"}, {"primitives", "critic"}
+    assert seq == [g, g, g, p, p, p, g, g]
+    assert s.trainable(0, groups) == {"gating", "primitives", "critic"} and s.phase(0) == "steps"
+    assert s.update_phases(0, 4, groups) == [g, p] and s.update_phases(0, 2, groups) == [g]
+    per_update = Alternating(period=2, phases=(("gating", "critic"), ("primitives", "critic")))
+    assert [per_update.trainable_step(u, 5, 10, groups) for u in range(4)] == [g, g, p, p]
+    with pytest.raises(ValueError, match="unit must be"):
+        Alternating(period=1, phases=(("gating",),), unit="epoch")
+
+
+@pytest.mark.parametrize("kernels", ["numpy", "torch"])
+def test_hat_alternating_in_gradient_steps_trains_one_group_per_step(hat_source, tmp_path, monkeypatch, kernels):
+    """period_unit "step": each minibatch step moves its phase's groups only (bit for bit), the phases switching
+    inside an update and running on across updates; the state statistics stay fixed and the goal's adapt."""
+    import hatrl.algos.ppo as ppo_mod
+    from dataclasses import replace
+
+    stepped: list[set[str]] = []
+    orig = ppo_mod.adam_step
+
+    def spy(opt, params, fast):
+        self_groups = spy.groups
+        ids = {id(q) for q in params if q.grad is not None}
+        stepped.append({g for g, ps in self_groups.items() if any(id(q) in ids for q in ps)})
+        return orig(opt, params, fast)
+
+    orig_init = PPO.__init__
+
+    def init(self, *a, **k):
+        orig_init(self, *a, **k)
+        spy.groups = self.groups
+
+    monkeypatch.setattr(PPO, "__init__", init)
+    monkeypatch.setattr(ppo_mod, "adam_step", spy)
+    cfg = _transfer(hat_source, tmp_path / "t", updates=2, period=3, period_unit="step")
+    cfg = replace(cfg, ppo=replace(cfg.ppo, kernels=kernels))
+    norm_before = load_checkpoint(hat_source)["engine"]["obs_norm"]
+    out = train(cfg, tmp_path / "t", progress=False)
+    per_update = cfg.ppo.n_epochs * -(-cfg.batch_size // cfg.ppo.minibatch_size)  # 2 epochs x 2 minibatches
+    assert len(stepped) == 2 * per_update
+    g, p = {"gating", "critic"}, {"primitives", "critic"}
+    assert stepped == [g, g, g, p, p, p, g, g]  # step 3 of update 0 starts the primitives; update 1 goes on
+    assert read_config(out).method_kwargs["period_unit"] == "step"
+    norm = load_checkpoint(out)["engine"]["obs_norm"]
+    assert torch.equal(torch.as_tensor(norm["state"]["mean"]), torch.as_tensor(norm_before["state"]["mean"]))
+    assert norm["goal"]["count"] > 1  # the goal's statistics restarted at the transfer and adapted

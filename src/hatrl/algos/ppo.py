@@ -157,6 +157,8 @@ class PPO:
                                        enabled=self.p.norm_reward)
         space = envs.single_action_space
         self.act_low, self.act_high = space.low.astype(np.float32), space.high.astype(np.float32)
+        self.steps_per_update = self.p.n_epochs * math.ceil(cfg.batch_size / self.p.minibatch_size)
+        """Minibatch gradient steps of a whole update (fewer where ``target_kl`` stops it early)."""
         self.update_idx = 0
         self.env_steps = 0
         self.episodes = 0
@@ -214,12 +216,16 @@ class PPO:
         with ``freeze_obs_norm`` off."""
         if not self.p.freeze_obs_norm:
             return frozenset()
-        trainable = self.schedule.trainable(self.update_idx, list(self.groups))
-        keys: set[str] = set()
-        for group, reads in self.policy.group_inputs().items():
-            if group not in trainable:
-                keys |= set(self.obs_norm.stats) if reads is None or not self.obs_norm.is_dict else set(reads)
-        return frozenset(keys)
+        # A schedule that alternates inside the update: the keys frozen in every one of its phases (for HAT's the
+        # state, read by the primitives; the goal adapts, read by the gating alone, as in its gating updates).
+        frozen: set[str] | None = None
+        for trainable in self.schedule.update_phases(self.update_idx, self.steps_per_update, list(self.groups)):
+            keys: set[str] = set()
+            for group, reads in self.policy.group_inputs().items():
+                if group not in trainable:
+                    keys |= set(self.obs_norm.stats) if reads is None or not self.obs_norm.is_dict else set(reads)
+            frozen = keys if frozen is None else frozen & keys
+        return frozenset(frozen or ())
 
     @torch.no_grad()
     def collect(self) -> RolloutBatch:
@@ -311,12 +317,29 @@ class PPO:
         (:attr:`kernels`, ``has_grads``) and from autograd otherwise; both compute the same function (to float32
         rounding), draw the same shuffles, and clip and step the same way."""
         p = self.p
-        trainable = self._trainable_groups()
-        train_params = [q for g in trainable for q in self.groups[g]]
         kern = self.kernels if self.kernels is not None and self.kernels.has_grads else None
-        self._freeze_all_but(trainable)
-        if kern is not None:
-            grads_np, segments = gradient_buffer(self.groups, trainable)
+        everything = list(self.groups)
+        trainable: list[str] = []
+
+        def select(step: int) -> None:  # the groups of this minibatch step (the update's, unless it alternates)
+            nonlocal trainable, train_params, grads_np, segments
+            chosen = self.schedule.trainable_step(self.update_idx, step, self.steps_per_update, everything)
+            if trainable and set(trainable) == chosen:
+                return
+            trainable = [g for g in self.groups if g in chosen]  # the policy's group order (see _trainable_groups)
+            if not trainable:
+                raise ValueError(f"schedule trains no group at update {self.update_idx}, step {step}")
+            train_params = [q for g in trainable for q in self.groups[g]]
+            self._freeze_all_but(trainable)
+            if kern is not None:
+                grads_np, segments = gradient_buffer(self.groups, trainable)
+
+        train_params: list[torch.nn.Parameter] = []
+        grads_np: Any = None
+        segments: list[np.ndarray] = []
+        self._trainable_groups()  # the schedule trains some group in this update, or a clear error
+        select(0)
+        step = 0
         lr_now = self._anneal_lr()
         fast_adam = fast_adam_ok(self.optimizer)
         loss_kw = dict(clip_coef=p.clip_coef, clip_vloss=p.clip_vloss, vf_coef=p.vf_coef, ent_coef=p.ent_coef,
@@ -328,6 +351,8 @@ class PPO:
         try:
             for _epoch in range(p.n_epochs):
                 for obs, mb, mb_extras in self._minibatches(batch, as_numpy=kern is not None):
+                    select(step)
+                    step += 1
                     if kern is not None:
                         total, metrics = kern.loss_grads(
                             obs, mb["actions"], mb_extras,
@@ -352,7 +377,7 @@ class PPO:
             for ps in self.groups.values():
                 for q in ps:
                     q.requires_grad_(True)
-        self._check_finite(trainable)
+        self._check_finite(self._trainable_groups())
         out = {k: _mean(v) for k, v in sums.items()}
         out["train/grad_norm"] = float(np.mean(grad_norms))
         out["train/lr"] = lr_now

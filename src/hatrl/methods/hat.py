@@ -40,9 +40,10 @@ Defaults, and why (the paper's supplementary, which would hold its values, is no
 * ``beta = 0.01`` (:data:`DEFAULT_BETA`): the same scale as the usual PPO entropy bonus (UR is an entropy).
 * ``kl_max``, ``ur_mode``, ``dr_std_grad``: the regularizers' own defaults (:mod:`hatrl.algos.regularizers`;
   ``kl_max`` 10, 2 before 2026-12-18: :data:`HAT_LEGACY_KWARGS`).
-* **What P counts**: PPO *updates* (one rollout of ``n_steps`` per env and its ``n_epochs`` of minibatch steps).
-  A phase must see fresh on-policy data; switching groups inside one update's epochs would mix two objectives on
-  one batch. Default ``period = 5``: 10 updates (20k env steps) per gating+primitives cycle, ~49 cycles in the
+* **What P counts**: PPO *updates* by default (one rollout of ``n_steps`` per env and its ``n_epochs`` of
+  minibatch steps), so that each phase sees fresh on-policy data. ``period_unit="step"`` counts minibatch
+  gradient steps instead, the paper's own wording ("the number of the gradient steps before switching"): the
+  phases then alternate inside each update, on one batch. Default ``period = 5``: 10 updates (20k env steps) per gating+primitives cycle, ~49 cycles in the
   paper's 1M transfer steps and ~7 at the quick scale. The paper reports HAT insensitive to P (Fig. 5), which
   the ``period`` experiment measures (``results/quick/report.md``).
 * **The critic is re-initialized on transfer** (``keep_critic=False``): it predicts the source task's returns, of
@@ -91,8 +92,9 @@ HAT_LEGACY_KWARGS = {"kl_max": 2.0}
 DR's bound was 2 nats then (:data:`~hatrl.algos.regularizers.DEFAULT_KL_MAX` says why it is 10 now)."""
 MCP_TRANSFER_KWARGS = {"keep_critic": False, "keep_goal_norm": False, "keep_gating": False}
 """``hatrl transfer --method mcp --method-kwargs`` and their defaults (see the module docstring)."""
-HAT_TRANSFER_KWARGS = {"period": DEFAULT_PERIOD, **MCP_TRANSFER_KWARGS}
-"""``hatrl transfer --method hat --method-kwargs``: MCP's, and the alternation ``period``."""
+HAT_TRANSFER_KWARGS = {"period": DEFAULT_PERIOD, "period_unit": "update", **MCP_TRANSFER_KWARGS}
+"""``hatrl transfer --method hat --method-kwargs``: MCP's, and the alternation ``period`` in ``period_unit``s
+(``update``: PPO updates, the default; ``step``: minibatch gradient steps, the paper's wording)."""
 _REGULARIZER_KWARGS = tuple(HAT_PRETRAIN_KWARGS)
 
 
@@ -137,11 +139,15 @@ def _obs_stats(kwargs: dict[str, Any], keys: frozenset[str]) -> set[str]:
 
 
 def _hat_transfer_schedule(kw: dict[str, Any]) -> Schedule:
-    period = kw["period"]
+    period, unit = kw["period"], kw.get("period_unit", "update")
+    if unit not in ("update", "step"):
+        raise ValueError(f"period_unit must be 'update' (PPO updates) or 'step' (minibatch gradient steps), got "
+                         f"{unit!r}")
     if not isinstance(period, int) or isinstance(period, bool) or period < 1:
-        raise ValueError(f"period must be a positive integer number of PPO updates, got {period!r}")
+        what = "PPO updates" if unit == "update" else "minibatch gradient steps"
+        raise ValueError(f"period must be a positive integer number of {what}, got {period!r}")
     return Alternating(period=period, phases=(("gating", "critic"), ("primitives", "critic")),
-                       names=("gating", "primitives"))
+                       names=("gating", "primitives"), unit=unit)
 
 
 register_method(Method(
