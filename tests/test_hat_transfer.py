@@ -209,8 +209,9 @@ def test_alternating_in_gradient_steps_schedule():
 def test_hat_alternating_in_gradient_steps_trains_one_group_per_step(hat_source, tmp_path, monkeypatch, kernels):
     """period_unit "step": each minibatch step moves its phase's groups only (bit for bit), the phases switching
     inside an update and running on across updates; the state statistics stay fixed and the goal's adapt."""
-    import hatrl.algos.ppo as ppo_mod
     from dataclasses import replace
+
+    import hatrl.algos.ppo as ppo_mod
 
     stepped: list[set[str]] = []
     orig = ppo_mod.adam_step

@@ -43,8 +43,8 @@ Defaults, and why (the paper's supplementary, which would hold its values, is no
 * **What P counts**: PPO *updates* by default (one rollout of ``n_steps`` per env and its ``n_epochs`` of
   minibatch steps), so that each phase sees fresh on-policy data. ``period_unit="step"`` counts minibatch
   gradient steps instead, the paper's own wording ("the number of the gradient steps before switching"): the
-  phases then alternate inside each update, on one batch. Default ``period = 5``: 10 updates (20k env steps) per gating+primitives cycle, ~49 cycles in the
-  paper's 1M transfer steps and ~7 at the quick scale. The paper reports HAT insensitive to P (Fig. 5), which
+  phases then alternate inside each update, on one batch. Default ``period = 5`` updates: 10 updates per
+  gating+primitives cycle (20k env steps at 2048 per update). The paper reports HAT insensitive to P (Fig. 5), which
   the ``period`` experiment measures (``results/quick/report.md``).
 * **The critic is re-initialized on transfer** (``keep_critic=False``): it predicts the source task's returns, of
   another reward and goal distribution; a stale critic gives confidently wrong advantages at the start, a fresh
