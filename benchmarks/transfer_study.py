@@ -216,11 +216,39 @@ def _row_summary(r: dict[str, Any]) -> dict[str, Any]:
     first_goal = next((s for s, g in sorted(by_steps.items()) if g >= 1.0), None)
     ret = [(int(float(p["env_steps"])), float(p["episode_return_mean"])) for p in r["progress"]
            if p["episode_return_mean"] not in ("", "nan")]
-    # Left the standing level: the first update from which 10 consecutive rows (~5k env steps) exceed STANDING.
-    left = next((ret[i][0] for i in range(len(ret) - 9) if all(v > STANDING for _, v in ret[i:i + 10])), None)
+    left = _left_standing(r["progress"])  # the first of 10 consecutive rows (~5k env steps) above STANDING
     kl = [float(p["approx_kl"]) for p in r["progress"][:196] if p["approx_kl"] not in ("", "nan")]
     return {"goals": by_steps, "first_goal": first_goal, "left_standing": left,
             "kl100k": sum(kl) / len(kl) if kl else float("nan"), "steps": ret[-1][0] if ret else 0}
+
+
+STANDARD_RUNS = ROOT / "results" / "standard" / "runs"
+_T = "transfer/TransAntContinuousGoal"
+STANDARD_ARMS = {"HAT": f"{_T}/hat/1M/*", "MCP": f"{_T}/mcp/1M/*", "Finetune": f"{_T}/finetune/1M/*",
+                 "Scratch": "scratch/TransAntContinuousGoal/*/1M",
+                 "hat-keep": f"{_T}/hat-keep_gatingtrue-keep_goal_normtrue/1M/*"}
+"""Each arm's runs in the committed standard comparison, as globs of the directory above ``seed<N>``."""
+
+
+def _left_standing(prog: list[dict[str, str]]) -> int | None:
+    ret = [(int(float(p["env_steps"])), float(p["episode_return_mean"])) for p in prog
+           if p["episode_return_mean"] not in ("", "nan")]
+    return next((ret[i][0] for i in range(len(ret) - 9) if all(v > STANDING for _, v in ret[i:i + 10])), None)
+
+
+def standard_table() -> str:
+    """Before the study: when each arm of the committed standard comparison (the comparison's seeds, the
+    pretraining's PPO for every transfer) left the standing level, and its training return at 250k and 1M."""
+    lines = ["| arm | seed | return > 1100 from | training return @250k | @1M |", "|---|---|---|---:|---:|"]
+    for arm, pattern in STANDARD_ARMS.items():
+        for f in sorted(STANDARD_RUNS.glob(f"{pattern}/seed*/progress.csv")):
+            with f.open() as fh:
+                prog = list(csv.DictReader(fh))
+            at = {int(float(p["env_steps"])): p["episode_return_mean"] for p in prog}
+            left = _left_standing(prog)
+            lines.append(f"| {arm} | {f.parent.name[4:]} | {f'{left // 1000}k' if left else 'never'} | "
+                         f"{float(at.get(250_880, 'nan')):.0f} | {float(at.get(998_400, 'nan')):.0f} |")
+    return "\n".join(lines)
 
 
 def summarize() -> str:
@@ -259,7 +287,10 @@ def summarize() -> str:
             f"(from the seed-0 pretrainings) and {TUNING_SEEDS[1]} (seed 3's); the comparison's seeds are 0-4. "
             f"Base PPO: the standard scale's (`{json.dumps(STANDARD_PPO)}`). \"return > 1100 from\": the first env "
             f"step from which 10 consecutive training-return rows exceed {STANDING:.0f} (standing earns ~950).\n\n"
-            + "\n".join(lines) + "\n\n![skill curves](transfer_study.png)\n\n" + findings)
+            + "\n".join(lines) + "\n\n![skill curves](transfer_study.png)\n\n"
+            "## Before: the committed standard comparison\n\nThe comparison's seeds (0-3), every transfer at its "
+            "pretraining's PPO (`results/standard`; no skill curve was recorded there, so the training return):\n\n"
+            + standard_table() + "\n\n" + findings)
     md.write_text(text)
     return text
 
