@@ -40,7 +40,8 @@ def flat_then(final: float, n: int = UPDATES) -> list[float]:
 def write_experiment(out: Path, name: str, arms: list[dict], seeds: int) -> None:
     """Manifest + runs. Each arm: {"panel", "label", "finals": [per seed], "x"?, "rollouts"?: {kind: [per seed]},
     "source"?, "pretrain_finals"?: [per seed] (a pretraining run per seed on ``source``), "pretrain_method"?,
-    "method"? (the key; default from the label, :data:`KEYS`)}."""
+    "shared_pretrain"? (every seed starts from seed 0's pretraining), "method"? (the key; default from the label,
+    :data:`KEYS`)}."""
     series = []
     for a in arms:
         seeds_map = {}
@@ -58,7 +59,9 @@ def write_experiment(out: Path, name: str, arms: list[dict], seeds: int) -> None
             pid = None
             if a.get("source"):
                 pid = f"runs/pretrain/{a['source']}/{a['label'].lower()}/{a.get('x', '')}/seed{s}"
-                write_run(out, pid, flat_then(a["pretrain_finals"][s]))
+                if a.get("shared_pretrain"):  # every seed from seed 0's pretraining (Scale.pretrain_seed)
+                    pid = pid.rsplit("/", 1)[0] + "/seed0"
+                write_run(out, pid, flat_then(a["pretrain_finals"][0 if a.get("shared_pretrain") else s]))
             seeds_map[str(s)] = {"run": rid, "pretrain": pid, "rollouts": ro}
         key = a.get("method", KEYS.get(a["label"], a["label"].split(" P=")[0].lower()))
         series.append({"panel": a["panel"], "label": a["label"], "method": key,

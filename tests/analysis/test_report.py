@@ -39,11 +39,11 @@ def results(tmp_path):
     rw = {"samples": [{"w": [0.5] * 8, "xy": [[0, 0], [0.5 * k, k]]} for k in range(3)], "spread": 1.0}
     write_experiment(out, "trajectories", [
         {"panel": "AntArc3", "label": lab, "x": float(x), "finals": [1.0, 1.0],
-         "rollouts": {"goal": [traj, traj]}} for lab in ("HAT", "MCP") for x in (1000, 2000)], seeds=2)
+         "rollouts": {"goal": [traj, traj, traj]}} for lab in ("HAT", "MCP") for x in (1000, 2000)], seeds=3)
     write_experiment(out, "ablation", [
-        {"panel": "AntContinuousGoal (random w)", "label": lab, "target": None, "finals": [1.0, 1.0],
+        {"panel": "AntContinuousGoal (random w)", "label": lab, "target": None, "finals": [1.0, 1.0, 1.0],
          "rollouts": {"random-weights": [{**rw, "spread": s} for s in spreads]}}
-        for lab, spreads in (("HAT", [3.0, 3.2]), ("HAT w/o DR", [0.5, 0.7]))], seeds=2)
+        for lab, spreads in (("HAT", [3.0, 3.2, 3.1]), ("HAT w/o DR", [0.5, 0.7, 0.6]))], seeds=3)
     return out
 
 
@@ -69,7 +69,7 @@ def test_report_statistics_claims_and_figures(results, capsys):
     # how fast: the mean return over the run, by hand 0.775 x the final (a linear rise to it over the first 10 of
     # 20 updates: (5.5 + 10) / 20), so HAT's mean of the three is 0.775 x 100
     r = row(rep, "| HAT learns faster than Finetune on TransAntContinuousGoal (mean return over the run) |")
-    assert "✅ holds" in r and "HAT 77.5 [" in r and "Finetune 38.8 [" in r
+    assert "✅ holds" in r and "HAT − Finetune = 38.8 [" in r and "IQM HAT 77.5 [" in r and ", Finetune 38.8 [" in r
     assert "inconclusive | HAT learns faster than MCP on TransAntContinuousGoal" in rep
     assert "reversed | HAT learns faster than Scratch on TransAntContinuousGoal" in rep
     assert "holds | MCP falls below Finetune on arc 4" in rep  # MCP 30 vs Finetune 60 on arc 4
@@ -365,10 +365,11 @@ def test_ablation_manifests_from_before_variant_keys_still_make_every_claim(tmp_
     out = tmp_path / "res"
     rw = {"samples": [{"w": [0.5] * 8, "xy": [[0, 0], [0.5 * k, k]]} for k in range(3)], "spread": 1.0}
     write_experiment(out, "ablation", [
-        {"panel": "AntContinuousGoal (random w)", "label": lab, "target": None, "finals": [1.0, 1.0],
+        {"panel": "AntContinuousGoal (random w)", "label": lab, "target": None, "finals": [1.0, 1.0, 1.0],
          "method": "hat", "rollouts": {"random-weights": [{**rw, "spread": s} for s in spreads]}}
-        for lab, spreads in (("HAT", [3.0, 3.2]), ("HAT w/o DR", [0.5, 0.7]), ("HAT w/o DR, UR", [0.4, 0.6]))],
-        seeds=2)
+        for lab, spreads in (("HAT", [3.0, 3.2, 3.1]), ("HAT w/o DR", [0.5, 0.7, 0.6]),
+                             ("HAT w/o DR, UR", [0.4, 0.6, 0.5]))],
+        seeds=3)
     assert {s["method"] for s in json.loads((out / "experiments" / "ablation.json").read_text())["series"]} \
         == {"hat"}
     exp = load_results(out)[0]
@@ -413,3 +414,17 @@ def test_the_tiny_scale_plans_every_experiment_in_small_budgets():
     names = {e.name for e in get_experiments("all")}
     assert names == {"comparison", "transfer-range", "period", "ablation", "primitive-quality", "trajectories"}
     assert all(tiny.pretrain_steps >= tiny.n_steps and b <= tiny.pretrain_steps for b in tiny.quality_stages)
+
+
+def test_seeds_that_share_a_pretraining_get_no_verdict_and_the_report_says_why(tmp_path):
+    """The demo's case: every seed of a transfer from one pretraining, so its spread is the transfer's alone."""
+    out = tmp_path / "res"
+    write_experiment(out, "comparison", [
+        {"panel": "TransAntContinuousGoal", "label": "HAT", "finals": [100.0, 101.0, 102.0],
+         "source": "AntContinuousGoal", "pretrain_finals": [5.0], "shared_pretrain": True},
+        {"panel": "TransAntContinuousGoal", "label": "MCP", "finals": [1.0, 2.0, 3.0],
+         "source": "AntContinuousGoal", "pretrain_finals": [4.0, 4.0, 4.0]},
+    ], seeds=3)
+    assert main(["report", str(out)]) == 0
+    r = row((out / "report.md").read_text(), "| HAT > MCP on TransAntContinuousGoal |")
+    assert "insufficient data" in r and "HAT: 3 seeds from one pretraining, a spread of the transfer alone" in r

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 
-from hatrl.analysis.claims import HOLDS, INCONCLUSIVE, NO_DATA, REVERSED, greater, insensitive
+from hatrl.analysis.claims import HOLDS, INCONCLUSIVE, NO_DATA, REVERSED, Arm, greater, insensitive
 from hatrl.analysis.curves import aligned_curves, ema
 from hatrl.analysis.stats import Summary, bootstrap_ci, bootstrap_ci_curves, iqm
+from hatrl.errors import ConfigError
 
 
 def test_iqm_by_hand():
@@ -51,30 +53,76 @@ def test_ema_and_aligned_curves():
     assert np.allclose(grid, [2, 2.5, 3]) and np.allclose(y, [[1, 1, 1], [2, 2, 2]])
 
 
-def S(values):
-    return Summary.of(values)
+_ARMS = itertools.count()
+
+
+def A(values, name="A", pretrain=None) -> Arm:
+    """An arm of one value per seed 0, 1, ...; each seed its own pretraining unless ``pretrain`` says."""
+    v, arm_id = dict(enumerate(values)), next(_ARMS)
+    return Arm.of(name, v, pretrain if pretrain is not None else {k: f"pre/{arm_id}/{k}" for k in v})
 
 
 def test_greater_holds_inconclusive_reversed_and_no_data():
-    hi, lo = S([10, 11, 12]), S([1, 2, 3])
-    assert greater(hi, lo).status == HOLDS
+    hi, lo = A([10, 11, 12], "HAT"), A([1, 2, 3], "MCP")
+    v = greater(hi, lo)
+    # by hand: difference 9, se sqrt(1/3 + 1/3), Welch df 4 (equal variances and sizes), t_{0.975, 4} = 2.7764
+    half = 2.7764451051977934 * math.sqrt(2 / 3)
+    assert v.status == HOLDS and v.evidence == (f"HAT − MCP = 9.0 [{9 - half:.1f}, {9 + half:.1f}] "
+                                                "(Welch, n = 3, 3, df 4.0)")
+    assert "IQM HAT 11.0 [10.0, 12.0], MCP 2.0 [1.0, 3.0]; P(HAT > MCP) = 1.00 [1.00, 1.00]" == v.view
     assert greater(lo, hi).status == REVERSED
-    assert greater(S([1, 5, 9]), S([2, 4, 8])).status == INCONCLUSIVE
-    assert greater(S([10]), lo).status == NO_DATA and greater(None, lo).status == NO_DATA
+    v = greater(A([1, 5, 9]), A([2, 4, 8]))
+    assert v.status == INCONCLUSIVE and v.seeds == "more than 10"
     # lower is better (distances): a smaller a "holds"
     assert greater(lo, hi, higher_is_better=False).status == HOLDS
-    assert "vs" in greater(hi, lo, "HAT", "MCP").evidence and "HAT" in greater(hi, lo, "HAT", "MCP").evidence
+    with pytest.raises(ConfigError, match="not run"):
+        greater(None, lo)
+
+
+def test_no_verdict_below_three_seeds_or_from_a_shared_pretraining():
+    v = greater(A([10, 11], "HAT"), A([1, 2, 3], "MCP"))
+    assert v.status == NO_DATA and "HAT: 2 seeds (a verdict needs >= 3)" in v.evidence
+    assert greater(A([], "HAT"), A([1, 2, 3])).status == NO_DATA
+    # the demo's case: every seed of an arm from one pretraining, far apart or not: no verdict, and it says why
+    one = {0: "pre/hat/0", 1: "pre/hat/0", 2: "pre/hat/0"}
+    v = greater(A([100, 101, 102], "HAT", pretrain=one), A([1, 2, 3], "MCP"))
+    assert v.status == NO_DATA and "HAT: 3 seeds from one pretraining, a spread of the transfer alone" in v.evidence
+    assert v.view.startswith("IQM HAT")  # rliable's view is still shown, as a description
+    # seeds without a pretraining (Scratch) are each their own
+    assert greater(A([10, 11, 12], pretrain={}), A([1, 2, 3], pretrain={})).status == HOLDS
+
+
+def test_arms_whose_seeds_share_their_pretrainings_are_paired():
+    # MCP near and far from one pretraining per seed: a common seed effect hides the difference from Welch
+    pre = {k: f"pre/mcp/{k}" for k in range(3)}
+    near, far = A([10, 20, 30], "near", pre), A([9, 19, 29.5], "far", pre)
+    v = greater(near, far)
+    # by hand: differences (1, 1, 0.5), mean 5/6, sd sqrt(1/12), se 1/6, t_{0.975, 2} = 4.3027: [0.12, 1.55]
+    assert v.status == HOLDS and "paired t, 3 seeds sharing their pretrainings" in v.evidence
+    assert "= 0.8 [0.1, 1.6]" in v.evidence
+    assert greater(A([10, 20, 30], "near"), A([9, 19, 29.5], "far")).status == INCONCLUSIVE  # unpaired: Welch
+
+
+def test_seeds_needed_for_an_inconclusive_claim():
+    # difference 2, sd 1 each (Welch CI [-0.27, 4.27] at 3 seeds): 6 seeds per arm (test_difference.py, by the
+    # noncentral t)
+    v = greater(A([3.0, 4.0, 5.0]), A([1.0, 2.0, 3.0]))
+    assert v.status == INCONCLUSIVE and v.seeds == "6 per arm"
 
 
 def test_insensitive_to_p():
-    flat = {1.0: S([10, 10.5, 9.5]), 5.0: S([10, 11, 9]), 20.0: S([9.5, 10, 10.5])}
-    assert insensitive(flat).status == HOLDS
-    sensitive = {1.0: S([10, 10.5, 9.5]), 5.0: S([2, 3, 2.5])}
+    pre = {k: f"pre/hat/{k}" for k in range(3)}
+    flat = {1.0: A([10, 10.5, 9.5], pretrain=pre), 5.0: A([10, 10.6, 9.6], pretrain=pre),
+            20.0: A([10.1, 10.4, 9.4], pretrain=pre)}
+    v = insensitive(flat)
+    assert v.status == HOLDS and "Bonferroni over 3 pairs" in v.evidence and "98.3% CIs" in v.evidence
+    sensitive = {1.0: A([10, 10.5, 9.5]), 5.0: A([2, 3, 2.5])}
     v = insensitive(sensitive)
-    assert v.status == REVERSED and "P=5" in v.evidence
-    noisy = {1.0: S([10, 0, 20]), 5.0: S([0, 1, 20])}  # means 10 vs 7: below 80% but CIs overlap
+    assert v.status == REVERSED and "P=1 − P=5" in v.evidence
+    noisy = {1.0: A([10, 0, 20]), 5.0: A([0, 1, 20])}  # means 10 vs 7, CIs far wider than the ±2 margin
     assert insensitive(noisy).status == INCONCLUSIVE
-    assert insensitive({1.0: S([1, 2])}).status == NO_DATA
+    assert insensitive({1.0: A([1, 2, 3])}).status == NO_DATA
+    assert insensitive({1.0: A([1, 2]), 5.0: A([1, 2, 3])}).status == NO_DATA
 
 
 def test_steps_tick_labels_are_short():

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hatrl.analysis import figures as fg
-from hatrl.analysis.claims import MARK, NOT_RUN, Claim, Verdict, greater, insensitive
+from hatrl.analysis.claims import HEADER, LEVEL, MARK, MIN_SEEDS, NOT_RUN, Arm, Claim, Verdict, greater, insensitive
 from hatrl.analysis.clips import CLIP_SIZE, CLIP_STEPS, clips_markdown, plan_clips, render_clips
 from hatrl.analysis.results import PROGRESS_KEYS, ExperimentResults, Series, load_results
 from hatrl.analysis.stats import Summary
@@ -81,18 +81,28 @@ def task_reward(evaluation: dict) -> float:
     return float(sum(v for k, v in terms.items() if k not in SHAPING_TERMS))
 
 
-def eval_summaries(s: Series, kind: str = "evaluate") -> dict[str, Summary]:
-    """Across seeds, from the arm's ``kind`` rollouts (``evaluate``: its final policy; ``evaluate-source``: its
+def eval_values(s: Series, kind: str = "evaluate") -> dict[str, dict[int, float]]:
+    """By seed, from the arm's ``kind`` rollouts (``evaluate``: its final policy; ``evaluate-source``: its
     pretrained policy on the source task): ``return``, ``task reward`` and the progress measure."""
-    evs = list(s.rollouts.get(kind, {}).values())
-    out = {"return": Summary.of([e["return_mean"] for e in evs]),
-           "task reward": Summary.of([task_reward(e) for e in evs])}
+    evs = s.rollouts.get(kind, {})
+    out = {"return": {k: e["return_mean"] for k, e in evs.items()},
+           "task reward": {k: task_reward(e) for k, e in evs.items()}}
     for key, label in PROGRESS_KEYS:
-        vals = [e.get("info_at_end_mean", {}).get(key) for e in evs]
-        if evs and all(v is not None for v in vals):
-            out[label] = Summary.of(vals)
+        vals = {k: e.get("info_at_end_mean", {}).get(key) for k, e in evs.items()}
+        if evs and all(v is not None for v in vals.values()):
+            out[label] = vals
             break
     return out
+
+
+def eval_summaries(s: Series, kind: str = "evaluate") -> dict[str, Summary]:
+    """:func:`eval_values` across seeds."""
+    return {k: Summary.of(list(v.values())) for k, v in eval_values(s, kind).items()}
+
+
+def arm(s: Series, values: dict[int, float], name: str | None = None) -> Arm:
+    """The claim's view of series ``s``: ``values`` by seed, with the pretraining each seed started from."""
+    return Arm.of(name or s.label, values, s.pretrain_ids())
 
 
 def skill_panels(panels: list[tuple[str, list[Series]]]) -> list[tuple[str, str, list[fg.SkillArm]]]:
@@ -175,12 +185,13 @@ def _task_claim(exp: ExperimentResults, sec: Section, sa: Series, sb: Series, te
     ``skill_text`` with ``{measure}`` for its name), where both have them."""
     if not sa.rollouts.get("evaluate") or not sb.rollouts.get("evaluate"):
         return
-    ea, eb = eval_summaries(sa), eval_summaries(sb)
-    sec.claims.append(Claim(exp.name, text, greater(ea["task reward"], eb["task reward"], name_a, name_b)))
+    ea, eb = eval_values(sa), eval_values(sb)
+    sec.claims.append(Claim(exp.name, text, greater(arm(sa, ea["task reward"], name_a),
+                                                    arm(sb, eb["task reward"], name_b))))
     skill = [k for k in ea if k in eb and k not in ("return", "task reward")]
     if skill:
         sec.claims.append(Claim(exp.name, skill_text.format(measure=skill[0]),
-                                greater(ea[skill[0]], eb[skill[0]], name_a, name_b)))
+                                greater(arm(sa, ea[skill[0]], name_a), arm(sb, eb[skill[0]], name_b))))
 
 
 def _claims(exp: ExperimentResults, sec: Section, a: tuple[str, Series | None], b: tuple[str, Series | None], text: str,
@@ -194,7 +205,8 @@ def _claims(exp: ExperimentResults, sec: Section, a: tuple[str, Series | None], 
     if sa is None or sb is None:
         sec.claims.append(_not_run(exp, text, [k for k, s in (a, b) if s is None]))
         return
-    sec.claims.append(Claim(exp.name, text, greater(sa.finals(), sb.finals(), name_a, name_b)))
+    sec.claims.append(Claim(exp.name, text, greater(arm(sa, sa.final_values(), name_a),
+                                                    arm(sb, sb.final_values(), name_b))))
     _task_claim(exp, sec, sa, sb, task_text or f"{text} in task reward (deterministic evaluation)", name_a, name_b,
                 skill_text or f"{text} in {{measure}} (deterministic evaluation)")
 
@@ -253,7 +265,8 @@ def comparison(exp: ExperimentResults, fig_dir: Path) -> Section:
                 _vs(exp, sec, panel, "hat", s.method, f"HAT > {s.label} on {panel}")
                 if hat is not None:  # the paper's "learns fastest": the area under the curve, not its end
                     sec.claims.append(Claim(exp.name, f"HAT learns faster than {s.label} on {panel} (mean return "
-                                            "over the run)", greater(hat.learning(), s.learning(), "HAT", s.label)))
+                                            "over the run)", greater(arm(hat, hat.learning_values(), "HAT"),
+                                                                     arm(s, s.learning_values()))))
     return sec
 
 
@@ -294,7 +307,7 @@ def period(exp: ExperimentResults, fig_dir: Path) -> Section:
     _fig(sec, "Learning curves per P", fg.plot_curves(panels, fig_dir / "period_curves"))
     _result_tables(sec, exp.series, x_name="P")
     for panel, series in panels:
-        by_p = {s.x: s.finals() for s in series if s.x is not None}
+        by_p = {s.x: arm(s, s.final_values()) for s in series if s.x is not None}
         sec.claims.append(Claim(exp.name, f"performance is insensitive to P on {panel}", insensitive(by_p)))
     return sec
 
@@ -317,8 +330,9 @@ def ablation(exp: ExperimentResults, fig_dir: Path) -> Section:
     if rw:
         _fig(sec, "Pretrained primitives under random gating weights w ~ U(0,1)^k (one color per w)",
              fg.plot_random_weights(rw, fig_dir / "ablation_random_weights"))
-        spreads = {s.method: Summary.of([r["spread"] for r in s.rollouts.get("random-weights", {}).values()])
-                   for s in rw}
+        by_seed = {s.method: {k: r["spread"] for k, r in s.rollouts.get("random-weights", {}).items()} for s in rw}
+        spreads = {k: Summary.of(list(v.values())) for k, v in by_seed.items()}
+        arms = {s.method: arm(s, by_seed[s.method], _label(s.method)) for s in rw}
         rows = ["| pretraining | spread of final xy (m): mean | 95% CI | seeds |", "|---|---:|---|---:|"]
         rows += [f"| {s.label} | {v.mean:.2f} | [{v.ci_lo:.2f}, {v.ci_hi:.2f}] | {v.n} |"
                  for s, v in ((s, spreads[s.method]) for s in rw)]
@@ -327,7 +341,7 @@ def ablation(exp: ExperimentResults, fig_dir: Path) -> Section:
             text = f"DR diversifies the primitives: random-w spread HAT > {_label(other)}"
             missing = [k for k in ("hat", other) if k not in spreads]
             sec.claims.append(_not_run(exp, text, missing) if missing else Claim(
-                exp.name, text, greater(spreads["hat"], spreads[other], _label("hat"), _label(other))))
+                exp.name, text, greater(arms["hat"], arms[other])))
     return sec
 
 
@@ -354,11 +368,11 @@ def trajectories(exp: ExperimentResults, fig_dir: Path) -> Section:
          fg.plot_goal_trajectories(exp.series, fig_dir / "trajectories"))
     rows = ["| method | transfer steps | min distance to goal (m): mean | 95% CI | reached | seeds |",
             "|---|---:|---:|---|---:|---:|"]
-    dist: dict[tuple[str, float | None], Summary] = {}
+    dist: dict[tuple[str, float | None], Arm] = {}
     for s in exp.series:
         ro = s.rollouts.get("goal", {})
         d = Summary.of([r["min_distance_mean"] for r in ro.values()])
-        dist[(s.method, s.x)] = d
+        dist[(s.method, s.x)] = arm(s, {k: r["min_distance_mean"] for k, r in ro.items()})
         reached = np.mean([r["reached_fraction"] for r in ro.values()]) if ro else float("nan")
         rows.append(f"| {s.label} | {_steps(s.x)} | {d.mean:.2f} | [{d.ci_lo:.2f}, {d.ci_hi:.2f}] | "
                     f"{reached:.0%} | {d.n}/{s.planned} |")
@@ -368,8 +382,7 @@ def trajectories(exp: ExperimentResults, fig_dir: Path) -> Section:
         text = f"HAT gets nearer the arc-3 goal than MCP after {_steps(xs[-1])} transfer steps (min distance)"
         missing = [k for k in ("hat", "mcp") if (k, xs[-1]) not in dist]
         sec.claims.append(_not_run(exp, text, missing) if missing else Claim(
-            exp.name, text, greater(dist[("hat", xs[-1])], dist[("mcp", xs[-1])], "HAT", "MCP",
-                                    higher_is_better=False)))
+            exp.name, text, greater(dist[("hat", xs[-1])], dist[("mcp", xs[-1])], higher_is_better=False)))
     return sec
 
 
@@ -461,6 +474,18 @@ def write_report(out: str | Path, *, clips: bool = False, clip_steps: int = CLIP
     return path
 
 
+VERDICT_RULE = (
+    f"Judged by a test on the difference between the arms across seeds (`hatrl.analysis.claims`): holds = the "
+    f"two-sided {LEVEL:.0%} CI of A − B lies on the claimed side of 0 (Welch's t; the paired t where the arms' "
+    f"seeds share their pretrainings), reversed = on the other side, inconclusive = it covers 0. On equal arms "
+    f"each wrong verdict has probability at most {(1 - LEVEL) / 2:.1%} (simulated: "
+    "`benchmarks/results/verdicts.md`). No verdict (insufficient data) for an arm with fewer than "
+    f"{MIN_SEEDS} seeds or whose seeds share a pretraining. Beside it rliable's view: IQM across seeds "
+    "[stratified-bootstrap 95% CI] and the probability that a seed of A beats a seed of B. For an inconclusive "
+    "claim, the seeds per arm that would separate the observed difference with 80% power (normal arms with the "
+    "observed spreads; up to the paper's 10).")
+
+
 def _markdown(out: Path, stamp: str, sections: list[tuple[ExperimentResults, Section]],
               clips: dict[str, str] | None = None) -> str:
     """The report's text; ``clips``: each experiment's clips subsection, by name (none: no clips)."""
@@ -483,10 +508,7 @@ def _markdown(out: Path, stamp: str, sections: list[tuple[ExperimentResults, Sec
         sc = e.scale
         lines.append(f"| {e.name} | {e.figure} | {sc.get('name', '?')} | {sc.get('seeds', '?')} | "
                      f"{_steps(sc.get('pretrain_steps'))} | {_steps(sc.get('transfer_steps'))} |")
-    lines += ["", "## The paper's claims", "",
-              "Judged by 95% CIs across seeds: holds = CIs separated in the claimed direction, inconclusive = "
-              "CIs overlap, reversed = separated the other way.", "",
-              "| verdict | claim | evidence |", "|---|---|---|"]
+    lines += ["", "## The paper's claims", "", VERDICT_RULE, "", HEADER]
     lines += [c.markdown() for c in claims] or ["| – | no claims could be evaluated yet | |"]
     counts = {k: sum(c.verdict.status == k for c in claims) for k in MARK}
     lines += ["", ", ".join(f"{v} {k}" for k, v in counts.items()), ""]

@@ -119,11 +119,21 @@ class Series:
 
     def finals(self) -> Summary:
         """Final return across the finished seeds."""
-        return Summary.of([r.final_return() for r in self.runs.values()])
+        return Summary.of(list(self.final_values().values()))
 
-    def learning(self) -> Summary:
-        """Mean return over the run (:meth:`Run.mean_return`, how fast it learned) across the finished seeds."""
-        return Summary.of([r.mean_return() for r in self.runs.values()])
+    def final_values(self) -> dict[int, float]:
+        """Final return by finished seed."""
+        return {seed: r.final_return() for seed, r in self.runs.items()}
+
+    def learning_values(self) -> dict[int, float]:
+        """Mean return over the run (:meth:`Run.mean_return`, how fast it learned) by finished seed."""
+        return {seed: r.mean_return() for seed, r in self.runs.items()}
+
+    def pretrain_ids(self) -> dict[int, str | None]:
+        """By planned seed, the id of the pretraining job its run starts from (None: it has none, e.g. Scratch).
+        Seeds of one id share a pretraining (:attr:`~hatrl.experiments.specs.Scale.pretrain_seed`): their spread is
+        the transfer's alone."""
+        return {int(seed): ids.get("pretrain") for seed, ids in self.spec.get("seeds", {}).items()}
 
     @property
     def budget(self) -> int | None:
