@@ -2,9 +2,10 @@
 
 * :func:`t_sf`, :func:`t_ppf`: Student's t distribution (the regularized incomplete beta function by its continued
   fraction), vectorized, so that a simulation can run the test itself on thousands of samples at once.
-* :func:`difference_ci`: the ``level`` confidence interval of ``mean(a) - mean(b)``: Welch's (unequal variances,
-  Welch-Satterthwaite degrees of freedom) for independent arms, the paired t interval on the per-seed differences
-  where seed ``s`` of both arms starts from one pretraining. Over the last axis, any leading batch axes.
+* :func:`difference_ci` (and its p-value, :func:`difference_p`): the ``level`` confidence interval of
+  ``mean(a) - mean(b)``: Welch's (unequal variances, Welch-Satterthwaite degrees of freedom) for independent
+  arms, the paired t interval on the per-seed differences where seed ``s`` of both arms starts from one
+  pretraining. Over the last axis, any leading batch axes.
 * :func:`seeds_needed`: the seeds per arm at which this test separates a given difference with 80% power
   (simulated under normal data with the observed spreads).
 * rliable's view (Agarwal et al. 2021, https://arxiv.org/abs/2108.13264, and its library's definitions):
@@ -115,6 +116,37 @@ def _check(a: np.ndarray, name: str) -> None:
         raise ConfigError(f"{name} holds NaN or infinite values: drop unfinished seeds before testing")
 
 
+def _diff_stats(a: np.ndarray | list[float], b: np.ndarray | list[float],
+                paired: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(difference of the means, its standard error, degrees of freedom) over the last axis."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    _check(a, "a")
+    _check(b, "b")
+    if paired:
+        if a.shape != b.shape:
+            raise ConfigError(f"a paired test needs one value of each arm per seed, got shapes {a.shape}, {b.shape}")
+        d = a - b
+        n = d.shape[-1]
+        diff, se = d.mean(-1), d.std(-1, ddof=1) / math.sqrt(n)
+        return diff, se, np.full_like(diff, n - 1.0)
+    n, m = a.shape[-1], b.shape[-1]
+    va, vb = a.var(-1, ddof=1) / n, b.var(-1, ddof=1) / m
+    diff, se = a.mean(-1) - b.mean(-1), np.sqrt(va + vb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        df = (va + vb) ** 2 / (va ** 2 / (n - 1) + vb ** 2 / (m - 1))
+    return diff, se, np.where(se > 0, df, n + m - 2.0)
+
+
+def difference_p(a: np.ndarray | list[float], b: np.ndarray | list[float], paired: bool = False) -> np.ndarray:
+    """The two-sided p-value of "equal means" by the test of :func:`difference_ci`: ``p < 1 - level`` exactly
+    when that CI excludes 0. One :func:`t_sf` call where the CI needs a quantile per sample: what a simulation of
+    many samples uses."""
+    diff, se, df = _diff_stats(a, b, paired)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(se > 0, np.abs(diff) / np.where(se > 0, se, 1.0), np.where(diff != 0, np.inf, 0.0))
+    return np.minimum(1.0, 2.0 * t_sf(t, df))
+
+
 def difference_ci(a: np.ndarray | list[float], b: np.ndarray | list[float], level: float = 0.95,
                   paired: bool = False) -> DiffCI:
     """The two-sided ``level`` CI of ``mean(a) - mean(b)`` over the last axis: ``a [..., n]``, ``b [..., m]``.
@@ -125,23 +157,7 @@ def difference_ci(a: np.ndarray | list[float], b: np.ndarray | list[float], leve
     """
     if not 0 < level < 1:
         raise ConfigError(f"level must be in (0, 1), got {level}")
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    _check(a, "a")
-    _check(b, "b")
-    if paired:
-        if a.shape != b.shape:
-            raise ConfigError(f"a paired test needs one value of each arm per seed, got shapes {a.shape}, {b.shape}")
-        d = a - b
-        n = d.shape[-1]
-        diff, se = d.mean(-1), d.std(-1, ddof=1) / math.sqrt(n)
-        df = np.full_like(diff, n - 1.0)
-    else:
-        n, m = a.shape[-1], b.shape[-1]
-        va, vb = a.var(-1, ddof=1) / n, b.var(-1, ddof=1) / m
-        diff, se = a.mean(-1) - b.mean(-1), np.sqrt(va + vb)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            df = (va + vb) ** 2 / (va ** 2 / (n - 1) + vb ** 2 / (m - 1))
-        df = np.where(se > 0, df, n + m - 2.0)
+    diff, se, df = _diff_stats(a, b, paired)
     half = t_ppf((1 + level) / 2, df) * se
     return DiffCI(diff, diff - half, diff + half, df, paired)
 
@@ -159,10 +175,10 @@ def seeds_needed(diff: float, sd_a: float, sd_b: float, paired: bool = False, sd
     for n in range(3, max_seeds + 1):
         if paired:
             d = rng.normal(diff, sd_diff, size=(reps, n))
-            ci = difference_ci(d, np.zeros_like(d), level, paired=True)
+            p = difference_p(d, np.zeros_like(d), paired=True)
         else:
-            ci = difference_ci(rng.normal(diff, sd_a, size=(reps, n)), rng.normal(0.0, sd_b, size=(reps, n)), level)
-        if np.mean((ci.lo > 0) | (ci.hi < 0)) >= power:
+            p = difference_p(rng.normal(diff, sd_a, size=(reps, n)), rng.normal(0.0, sd_b, size=(reps, n)))
+        if np.mean(p < 1 - level) >= power:
             return n
     return None
 
