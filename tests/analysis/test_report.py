@@ -427,4 +427,4 @@ def test_seeds_that_share_a_pretraining_get_no_verdict_and_the_report_says_why(t
     ], seeds=3)
     assert main(["report", str(out)]) == 0
     r = row((out / "report.md").read_text(), "| HAT > MCP on TransAntContinuousGoal |")
-    assert "insufficient data" in r and "HAT: 3 seeds from one pretraining, a spread of the transfer alone" in r
+    assert "insufficient data" in r and "HAT: 3 seeds from one pretraining, the spread of its transfer alone" in r

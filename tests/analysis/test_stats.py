@@ -86,7 +86,7 @@ def test_no_verdict_below_three_seeds_or_from_a_shared_pretraining():
     # the demo's case: every seed of an arm from one pretraining, far apart or not: no verdict, and it says why
     one = {0: "pre/hat/0", 1: "pre/hat/0", 2: "pre/hat/0"}
     v = greater(A([100, 101, 102], "HAT", pretrain=one), A([1, 2, 3], "MCP"))
-    assert v.status == NO_DATA and "HAT: 3 seeds from one pretraining, a spread of the transfer alone" in v.evidence
+    assert v.status == NO_DATA and "HAT: 3 seeds from one pretraining, the spread of its transfer alone" in v.evidence
     assert v.view.startswith("IQM HAT")  # rliable's view is still shown, as a description
     # seeds without a pretraining (Scratch) are each their own
     assert greater(A([10, 11, 12], pretrain={}), A([1, 2, 3], pretrain={})).status == HOLDS

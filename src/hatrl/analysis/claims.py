@@ -81,8 +81,7 @@ class Arm:
             return f"{self.name}: no finished seed"
         if self.pretrainings < self.n:
             one = "one pretraining" if self.pretrainings == 1 else f"{self.pretrainings} pretrainings"
-            return (f"{self.name}: {self.n} seeds from {one}, a spread of the transfer alone, not of pretraining "
-                    "and transfer")
+            return f"{self.name}: {self.n} seeds from {one}, the spread of its transfer alone"
         if self.n < MIN_SEEDS:
             return f"{self.name}: {self.n} seed{'s' if self.n > 1 else ''} (a verdict needs >= {MIN_SEEDS})"
         return None
