@@ -6,7 +6,8 @@ and UR, MCP without) are committed packed under ``pretrained/ant/`` (:mod:`hatrl
 says how they were made and what they reach). The demo copies them into its results directory and transfers
 from them to ``TransAntContinuousGoal`` (goals behind) with the standard scale's PPO, beside Scratch (flat PPO on
 the target only), 2 seeds each, by the same sweep runner as every experiment (two worker processes): job graph,
-resumable sweep, figures, report with the paper's claims judged on 2 seeds, the task's skill measure (goals
+resumable sweep, figures, report with the paper's claims (listed without a verdict: both seeds of a transfer
+share one pretraining, so their spread is the transfer's alone), the task's skill measure (goals
 reached per episode) and a GIF of every arm's final policy. Rerunning it skips what is done.
 
 The arms (:data:`DEMO_METHODS`): HAT as the paper transfers it (gating re-initialized), **HAT keeping the
@@ -41,7 +42,8 @@ demo's 20 jobs took 19.4 CPU-minutes, ``make demo`` 10.5 minutes and the set-up 
 pass 15 minutes with the set-up. At 100k the kept gating reaches 3.8 goals per episode on 2 seeds where the other
 arms have 0.1-0.2."""
 DEMO_SEEDS = 2
-"""Seeds of every transfer: the fewest for which the report judges a claim (a CI of one seed means nothing)."""
+"""Seeds of every transfer, all from the one committed pretraining: a spread of the transfer, on which the report
+gives no verdict (:data:`hatrl.analysis.claims.MIN_SEEDS` independent seeds are needed); two keep the demo short."""
 DEMO_EVAL_EPISODES = 5
 """Deterministic evaluation episodes of every final policy (and of the pretrained ones on their source task)."""
 

@@ -1,0 +1,65 @@
+"""The README's result tables are the committed results' numbers, not pasted by hand: the demo's table against
+``results/demo``'s rollouts, and the claims table at the top against ``results/standard/report.md``'s claims."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from hatrl.analysis.report import eval_values
+from hatrl.analysis.results import load_results
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+
+
+def _table_after(marker: str) -> list[list[str]]:
+    """The cells of the table whose header row holds ``marker``, the header and rule rows left out."""
+    rows = []
+    for line in README.split(marker, 1)[1].split("\n", 1)[1].splitlines():
+        if not line.startswith("|"):
+            if rows:
+                break
+            continue
+        rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows[1:]
+
+
+def test_the_demo_table_is_results_demo():
+    series = {s.method: s for s in load_results(ROOT / "results" / "demo")[0].series}
+    rows = _table_after("| arm (100k transfer steps, 2 seeds from one pretraining)")
+    arms = {"HAT, source gating kept": "hat-keep", "HAT (paper: fresh gating)": "hat", "MCP (fresh gating)": "mcp",
+            "Scratch": "scratch"}
+    assert [r[0] for r in rows] == list(arms)
+    for (name, goals, task), key in zip(rows, arms.values(), strict=True):
+        v = eval_values(series[key])
+        assert goals.strip("*") == ", ".join(f"{v['goals reached'][s]:.1f}" for s in (0, 1)), name
+        assert task == ", ".join(f"{v['task reward'][s]:.0f}" for s in (0, 1)), name
+
+
+def test_the_claims_table_at_the_top_is_results_standard_report():
+    report = (ROOT / "results" / "standard" / "report.md").read_text()
+    claims = {}
+    for line in report.splitlines():
+        m = re.match(r"\| \S+ (holds|inconclusive|reversed) \| ([^|]+) \| [^|]*= ([-\d.]+) \[([-\d.]+), ([-\d.]+)\]"
+                     r"[^|]*\| [^|]* \| ([^|]+) \|$", line)
+        if m:
+            claims[m[2].strip()] = (m[1], m[3], m[4], m[5], m[6].strip())
+    rows = _table_after("| claim | ends higher: final training return |")
+    columns = ("TransAntContinuousGoal", "TransAntContinuousGoal (mean return over the run)",
+               "TransAntContinuousGoal in task reward (deterministic evaluation)",
+               "TransAntContinuousGoal in goals reached (deterministic evaluation)")
+    checked = 0
+    for row in rows:
+        if row[0].startswith("HAT > Option-Critic"):
+            continue
+        other = row[0].removeprefix("HAT > ")
+        for cell, col in zip(row[1:], columns, strict=True):
+            text = (f"HAT learns faster than {other} on {col.split(' ', 1)[0]} (mean return over the run)"
+                    if "mean return" in col else f"HAT > {other} on {col}")
+            status, diff, lo, hi, seeds = claims[text]
+            seeds = "> 10" if seeds.startswith("more than") else seeds.split()[0]
+            assert cell == f"{'❔' if status == 'inconclusive' else ('✅' if status == 'holds' else '❌')} " \
+                           f"{diff} [{lo}, {hi}]; {seeds}", text
+            checked += 1
+    assert checked == 12
