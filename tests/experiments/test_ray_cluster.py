@@ -22,9 +22,11 @@ import pytest
 from toy import TOY_SCALE, toy_experiment
 
 from hatrl.analysis.curves import read_progress
+from hatrl.errors import CheckpointError
 from hatrl.experiments.backends import LocalBackend
 from hatrl.experiments.jobs import plan
 from hatrl.experiments.runner import Sweep
+from hatrl.runs import load_checkpoint
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="finds the cluster's processes in /proc")
@@ -45,8 +47,9 @@ from ray.scripts.scripts import main
 sys.argv = ["ray", "start", *sys.argv[1:]]
 main()
 """
-TIMEOUT_S = 150.0
-"""Hard bound on the whole test (cluster start, both sweeps, the loss and its detection)."""
+TIMEOUT_S = 300.0
+"""Bound on the whole test (cluster start, both sweeps, the loss and its detection): only a hang reaches it. What
+the test waits for are conditions (a node up, a checkpoint written), never a time."""
 
 PENDULUM = "Pendulum-v1"  # Ray workers are not forked from the test: a task every process has registered
 FAULT_SCALE = dataclasses.replace(TOY_SCALE, seeds=1, pretrain_steps=64 * 30, transfer_steps=64 * 20)
@@ -161,7 +164,7 @@ class Cluster:
         self._start("worker", ["--address", self.address])
         self._wait_started("worker")
 
-    def _wait_started(self, name: str, timeout: float = 60.0) -> None:
+    def _wait_started(self, name: str, timeout: float = 120.0) -> None:
         t0 = time.time()
         out = Path(self.root) / f"{name}.out"
         while "Ray runtime started" not in out.read_text():
@@ -213,6 +216,16 @@ def updates(run: Path) -> int:
         return 0
 
 
+def checkpointed(run: Path) -> int:
+    """The update of ``run``'s checkpoint, what a resume starts from (0 while it has none). Not the rows of
+    progress.csv: a row is written before its update's checkpoint, so a run with 2 rows may still resume from 1,
+    and under load it is killed there often enough to matter."""
+    try:
+        return int(load_checkpoint(run)["engine"]["counters"]["update_idx"])
+    except (CheckpointError, KeyError):  # none yet (a checkpoint is renamed into place whole: never torn)
+        return 0
+
+
 def _job_pid(out: Path, jid: str) -> int | None:
     log = out / "sweep" / "logs" / (jid.replace("/", "__") + ".log")
     try:
@@ -259,15 +272,21 @@ def test_a_sweep_survives_losing_a_node_mid_job_and_its_results_equal_a_sweep_th
         sweep = subprocess.Popen([sys.executable, "-c", code], stdout=log, stderr=subprocess.STDOUT,
                                  start_new_session=True, env={**os.environ, **LOOPBACK_ENV})
         try:
-            victim = None  # (job, updates at the kill): a job of the worker node, checkpointed, far from its end
+            # (job, its checkpoint's update before the kill): a job of the worker node, checkpointed at update 2
+            # or later, far from its end. Checkpoints only move forward, so the job resumes from this update or
+            # a later one, however late the kill lands.
+            victim = None
             while victim is None:
                 assert sweep.poll() is None, (tmp_path / "sweep.out").read_text()
                 assert time.time() - t0 < TIMEOUT_S, "no job on the worker node got going"
                 for jid in {e["job"] for e in events(out) if e["event"] == "running"}:
                     pid = _job_pid(out, jid)
-                    n = updates(out / jid)
-                    if pid is not None and _parent(pid) == worker_raylet and 2 <= n < total[jid] - 5:
-                        victim, victim_pid = (jid, n), pid
+                    if pid is None or _parent(pid) != worker_raylet or updates(out / jid) >= total[jid] - 5:
+                        continue
+                    n = checkpointed(out / jid)
+                    if n >= 2:
+                        victim, victim_pid, rows = (jid, n), pid, updates(out / jid)
+                        break
                 time.sleep(0.02)
             # A lost node loses its processes too: kill its raylet and the job's worker together. (The raylet
             # alone leaves the orphaned worker training, and on an idle machine it finished the job before Ray
@@ -286,7 +305,8 @@ def test_a_sweep_survives_losing_a_node_mid_job_and_its_results_equal_a_sweep_th
     text = (tmp_path / "sweep.out").read_text()
     assert rc == 0, text
     jid, n_kill = victim
-    print(f"\nkilled the worker node at {t_kill:.1f} s, {jid} at update {n_kill}; the sweep ended at {t_end:.1f} s")
+    print(f"\nkilled the worker node at {t_kill:.1f} s, {jid} checkpointed at update {n_kill} ({rows} rows in its "
+          f"progress.csv); the sweep ended at {t_end:.1f} s")
 
     # the records say what happened
     ev = [e for e in events(out) if e["job"] == jid]

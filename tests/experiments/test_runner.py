@@ -197,18 +197,26 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path, 
                             start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
-    def two_running_with_progress() -> bool:
+    graph, _ = plan([slow_experiment()], SLOW_SCALE)
+    total = {jid: j.config["total_steps"] // 64 for jid, j in graph.jobs.items()}
+
+    def two_running_mid_way() -> bool:
+        """Two jobs running, each past its first update and at least 3 updates (of >= 2 ms sleep per step each,
+        whatever the load) from its end: neither can finish before the Ctrl-C lands. (Progress alone was not
+        enough: under load the test saw the last two jobs near their ends, and the sweep finished first.)"""
         try:
             ev = events(out)
         except (OSError, json.JSONDecodeError):
             return False
         running = {e["job"] for e in ev if e["event"] == "running"} - {e["job"] for e in ev if e["event"] == "done"}
-        return len(running) == 2 and all(len(updates(out / j)) >= 1 for j in running)
+        return len(running) == 2 and all(1 <= len(updates(out / j)) <= total[j] - 3 for j in running)
 
     t0 = time.time()
-    while not two_running_with_progress():
-        assert time.time() - t0 < 60, "the sweep never got going"
-        time.sleep(0.05)
+    while not two_running_mid_way():
+        assert proc.poll() is None, "the sweep ended before two of its jobs were seen running mid-way"
+        # a bound on a hang only; under load the two may first be seen mid-way only in a later pair of jobs
+        assert time.time() - t0 < 300, "the sweep never had two jobs running mid-way"
+        time.sleep(0.02)
     seen = [(e["event"], e["job"].rsplit("/", 3)[-3:], round(e["time"] - t0, 2)) for e in events(out)]
     t_int = time.time() - t0
     if how == "ctrl-c":
@@ -230,7 +238,6 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path, 
     before = sizes()
     time.sleep(1.0)
     assert sizes() == before  # no worker goes on writing
-    graph, _ = plan([slow_experiment()], SLOW_SCALE)
     res = Sweep(graph, out, LocalBackend(out, 2)).run()
     assert res.ok and sorted(res.done) == sorted(graph.jobs)
     for job in graph.jobs.values():
