@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from hatrl.errors import CheckpointError, RunDirError
+from hatrl.lock import run_lock
 from hatrl.runs import (
     CHECKPOINT,
     CONFIG,
@@ -92,6 +93,13 @@ def pack_run(run_dir: str | Path, dest: str | Path) -> dict[str, Any]:
     refused, nothing is overwritten); returns what ``PACKED.json`` records. The copy is built under a temporary
     name beside ``dest`` and renamed into place, so an interrupted pack leaves no half-made ``dest``."""
     src, dest = Path(run_dir), Path(dest)
+    # a run still training would be copied mid-update (progress.csv ahead of its checkpoint); and no training
+    # starts in it while the copy is made
+    with run_lock(src, create=False, hint="pack it when that process has ended"):
+        return _pack(src, dest)
+
+
+def _pack(src: Path, dest: Path) -> dict[str, Any]:
     cfg = read_config(src)  # a RunDirError unless src is a run directory
     ckpt = load_checkpoint(src)
     if is_packed(ckpt):

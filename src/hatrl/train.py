@@ -18,6 +18,7 @@ from hatrl.algos.ppo import PPO
 from hatrl.config import TrainConfig
 from hatrl.errors import ConfigError, NonFiniteError, StorageError
 from hatrl.evaluation import periodic_evaluation
+from hatrl.lock import run_lock
 from hatrl.methods import get_method
 from hatrl.pack import refuse_packed
 from hatrl.runs import CHECKPOINT, RunDir, discard_unstarted, load_checkpoint, read_config, refuse_results_only
@@ -60,9 +61,15 @@ def checkpoint_payload(cfg: TrainConfig, engine: PPO) -> dict[str, Any]:
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: bool = True) -> Path:
     """Train ``cfg`` into run directory ``out`` (or continue it with ``resume``). Returns the run path.
 
-    A transfer (``cfg.init_from``) without ``policy_kwargs`` builds its policy with the source run's
-    (:func:`hatrl.transfer.transfer_config`), and the resolved config is what the run directory records."""
-    out = Path(out)
+    ``out`` is locked for the whole run (:func:`hatrl.lock.run_lock`): a second process training into it is
+    refused before it reads or writes anything. A transfer (``cfg.init_from``) without ``policy_kwargs`` builds
+    its policy with the source run's (:func:`hatrl.transfer.transfer_config`), and the resolved config is what
+    the run directory records."""
+    with run_lock(out):
+        return _train(cfg, Path(out), resume, progress)
+
+
+def _train(cfg: TrainConfig, out: Path, resume: bool, progress: bool) -> Path:
     cfg = transfer_config(cfg)
     run: RunDir | None = None
     if resume:
@@ -87,7 +94,6 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
             check_transfer_source(cfg)  # fail before building anything when the source is unusable
     limit_threads(cfg.torch_threads)
     engine, envs = build(cfg, full_info=False)  # validates the task, method and kwargs before anything is written
-    made_dir = not out.exists()
     try:
         if resume and (out / CHECKPOINT).exists():
             engine.load_state_dict(load_checkpoint(out)["engine"])
@@ -109,7 +115,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, progress: boo
     except BaseException:  # a run that dies before its first checkpoint leaves nothing to block the retry
         if run is not None:
             run.close()
-        discard_unstarted(out, remove_dir=made_dir)
+        discard_unstarted(out)  # and run_lock removes the directory if it made it
         raise
     finally:
         if run is not None:
