@@ -153,3 +153,30 @@ def test_option_critic_finetune_maps_state_columns_of_its_batched_first_layers()
     for k in mine:
         if k not in first:
             assert torch.equal(mine[k], theirs[k]), k
+
+
+def test_the_robot_is_compared_by_model_not_by_size():
+    from hatrl.transfer import robot
+
+    cheetah, walker = robot("HalfCheetah-v5"), robot("Walker2d-v5")
+    assert cheetah is not None and walker is not None and cheetah != walker  # both 6 actions, 17-d state
+    assert robot("hatrl/HalfCheetahWall-v0") == robot("hatrl/HalfCheetahTerrace-v0") == cheetah  # terrain aside
+    assert robot("hatrl/WalkerTerrain-v0") == walker
+    assert robot("hatrl/AntContinuousGoal-v0") == robot("hatrl/TransAntContinuousGoal-v0") == robot("Ant-v5")
+    assert robot("Pendulum-v1") is None and robot("hatrl_test/Counter-v0") is None  # not MuJoCo: sizes only
+
+
+def test_a_transfer_or_evaluation_onto_another_robot_of_equal_sizes_is_refused(tmp_path, capsys):
+    src = tmp_path / "cheetah"
+    tiny = ["--n-steps", "64", "--minibatch-size", "32", "--quiet", "--tensorboard", "false"]
+    assert main(["train", "--task", "HalfCheetah-v5", "--steps", "64", "--out", str(src), *tiny]) == 0
+    capsys.readouterr()
+    out = tmp_path / "walker"
+    assert main(["transfer", "--from", str(src), "--method", "finetune", "--task", "Walker2d-v5", "--steps", "64",
+                 "--out", str(out), *tiny]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Walker2d-v5 (actuated joints thigh_joint, leg_joint" in err, err
+    assert "is another robot than the one" in err and "bthigh" in err and not out.exists()
+    assert main(["evaluate", str(src), "--episodes", "1", "--task", "Walker2d-v5"]) == 2
+    assert "is another robot" in capsys.readouterr().err
+    assert not list(src.glob("eval*"))

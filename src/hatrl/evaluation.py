@@ -89,6 +89,12 @@ def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0, dete
     cfg = read_config(run_dir)
     ckpt = load_checkpoint(run_dir)
     if task is not None:
+        from hatrl.transfer import check_same_robot
+        from hatrl.vec import check_task
+
+        check_task(task)
+        check_same_robot(run_dir, cfg.task, cfg.env_kwargs, task, dict(env_kwargs or {}),
+                         hint="evaluate it on a task of its own robot")
         cfg = dataclasses.replace(cfg, task=task, env_kwargs=dict(env_kwargs or {}))
     from hatrl.train import build  # (hatrl.train imports this module for its periodic evaluation)
 

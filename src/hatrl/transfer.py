@@ -12,6 +12,8 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,6 +39,60 @@ def transfer_config(cfg: TrainConfig) -> TrainConfig:
     if src.method not in get_method(cfg.method, transfer=True).transfer_from:
         return cfg
     return dataclasses.replace(cfg, policy_kwargs=dict(src.policy_kwargs))
+
+
+@dataclasses.dataclass(frozen=True)
+class Robot:
+    """What a policy's actions and state mean on a MuJoCo task: the model's joints (name, type) in order and the
+    joint each actuator drives, in action order. The terrain, goals and obstacles of a task are not part of it."""
+
+    joints: tuple[tuple[str, int], ...]
+    actuated: tuple[str, ...]
+
+    def describe(self) -> str:
+        return f"actuated joints {', '.join(self.actuated)}"
+
+
+@functools.lru_cache(maxsize=32)
+def _robot_of(task: str, env_kwargs_json: str) -> Robot | None:
+    import mujoco
+
+    from hatrl.vec import env_factory
+
+    if task not in gym.registry:  # a source task this hatrl no longer has: its sizes are still checked
+        return None
+    env = env_factory(task, json.loads(env_kwargs_json))()
+    try:
+        m = getattr(env.unwrapped, "model", None)
+        if not isinstance(m, mujoco.MjModel):
+            return None
+
+        def joint(i: int) -> str:
+            return mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, i) or f"joint {i}"
+
+        joints = tuple((joint(i), int(m.jnt_type[i])) for i in range(m.njnt))
+        driven = tuple(joint(int(m.actuator_trnid[i, 0])) if m.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT
+                       else f"actuator {i}" for i in range(m.nu))
+        return Robot(joints, driven)
+    finally:
+        env.close()
+
+
+def robot(task: str, env_kwargs: dict[str, Any] | None = None) -> Robot | None:
+    """The :class:`Robot` of ``task`` (built once, with ``env_kwargs``), or ``None`` for a task that is not a
+    MuJoCo one (its spaces' sizes are all there is to compare)."""
+    return _robot_of(task, json.dumps(env_kwargs or {}, sort_keys=True))
+
+
+def check_same_robot(src: Path, src_task: str, src_kwargs: dict[str, Any], task: str, kwargs: dict[str, Any],
+                     hint: str = "transfer from a run on the same robot") -> None:
+    """Raise a :class:`ConfigError` (ending in ``hint``) unless ``task`` has the robot of the task of run
+    ``src``, by model: equal sizes are not enough (HalfCheetah and Walker2d both take 6 actions and observe 17
+    numbers)."""
+    a, b = robot(src_task, src_kwargs), robot(task, kwargs)
+    if a is not None and b is not None and a != b:
+        raise ConfigError(f"{task} ({b.describe()}) is another robot than the one {src} was trained on "
+                          f"({src_task}: {a.describe()}), whose joints its networks never drove; {hint}")
 
 
 def check_transfer_source(cfg: TrainConfig) -> dict[str, Any]:
@@ -65,6 +121,7 @@ def init_transfer(cfg: TrainConfig, engine: PPO) -> None:
     ckpt = check_transfer_source(cfg)
     src_cfg = read_config(src)
     method = get_method(cfg.method, transfer=True)
+    check_same_robot(src, src_cfg.task, src_cfg.env_kwargs, cfg.task, cfg.env_kwargs)
     s_obs, s_act = ckpt["observation_space"], ckpt["action_space"]
     t_obs, t_act = engine.envs.single_observation_space, engine.envs.single_action_space
     if s_act.shape != t_act.shape:
