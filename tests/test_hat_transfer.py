@@ -92,7 +92,7 @@ def test_mcp_transfer_never_moves_primitives(hat_source, tmp_path, monkeypatch):
 
 
 def test_transfer_regularizers_are_off(hat_source, tmp_path):
-    train(_transfer(hat_source, tmp_path / "t", period=2, updates=2), tmp_path / "t", progress=False)
+    train(_transfer(hat_source, tmp_path / "t", period=2, updates=3), tmp_path / "t", progress=False)
     rows = (tmp_path / "t" / "progress.csv").read_text().splitlines()
     header = rows[0].split(",")
     for r in rows[1:]:
@@ -112,6 +112,11 @@ def test_transfer_errors(hat_source, tmp_path, capsys):
     code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
                     "--period", 0, "--out", tmp_path / "b", *common)
     assert code == 2 and "period must be a positive integer" in err, err
+    for period in (2, 10**9):  # the run's 2 updates: all gating, no primitives phase; nothing written
+        code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
+                        "--period", period, "--out", tmp_path / "p", *common)
+        assert code == 2 and f"--period {period} is not shorter than the run: its 2 updates" in err, err
+        assert "give --period below 2" in err and not (tmp_path / "p").exists()
     code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
                     "--method-kwargs", '{"alpha": 0.1}', "--out", tmp_path / "c", *common)
     assert code == 2 and "accepts ['keep_critic', 'keep_gating', 'keep_goal_norm', 'period', 'period_unit']" in err, err

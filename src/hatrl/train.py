@@ -86,6 +86,7 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, progress: bool) -> Path:
     else:
         # every kwarg resolved, so that config.json records them all: a later change of a default does not
         # change this run when it is resumed, extended or evaluated
+        _check_given_period(cfg)
         cfg = replace(cfg, method_kwargs=method.resolve_kwargs(cfg.method_kwargs, cfg.init_from is not None))
         RunDir.check_creatable(out)
         if cfg.init_from is not None:
@@ -122,6 +123,17 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, progress: bool) -> Path:
             run.close()
         envs.close()
     return out
+
+
+def _check_given_period(cfg: TrainConfig) -> None:
+    """A HAT transfer's ``period`` (given, not the default) must leave room for a primitives phase: with P >= the
+    run's updates every update trains the gating, which silently turns HAT into MCP."""
+    p = cfg.method_kwargs.get("period")
+    n = cfg.num_updates
+    if cfg.init_from is not None and isinstance(p, int) and not isinstance(p, bool) and p >= n > 0:
+        raise ConfigError(f"--period {p} is not shorter than the run: its {n} updates (--steps {cfg.total_steps} "
+                          f"at {cfg.batch_size} env steps per update) would all train the gating and none the "
+                          f"primitives; give --period below {n}, or more --steps")
 
 
 def _loop(cfg: TrainConfig, engine: PPO, run: RunDir, total: int, progress: bool) -> None:
