@@ -338,3 +338,69 @@ def test_real_read_only_and_full_tmpfs_mounts(tmp_path):
 
 def load_checkpoint_file(f: Path) -> dict:
     return torch.load(f, map_location="cpu", weights_only=False)
+
+
+# ---------------------------------------------------------------- the hostile pass's inputs
+
+
+@pytest.mark.parametrize("extra,needle", [
+    (["--n-envs", "100000"], "--n-envs must lie in [1, 1024], got 100000"),
+    (["--method", "hat", "--policy-kwargs", '{"critic_hidden": [100000000, 100000000]}'],
+     "must be a list of integers from 1 to 16384"),
+    (["--policy-kwargs", '{"hidden": [100000000]}'], "must be a list of integers from 1 to 16384"),
+    (["--method", "hat", "--policy-kwargs", '{"critic_hidden": [1e8, 1e8]}'], "got [100000000.0, 100000000.0]"),
+])
+def test_absurd_sizes_are_one_line_before_anything_is_allocated(tmp_path, capsys, extra, needle):
+    code, _, err = run_cli(train_args(tmp_path / "r", *extra, task="hatrl_test/DictCounter-v0", steps=64), capsys)
+    assert code == 2
+    assert_one_line(err, needle)
+    assert not (tmp_path / "r").exists()
+
+
+def test_networks_that_do_not_fit_in_memory_are_one_line(tmp_path, capsys, monkeypatch):
+    """Sizes within bounds can still exceed a machine's memory: torch's allocator failure is one line too."""
+    import hatrl.policies.gaussian
+
+    def no_memory(*a, **k):
+        raise RuntimeError("[enforce fail at alloc_cpu.cpp:127] DefaultCPUAllocator: can't allocate memory: you "
+                           "tried to allocate 68719476736 bytes")
+
+    monkeypatch.setattr(hatrl.policies.gaussian, "mlp", no_memory)
+    code, _, err = run_cli(train_args(tmp_path / "r"), capsys)
+    assert code == 2
+    assert_one_line(err, "policy's networks do not fit in memory", "smaller layer sizes")
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("task,kwargs,default", [
+    ("hatrl/AntContinuousGoal-v0", {"goal_radius": True}, "5.0"),
+    ("Ant-v5", {"ctrl_cost_weight": False}, "0.5"),
+])
+def test_a_boolean_for_a_numeric_task_kwarg_is_refused(tmp_path, capsys, task, kwargs, default):
+    code, _, err = run_cli(["train", "--task", task, "--steps", 64, "--n-steps", 64, "--minibatch-size", 32,
+                            "--quiet", "--env-kwargs", json.dumps(kwargs), "--out", tmp_path / "r"], capsys)
+    assert code == 2
+    key = next(iter(kwargs))
+    assert_one_line(err, f"{key} takes a number, got {json.dumps(kwargs[key])}", f'{{"{key}": {default}}}')
+    assert not (tmp_path / "r").exists()
+
+
+def test_an_unknown_mujoco_gl_is_one_line_naming_the_fix(tmp_path):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "hatrl.cli", *map(str, train_args(tmp_path / "r"))],
+                          capture_output=True, text=True, env={**os.environ, "MUJOCO_GL": "nonsense"}, timeout=300)
+    assert proc.returncode == 2
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "MUJOCO_GL='nonsense' is not a renderer MuJoCo knows" in lines[0], proc.stderr
+    assert "MUJOCO_GL=egl" in lines[0] and not (tmp_path / "r").exists()
+
+
+def test_fps_zero_is_refused_not_replaced(tmp_path, capsys):
+    code, _, err = run_cli(train_args(tmp_path / "r", steps=64), capsys)
+    assert code == 0, err
+    code, _, err = run_cli(["evaluate", tmp_path / "r", "--video", tmp_path / "v.gif", "--fps", 0], capsys)
+    assert code == 2
+    assert_one_line(err, "--fps 0: give a frame rate of 1 or more")
+    assert not (tmp_path / "v.gif").exists() and not (tmp_path / "r" / "eval.json").exists()

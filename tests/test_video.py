@@ -140,3 +140,52 @@ def test_the_camera_follows_the_robot():
     viewer = u.mujoco_renderer._get_viewer("rgb_array")
     assert viewer.cam.lookat[:2] == pytest.approx(u.data.xpos[1][:2])
     env.close()
+
+
+def test_an_interrupted_rendering_keeps_the_old_video_and_leaves_no_temporary_file(ant_run, tmp_path, monkeypatch):
+    import hatrl.video
+
+    out = tmp_path / "clip.gif"
+    out.write_bytes(b"the user's old video")
+    calls = {"n": 0}
+    overlay = hatrl.video._overlay
+
+    def ctrl_c_at_the_third_frame(*a):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return overlay(*a)
+
+    monkeypatch.setattr(hatrl.video, "_overlay", ctrl_c_at_the_third_frame)
+    with pytest.raises(KeyboardInterrupt):
+        hatrl.video.record_video(ant_run, out, max_steps=6, width=64, height=48)
+    assert out.read_bytes() == b"the user's old video" and sorted(p.name for p in tmp_path.iterdir()) == ["clip.gif"]
+    monkeypatch.setattr(hatrl.video, "_overlay", overlay)
+    assert hatrl.video.record_video(ant_run, out, max_steps=6, width=64, height=48)["frames"] == 6
+    assert out.read_bytes()[:3] == b"GIF"
+
+
+def test_sigkill_mid_render_leaves_no_truncated_video_under_the_final_name(ant_run, tmp_path):
+    """The video is written under a temporary name and renamed when complete; the next rendering removes what a
+    killed one left."""
+    import signal
+    import time
+
+    pytest.importorskip("imageio_ffmpeg")
+    out = tmp_path / "clip.mp4"
+    out.write_bytes(b"old")
+    proc = subprocess.Popen([sys.executable, "-m", "hatrl.cli", "evaluate", str(ant_run), "--episodes", "1",
+                             "--video", str(out), "--video-steps", "100000", "--video-size", "64x48"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.time() + 300  # bounds a hang only: the condition is the temporary video growing
+        while not any(f.stat().st_size > 0 for f in tmp_path.glob(".tmp-*-clip.mp4")):
+            assert proc.poll() is None and time.time() < deadline, "the rendering never started writing"
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert out.read_bytes() == b"old" and list(tmp_path.glob(".tmp-*-clip.mp4"))
+    assert main(["evaluate", str(ant_run), "--episodes", "1", "--video", str(out), "--video-steps", "3",
+                 "--video-size", "64x48"]) == 0
+    assert out.read_bytes() != b"old" and not list(tmp_path.glob(".tmp-*"))

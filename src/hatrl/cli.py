@@ -196,6 +196,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         check_writer_installed()
         if args.video_first_episode < 1:
             raise ConfigError(f"--video-first-episode {args.video_first_episode}: episodes count from 1")
+        if args.fps is not None and args.fps < 1:
+            raise ConfigError(f"--fps {args.fps}: give a frame rate of 1 or more (default: real time)")
     else:
         given = ["--" + k.replace("_", "-") for k, default in VIDEO_DEFAULTS.items() if getattr(args, k) != default]
         if given:
@@ -393,6 +395,22 @@ def make_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_mujoco_gl() -> None:
+    """A ``MUJOCO_GL`` that MuJoCo refuses makes ``import mujoco`` itself raise, wherever it first happens (a
+    traceback from inside Gymnasium): one clear line instead, before anything runs."""
+    import os
+
+    if "MUJOCO_GL" not in os.environ:
+        return
+    try:
+        import mujoco  # noqa: F401
+    except RuntimeError as e:
+        if "MUJOCO_GL" not in str(e):
+            raise
+        raise ConfigError(f"MUJOCO_GL={os.environ['MUJOCO_GL']!r} is not a renderer MuJoCo knows; unset it, or set "
+                          "MUJOCO_GL=egl (headless), glfw (with a display) or osmesa") from None
+
+
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
@@ -417,12 +435,17 @@ def main(argv: list[str] | None = None) -> int:
             import os
 
             os.environ.setdefault("MUJOCO_GL", "egl")  # headless GL, read when MuJoCo is first imported
+        _check_mujoco_gl()
         return int(args.func(args) or 0)
     except NonFiniteError as e:
         print(f"hatrl: error: {_one_line(e)}", file=sys.stderr)
         return 3
     except HatrlError as e:
         print(f"hatrl: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("hatrl: error: out of memory; lower --n-envs, --n-steps or the network sizes of --policy-kwargs",
+              file=sys.stderr)
         return 2
     except OSError as e:  # the file system refused (what hatrl writes itself raises a StorageError naming it)
         print(f"hatrl: error: {_one_line(os_error_message(e, 'at'))}", file=sys.stderr)

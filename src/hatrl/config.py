@@ -100,6 +100,11 @@ class PPOConfig:
         return None if names == {"all"} else names
 
 
+MAX_N_ENVS = 1024
+"""The most envs one run steps: far beyond what speeds a run on a CPU, far below what exhausts memory (100000
+MuJoCo envs were an out-of-memory traceback)."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """One training run: a task, a method, a budget and the PPO settings."""
@@ -133,8 +138,9 @@ class TrainConfig:
             raise ConfigError(f"--steps must be > 0, got {self.total_steps}")
         if not 0 <= self.seed < 2**32:  # numpy's seed range
             raise ConfigError(f"--seed must lie in [0, 2**32), got {self.seed}")
-        if self.n_envs <= 0:
-            raise ConfigError(f"--n-envs must be >= 1, got {self.n_envs}")
+        if not 1 <= self.n_envs <= MAX_N_ENVS:
+            raise ConfigError(f"--n-envs must lie in [1, {MAX_N_ENVS}], got {self.n_envs} (each env holds a "
+                              "simulator in memory, and one process steps them in turn: more only cost memory)")
         if self.vector not in ("sync", "async"):
             raise ConfigError(f"--vector must be 'sync' or 'async', got {self.vector!r}")
         if self.checkpoint_every <= 0:

@@ -37,8 +37,14 @@ def build(cfg: TrainConfig, n_envs: int | None = None, vector: str | None = None
     envs = make_vector_env(cfg.task, n_envs or cfg.n_envs, vector or cfg.vector, cfg.env_kwargs, full_info)
     try:
         torch.manual_seed(cfg.seed)  # the policy's initial parameters follow the seed too
-        policy = method.make_policy(envs.single_observation_space, envs.single_action_space,
-                                    dict(cfg.policy_kwargs), method_kwargs)
+        try:
+            policy = method.make_policy(envs.single_observation_space, envs.single_action_space,
+                                        dict(cfg.policy_kwargs), method_kwargs)
+        except (MemoryError, RuntimeError) as e:  # torch's CPU allocator raises a RuntimeError
+            if not isinstance(e, MemoryError) and "allocate memory" not in str(e):
+                raise
+            raise ConfigError(f"the {cfg.method} policy's networks do not fit in memory ({str(e).splitlines()[0]}"
+                              "); give smaller layer sizes in --policy-kwargs") from None
         try:
             schedule = method.schedule(method_kwargs, transfer)
         except ValueError as e:

@@ -9,11 +9,15 @@ from __future__ import annotations
 
 import copy
 import difflib
+import inspect
+import json
+import re
 from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import load_env_creator
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv, VectorEnv
 from gymnasium.vector.utils import concatenate, iterate
 
@@ -88,6 +92,43 @@ class SnapshotWrapper(gym.Wrapper):
             import mujoco
 
             mujoco.mj_copyData(base.data, base.model, snap["mujoco"])
+
+
+def _numeric_params(task: str) -> dict[str, Any]:
+    """The keywords of ``task``'s constructor that take a number (annotated int/float and not bool, or with a
+    numeric default), with their defaults; empty where the constructor cannot be inspected."""
+    entry = gym.spec(task).entry_point
+    try:
+        creator = load_env_creator(entry) if isinstance(entry, str) else entry
+        params = inspect.signature(creator).parameters.values()
+    except (TypeError, ValueError, ImportError, AttributeError):
+        return {}
+    out = {}
+    for p in params:
+        ann = p.annotation if isinstance(p.annotation, str) else getattr(p.annotation, "__name__", "")
+        if ann and ann is not inspect.Parameter.empty:
+            numeric = re.search(r"\b(int|float)\b", ann) is not None and re.search(r"\bbool\b", ann) is None
+        else:
+            numeric = isinstance(p.default, int | float) and not isinstance(p.default, bool)
+        if numeric:
+            out[p.name] = p.default
+    return out
+
+
+def check_env_kwargs(task: str, env_kwargs: dict[str, Any]) -> None:
+    """Refuse a boolean for a numeric keyword of ``task``: Python takes ``True`` for 1, so ``{"goal_radius":
+    true}`` trained silently with goals 1 m away."""
+    bools = [k for k, v in env_kwargs.items() if isinstance(v, bool)]
+    if not bools:
+        return
+    numeric = _numeric_params(task)
+    for k in bools:
+        if k in numeric:
+            default = numeric[k]
+            example = default if isinstance(default, int | float) and not isinstance(default, bool) else 1.0
+            raise ConfigError(f"bad --env-kwargs for {task}: {k} takes a number, got {json.dumps(env_kwargs[k])} "
+                              f"(e.g. {{\"{k}\": {json.dumps(example)}}}"
+                              + (", its default)" if example is default else ")"))
 
 
 def env_factory(task: str, env_kwargs: dict[str, Any]) -> Callable[[], gym.Env]:
@@ -172,6 +213,7 @@ def make_vector_env(task: str, n_envs: int, vector: str = "sync",
     """``n_envs`` copies of ``task`` in a Sync or Async vector env with SAME_STEP autoreset. ``full_info`` False
     (training): the sync env's info holds only ``final_obs`` (:class:`FinalObsSyncVectorEnv`)."""
     check_task(task)
+    check_env_kwargs(task, dict(env_kwargs or {}))
     fns = [env_factory(task, dict(env_kwargs or {})) for _ in range(n_envs)]
     probe = fns[0]()  # fail fast, in this process, on bad kwargs
     try:

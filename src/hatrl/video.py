@@ -88,6 +88,26 @@ def _writer(path: Path, fps: int) -> Any:
                           "name the video .gif") from e
 
 
+TMP_PREFIX = ".tmp-"
+"""The start of a video's name while it is written (``.tmp-<pid>-<name>``); ``hatrl export`` leaves such files
+out."""
+
+
+def video_tmp_path(path: Path) -> Path:
+    """Where the video for ``path`` is written before it is renamed to ``path`` (same directory, same suffix: the
+    writer picks the format by it)."""
+    return path.with_name(f"{TMP_PREFIX}{os.getpid()}-{path.name}")
+
+
+def remove_stale_tmp(path: Path) -> None:
+    """Remove the temporary files for ``path`` that killed renderings left (their process is gone)."""
+    for f in path.parent.glob(f"{TMP_PREFIX}*-{path.name}"):
+        pid = f.name[len(TMP_PREFIX):].split("-", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not Path(f"/proc/{pid}").exists() \
+                and sys.platform.startswith("linux"):
+            f.unlink(missing_ok=True)
+
+
 def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, max_steps: int | None = None,
                  fps: int | None = None, width: int = 480, height: int = 360, seed: int = 0,
                  deterministic: bool = True, shadows: bool = False, max_fps: float | None = None,
@@ -112,6 +132,8 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
     if episodes < 1 or (max_steps is not None and max_steps < 1) or width < 16 or height < 16 or first_episode < 0:
         raise ConfigError("video episodes and steps must be >= 1, the first episode's index >= 0, width and "
                           "height >= 16 pixels")
+    if fps is not None and fps < 1:
+        raise ConfigError(f"--fps {fps}: give a frame rate of 1 or more (default: real time)")
     check_writer_installed()
     os.environ.setdefault("MUJOCO_GL", "egl")  # read when mujoco is first imported: the CLI sets it earlier
 
@@ -147,7 +169,7 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
                               "MUJOCO_GL=egl (headless Mesa EGL; MUJOCO_GL=osmesa where OSMesa is installed)"
                               ) from None
         if writer is None:
-            writer = _writer(path, fps)
+            writer = _writer(tmp, fps)
         image = _overlay(image, [
             f"{cfg.method} on {cfg.task.split('/')[-1]}  episode {episode + 1}"
             + (f"/{episodes}" if first_episode == 0 else f" ({episode - first_episode + 1}/{episodes})"),
@@ -155,18 +177,25 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
         writer.append_data(_few_colors(image) if path.suffix == ".gif" else image)
         frames += 1
 
+    # written under a temporary name beside ``path`` and renamed over it when complete: a kill mid-render (even
+    # SIGKILL) leaves no truncated video under the final name, and an interrupted rendering keeps the file that
+    # was there
+    tmp = video_tmp_path(path)
     try:
         engine.policy.load_state_dict(ckpt["engine"]["policy"])
         engine.obs_norm.load_state_dict(ckpt["engine"]["obs_norm"])
         path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_tmp(path)
         run_episodes(engine, envs, first_episode + episodes, seed, deterministic, max_steps=max_steps,
                      on_step=frame, cut_from=first_episode)
         if writer is not None:
             writer.close()
+            writer = None
+            os.replace(tmp, path)
     except BaseException:
         if writer is not None:
             writer.close()
-        path.unlink(missing_ok=True)  # no half-written video left behind
+        tmp.unlink(missing_ok=True)  # no half-written video left behind, and the old one kept
         raise
     finally:
         envs.close()

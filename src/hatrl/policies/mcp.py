@@ -63,7 +63,7 @@ from hatrl.distributions import (
     softmax_entropy,
 )
 from hatrl.policies.base import Obs, Policy, PolicyEval, PolicyStep
-from hatrl.policies.networks import LOG_2PI, mlp
+from hatrl.policies.networks import LOG_2PI, check_hidden, mlp
 
 _ACT_FN = {"tanh": torch.tanh, "relu": torch.relu, "elu": F.elu}
 
@@ -98,6 +98,7 @@ class BatchedMLP(nn.Module):
         super().__init__()
         if activation not in _ACT_FN:
             raise ValueError(f"activation must be one of {sorted(_ACT_FN)}, got {activation!r}")
+        check_hidden(hidden)
         dims = [in_dim, *hidden, out_dim]
         self.k, self.out_gain = k, out_gain
         shapes = [(in_dim, k, dims[1])] + [(k, a, b) for a, b in pairwise(dims[1:])]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -46,15 +47,26 @@ class MLP(nn.Module):
         return x
 
 
+MAX_WIDTH = 16384
+"""The widest hidden layer a policy may ask for (a 16384x16384 layer already holds 1 GiB of float32 weights); a
+width of 1e8 was an allocation traceback."""
+
+
+def check_hidden(hidden: Any, what: str = "hidden layer sizes") -> None:
+    """Raise a ValueError unless ``hidden`` is a list of integers in [1, :data:`MAX_WIDTH`]."""
+    if (not isinstance(hidden, Sequence) or isinstance(hidden, str)
+            or not all(isinstance(h, numbers.Integral) and not isinstance(h, bool) and 1 <= h <= MAX_WIDTH
+                       for h in hidden)):
+        raise ValueError(f"{what} must be a list of integers from 1 to {MAX_WIDTH} like [64, 64], got {hidden!r}")
+
+
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int | None, activation: str = "tanh",
         out_gain: float = 1.0) -> MLP:
     """An MLP with orthogonal init (gain sqrt(2) on hidden layers, ``out_gain`` on the output), as in
     CleanRL/SB3 PPO. ``out_dim=None`` ends with the last hidden activation (a trunk)."""
     if not isinstance(activation, str) or activation not in ACTIVATIONS:
         raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
-    if (not isinstance(hidden, Sequence) or isinstance(hidden, str)
-            or not all(isinstance(h, numbers.Integral) and not isinstance(h, bool) and h >= 1 for h in hidden)):
-        raise ValueError(f"hidden layer sizes must be a list of positive integers like [64, 64], got {hidden!r}")
+    check_hidden(hidden)
     sizes = [in_dim, *hidden] + ([] if out_dim is None else [out_dim])
     return MLP(sizes, activation, None if out_dim is None else out_gain)
 

@@ -61,7 +61,13 @@ from hatrl.algos.option_losses import (
 )
 from hatrl.policies.base import Obs, Policy, PolicyEval, PolicyStep
 from hatrl.policies.gaussian import obs_dim_and_keys
-from hatrl.policies.networks import diag_gaussian_entropy, diag_gaussian_log_prob, flat_obs, mlp
+from hatrl.policies.networks import (
+    check_hidden,
+    diag_gaussian_entropy,
+    diag_gaussian_log_prob,
+    flat_obs,
+    mlp,
+)
 
 _ACT_FN = {"tanh": torch.tanh, "relu": torch.relu, "elu": F.elu}
 
@@ -81,6 +87,7 @@ class BatchedMLP(nn.Module):
         super().__init__()
         if activation not in _ACT_FN:
             raise ValueError(f"activation must be one of {sorted(_ACT_FN)}, got {activation!r}")
+        check_hidden(hidden)
         dims = [in_dim, *hidden, out_dim]
         self.weights = nn.ParameterList(nn.Parameter(torch.empty(k, a, b)) for a, b in pairwise(dims))
         self.biases = nn.ParameterList(nn.Parameter(torch.zeros(k, 1, b)) for b in dims[1:])
