@@ -404,3 +404,18 @@ def test_fps_zero_is_refused_not_replaced(tmp_path, capsys):
     assert code == 2
     assert_one_line(err, "--fps 0: give a frame rate of 1 or more")
     assert not (tmp_path / "v.gif").exists() and not (tmp_path / "r" / "eval.json").exists()
+
+
+def test_out_inside_another_run_directory_is_refused(tmp_path, capsys):
+    run = tmp_path / "run"
+    code, _, err = run_cli(train_args(run, steps=64), capsys)
+    assert code == 0, err
+    before = sorted(p.name for p in run.iterdir())
+    for out in (run / "nested", run / "a" / "b"):
+        code, _, err = run_cli(train_args(out, steps=64), capsys)
+        assert code == 2
+        assert_one_line(err, f"lies inside the run directory {run.resolve()}", "choose an --out outside it")
+        code, _, err = run_cli(["transfer", "--from", run, "--method", "finetune", "--task", "InvertedPendulum-v5",
+                                "--out", out, *TINY, "--steps", 64], capsys)
+        assert code == 2 and "lies inside the run directory" in err, err
+    assert sorted(p.name for p in run.iterdir()) == before

@@ -112,9 +112,13 @@ class RunDir:
 
     @staticmethod
     def check_creatable(path: Path) -> None:
-        """Raise unless ``path`` is absent or an empty directory."""
+        """Raise unless ``path`` is absent or an empty directory, and not inside another run directory."""
         path = Path(path)
         refuse_results_only(path)
+        for parent in path.resolve().parents:
+            if (parent / CONFIG).is_file():
+                raise RunDirError(f"--out {path} lies inside the run directory {parent}, whose files it would mix "
+                                  "with (a committed pretrained run, a run of yours): choose an --out outside it")
         if never_started(path):
             raise RunDirError(f"{path} holds a run that stopped before its first checkpoint; pass --resume to "
                               "start it over (with any options), or choose another --out")
