@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import json
@@ -244,6 +245,73 @@ def test_ctrl_c_stops_the_sweep_and_its_workers_and_a_rerun_completes(tmp_path, 
         assert updates(out / job.id) == list(range(1, job.config["total_steps"] // 64 + 1)), job.id
 
 
+STOPPED_SCRIPT = """
+import sys
+sys.path.insert(0, {here!r})
+from toy import SLOW_SCALE, slow_experiment
+from hatrl.experiments.suite import run_experiments
+res = run_experiments([slow_experiment()], SLOW_SCALE, {out!r}, workers=2, retries=0, quiet=True, report=False)
+sys.exit(0 if res.ok else 1)
+"""
+
+
+def _worker_pid(out: Path, jid: str) -> int | None:
+    try:
+        heads = [ln for ln in (out / "sweep" / "logs" / (jid.replace("/", "__") + ".log")).read_text().splitlines()
+                 if ln.startswith("=== ")]
+    except OSError:
+        return None
+    return int(heads[-1].rsplit("(pid ", 1)[1].rstrip(")")) if heads else None
+
+
+def test_a_worker_stopped_with_sigterm_is_resubmitted_without_using_a_retry(tmp_path):
+    """`kill PID` of one local worker is not the job's failure: with --retries 0 the sweep still completes, the
+    job recorded lost and resumed from its checkpoint."""
+    from hatrl.runs import load_checkpoint
+
+    out = tmp_path / "res"
+    proc = subprocess.Popen([sys.executable, "-c", STOPPED_SCRIPT.format(here=str(HERE), out=str(out))],
+                            start_new_session=True)
+    graph, _ = plan([slow_experiment()], SLOW_SCALE)
+    total = {jid: j.config["total_steps"] // 64 for jid, j in graph.jobs.items()}
+    victim = None
+    t0 = time.time()
+    try:
+        while victim is None:  # a running job checkpointed at update 2 or later, not near its end
+            assert proc.poll() is None, "the sweep ended before a job could be stopped"
+            assert time.time() - t0 < 300, "no job got going"  # bounds a hang only
+            try:
+                ev = events(out)
+            except (OSError, json.JSONDecodeError):
+                ev = []
+            running = {e["job"] for e in ev if e["event"] == "running"} - {e["job"] for e in ev if e["event"] == "done"}
+            for jid in running:
+                pid = _worker_pid(out, jid)
+                if pid is None or len(updates(out / jid)) > total[jid] - 3:
+                    continue
+                try:
+                    at = int(load_checkpoint(out / jid)["engine"]["counters"]["update_idx"])
+                except Exception:  # noqa: BLE001 (none yet: look again)
+                    continue
+                if at >= 2:
+                    victim = (jid, at)
+                    os.kill(pid, signal.SIGTERM)
+                    break
+            time.sleep(0.02)
+        assert proc.wait(timeout=300) == 0  # ok although --retries 0
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    jid, at = victim
+    seq = [(e["event"], e["attempt"]) for e in events(out) if e["job"] == jid]
+    assert seq == [("running", 1), ("lost", 1), ("running", 2), ("done", 2)], seq
+    lost = next(e for e in events(out) if e["job"] == jid and e["event"] == "lost")
+    assert lost["error"] == "worker stopped by SIGTERM from outside the sweep"
+    done = next(e for e in events(out) if e["job"] == jid and e["event"] == "done")
+    assert done["resumed_from"] >= at
+    assert updates(out / jid) == list(range(1, total[jid] + 1))  # every update once
+
+
 def test_a_failing_job_is_retried_recorded_and_blocks_only_its_dependents(tmp_path, capsys):
     flaky = register_flaky(tmp_path / "always.txt", fail_first=10**9)
     exp = toy_experiment(source=flaky)  # the pretraining fails, Scratch does not need it
@@ -413,7 +481,8 @@ def test_a_job_whose_node_died_is_resubmitted_without_using_a_retry_and_recorded
                                                                           ("running", 2), ("done", 2)]
     status = json.loads((tmp_path / "a" / "sweep" / "status.json").read_text())
     assert status["lost"] == [{"job": job.id, "attempt": 1, "error": "node lost: NodeDiedError: Node IP: 10.0.0.2"}]
-    assert f"LOST    {job.id} (attempt 1; resubmitted" in buf.getvalue() and "1 lost to dead nodes" in buf.getvalue()
+    assert f"LOST    {job.id} (attempt 1; resubmitted" in buf.getvalue()
+    assert "1 lost to dead nodes or stopped workers" in buf.getvalue()
     # a job that loses its node every time (one that brings its node down) fails in the end, and retries count
     res = Sweep(graph, tmp_path / "b", LosingBackend(tmp_path / "b", 1, 10**9), retries=1).run()
     assert res.failed[job.id].startswith("node lost")

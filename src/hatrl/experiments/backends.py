@@ -41,6 +41,12 @@ class Backend(Protocol):
         ...
 
 
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+"""Signals that end a local worker from outside (``kill PID``, a closed terminal): the job did not fail, so it is
+resubmitted without using a retry (as a job of a lost Ray node) and resumes from its checkpoint. SIGKILL is not
+among them: the kernel's out-of-memory killer sends it, and that would recur."""
+
+
 def _die_with_parent() -> None:
     """Linux: SIGKILL this worker when the sweep process dies (even by SIGKILL), so no orphan keeps writing a
     run directory that the next sweep resumes."""
@@ -55,6 +61,14 @@ def _child(job_dict: dict[str, Any], out: str, outcome_file: str) -> None:
     """Entry point of a local worker process: one job, output to its log file, outcome to ``outcome_file``."""
     _die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the sweep's to handle: it stops us with SIGTERM
+    stopped_by: list[int] = []
+
+    def stop(signum: int, frame: object) -> None:  # the run's own clean-up goes on; the outcome says why
+        stopped_by.append(signum)
+        raise KeyboardInterrupt
+
+    for s in STOP_SIGNALS:  # (the sweep's own SIGTERM handler is inherited through fork: replaced here)
+        signal.signal(s, stop)
     job = Job.from_dict(job_dict)
     log = sweep_dir(Path(out)) / "logs" / (safe_name(job.id) + ".log")
     log.parent.mkdir(parents=True, exist_ok=True)
@@ -65,6 +79,9 @@ def _child(job_dict: dict[str, Any], out: str, outcome_file: str) -> None:
     sys.stdout = sys.stderr = open(fd, "w", buffering=1, closefd=False)  # noqa: SIM115 (lives as the process)
     print(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.id} (pid {os.getpid()})", flush=True)
     res = execute(job, Path(out))
+    if stopped_by:  # `kill` from outside, or the sweep stopping us (it then ignores the outcome)
+        res = {"status": "failed", "error": f"worker stopped by {signal.Signals(stopped_by[0]).name} from outside "
+               "the sweep", "wall_s": res.get("wall_s", 0.0), "lost": True}
     atomic_write_text(Path(outcome_file), json.dumps(res))
     sys.stdout.flush()
     sys.stderr.flush()
@@ -130,6 +147,9 @@ class LocalBackend:
                     else f"exit code {code}"
                 res = {"status": "failed", "error": f"worker process died without a result ({why}); see its log",
                        "wall_s": 0.0}
+                if code is not None and -code in STOP_SIGNALS:  # stopped from outside (`kill`), not a failure
+                    res.update(error=f"worker stopped by {signal.Signals(-code).name} from outside the sweep",
+                               lost=True)
             ended.append((jid, res))
         return ended
 

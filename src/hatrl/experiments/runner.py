@@ -16,7 +16,8 @@
 * **Lost nodes** (Ray). A job whose node died under it is not a failure of the job: it is recorded *lost* (event
   ``lost``, listed in ``status.json``'s ``lost``) and resubmitted at once, without using a retry, up to
   :data:`LOST_RETRIES` times; the new attempt resumes from the run's checkpoint on a live node (its ``done``
-  event says from which update: ``resumed_from``).
+  event says from which update: ``resumed_from``). So is a local worker stopped from outside with SIGTERM or
+  SIGHUP (:data:`~hatrl.experiments.backends.STOP_SIGNALS`).
 * **Order.** Seed by seed, and within a seed the job heading the longest chain of work first (a HAT pretraining
   before a flat one, a pretraining before the Scratch runs): an interrupted sweep leaves complete seeds across
   methods, and the slowest chains do not start last.
@@ -337,7 +338,7 @@ class Sweep:
         running = ", ".join(f"{r['job'].removeprefix('runs/')} {100 * r['fraction']:.0f}%" for r in snap["running"])
         return (f"{self.name}: {snap['done']}/{snap['total']} done, {len(snap['running'])} running, "
                 f"{len(snap['failed'])} failed, {snap['blocked']} blocked, "
-                + (f"{len(snap['lost'])} lost to dead nodes, " if snap["lost"] else "")
+                + (f"{len(snap['lost'])} lost to dead nodes or stopped workers, " if snap["lost"] else "")
                 + f"{snap['pending']} pending | "
                 f"{'?' if rate is None else f'{rate:.0f}'} steps/s | "
                 f"ETA {_fmt_duration(snap['eta_s'] if snap['eta_s'] is not None else float('nan'))}"
