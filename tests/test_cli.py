@@ -228,7 +228,7 @@ def test_evaluate_on_another_task_measures_the_transfer_gap_and_keeps_eval_json(
     assert (run / "eval.json").read_text() == own  # the run's own evaluation untouched
     capsys.readouterr()
     assert main(["evaluate", str(run), "--task", "hatrl/WalkerTerrain-v0"]) == 2  # another robot
-    assert "other observation or action spaces" in capsys.readouterr().err
+    assert "is another robot than the one" in capsys.readouterr().err  # by model, before any size
     assert main(["evaluate", str(run), "--env-kwargs", "{}"]) == 2
     assert "--env-kwargs needs --task" in capsys.readouterr().err
 

@@ -118,3 +118,22 @@ def test_a_packed_run_refuses_to_resume_and_a_pack_never_overwrites(source, pack
     assert not (tmp_path / "x").exists() and not list(tmp_path.glob(".*packing"))
     assert main(["pack", str(source), str(tmp_path / "cli")]) == 0
     assert "packed" in capsys.readouterr().out and (tmp_path / "cli" / "checkpoint.pt").exists()
+
+
+def _files(d):
+    return {f.name: (f.stat().st_mtime_ns, f.read_bytes()) for f in sorted(d.iterdir())}
+
+
+def test_evaluate_writes_nothing_into_a_packed_run_unless_told_where(packed, tmp_path, capsys):
+    """A packed run is committed or shared: `hatrl evaluate` (the documented way to watch it) leaves it as it is
+    and says so; ``--out DIR`` keeps the evaluation there."""
+    before = _files(packed)
+    assert main(["evaluate", str(packed), "--episodes", "1"]) == 0
+    assert f"wrote nothing into the packed run {packed} (--out DIR keeps the evaluation)" in capsys.readouterr().out
+    assert main(["evaluate", str(packed), "--episodes", "1", "--task", "hatrl_test/DictCounter-v0"]) == 0
+    assert _files(packed) == before
+    out = tmp_path / "evals" / "hat"
+    assert main(["evaluate", str(packed), "--episodes", "1", "--out", str(out)]) == 0
+    assert f"wrote {out / 'eval.json'}" in capsys.readouterr().out
+    assert sorted(p.name for p in out.iterdir()) == ["eval.json", "eval_history.jsonl"]
+    assert json.loads((out / "eval.json").read_text())["episodes"] == 1 and _files(packed) == before

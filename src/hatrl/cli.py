@@ -206,12 +206,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         raise ConfigError("--env-kwargs needs --task (the run's own task keeps its own keywords)")
     env_kwargs = args.env_kwargs
     res = evaluate(args.run_dir, episodes=args.episodes, seed=args.seed, deterministic=not args.stochastic,
-                   task=args.task, env_kwargs=env_kwargs)
+                   task=args.task, env_kwargs=env_kwargs, out=args.out)
+    from hatrl.evaluation import eval_destination
     from hatrl.runs import eval_file
 
+    dest = eval_destination(args.run_dir, args.out)
+    wrote = (f"wrote {dest / eval_file(args.task)}" if dest is not None else
+             f"wrote nothing into the packed run {args.run_dir} (--out DIR keeps the evaluation)")
     print(f"{res['task']} ({res['method']}, {res['env_steps_trained']} env steps): return "
           f"{res['return_mean']:.2f} ± {res['return_std']:.2f} over {res['episodes']} episodes "
-          f"(mean length {res['length_mean']:.0f}); wrote {Path(args.run_dir) / eval_file(args.task)}")
+          f"(mean length {res['length_mean']:.0f}); {wrote}")
     for title, d in (("reward terms per episode", res["reward_terms_mean"]),
                      ("at episode end", res["info_at_end_mean"])):
         if d:
@@ -334,7 +338,8 @@ def make_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=_cmd_transfer)
 
     e = sub.add_parser("evaluate", help="evaluate a run's policy", description="Run the deterministic policy "
-                       "(mean action) of a run for some episodes; write RUN_DIR/eval.json.")
+                       "(mean action) of a run for some episodes; write RUN_DIR/eval.json (--out DIR: DIR/eval.json; "
+                       "a packed run's directory is not written into).")
     e.add_argument("run_dir", help="a run directory written by `hatrl train`")
     e.add_argument("--episodes", type=int, default=10, help="episodes to run (default: 10)")
     e.add_argument("--seed", type=int, default=0, help="seed of the evaluation envs (default: 0)")
@@ -342,6 +347,8 @@ def make_parser() -> argparse.ArgumentParser:
     e.add_argument("--task", default=None, help="evaluate on this task instead of the run's (same robot and "
                    "observations, e.g. a pretraining on its transfer task); writes eval-<Name>.json")
     e.add_argument("--env-kwargs", type=_json_dict, default=None, help="JSON keywords of --task (default: none)")
+    e.add_argument("--out", metavar="DIR", default=None, help="write eval.json and eval_history.jsonl into DIR "
+                   "(default: the run directory; a packed run, committed or shared, is left as it is)")
     v = e.add_argument_group("video (rendered headless: MUJOCO_GL=egl if unset)")
     v.add_argument("--video", metavar="PATH", default=None,
                    help="also render the policy's episodes (the same seeds) into PATH: .mp4 or .gif")

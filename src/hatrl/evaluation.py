@@ -7,6 +7,7 @@ the training loop's (``--eval-every``), which leaves training untouched.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from collections.abc import Callable
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from hatrl.errors import ConfigError
+from hatrl.errors import ConfigError, StorageError, os_error_message
 from hatrl.runs import check_writable, eval_file, load_checkpoint, read_config, write_eval
 from hatrl.threads import limit_threads
 
@@ -59,16 +60,43 @@ def _mean_dicts(rows: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.mean([r[k] for r in rows if k in r])) for k in keys}
 
 
+def eval_destination(run_dir: str | Path, out: str | Path | None = None) -> Path | None:
+    """Where :func:`evaluate` writes: ``out`` when given; else the run directory, unless it is a packed run
+    (committed, shared: ``PACKED.json``), which an evaluation leaves as it is (``None``: nothing written)."""
+    from hatrl.pack import PACKED
+
+    if out is not None:
+        return Path(out)
+    return None if (Path(run_dir) / PACKED).exists() else Path(run_dir)
+
+
 def evaluate(run_dir: str | Path, episodes: int = 10, seed: int = 0, deterministic: bool = True,
-             task: str | None = None, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+             task: str | None = None, env_kwargs: dict[str, Any] | None = None,
+             out: str | Path | None = None) -> dict[str, Any]:
     """:func:`evaluate_policy`, then write the result to ``eval.json`` (``eval-<Name>.json`` for another
-    ``task``) and append it to ``eval_history.jsonl``."""
+    ``task``) and append it to ``eval_history.jsonl``, in :func:`eval_destination` (``out``, made if missing;
+    by default the run directory, but nothing into a packed one)."""
     run_dir = Path(run_dir)
     read_config(run_dir)  # a clear error for a directory that holds no run, before the write probe
     name = eval_file(task)
-    check_writable(run_dir, name)  # before the episodes, not after them
-    result = evaluate_policy(run_dir, episodes, seed, deterministic, task=task, env_kwargs=env_kwargs)
-    write_eval(run_dir, result, name)
+    dest = eval_destination(run_dir, out)
+    made = dest is not None and not dest.exists()
+    try:
+        if made:
+            try:
+                dest.mkdir(parents=True)
+            except OSError as e:
+                raise StorageError(os_error_message(e, "creating", dest)) from e
+        if dest is not None:
+            check_writable(dest, name)  # before the episodes, not after them
+        result = evaluate_policy(run_dir, episodes, seed, deterministic, task=task, env_kwargs=env_kwargs)
+    except BaseException:
+        if made:
+            with contextlib.suppress(OSError):
+                dest.rmdir()
+        raise
+    if dest is not None:
+        write_eval(dest, result, name)
     return result
 
 
