@@ -189,3 +189,25 @@ def test_sigkill_mid_render_leaves_no_truncated_video_under_the_final_name(ant_r
     assert main(["evaluate", str(ant_run), "--episodes", "1", "--video", str(out), "--video-steps", "3",
                  "--video-size", "64x48"]) == 0
     assert out.read_bytes() != b"old" and not list(tmp_path.glob(".tmp-*"))
+
+
+@pytest.mark.parametrize("method,task,measure", [
+    ("hat", "hatrl/TransAntContinuousGoal-v0", "goals 12"),
+    ("option-critic", "hatrl/HalfCheetahTerrace-v0", "-123.4 m, obstacles 4"),
+    ("finetune", "hatrl/WalkerHalfSlope-v0", "123.4 m, obstacles 14"),
+])
+def test_the_overlay_is_legible_and_whole_at_the_committed_clip_size(method, task, measure):
+    from PIL import Image, ImageDraw
+
+    from hatrl.analysis.clips import CLIP_SIZE
+    from hatrl.video import MIN_TEXT_PX, OVERLAY_PAD, _font, overlay_layout, overlay_lines
+
+    lines = overlay_lines(method, task, 9, 10, 0, 1000, -1234.5, measure)
+    px, drawn = overlay_layout(CLIP_SIZE, lines)
+    assert px >= MIN_TEXT_PX >= 12 and drawn == lines  # nothing cut
+    draw = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    assert all(draw.textlength(t, font=_font(px)) <= CLIP_SIZE[0] - 2 * OVERLAY_PAD for t in drawn)
+    assert overlay_layout((480, 360), lines)[0] == 24  # larger videos, larger text
+    small, cut = overlay_layout((96, 64), lines)  # too small to fit: cut with an ellipsis, never past the edge
+    assert small == MIN_TEXT_PX and all(t.endswith("…") for t in cut if t not in lines)
+    assert all(draw.textlength(t, font=_font(small)) <= 96 - 2 * OVERLAY_PAD for t in cut)

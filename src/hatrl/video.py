@@ -34,24 +34,71 @@ class RenderError(ConfigError):
     """MuJoCo could not render (no OpenGL context): the message says how to get one."""
 
 
+MIN_TEXT_PX = 12
+"""The overlay's smallest font size in pixels: legible in a 240x180 clip as the README shows it (at 10 px, the
+size the height alone gave there, the text was ~7 px high and the title ran past the frame's edge)."""
+
+
+def _font(size: int) -> Any:
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1: a fixed bitmap font
+        return ImageFont.load_default()
+
+
+def _fit(draw: Any, text: str, font: Any, width: float) -> str:
+    """``text``, cut to ``width`` pixels with an ellipsis where it does not fit."""
+    if draw.textlength(text, font=font) <= width:
+        return text
+    while text and draw.textlength(text + "…", font=font) > width:
+        text = text[:-1]
+    return text.rstrip() + "…"
+
+
+def overlay_layout(size: tuple[int, int], lines: list[str]) -> tuple[int, list[str]]:
+    """The font size and the lines as drawn on a frame of ``size`` (width, height): the height's 1/15, at
+    least :data:`MIN_TEXT_PX`, smaller only as far as that floor to fit the widest line; what still does not fit
+    is cut with an ellipsis, never past the frame's edge."""
+    from PIL import Image, ImageDraw
+
+    draw = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    room = size[0] - 2 * OVERLAY_PAD
+    px = max(MIN_TEXT_PX, size[1] // 15)
+    while px > MIN_TEXT_PX and max(draw.textlength(t, font=_font(px)) for t in lines) > room:
+        px -= 1
+    return px, [_fit(draw, t, _font(px), room) for t in lines]
+
+
+OVERLAY_PAD = 4
+
+
 def _overlay(frame: np.ndarray, lines: list[str]) -> np.ndarray:
-    """``frame`` with ``lines`` of text in its top-left corner, white on a translucent dark box."""
-    from PIL import Image, ImageDraw, ImageFont
+    """``frame`` with ``lines`` of text in its top-left corner, white on a translucent dark box
+    (:func:`overlay_layout`)."""
+    from PIL import Image, ImageDraw
 
     img = Image.fromarray(frame).convert("RGBA")
     layer = Image.new("RGBA", img.size, (0, 0, 0, 0))
     draw = ImageDraw.Draw(layer)
-    size = max(10, img.size[1] // 24)
-    try:
-        font = ImageFont.load_default(size=size)
-    except TypeError:  # Pillow < 10.1: a fixed bitmap font
-        font = ImageFont.load_default()
-    pad, step = 6, size + 4
+    px, lines = overlay_layout(img.size, lines)
+    font = _font(px)
+    pad, step = OVERLAY_PAD, px + 2
     width = max(draw.textlength(t, font=font) for t in lines) + 2 * pad
-    draw.rectangle([0, 0, width, pad * 2 + step * len(lines)], fill=(0, 0, 0, 140))
+    draw.rectangle([0, 0, width, pad * 2 + step * len(lines)], fill=(0, 0, 0, 150))
     for i, t in enumerate(lines):
         draw.text((pad, pad + i * step), t, fill=(255, 255, 255, 255), font=font)
     return np.asarray(Image.alpha_composite(img, layer).convert("RGB"))
+
+
+def overlay_lines(method: str, task: str, episode: int, episodes: int, first_episode: int, t: int, ret: float,
+                  measure: str) -> list[str]:
+    """The overlay's text: who acts where, which episode and step, how it does (short lines: a clip is small)."""
+    ep = f"{episode + 1}/{episodes}" if first_episode == 0 else f"{episode + 1} ({episode - first_episode + 1}/" \
+        f"{episodes})"
+    name = task.split("/")[-1].removesuffix("-v0")
+    return [f"{method} on {name}", f"episode {ep}  step {t}", f"return {ret:.0f}  {measure}"]
 
 
 def _few_colors(frame: np.ndarray) -> np.ndarray:
@@ -64,8 +111,8 @@ def _few_colors(frame: np.ndarray) -> np.ndarray:
 
 def _measure(info: dict[str, Any], family: str) -> str:
     if family == "ant":
-        return f"goals reached {int(info.get('goals_reached', 0))}"
-    return f"distance {float(info.get('x_position', 0.0)):.1f} m, obstacles {int(info.get('obstacles_passed', 0))}"
+        return f"goals {int(info.get('goals_reached', 0))}"
+    return f"{float(info.get('x_position', 0.0)):.1f} m, obstacles {int(info.get('obstacles_passed', 0))}"
 
 
 def check_writer_installed() -> None:
@@ -170,10 +217,8 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
                               ) from None
         if writer is None:
             writer = _writer(tmp, fps)
-        image = _overlay(image, [
-            f"{cfg.method} on {cfg.task.split('/')[-1]}  episode {episode + 1}"
-            + (f"/{episodes}" if first_episode == 0 else f" ({episode - first_episode + 1}/{episodes})"),
-            f"step {t}  return {ret:.0f}", _measure(info, family)])
+        image = _overlay(image, overlay_lines(cfg.method, cfg.task, episode, episodes, first_episode, t, ret,
+                                              _measure(info, family)))
         writer.append_data(_few_colors(image) if path.suffix == ".gif" else image)
         frames += 1
 

@@ -47,6 +47,7 @@ def test_reaching_the_goal_pays_the_bonus_and_draws_the_next_goal() -> None:
     assert _in_arc(np.arctan2(new_delta[1], new_delta[0]), ANT_GOAL_ARCS["AntContinuousGoal"])
     np.testing.assert_allclose(obs["goal"], new_delta)
     np.testing.assert_array_equal(u.model.site_pos[u._goal_site, :2], u.goal)  # the marker follows
+    np.testing.assert_array_equal(u.data.site_xpos[u._goal_site, :2], u.goal)  # in the frame drawn now, too
     _, _, _, _, info = env.step(np.zeros(8))
     assert not info["goal_reached"] and info["reward_reach"] == 0.0
 
@@ -85,3 +86,18 @@ def test_heading_frame_rotates_the_goal_by_the_torso_yaw() -> None:
         mujoco.mj_forward(env.model, env.data)
     dx, dy = world._get_obs()["goal"]
     np.testing.assert_allclose(heading._get_obs()["goal"], [dy, -dx], atol=1e-12)
+
+
+def test_the_goal_marker_is_where_the_goal_is_from_the_first_frame() -> None:
+    """A renderer reads ``data.site_xpos``, which MuJoCo updates from ``model.site_pos`` only at the next step:
+    every clip's first frame showed the marker at the previous episode's goal (or at the model's default)."""
+    env = gym.make("hatrl/TransAntContinuousGoal-v0")
+    u = env.unwrapped
+    for seed in range(3):
+        env.reset(seed=seed)
+        np.testing.assert_array_equal(u.data.site_xpos[u._goal_site, :2], u.goal)
+        np.testing.assert_allclose(u.data.site_xpos[u._goal_site], u.model.site_pos[u._goal_site])
+        probe = mujoco.MjData(u.model)  # what MuJoCo itself computes for this state
+        probe.qpos[:], probe.qvel[:] = u.data.qpos, u.data.qvel
+        mujoco.mj_kinematics(u.model, probe)
+        np.testing.assert_array_equal(probe.site_xpos, u.data.site_xpos)

@@ -163,6 +163,10 @@ class AntGoalEnv(MujocoEnv, utils.EzPickle):
     def _set_goal(self, goal: NDArray[np.float64]) -> None:
         self.goal = np.asarray(goal, dtype=np.float64).copy()
         self.model.site_pos[self._goal_site, :2] = self.goal
+        # and where a renderer reads it: MuJoCo computes data.site_xpos from model.site_pos only in its next
+        # mj_forward/mj_step, so the frame right after a reset (or a goal reached) showed the old goal's marker.
+        # The site hangs from the world body, unrotated: its world position is its model position.
+        self.data.site_xpos[self._goal_site, :2] = self.goal
 
     @property
     def is_healthy(self) -> bool:
