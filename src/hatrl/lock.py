@@ -50,17 +50,19 @@ def _make_dirs(path: Path) -> list[Path]:
     while not p.exists():
         missing.append(p)
         p = p.parent
-    for d in reversed(missing):
+    made: list[Path] = []
+    for d in reversed(missing):  # shallowest first
         try:
             d.mkdir()
         except FileExistsError:  # another process made it meanwhile: not ours to remove
-            missing.remove(d)
+            continue
         except OSError as e:
-            for made in [m for m in missing if m.is_dir()]:
+            for m in reversed(made):
                 with contextlib.suppress(OSError):
-                    made.rmdir()
+                    m.rmdir()
             raise StorageError(os_error_message(e, "creating", path)) from e
-    return missing
+        made.append(d)
+    return made[::-1]
 
 
 TRAIN_HINT = "wait for it to end (then --resume continues the run), or choose another --out"
