@@ -187,11 +187,10 @@ def test_sigkill_mid_run_then_resume_matches_uninterrupted(tmp_path):
     cut = tmp_path / "cut"
     proc = subprocess.Popen([*exe, *args, "--out", str(cut)], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    deadline = time.time() + 60
-    while time.time() < deadline:  # kill once some updates are checkpointed but the run is not finished
-        p = cut / "progress.csv"
-        if p.exists() and len(p.read_text().splitlines()) >= 6:
-            break
+    deadline = time.time() + 300  # bounds a hang only: the kill waits for the condition, however slow the machine
+    p = cut / "progress.csv"
+    while not (p.exists() and len(p.read_text().splitlines()) >= 6):  # 5 updates, 4 of them checkpointed
+        assert proc.poll() is None and time.time() < deadline, "the run ended or hung before its 5th update"
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
