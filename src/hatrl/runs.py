@@ -8,7 +8,10 @@
       checkpoint.pt   written atomically (temporary file + rename): everything needed to resume bit-exactly
       evals.jsonl     with --eval-every: one line per periodic evaluation of the deterministic policy during
                       training (update, env_steps, return, the task's reward terms and measures)
-      eval.json       from `hatrl evaluate` (eval_history.jsonl keeps every evaluation)
+      eval.json       from `hatrl evaluate` (eval_history.jsonl keeps every evaluation; a packed run is not
+                      written into: `--out DIR`)
+
+One process at a time writes a run directory: :mod:`hatrl.lock`.
 """
 
 from __future__ import annotations
