@@ -117,6 +117,13 @@ def test_transfer_errors(hat_source, tmp_path, capsys):
                         "--period", period, "--out", tmp_path / "p", *common)
         assert code == 2 and f"--period {period} is not shorter than the run: its 2 updates" in err, err
         assert "give --period below 2" in err and not (tmp_path / "p").exists()
+    steps = ["--method-kwargs", '{"period_unit": "step"}']  # counted in gradient steps, 2 updates hold many
+    code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
+                    "--period", 10**6, *steps, "--out", tmp_path / "s", *common)
+    assert code == 2 and "--period 1000000 (gradient steps) is not shorter than the run: its " in err, err
+    code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
+                    "--period", 3, *steps, "--out", tmp_path / "s", *common)
+    assert code == 0, err
     code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
                     "--method-kwargs", '{"alpha": 0.1}', "--out", tmp_path / "c", *common)
     assert code == 2 and "accepts ['keep_critic', 'keep_gating', 'keep_goal_norm', 'period', 'period_unit']" in err, err

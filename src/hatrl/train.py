@@ -133,10 +133,19 @@ def _train(cfg: TrainConfig, out: Path, resume: bool, progress: bool) -> Path:
 
 def _check_given_period(cfg: TrainConfig) -> None:
     """A HAT transfer's ``period`` (given, not the default) must leave room for a primitives phase: with P >= the
-    run's updates every update trains the gating, which silently turns HAT into MCP."""
+    run's updates (``period_unit`` "step": its minibatch gradient steps) every one trains the gating, which
+    silently turns HAT into MCP."""
     p = cfg.method_kwargs.get("period")
+    if cfg.init_from is None or not isinstance(p, int) or isinstance(p, bool):
+        return
     n = cfg.num_updates
-    if cfg.init_from is not None and isinstance(p, int) and not isinstance(p, bool) and p >= n > 0:
+    if cfg.method_kwargs.get("period_unit") == "step":
+        per = cfg.ppo.n_epochs * math.ceil(cfg.batch_size / cfg.ppo.minibatch_size)  # as the engine steps
+        if p >= n * per > 0:
+            raise ConfigError(f"--period {p} (gradient steps) is not shorter than the run: its {n * per} gradient "
+                              f"steps ({n} updates of {per}) would all train the gating and none the primitives; "
+                              f"give --period below {n * per}, or more --steps")
+    elif p >= n > 0:
         raise ConfigError(f"--period {p} is not shorter than the run: its {n} updates (--steps {cfg.total_steps} "
                           f"at {cfg.batch_size} env steps per update) would all train the gating and none the "
                           f"primitives; give --period below {n}, or more --steps")
