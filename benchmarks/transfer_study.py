@@ -100,6 +100,16 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
        ppo={"group_lr": {"gating": 2e-4, "critic": 2e-4}}),
     _c("hat-glr2e-4-keepcritic", "hat", "the source's critic kept", ppo={"group_lr": {"gating": 2e-4}},
        method_kwargs={"keep_critic": True}),
+    # The critic kept (the source's, trained on the source task's returns), for both composite arms and at
+    # every gating rate: Finetune keeps its critic by definition (every parameter), HAT and MCP did not.
+    _c("hat-keepcritic", "hat", "the source's critic kept", method_kwargs={"keep_critic": True}),
+    _c("hat-glr1e-3-keepcritic", "hat", "the source's critic kept, the gating at 50x",
+       ppo={"group_lr": {"gating": 1e-3}}, method_kwargs={"keep_critic": True}),
+    _c("mcp-keepcritic", "mcp", "the source's critic kept", method_kwargs={"keep_critic": True}),
+    _c("mcp-glr2e-4-keepcritic", "mcp", "the source's critic kept, the gating at 10x",
+       ppo={"group_lr": {"gating": 2e-4}}, method_kwargs={"keep_critic": True}),
+    _c("mcp-glr1e-3-keepcritic", "mcp", "the source's critic kept, the gating at 50x",
+       ppo={"group_lr": {"gating": 1e-3}}, method_kwargs={"keep_critic": True}),
     _c("hat-glr2e-4-gain0.01", "hat", "the fresh gating starts uniform (logits ~ their bias)",
        ppo={"group_lr": {"gating": 2e-4}}, policy_kwargs={"gating_init_gain": 0.01}),
     _c("hat-glr2e-4-p1", "hat", "alternation period 1 update", ppo={"group_lr": {"gating": 2e-4}},
