@@ -57,6 +57,30 @@ def test_resolve_by_task_and_method():
                                                              "env_kwargs": {}, "transfer_ppo": {}}
 
 
+def test_a_presets_transfer_settings_go_over_the_sources(tmp_path, capsys, monkeypatch):
+    """``transfer.<method>``'s PPO fields go over the source run's and its method kwargs are the transfer's;
+    the given flags over both."""
+    import hatrl.presets as presets_mod
+
+    table = presets_mod.presets()
+    table["standard"]["transfer"] = {"hat": {"ppo": {"group_lr": {"gating": 2e-4}}, "method": {"keep_critic": True}}}
+    monkeypatch.setattr(presets_mod, "_load", lambda: table)
+    src = tmp_path / "src"
+    code, _, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 256, "--preset", "sb3-defaults",
+                            "--n-steps", 128, "--minibatch-size", 64, "--policy-kwargs", SMALL_NETS, "--out", src,
+                            "--quiet"], capsys)
+    assert code == 0, err
+    t = ["transfer", "--from", src, "--task", TRANS, "--method", "hat", "--steps", 256, "--quiet"]
+    code, _, err = run_cli([*t, "--out", tmp_path / "t"], capsys)
+    assert code == 0, err
+    cfg = read_config(tmp_path / "t")
+    assert cfg.ppo.group_lr == {"gating": 2e-4} and cfg.ppo.n_steps == 128  # the preset's over the source's
+    assert cfg.method_kwargs["keep_critic"] is True and cfg.method_kwargs["period"] == 5
+    code, _, err = run_cli([*t, "--out", tmp_path / "t2", "--method-kwargs", '{"keep_critic": false}'], capsys)
+    assert code == 0, err
+    assert read_config(tmp_path / "t2").method_kwargs["keep_critic"] is False
+
+
 def test_a_plain_train_on_a_hatrl_task_runs_the_standard_settings(tmp_path, capsys):
     out = tmp_path / "hat"
     code, stdout, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 512, "--out", out, "--quiet"],

@@ -60,9 +60,9 @@ def default_preset(task: str) -> str:
 def resolve(name: str, task: str, method: str, transfer: bool = False) -> dict[str, dict[str, Any]]:
     """The preset's values for a run of ``method`` on ``task``: ``{"ppo", "policy_kwargs", "method_kwargs",
     "env_kwargs", "transfer_ppo"}``. A task's own entry wins over the preset's common values. For a transfer
-    the networks come from the source run and its method kwargs are the transfer's, so ``policy_kwargs`` and
-    ``method_kwargs`` are empty; ``transfer_ppo`` holds the PPO fields a transfer by ``method`` sets over the
-    source run's."""
+    the networks come from the source run, so ``policy_kwargs`` is empty; ``method_kwargs`` are the transfer's
+    (``transfer.<method>.method``) and ``transfer_ppo`` the PPO fields a transfer by ``method`` sets over the
+    source run's (``transfer.<method>.ppo``)."""
     p = preset(name)
     task_entry = p.get("tasks", {}).get(task_short_name(task), {})
     family = policy_family(method)
@@ -70,7 +70,8 @@ def resolve(name: str, task: str, method: str, transfer: bool = False) -> dict[s
         "ppo": {**p.get("ppo", {}), **task_entry.get("ppo", {})},
         "policy_kwargs": {} if transfer else {**p.get("policy", {}).get(family, {}),
                                               **task_entry.get("policy", {}).get(family, {})},
-        "method_kwargs": {} if transfer else dict(p.get("method", {}).get(method, {})),
+        "method_kwargs": dict(p.get("transfer", {}).get(method, {}).get("method", {})) if transfer
+        else dict(p.get("method", {}).get(method, {})),
         "env_kwargs": dict(task_entry.get("env", {})),
         "transfer_ppo": dict(p.get("transfer", {}).get(method, {}).get("ppo", {})) if transfer else {},
     }
