@@ -59,9 +59,11 @@ base. Kept here as data so the study's results stay readable if the scale's sett
 SOURCES = {"hat": ("pretrained/ant/hat", "pretrained/ant/seed3/hat"),
            "mcp": ("pretrained/ant/mcp", "pretrained/ant/seed3/mcp"),
            "finetune": ("pretrained/ant/flat", "pretrained/ant/seed3/flat")}
-"""Each arm's committed pretrainings: seed 0's and seed 3's. Tuning seed 100 + i transfers from the i-th."""
+"""Each arm's committed pretrainings: seed 0's and seed 3's. Tuning seed 100 + i transfers from the
+(i mod 2)-th: seeds 100 and 102 from seed 0's, 101 and 103 from seed 3's (transfers of one pretraining differ in
+their transfer seed)."""
 SCRATCH_POLICY = {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0}
-TUNING_SEEDS = (100, 101)
+TUNING_SEEDS = (100, 101, 102, 103)
 
 
 @dataclass(frozen=True)
@@ -135,7 +137,8 @@ def run_dir(runs: Path, cand: str, seed: int) -> Path:
 
 
 def _source(c: Candidate, seed: int) -> Path | None:
-    return None if c.arm == "scratch" else ROOT / SOURCES[c.source or c.arm][seed - TUNING_SEEDS[0]]
+    sources = SOURCES[c.source or c.arm]
+    return None if c.arm == "scratch" else ROOT / sources[(seed - TUNING_SEEDS[0]) % len(sources)]
 
 
 def train_cmd(c: Candidate, seed: int, steps: int, out: Path) -> list[str]:
@@ -293,8 +296,8 @@ def summarize() -> str:
     text = (f"# Transfer study: TransAntContinuousGoal from the committed ant pretrainings\n\n"
             f"Written by `benchmarks/transfer_study.py` ({dt.date.today()}, {_cpu()}). Goals reached per "
             f"1000-step episode of the deterministic policy, {EVAL_EPISODES} fresh episodes per evaluation, every "
-            f"{EVAL_EVERY} updates of 512 env steps. Tuning seeds {TUNING_SEEDS[0]} "
-            f"(from the seed-0 pretrainings) and {TUNING_SEEDS[1]} (seed 3's); the comparison's seeds are 0-4. "
+            f"{EVAL_EVERY} updates of 512 env steps. Tuning seeds 100 and 102 (from the seed-0 pretrainings), 101 and "
+            f"103 (seed 3's); the comparison's seeds are 0-4. "
             f"Base PPO: the standard scale's (`{json.dumps(STANDARD_PPO)}`). \"return > 1100 from\": the first env "
             f"step from which 10 consecutive training-return rows exceed {STANDING:.0f} (standing earns ~950).\n\n"
             + "\n".join(lines) + "\n\n![skill curves](transfer_study.png)\n\n"
