@@ -142,14 +142,18 @@ def _source(c: Candidate, seed: int) -> Path | None:
 
 
 def train_cmd(c: Candidate, seed: int, steps: int, out: Path) -> list[str]:
-    ppo = {**STANDARD_PPO, **c.ppo}
+    # Every candidate states the values the presets' transfer tables would otherwise fill (the standard preset
+    # adopts the study's choice, src/hatrl/presets.toml): a base candidate stays the pretraining's PPO and the
+    # methods' defaults, whatever the presets say today (the values equal what its runs recorded).
+    ppo = {**STANDARD_PPO, "group_lr": {}, **c.ppo} if c.arm in ("hat", "mcp") else {**STANDARD_PPO, **c.ppo}
+    method_kwargs = {"keep_critic": False, **c.method_kwargs} if c.arm in ("hat", "mcp") else c.method_kwargs
     exe = [sys.executable, "-m", "hatrl.cli"]
     common = ["--task", TARGET, "--steps", str(steps), "--seed", str(seed), "--out", str(out), "--quiet",
               "--eval-every", str(EVAL_EVERY), "--eval-episodes", str(EVAL_EPISODES), "--tensorboard", "false"]
     for k, v in ppo.items():
         common += [f"--{k.replace('_', '-')}", json.dumps(v) if isinstance(v, dict) else str(v)]
-    if c.method_kwargs:
-        common += ["--method-kwargs", json.dumps(c.method_kwargs)]
+    if method_kwargs:
+        common += ["--method-kwargs", json.dumps(method_kwargs)]
     src = _source(c, seed)
     if src is None:
         return [*exe, "train", "--method", "gaussian", "--policy-kwargs", json.dumps(SCRATCH_POLICY), *common]

@@ -181,8 +181,9 @@ def test_the_standard_scale_runs_every_method_with_the_calibration():
         built_on = j.id.split("/")[2] if j.id.startswith(("runs/pretrain/", "runs/scratch/")) else \
             j.id.split("/from-")[1].split(".")[0]  # a transfer's networks are its source's
         walker += task in ("WalkerTerrain", "WalkerHalfSlope")
-        assert ppo["n_steps"] == 512 and all(ppo[k] == v for k, v in {**CALIBRATED_PPO,
-                                                                        **sc.task_ppo.get(task, {})}.items()), j.id
+        own = sc.transfer_ppo.get(j.config["method"], {}) if j.id.startswith("runs/transfer/") else {}
+        assert ppo["n_steps"] == 512 and all(ppo[k] == v for k, v in {**CALIBRATED_PPO, **sc.task_ppo.get(task, {}),
+                                                                        **own}.items()), j.id
         assert j.config["env_kwargs"] == sc.task_env_kwargs.get(task, {}), j.id
         family = "composite" if j.config["method"] in ("hat", "mcp") else "flat"
         assert j.config["policy_kwargs"] == {**CALIBRATED_POLICIES[family],
@@ -244,6 +245,53 @@ def test_a_task_calibration_reaches_the_runs_on_that_task_and_no_other():
         cfg = by[key].config
         assert cfg["ppo"]["lr"] == CALIBRATED_PPO["lr"] and cfg["policy_kwargs"] == CALIBRATED_POLICIES["flat"], key
         assert cfg["env_kwargs"] == {}, key
+
+
+def test_a_scales_transfer_settings_reach_its_transfers_alone_and_name_them():
+    """``Scale.transfer_ppo`` and ``transfer_kwargs`` (by hatrl transfer method) set the PPO and kwargs of every
+    transfer by that method, under a method spec's own kwargs (hat-keep's kept gating, a period arm's P), and of
+    no pretraining, no Scratch run and no transfer by another method; the settings name the job (a run of other
+    settings is another job); the standard scale reads them from the standard preset's transfer tables."""
+    from dataclasses import replace
+
+    from hatrl.experiments.jobs import ppo_tag
+    from hatrl.experiments.specs import CALIBRATED_PPO, TRANSFER_KWARGS, TRANSFER_PPO
+    from hatrl.presets import preset
+
+    std = get_scale("standard")
+    table = preset("standard").get("transfer", {})
+    assert std.transfer_ppo == TRANSFER_PPO == {m: t["ppo"] for m, t in table.items() if t.get("ppo")}
+    assert std.transfer_kwargs == TRANSFER_KWARGS == {m: t["method"] for m, t in table.items() if t.get("method")}
+    sc = replace(std, transfer_ppo={"hat": {"group_lr": {"gating": 2e-4}}, "finetune": {"lr": 6e-5}},
+                 transfer_kwargs={"hat": {"keep_critic": True}})
+    graph, _ = plan(get_experiments("comparison"), sc, methods=("hat", "hat-keep", "mcp", "finetune", "scratch"),
+                    tasks=("TransAntContinuousGoal",))
+    plan(get_experiments("period"), sc, graph=graph)
+    jobs = {j.id: j for j in graph.jobs.values() if j.config and j.id.endswith("/seed0")}
+    tr = {i: j for i, j in jobs.items() if i.startswith("runs/transfer/")}
+    hat = [j for j in tr.values() if j.config["method"] == "hat"]
+    assert len(hat) == 4  # HAT (the period's P = 5 too: one job), hat-keep, P = 1 and 20
+    for j in hat:
+        assert j.config["ppo"]["group_lr"] == {"gating": 2e-4} and j.config["ppo"]["lr"] == CALIBRATED_PPO["lr"]
+        assert j.config["method_kwargs"]["keep_critic"] is True, j.id
+        assert "keep_critictrue" in j.id and "-group_lr.gating0.0002" in j.id, j.id
+    keep = [j for j in hat if j.config["method_kwargs"]["keep_gating"]]
+    assert len(keep) == 1 and keep[0].config["method_kwargs"]["keep_goal_norm"] is True  # the spec's kwargs too
+    assert {j.config["method_kwargs"]["period"] for j in hat} == {1, 5, 20}  # the period arm's own P wins
+    ft = [j for j in tr.values() if j.config["method"] == "finetune"]
+    assert len(ft) == 1 and ft[0].config["ppo"]["lr"] == 6e-5 and "/finetune-lr6e-05/" in ft[0].id
+    mcp = [j for j in tr.values() if j.config["method"] == "mcp"]
+    assert len(mcp) == 1 and mcp[0].config["ppo"]["group_lr"] == {} and not mcp[0].config["method_kwargs"][
+        "keep_critic"]
+    for i, j in jobs.items():  # the pretrainings and Scratch: the scale's PPO, no transfer kwargs
+        if not i.startswith("runs/transfer/"):
+            assert j.config["ppo"]["group_lr"] == {} and j.config["ppo"]["lr"] == CALIBRATED_PPO["lr"], i
+    bare, _ = plan(get_experiments("comparison"), replace(std, transfer_ppo={}, transfer_kwargs={}),
+                   methods=("hat",), tasks=("TransAntContinuousGoal",))
+    old = [i for i in bare.jobs if i.startswith("runs/transfer/")]
+    assert old and all(i.startswith("runs/transfer/TransAntContinuousGoal/hat/1M/from-") for i in old)  # no tag
+    assert ppo_tag({}) == "" and ppo_tag({"lr": 6e-5, "group_lr": {"gating": 2e-4, "critic": 1e-4}}) == \
+        "-group_lr.critic0.0001-group_lr.gating0.0002-lr6e-05"
 
 
 def test_mlsh_masters_live_as_many_env_steps_at_every_scale():

@@ -118,6 +118,19 @@ def policy_tag(kwargs: dict[str, Any]) -> str:
     return "".join(f"-{k}{_v(v)}" for k, v in sorted(kwargs.items()))
 
 
+def ppo_tag(ppo: dict[str, Any]) -> str:
+    """``{"lr": 6e-5, "group_lr": {"gating": 2e-4}} -> "-group_lr.gating0.0002-lr6e-05"``: PPO fields as a job id
+    suffix, sorted, nested keys joined by a dot (a transfer's own PPO, :attr:`Scale.transfer_ppo`: a run made with
+    other PPO settings than the scale's is another job, so it never meets a finished run of the old ones)."""
+    flat: dict[str, Any] = {}
+    for k, v in ppo.items():
+        if isinstance(v, dict):
+            flat.update({f"{k}.{kk}": vv for kk, vv in v.items()})
+        else:
+            flat[k] = v
+    return policy_tag(flat)
+
+
 def kwargs_tag(method: str, given: dict[str, Any], transfer: bool) -> tuple[str, dict[str, Any]]:
     """``("-alpha0", resolved kwargs)``: the non-default entries of ``given`` as a path suffix, and every kwarg
     resolved against the registered method (a ConfigError names the registered methods if it is unknown)."""
@@ -219,12 +232,13 @@ def est_seconds(job: Job) -> float:
 # ------------------------------------------------------------------------------------------------ arms -> jobs
 
 def _config(task: str, method: str, steps: int, seed: int, kwargs: dict[str, Any], scale: Scale,
-            policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+            policy_kwargs: dict[str, Any], ppo: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``ppo``: PPO fields over the scale's and the task's (a transfer's, :attr:`Scale.transfer_ppo`)."""
     # tensorboard off: progress.csv holds the same numbers and the sweep writes many runs.
     cfg = TrainConfig(task=task_id(task), method=method, total_steps=steps, seed=seed, method_kwargs=kwargs,
                       env_kwargs=dict(scale.task_env_kwargs.get(short_task(task), {})),
                       policy_kwargs=dict(policy_kwargs), tensorboard=False, checkpoint_every=scale.checkpoint_every,
-                      ppo=PPOConfig(**{**scale.ppo, **scale.task_ppo.get(short_task(task), {}),
+                      ppo=PPOConfig(**{**scale.ppo, **scale.task_ppo.get(short_task(task), {}), **(ppo or {}),
                                        "n_steps": scale.n_steps}))
     return cfg.to_dict()
 
@@ -295,12 +309,17 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
     if arm.target is not None:
         assert m.transfer is not None, f"{arm.label}: a target task needs a transfer method"
         transfer = pre_id is not None
-        tag, kw = kwargs_tag(m.transfer, m.transfer_kwargs, transfer=transfer)
+        # a transfer's own settings at this scale (Scale.transfer_kwargs/transfer_ppo, by hatrl method) under the
+        # method spec's kwargs (a period arm's P, hat-keep's kept gating)
+        given = {**scale.transfer_kwargs.get(m.transfer, {}), **m.transfer_kwargs} if transfer else m.transfer_kwargs
+        run_ppo = scale.transfer_ppo.get(m.transfer, {}) if transfer else {}
+        tag, kw = kwargs_tag(m.transfer, given, transfer=transfer)
+        tag += ppo_tag(run_ppo)
         if not transfer:  # Scratch: the policy kwargs are its own; a transfer's are its source's (in from-...)
             tag += policy_tag(pk)
 
         def make_run(b: int) -> dict[str, Any]:
-            return {"seed": seed, "config": _config(arm.target, m.transfer, b, seed, kw, scale, pk)}
+            return {"seed": seed, "config": _config(arm.target, m.transfer, b, seed, kw, scale, pk, run_ppo)}
 
         if transfer:
             assert pre_id is not None

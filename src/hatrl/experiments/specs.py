@@ -111,6 +111,16 @@ class Scale:
     method_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Pretraining method kwargs of every run by hatrl method (e.g. ``{"hat": {"kl_max": 10.0}}``), under the
     method spec's own :attr:`MethodSpec.pretrain_kwargs` (an ablation's ``alpha = 0`` still wins)."""
+    transfer_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Transfer method kwargs by hatrl transfer method (e.g. ``{"hat": {"keep_critic": True}}``) for every
+    transfer at this scale (not Scratch), under the method spec's own :attr:`MethodSpec.transfer_kwargs` (a
+    period arm's P, hat-keep's kept gating win). Part of the job ids (the non-default ones)."""
+    transfer_ppo: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """PPOConfig fields by hatrl transfer method over :attr:`ppo` and :attr:`task_ppo` for every transfer at this
+    scale (not Scratch, not the pretraining): each arm's transfer settings, tuned on tuning seeds
+    (``benchmarks/results/transfer_study.md``; the standard scale reads them from the preset's ``transfer``
+    tables). Part of the job ids (:func:`~hatrl.experiments.jobs.ppo_tag`), so runs of other settings stay
+    apart."""
     checkpoint_every: int = 10
     """Updates between checkpoints: what an interrupted job loses at most."""
     pretrained: dict[str, str] = field(default_factory=dict)
@@ -274,6 +284,15 @@ WALKER_TASK_KWARGS: dict[str, Any] = _WALKER["env"]
 
 _TASKS = _STANDARD.get("tasks", {})
 
+TRANSFER_PPO: dict[str, dict[str, Any]] = {m: t["ppo"] for m, t in _STANDARD.get("transfer", {}).items()
+                                           if t.get("ppo")}
+"""The standard scale's transfer PPO by hatrl transfer method (the preset's ``transfer.<method>.ppo``), over the
+pretraining's PPO; chosen on tuning seeds by ``benchmarks/transfer_study.py``; why each value:
+``docs/decisions/calibrated-settings.md``."""
+TRANSFER_KWARGS: dict[str, dict[str, Any]] = {m: t["method"] for m, t in _STANDARD.get("transfer", {}).items()
+                                              if t.get("method")}
+"""The standard scale's transfer method kwargs by hatrl method (the preset's ``transfer.<method>.method``)."""
+
 SCALES: dict[str, Scale] = {
     "tiny": Scale(
         name="tiny", seeds=2, pretrain_steps=2048, transfer_steps=1024,
@@ -305,6 +324,7 @@ SCALES: dict[str, Scale] = {
         task_ppo={t: e["ppo"] for t, e in _TASKS.items() if "ppo" in e},
         task_policy_kwargs={t: e["policy"] for t, e in _TASKS.items() if "policy" in e},
         task_env_kwargs={t: e["env"] for t, e in _TASKS.items() if "env" in e},
+        transfer_kwargs=TRANSFER_KWARGS, transfer_ppo=TRANSFER_PPO,
     ),
     "paper": Scale(
         name="paper", seeds=10, pretrain_steps=5_000_000, transfer_steps=1_000_000,

@@ -25,11 +25,13 @@ def manifest_dir(out: Path) -> Path:
 
 
 SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps", "ppo", "policy_kwargs",
-                  "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs")
+                  "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs", "transfer_kwargs",
+                  "transfer_ppo")
 """The Scale fields that made two manifests the same scale, for manifests written before each arm recorded its
 ``fingerprint`` (:func:`~hatrl.experiments.jobs.series_fingerprint`); a field a manifest lacks was empty."""
 
-_EMPTY_BY_DEFAULT = ("policy_kwargs", "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs")
+_EMPTY_BY_DEFAULT = ("policy_kwargs", "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs",
+                     "transfer_kwargs", "transfer_ppo")
 
 
 def _series_key(s: dict) -> tuple:
