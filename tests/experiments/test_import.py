@@ -182,6 +182,28 @@ def test_what_a_results_directory_already_holds_at_an_import_or_a_pretraining_is
         run_experiments([toy_experiment()], one, trained_here, quiet=True, pretrained=[packed])
 
 
+def test_a_sweep_into_its_own_export_copies_the_exported_import_in_again(trained, tmp_path):
+    """``hatrl export`` leaves the imported pretraining's checkpoint out; a later sweep into the export (the next
+    seeds, as the standard scale goes on session after session) copies that pretraining in again from its source
+    and trains the new seeds from it, where it was refused as "an import of X, not the pretrained run X"."""
+    from hatrl.experiments.suite import export_results
+
+    _, packed = trained
+    scale = replace(TOY_SCALE, pretrained={"Counter/gaussian": str(packed)}, pretrain_seed=0)
+    out, dest = tmp_path / "sweep", tmp_path / "export"
+    res = run_experiments([toy_experiment()], scale, out, workers=2, quiet=True, report=False, only_seeds=[0])
+    assert res is not None and res.ok
+    export_results(out, dest)
+    assert not (dest / PRE / "checkpoint.pt").exists()
+    res = run_experiments([toy_experiment()], scale, dest, workers=2, quiet=True, report=False, only_seeds=[1])
+    assert res is not None and res.ok and PRE in res.done
+    assert (dest / PRE / "checkpoint.pt").read_bytes() == (packed / "checkpoint.pt").read_bytes()
+    graph, _ = plan([toy_experiment()], scale)
+    assert all((dest / t / "checkpoint.pt").exists() for t in _transfers(graph, 1))  # trained from it
+    assert not any((dest / t / "checkpoint.pt").exists() for t in _transfers(graph, 0))  # the export's, kept
+    assert not list(dest.rglob("*.exported")) and not list(dest.rglob("*.importing"))
+
+
 def test_a_pretrained_key_that_stands_for_no_pretraining_of_the_plan_is_refused(trained, tmp_path):
     _, packed = trained
     scale = replace(TOY_SCALE, pretrained={"Counter/mlsh": str(packed)}, pretrain_seed=0)

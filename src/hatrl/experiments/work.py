@@ -36,7 +36,17 @@ from typing import Any
 from hatrl.config import TrainConfig, config_diff
 from hatrl.errors import HatrlError, RunDirError
 from hatrl.experiments.jobs import Job
-from hatrl.runs import CHECKPOINT, CONFIG, PROGRESS, RunDir, atomic_write_text, fit_name, last_update, read_config
+from hatrl.runs import (
+    CHECKPOINT,
+    CONFIG,
+    PROGRESS,
+    RunDir,
+    atomic_write_text,
+    fit_name,
+    last_update,
+    read_config,
+    results_only,
+)
 
 ROLLOUT_FILE = "rollout.json"
 IMPORTED = "IMPORTED.json"
@@ -249,13 +259,23 @@ def _import(job: Job, out: Path) -> None:
     results directory, under a temporary name renamed into place (a kill leaves nothing half-copied)."""
     check_import(job, out)
     src, run = Path(job.source), out / job.id
-    if run.exists() and any(run.iterdir()):
+    # An export of this very import (``hatrl export`` leaves the checkpoint out) is copied in again from its
+    # source: everything it holds came from there. Anything else at its place is kept and refused.
+    exported = run.exists() and imported_from(run) == str(src.resolve()) and results_only(run)
+    if run.exists() and any(run.iterdir()) and not exported:
         raise RunDirError(f"{run} exists and is not the finished run {src}: delete it (or use a new --out) to "
                           "copy the pretrained run there")
     tmp = run.with_name(run.name + ".importing")
     shutil.rmtree(tmp, ignore_errors=True)
     shutil.copytree(src, tmp)
     atomic_write_text(tmp / IMPORTED, json.dumps({"source": str(src.resolve())}, indent=1))
+    if exported:
+        old = run.with_name(run.name + ".exported")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(run, old)
+        os.replace(tmp, run)
+        shutil.rmtree(old)
+        return
     if run.exists():
         run.rmdir()
     os.replace(tmp, run)
