@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 
 import pytest
@@ -202,6 +203,24 @@ def test_a_sweep_into_its_own_export_copies_the_exported_import_in_again(trained
     assert all((dest / t / "checkpoint.pt").exists() for t in _transfers(graph, 1))  # trained from it
     assert not any((dest / t / "checkpoint.pt").exists() for t in _transfers(graph, 0))  # the export's, kept
     assert not list(dest.rglob("*.exported")) and not list(dest.rglob("*.importing"))
+    # a pretraining trained in the sweep, packed (as pretrained/ holds them) and exported: the same, it is the
+    # pack's source (PACKED.json names this job's place) with this job's config
+    full, packed = trained
+    dest2 = tmp_path / "export2"
+    export_results(full, dest2)
+    shutil.rmtree(dest2 / "runs/scratch")  # Scratch's seed 1 is finished there (the toy plans it whatever --methods)
+    res = run_experiments([toy_experiment()], scale, dest2, workers=2, quiet=True, report=False, only_seeds=[1])
+    assert res is not None and res.ok and PRE in res.done
+    assert json.loads((dest2 / PRE / "IMPORTED.json").read_text()) == {"source": str(packed.resolve())}
+    other = tmp_path / "other"  # the same run packed from another place is another source: still refused there
+    shutil.copytree(full / PRE, tmp_path / "elsewhere" / "seed0")
+    pack_run(tmp_path / "elsewhere" / "seed0", other)
+    dest3 = tmp_path / "export3"
+    export_results(full, dest3)
+    shutil.rmtree(dest3 / "runs/scratch")
+    with pytest.raises(ConfigError, match="holds an unfinished or other run, not the pretrained run"):
+        run_experiments([toy_experiment()], replace(scale, pretrained={"Counter/gaussian/seed0": str(other)}),
+                        dest3, quiet=True, only_seeds=[1])
 
 
 def test_a_pretrained_key_that_stands_for_no_pretraining_of_the_plan_is_refused(trained, tmp_path):

@@ -16,7 +16,7 @@ from hatrl.experiments.backends import make_backend
 from hatrl.experiments.jobs import JobGraph, est_seconds, fingerprint_of, plan, seed_items, short_task
 from hatrl.experiments.runner import LiveView, Sweep, SweepResult
 from hatrl.experiments.specs import Experiment, Scale, get_experiments, get_scale
-from hatrl.experiments.work import RESULTS_ID, check_import, imported_from, is_finished
+from hatrl.experiments.work import RESULTS_ID, check_import, imported_from, is_export_of, is_finished
 from hatrl.runs import CONFIG, atomic_write_text, read_config
 
 
@@ -164,8 +164,6 @@ def check_pretrained_runs(graph: JobGraph, out: Path, scale: Scale, added: dict[
       leftover), which the sweep would keep or fail on;
     - ``out`` holds an imported run where the plan trains one (``hatrl demo --full`` into a plain demo's
       directory), which the sweep would take as trained."""
-    from hatrl.runs import results_only
-
     importable = ", ".join(sorted(graph.importable)) or "none"
     why = ("a staged pretraining (primitive quality, trajectories), a variant's or an ablation's is always "
            "trained; check --scale, --seeds and --methods")
@@ -185,8 +183,9 @@ def check_pretrained_runs(graph: JobGraph, out: Path, scale: Scale, added: dict[
             if not run.exists() or not any(run.iterdir()):
                 continue
             there = imported_from(run)
-            if there == str(Path(job.source).resolve()) and (is_finished(job, out) or results_only(run)):
-                continue  # imported by an earlier run of this sweep (exported without its checkpoint: copied again)
+            if (is_finished(job, out) and there == str(Path(job.source).resolve())) or \
+                    is_export_of(job, out):
+                continue  # imported by an earlier run of this sweep, or exported without its checkpoint: copied again
             held = (f"an import of {there}" if there else
                     "a run trained there" if is_finished(job, out) else "an unfinished or other run")
             raise ConfigError(f"{run} holds {held}, not the pretrained run {job.source}, and the sweep would "

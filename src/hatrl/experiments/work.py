@@ -254,6 +254,24 @@ def imported_from(run_dir: Path) -> str | None:
         return None
 
 
+def is_export_of(job: Job, out: Path) -> bool:
+    """Whether ``out``'s run at import job ``job``'s place is an exported copy of its pretrained run: finished
+    results without a checkpoint (:func:`~hatrl.runs.results_only`) that were either imported from ``src`` or
+    trained at this very job's place and packed into ``src`` (its ``PACKED.json`` names a source ending in the
+    job's id) with the job's config. Such a copy holds nothing the source does not: a sweep copies it in again."""
+    assert job.source is not None
+    run, src = out / job.id, Path(job.source)
+    if not results_only(run):
+        return False
+    if imported_from(run) == str(src.resolve()):
+        return True
+    try:
+        packed_from = str(json.loads((src / "PACKED.json").read_text())["source"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return packed_from.rstrip("/").endswith("/" + job.id) and _same_config(job, out)
+
+
 def _import(job: Job, out: Path) -> None:
     """Copy ``job.source``, a finished run with ``job``'s config (a committed pretraining), to its place in the
     results directory, under a temporary name renamed into place (a kill leaves nothing half-copied)."""
@@ -261,7 +279,7 @@ def _import(job: Job, out: Path) -> None:
     src, run = Path(job.source), out / job.id
     # An export of this very import (``hatrl export`` leaves the checkpoint out) is copied in again from its
     # source: everything it holds came from there. Anything else at its place is kept and refused.
-    exported = run.exists() and imported_from(run) == str(src.resolve()) and results_only(run)
+    exported = run.exists() and is_export_of(job, out)
     if run.exists() and any(run.iterdir()) and not exported:
         raise RunDirError(f"{run} exists and is not the finished run {src}: delete it (or use a new --out) to "
                           "copy the pretrained run there")
