@@ -37,8 +37,8 @@ def _same(a, b) -> bool:
     """Nested dicts of arrays, tensors and numbers equal exactly (keys, types and every value)."""
     if isinstance(a, dict):
         return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, torch.Tensor):  # torch.equal alone takes a float64 copy of float32 values as equal
+        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and torch.equal(a, b)
     if isinstance(a, np.ndarray):
         return isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b)
     return type(a) is type(b) and a == b
@@ -47,11 +47,10 @@ def _same(a, b) -> bool:
 def test_a_packed_checkpoint_keeps_what_acting_and_transfer_read_and_is_smaller(source, packed):
     full, slim = load_checkpoint(source), load_checkpoint(packed)
     assert sorted(slim["engine"]) == sorted(PACKED_ENGINE_KEYS)
-    for k in PACKED_ENGINE_KEYS[:1]:
-        assert all(torch.equal(slim["engine"][k][p], full["engine"][k][p]) for p in full["engine"][k])
-    for k in ("obs_norm", "rew_scaler"):  # the statistics acting and transfer read, value for value
+    # every kept entry as it was: the policy's parameters (every one, no extra), the statistics acting and transfer
+    # read and the counters, value for value and type for type
+    for k in PACKED_ENGINE_KEYS:
         assert _same(slim["engine"][k], full["engine"][k]), k
-    assert slim["engine"]["counters"] == full["engine"]["counters"]
     assert slim["observation_space"] == full["observation_space"] and slim["config"] == full["config"]
     assert (packed / "checkpoint.pt").stat().st_size < 0.6 * (source / "checkpoint.pt").stat().st_size
     info = json.loads((packed / PACKED).read_text())
@@ -80,9 +79,31 @@ def test_the_packed_progress_keeps_every_row_integers_exact_and_floats_to_the_st
                 assert len(rb[k].lstrip("-").split("e")[0].replace(".", "").lstrip("0")) <= PROGRESS_DIGITS, k
 
 
-def test_a_packed_run_evaluates_as_the_original(source, packed):
-    a, b = evaluate(source, episodes=2, seed=3), evaluate(packed, episodes=2, seed=3)
+def _actions_evaluated(run, monkeypatch) -> tuple[dict, np.ndarray]:
+    """``evaluate(run)``'s result and the actions its episodes sent to the env: the counter env rewards every
+    step alike, so its returns are the same for any policy, and only the actions tell two policies apart."""
+    import gymnasium as gym
+
+    env_cls = gym.spec("hatrl_test/DictCounter-v0").entry_point  # the class registered (conftest's, however imported)
+    seen, step = [], env_cls.step
+
+    def record(self, action):
+        seen.append(np.array(action, dtype=np.float64))
+        return step(self, action)
+
+    monkeypatch.setattr(env_cls, "step", record)
+    result = evaluate(run, episodes=2, seed=3)
+    monkeypatch.setattr(env_cls, "step", step)
+    return result, np.stack(seen)
+
+
+def test_a_packed_run_evaluates_as_the_original(source, packed, monkeypatch):
+    (a, acts_a), (b, acts_b) = (_actions_evaluated(r, monkeypatch) for r in (source, packed))
     assert a["returns"] == b["returns"] and a["env_steps_trained"] == b["env_steps_trained"]
+    # the same policy through the same normalizer: the same actions, bit for bit; inside the action box, where
+    # the env's clip would hide no difference of the means
+    assert len(acts_a) >= 2 * 5 and np.array_equal(acts_a, acts_b)  # 2 episodes of 5 steps
+    assert np.all(np.abs(acts_a) < 1) and len(np.unique(acts_a)) > 1
 
 
 def test_a_transfer_from_a_packed_run_is_the_transfer_from_the_original_update_for_update(source, packed, tmp_path):
