@@ -25,19 +25,38 @@ from hatrl.runs import read_config
 
 
 def test_the_demo_transfers_from_the_committed_pretrainings_without_training_them():
+    """What the demo plans, arm by arm: every arm's seeds train on the goals behind for the demo's budget, each
+    transfer from the committed pretraining of its own method (copied in, never trained: the one pretraining job
+    of each method is an import), Scratch from nothing; every final policy is evaluated, and every pretraining on
+    its own task. No other run trains."""
     scale = demo_scale()
     graph, manifests = plan([DEMO_EXPERIMENT], scale)
-    kinds = sorted((j.kind, j.id.split("/")[1]) for j in graph.jobs.values())
-    n = DEMO_SEEDS
-    assert kinds == sorted([("import", "pretrain")] * 2 + [("train", "transfer")] * 3 * n + [("train", "scratch")] * n
-                           + [("rollout", "evaluate")] * 4 * n + [("rollout", "evaluate-source")] * 2)
-    assert {s["method"] for s in manifests[0]["series"]} == set(DEMO_METHODS)
-    assert {s["target"] for s in manifests[0]["series"]} == {"TransAntContinuousGoal"}
-    assert all(j.steps == DEMO_TRANSFER_STEPS for j in graph.jobs.values() if j.kind == "train")
-    imports = {j.source: j for j in graph.jobs.values() if j.kind == "import"}
-    assert sorted(imports) == sorted(str(PRETRAINED_DIR / v) for v in DEMO_PRETRAINED.values())
-    keep = [j for j in graph.jobs.values() if "hat-keep" in j.id and j.kind == "train"]
-    assert keep and all(j.config["method_kwargs"]["keep_gating"] and j.config["method_kwargs"]["keep_goal_norm"]
+    jobs = graph.jobs
+    series = {s["method"]: s for s in manifests[0]["series"]}
+    assert sorted(series) == sorted(DEMO_METHODS) and len(manifests[0]["series"]) == len(DEMO_METHODS)
+    imports = {j.id: j for j in jobs.values() if j.kind == "import"}
+    committed = sorted(str(PRETRAINED_DIR / v) for v in DEMO_PRETRAINED.values())
+    assert sorted(j.source for j in imports.values()) == committed
+    finals = set()
+    for method, s in series.items():
+        assert s["target"] == "TransAntContinuousGoal" and sorted(s["seeds"]) == [str(i) for i in range(DEMO_SEEDS)]
+        for seed, r in s["seeds"].items():
+            job = jobs[r["run"]]
+            assert job.kind == "train" and job.seed == int(seed) and job.steps == DEMO_TRANSFER_STEPS, (method, seed)
+            assert job.config["task"] == "hatrl/TransAntContinuousGoal-v0", (method, seed)
+            if method == "scratch":
+                assert job.init_from is None and r["pretrain"] is None
+            else:  # both seeds of a transfer from the one committed pretraining (seed 0) of its method
+                src = imports[job.init_from]
+                assert job.init_from == r["pretrain"] and src.seed == 0, (method, seed)
+                assert src.source == str(PRETRAINED_DIR / DEMO_PRETRAINED[f"AntContinuousGoal/{s['pretrain_method']}"])
+            assert jobs[r["rollouts"]["evaluate"]].rollout["run"] == job.id, (method, seed)
+            finals.add(job.id)
+    assert {j.id for j in jobs.values() if j.kind in ("train", "extend")} == finals  # nothing else trains
+    evaluated = {(j.rollout["kind"], j.rollout["run"]) for j in jobs.values() if j.kind == "rollout"}
+    assert {("evaluate-source", i) for i in imports} <= evaluated
+    keep = [jobs[r["run"]] for r in series["hat-keep"]["seeds"].values()]
+    assert all(j.config["method_kwargs"]["keep_gating"] and j.config["method_kwargs"]["keep_goal_norm"]
                         for j in keep)
     full, _ = plan([DEMO_EXPERIMENT], demo_scale(full=True))
     assert sorted(j.kind for j in full.jobs.values() if j.id.startswith("runs/pretrain/")) == ["train", "train"]
@@ -98,19 +117,23 @@ def test_hatrl_transfer_from_a_committed_pretraining_works_right_after_a_clone(n
     assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("gating."))
 
 
-def test_finetune_from_the_committed_flat_pretraining_starts_from_its_parameters(tmp_path, capsys):
-    import torch
-
+def test_finetune_from_the_committed_flat_pretraining_starts_from_its_parameters_and_trains_them(tmp_path, capsys):
+    """One update at a learning rate of 1e-6: Adam moves each parameter by about the learning rate a step (2
+    minibatch steps here), so the finetuned policy is the committed one to within 1e-5 (a fresh initialization is
+    ~0.1 away) and yet not equal to it (the update trained it: a run that trained nothing would be equal)."""
     from hatrl.cli import main
     from hatrl.runs import load_checkpoint
 
     src = PRETRAINED_DIR / "ant" / "flat"
     out = tmp_path / "finetune"
     code = main(["transfer", "--from", str(src), "--task", "hatrl/TransAntContinuousGoal-v0", "--method", "finetune",
-                 "--steps", "512", "--n-steps", "512", "--minibatch-size", "256", "--n-epochs", "1", "--lr", "1e-12",
+                 "--steps", "512", "--n-steps", "512", "--minibatch-size", "256", "--n-epochs", "1", "--lr", "1e-6",
                  "--quiet", "--out", str(out)])
     assert code == 0, capsys.readouterr().err
+    assert load_checkpoint(out)["engine"]["counters"]["update_idx"] == 1
     before, after = (load_checkpoint(d)["engine"]["policy"] for d in (src, out))
     assert before.keys() == after.keys()
-    # one update at a learning rate of 1e-12 moves no parameter by more than Adam's first step (lr * ~1)
-    assert all(torch.allclose(before[k], after[k], atol=1e-9) for k in before)
+    moved = {k: (after[k] - before[k]).abs().max().item() for k in before if before[k].is_floating_point()}
+    assert max(moved.values()) < 1e-5, max(moved.items(), key=lambda kv: kv[1])
+    trained = [k for k, d in moved.items() if d > 0]
+    assert any(k.startswith("mean_net.") for k in trained) and any(k.startswith("critic.") for k in trained), trained
