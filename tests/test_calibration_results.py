@@ -25,15 +25,33 @@ def calibration(tmp_path, monkeypatch):
     sys.modules.pop(spec.name, None)
 
 
-def test_a_measured_table_keeps_the_rows_of_runs_it_did_not_measure(calibration, tmp_path):
-    f = tmp_path / "results" / "t.md"
-    f.write_text("# old\n\n| candidate | method | seed | x |\n|---|---|---:|---:|\n| a | flat | 0 | 1 |\n"
-                 "| b | flat | 0 | 2 |\n| b | flat | 1 | 4 |\n")
-    text = calibration._write_table(f, ["# new", "", "| candidate | method | seed | x |", "|---|---|---:|---:|",
-                                        "| b | flat | 0 | 9 |", "| c | hat | 1 | 3 |"])
-    assert f.read_text() == text == ("# new\n\n| candidate | method | seed | x |\n|---|---|---:|---:|\n"
-                                     "| a | flat | 0 | 1 |\n| b | flat | 0 | 9 |\n| b | flat | 1 | 4 |\n"
-                                     "| c | hat | 1 | 3 |\n")
+def test_a_measure_rewrites_its_results_file_keeping_the_rows_of_runs_it_did_not_measure(calibration, tmp_path,
+                                                                                           capsys):
+    """``--noise`` (as ``--gap``, ``--steering`` and ``--walk``) measures the runs of the candidates it is given, on
+    this machine: their rows are replaced in place, the committed rows of every other run stay, new rows follow."""
+    from hatrl.train import train
+    from tests.conftest import tiny_config
+
+    cand = "ant-zoo-hat-norm-g1"  # a candidate's name; its run here is a tiny HAT run on the counter task
+    runs = tmp_path / "runs"
+    train(tiny_config("hatrl_test/DictCounter-v0", method="hat", total_steps=64 * 2), runs / cand / "hat" / "seed0",
+          progress=False)
+    f = tmp_path / "results" / "calibration_noise.md"
+    f.write_text("# old heading\n\n| candidate | method | seed | x |\n|---|---|---:|---:|\n"
+                 "| other | flat | 0 | kept |\n"
+                 f"| {cand} | hat | 0 | stale |\n"
+                 "| other | hat | 1 | kept too |\n")
+    calibration.main(["--noise", "--candidates", cand, "--runs", str(runs)])
+    text = f.read_text()
+    assert capsys.readouterr().out.strip() == text.strip()
+    assert text.startswith("# Noise: ") and "old heading" not in text and "stale" not in text
+    rows = [ln for ln in text.splitlines() if ln.startswith("| ") and ln.split("|")[3].strip().isdigit()]
+    assert [r.split("|")[1:4] for r in rows] == [[" other ", " flat ", " 0 "], [f" {cand} ", " hat ", " 0 "],
+                                                 [" other ", " hat ", " 1 "]]
+    assert rows[0].endswith("| kept |") and rows[2].endswith("| kept too |")
+    measured = [c.strip() for c in rows[1].strip("|").split("|")]
+    assert measured[3:5] == ["128", "5"]  # the run's env steps; one 5-step episode of the counter task
+    assert all(c not in ("", "–") for c in measured[5:])  # a composite: its primitives, gates and log-std paths
 
 
 def test_summarize_keeps_the_committed_curves_of_runs_not_on_disk(calibration, tmp_path):
@@ -97,7 +115,11 @@ def test_a_candidate_keeps_the_regularizer_settings_of_its_time(calibration, tmp
 
 def test_the_log_std_gradient_paths_measure_what_log_std_mean_grad_drops(calibration):
     """``--noise``'s last column: 0 with one primitive (the mean does not depend on its log-std), > 0 once the
-    primitives' means and stds are apart, the policy's own setting left as it was; NaN for state-dependent stds."""
+    primitives' means and stds are apart, the policy's own setting left as it was; NaN for state-dependent stds.
+
+    This tests the benchmark's private measure directly, and rightly: its value on a trained run has no known
+    answer (the test above checks that ``--noise`` fills the column), while on these built policies the answer is
+    known from the product rule (exactly 0 with one primitive), so only here can a wrong gradient path fail."""
     import gymnasium as gym
     import numpy as np
     import torch
