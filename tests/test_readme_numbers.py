@@ -1,5 +1,6 @@
-"""The README's result tables are the committed results' numbers, not pasted by hand: the demo's table against
-``results/demo``'s rollouts, and the claims table at the top against ``results/standard/report.md``'s claims."""
+"""The documents' result tables are the committed results' numbers, not pasted by hand: the demo's table
+(``docs/demo.md``) against ``results/demo``'s rollouts, and the claims table at the top of the README against
+``results/standard/report.md``'s claims."""
 
 from __future__ import annotations
 
@@ -11,12 +12,14 @@ from hatrl.analysis.results import load_results
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
+DEMO_PAGE = (ROOT / "docs" / "demo.md").read_text()
 
 
-def _table_after(marker: str) -> list[list[str]]:
-    """The cells of the table whose header row holds ``marker``, the header and rule rows left out."""
+def _table_after(marker: str, text: str = README) -> list[list[str]]:
+    """The cells of the table of ``text`` whose header row holds ``marker``, the header and rule rows left out."""
+    assert marker in text, f"no table headed {marker!r}"
     rows = []
-    for line in README.split(marker, 1)[1].split("\n", 1)[1].splitlines():
+    for line in text.split(marker, 1)[1].split("\n", 1)[1].splitlines():
         if not line.startswith("|"):
             if rows:
                 break
@@ -27,7 +30,7 @@ def _table_after(marker: str) -> list[list[str]]:
 
 def test_the_demo_table_is_results_demo():
     series = {s.method: s for s in load_results(ROOT / "results" / "demo")[0].series}
-    rows = _table_after("| arm (100k transfer steps, 2 seeds from one pretraining)")
+    rows = _table_after("| arm (100k transfer steps, 2 seeds from one pretraining)", DEMO_PAGE)
     arms = {"HAT, source gating kept": "hat-keep", "HAT (paper: fresh gating)": "hat", "MCP (fresh gating)": "mcp",
             "Scratch": "scratch"}
     assert [r[0] for r in rows] == list(arms)
