@@ -1,7 +1,8 @@
-"""The committed documents' links: every relative link and image of the README, the pretrained primitives'
-README, the results' notes and reports and the benchmarks' result pages names a file of the repository, and
-every ``#anchor`` a heading of the page it points into (GitHub's anchors), so a clone shows no broken figure,
-clip or cross-reference."""
+"""The committed documents' links: every relative link and image of the README, the pages under ``docs/``, the
+pretrained primitives' README, the results' notes and reports, the benchmarks' index and result pages names a file
+of the repository, and every ``#anchor`` a heading of the page it points into (GitHub's anchors), so a clone shows
+no broken figure, clip or cross-reference. The README stays a front page, and the benchmarks' index lists every
+script."""
 
 from __future__ import annotations
 
@@ -12,7 +13,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = sorted({ROOT / "README.md", *ROOT.glob("pretrained/**/*.md"), *ROOT.glob("results/*/*.md"),
-               *ROOT.glob("benchmarks/results/*.md"), *ROOT.glob("docs/**/*.md")})
+               ROOT / "benchmarks" / "README.md", *ROOT.glob("benchmarks/results/*.md"), *ROOT.glob("docs/**/*.md")})
+README_MAX_BYTES = 16_000
+"""The README is what the project is, its headline result, the quick start, the command line in brief and links
+(issue 40); everything else lives in ``docs/``."""
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)|<img[^>]*\ssrc=\"([^\"]+)\"")
 FENCE = re.compile(r"^(```|~~~).*?^\1", re.S | re.M)
 
@@ -81,3 +85,27 @@ def test_a_missing_file_and_a_missing_heading_are_found(tmp_path):
 def test_every_relative_link_of_the_committed_documents_resolves(doc):
     broken = broken_links(doc)
     assert not broken, f"{doc.relative_to(ROOT)} has broken links:\n" + "\n".join(broken)
+
+
+def test_the_documents_include_the_readme_the_docs_pages_and_the_benchmarks_index():
+    names = {d.relative_to(ROOT).as_posix() for d in DOCS}
+    assert {"README.md", "benchmarks/README.md", "docs/cli.md", "docs/demo.md"} <= names
+
+
+def test_the_readme_is_a_front_page_and_links_its_docs_pages():
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.encode()) <= README_MAX_BYTES, f"README.md is {len(readme.encode())} bytes; move a part to docs/"
+    linked = {t.partition("#")[0] for t in links(readme)}
+    pages = {p.relative_to(ROOT).as_posix() for p in (ROOT / "docs").glob("*.md")}
+    assert pages and pages <= linked, f"docs pages the README does not link: {sorted(pages - linked)}"
+    assert re.search(r"(?m)^make demo\b", readme) and re.search(r"(?m)^make test\b", readme)  # the quick start
+
+
+def test_the_benchmarks_index_has_one_row_per_script_with_its_kind_and_result_page():
+    index = (ROOT / "benchmarks" / "README.md").read_text()
+    rows = [[c.strip() for c in ln.strip("|").split("|")] for ln in index.splitlines() if ln.startswith("| [`")]
+    scripts = sorted(p.name for p in (ROOT / "benchmarks").glob("*.py"))
+    assert sorted(re.match(r"\[`([^`]+)`\]", r[0])[1] for r in rows) == scripts
+    for script, _question, kind, results in rows:
+        assert kind in ("regression benchmark", "study", "tool"), script
+        assert links(results), f"{script}: no result page"  # that each one exists: the broken-links test
