@@ -112,6 +112,12 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
        ppo={"group_lr": {"gating": 2e-4}}, method_kwargs={"keep_critic": True}),
     _c("mcp-glr1e-3-keepcritic", "mcp", "the source's critic kept, the gating at 50x",
        ppo={"group_lr": {"gating": 1e-3}}, method_kwargs={"keep_critic": True}),
+    # Finetune's best lr (6e-5, 3x) given to HAT's primitives and critic too, beside its gating's 10x: every weight
+    # a transfer trains gets the rate that served Finetune's, so neither arm is tuned further than the other.
+    _c("hat-lr6e-5-glr2e-4-keepcritic", "hat", "the critic kept, primitives and critic at 3x, the gating at 10x",
+       ppo={"lr": 6e-5, "group_lr": {"gating": 2e-4}}, method_kwargs={"keep_critic": True}),
+    _c("mcp-lr6e-5-keepcritic", "mcp", "the critic kept, gating and critic at 3x (Finetune's best rate)",
+       ppo={"lr": 6e-5}, method_kwargs={"keep_critic": True}),
     _c("hat-glr2e-4-gain0.01", "hat", "the fresh gating starts uniform (logits ~ their bias)",
        ppo={"group_lr": {"gating": 2e-4}}, policy_kwargs={"gating_init_gain": 0.01}),
     _c("hat-glr2e-4-p1", "hat", "alternation period 1 update", ppo={"group_lr": {"gating": 2e-4}},
