@@ -52,7 +52,11 @@ def test_resolve_by_task_and_method():
     assert walker["policy_kwargs"]["activation"] == "tanh" and walker["policy_kwargs"]["gating_normalized"] is True
     assert walker["env_kwargs"] == {"slope_ramp": 10.0} and walker["method_kwargs"] == {"kl_max": 10.0}
     t = resolve("standard", TRANS, "hat", transfer=True)
-    assert t["policy_kwargs"] == {} and t["method_kwargs"] == {}  # the source's networks, the transfer's kwargs
+    table = preset("standard")["transfer"]
+    assert t["policy_kwargs"] == {}  # the source's networks
+    assert t["method_kwargs"] == table["hat"]["method"] and t["transfer_ppo"] == table["hat"]["ppo"]
+    assert resolve("standard", TRANS, "finetune", transfer=True)["transfer_ppo"] == table["finetune"]["ppo"]
+    assert resolve("standard", TRANS, "gaussian")["transfer_ppo"] == {}  # Scratch: no transfer
     assert resolve("sb3-defaults", "Ant-v5", "gaussian") == {"ppo": {}, "policy_kwargs": {}, "method_kwargs": {},
                                                              "env_kwargs": {}, "transfer_ppo": {}}
 
@@ -122,7 +126,9 @@ def test_a_transfer_takes_its_source_runs_ppo_unless_told_otherwise(tmp_path, ca
     code, stdout, err = run_cli([*t, "--out", tmp_path / "t1"], capsys)
     assert code == 0, err
     cfg = read_config(tmp_path / "t1")
-    assert cfg.ppo == read_config(src).ppo  # lr 7e-5, 128 steps: the source's, not the standard preset's
+    transfer_ppo = preset("standard")["transfer"]["hat"].get("ppo", {})
+    assert cfg.ppo == PPOConfig(**{**read_config(src).ppo.__dict__, **transfer_ppo})  # the source's (lr 7e-5,
+    # 128 steps), not the standard preset's, with HAT's transfer settings over them
     assert f"PPO from {src}" in stdout.splitlines()[0]
     code, _, err = run_cli([*t, "--out", tmp_path / "t2", "--lr", "3e-5"], capsys)
     assert code == 0, err

@@ -218,6 +218,7 @@ def test_a_task_calibration_reaches_the_runs_on_that_task_and_no_other():
     src_pk = {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0}
     tgt_pk = {"hidden": [32, 32], "activation": "tanh", "log_std_init": 0.0}
     sc = replace(get_scale("standard"), task_ppo={"WalkerTerrain": src_ppo, "WalkerHalfSlope": tgt_ppo},
+                 transfer_ppo={}, transfer_kwargs={},  # a transfer's own settings go over these (tested below)
                  task_env_kwargs={"WalkerTerrain": src_env, "WalkerHalfSlope": tgt_env},
                  task_policy_kwargs={"WalkerTerrain": {"flat": src_pk}, "WalkerHalfSlope": {"flat": tgt_pk}})
     graph, _ = plan(get_experiments("comparison"), sc, methods=("finetune", "scratch", "hat"),

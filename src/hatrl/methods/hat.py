@@ -46,11 +46,10 @@ Defaults, and why (the paper's supplementary, which would hold its values, is no
   phases then alternate inside each update, on one batch. Default ``period = 5`` updates: 10 updates per
   gating+primitives cycle (20k env steps at 2048 per update). The paper reports HAT insensitive to P (Fig. 5), which
   the ``period`` experiment measures (``results/quick/report.md``).
-* **The critic is re-initialized on transfer** (``keep_critic=False``, the default for now): it predicts the
-  source task's returns, of another goal distribution. ``keep_critic=True`` loads it instead, as Finetune keeps
-  every parameter, its critic included. Which one a fresh gating learns faster under is measured in
-  ``benchmarks/results/transfer_study.md`` (the transfer study; at the standard settings the kept critic is the
-  lever that candidate found, where ``hat_transfer_ant.md``'s older settings had found no difference).
+* **The critic is re-initialized on transfer** by the method (``keep_critic=False``): it predicts the source
+  task's returns, of another goal distribution. ``keep_critic=True`` loads it instead, as Finetune keeps every
+  parameter, its critic included; the ``standard`` preset (``hatrl transfer`` on the hatrl tasks, the standard
+  scale) keeps it, with the fresh gating at a rate of its own: ``docs/decisions/transfer-settings.md``.
 * **The gating is re-initialized on transfer** (``keep_gating=False``): the paper's re-initialized phi.
   ``keep_gating=True`` loads the source's instead, a departure from the paper: the composite steers only through
   its gating (its primitives see the state alone), and a fresh gating must learn to steer again, which took
