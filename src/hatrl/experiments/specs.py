@@ -288,7 +288,7 @@ TRANSFER_PPO: dict[str, dict[str, Any]] = {m: t["ppo"] for m, t in _STANDARD.get
                                            if t.get("ppo")}
 """The standard scale's transfer PPO by hatrl transfer method (the preset's ``transfer.<method>.ppo``), over the
 pretraining's PPO; chosen on tuning seeds by ``benchmarks/transfer_study.py``; why each value:
-``docs/decisions/calibrated-settings.md``."""
+``docs/decisions/transfer-settings.md``."""
 TRANSFER_KWARGS: dict[str, dict[str, Any]] = {m: t["method"] for m, t in _STANDARD.get("transfer", {}).items()
                                               if t.get("method")}
 """The standard scale's transfer method kwargs by hatrl method (the preset's ``transfer.<method>.method``)."""

@@ -255,10 +255,11 @@ def imported_from(run_dir: Path) -> str | None:
 
 
 def is_export_of(job: Job, out: Path) -> bool:
-    """Whether ``out``'s run at import job ``job``'s place is an exported copy of its pretrained run: finished
-    results without a checkpoint (:func:`~hatrl.runs.results_only`) that were either imported from ``src`` or
-    trained at this very job's place and packed into ``src`` (its ``PACKED.json`` names a source ending in the
-    job's id) with the job's config. Such a copy holds nothing the source does not: a sweep copies it in again."""
+    """Whether ``out``'s run at import job ``job``'s place is an exported copy of its pretrained run
+    ``job.source``: finished results without a checkpoint (:func:`~hatrl.runs.results_only`) that were either
+    imported from the source or trained at this very job's place and packed into it (its ``PACKED.json`` names a
+    source ending in the job's id) with the job's config. Such a copy holds nothing the source lacks (but the
+    digits ``hatrl pack`` rounds off ``progress.csv``): a sweep that needs the checkpoint copies the source in."""
     assert job.source is not None
     run, src = out / job.id, Path(job.source)
     if not results_only(run):
