@@ -1,6 +1,7 @@
 """The documents' result tables are the committed results' numbers, not pasted by hand: the demo's table
 (``docs/demo.md``) against ``results/demo``'s rollouts, and the claims table at the top of the README against
-``results/standard/report.md``'s claims."""
+the report it quotes: the four-seed comparison made with the pretraining's PPO (``results/standard-pretraining-ppo``,
+frozen when the transfer settings changed)."""
 
 from __future__ import annotations
 
@@ -40,8 +41,9 @@ def test_the_demo_table_is_results_demo():
         assert task == ", ".join(f"{v['task reward'][s]:.0f}" for s in (0, 1)), name
 
 
-def test_the_claims_table_at_the_top_is_results_standard_report():
-    report = (ROOT / "results" / "standard" / "report.md").read_text()
+def test_the_claims_table_at_the_top_is_the_report_it_quotes():
+    report = (ROOT / "results" / "standard-pretraining-ppo" / "report.md").read_text()
+    assert "results/standard-pretraining-ppo/report.md" in README.split("| claim | ends higher")[0]
     claims = {}
     for line in report.splitlines():
         m = re.match(r"\| \S+ (holds|inconclusive|reversed) \| ([^|]+) \| [^|]*= ([-\d.]+) \[([-\d.]+), ([-\d.]+)\]"
