@@ -288,15 +288,8 @@ def _import(job: Job, out: Path) -> None:
     shutil.rmtree(tmp, ignore_errors=True)
     shutil.copytree(src, tmp)
     atomic_write_text(tmp / IMPORTED, json.dumps({"source": str(src.resolve())}, indent=1))
-    if exported:
-        old = run.with_name(run.name + ".exported")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(run, old)
-        os.replace(tmp, run)
-        shutil.rmtree(old)
-        return
-    if run.exists():
-        run.rmdir()
+    if run.exists():  # the export is removed only once the full copy is made: its source still holds it all
+        shutil.rmtree(run) if exported else run.rmdir()
     os.replace(tmp, run)
 
 
