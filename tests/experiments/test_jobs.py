@@ -487,3 +487,24 @@ def test_only_seeds_out_of_range_or_not_numbers_is_one_clear_error(tmp_path, cap
                  "--methods", "hat", "--tasks", "TransAntContinuousGoal", "--only-seeds", "2"]) == 0
     out = capsys.readouterr().out
     assert "(seeds 2)" in out and "hat/300k/seed2" in out and "seed0" not in out and "seed1" not in out
+
+
+def test_fields_added_since_a_manifest_was_written_leave_unchanged_arms_fingerprints_as_they_were():
+    """The arms of the ant comparison whose runs have not changed since the frozen 4-seed manifest was written
+    (Scratch, Option-Critic, MLSH: results/standard-pretraining-ppo) plan today with the fingerprints it recorded,
+    so a sweep over other methods keeps them in results/standard's manifest. A config field added without an
+    entry in jobs.LATER_FIELDS (its value that changes nothing) fails here; the arms whose settings really changed
+    (HAT, MCP, Finetune: the tuned transfer settings) must not match."""
+    import json
+    from pathlib import Path
+
+    from hatrl.experiments.jobs import fingerprint_of
+    from hatrl.experiments.suite import fingerprints
+
+    frozen = Path(__file__).resolve().parents[2] / "results/standard-pretraining-ppo/experiments/comparison.json"
+    old = {s["label"]: s for s in json.loads(frozen.read_text())["series"]}
+    now = {k[1]: v for k, v in fingerprints([EXPERIMENTS["comparison"]], get_scale("standard"))["comparison"].items()
+           if k[0] == "TransAntContinuousGoal"}
+    same = {label: fingerprint_of(now[label], list(old[label]["seeds"])) == old[label]["fingerprint"] for label in old}
+    assert same == {"Scratch": True, "Option-Critic": True, "MLSH": True, "HAT": False, "MCP": False,
+                    "Finetune": False, "HAT, source gating": False}, same

@@ -361,11 +361,44 @@ def _keep(arm: Arm, tasks: tuple[str, ...] | None) -> bool:
     return any(t is not None and short_task(task_id(t)) in names for t in (arm.target, arm.source, arm.panel))
 
 
+LATER_FIELDS: dict[tuple[str, ...], Any] = {
+    ("preset",): None,
+    ("ppo", "group_lr"): {},
+    ("method_kwargs", "period_unit"): "update",
+}
+"""Run config fields added after manifests began to record each arm's fingerprint, with the value that keeps the
+behaviour every run before them had. :func:`seed_items` leaves a field out while it holds that value, so an arm
+run before the field existed keeps its fingerprint, and a sweep over other methods keeps it in the manifest
+(without this, adding ``preset`` to TrainConfig dropped Scratch, Option-Critic and MLSH from results/standard's
+manifest). A new field of TrainConfig or PPOConfig, or a new method kwarg the specs pass, that changes nothing at
+its default belongs here: tests/experiments/test_jobs.py checks the arms whose runs did not change against the
+fingerprints committed in results/standard-pretraining-ppo."""
+
+
+def _without_later_fields(config: dict[str, Any] | None) -> dict[str, Any] | None:
+    if not isinstance(config, dict):
+        return config
+    out = dict(config)
+    for path, value in LATER_FIELDS.items():
+        *parents, last = path
+        node: Any = out
+        for p in parents:
+            if not isinstance(node.get(p), dict):
+                break
+            node[p] = node = dict(node[p])  # copies on the way down: the job's own config stays as it is
+        else:
+            if last in node and node[last] == value:
+                del node[last]
+    return out
+
+
 def seed_items(graph: JobGraph, ids: dict[str, Any]) -> list[list[Any]]:
-    """What one seed of an arm runs: every job id of it (run, pretraining, rollouts) with its config, source run
-    and rollout parameters, not how it is obtained (a pretraining imported or trained is the same run)."""
+    """What one seed of an arm runs: every job id of it (run, pretraining, rollouts) with its config (less the
+    :data:`LATER_FIELDS` at their old value), source run and rollout parameters, not how it is obtained (a
+    pretraining imported or trained is the same run)."""
     jids = sorted({ids["run"], ids.get("pretrain"), *ids.get("rollouts", {}).values()} - {None})
-    return [[jid, j.config, j.init_from, j.extends, j.rollout] for jid in jids for j in (graph.jobs[jid],)]
+    return [[jid, _without_later_fields(j.config), j.init_from, j.extends, j.rollout]
+            for jid in jids for j in (graph.jobs[jid],)]
 
 
 def fingerprint_of(items_by_seed: Mapping[str, list[list[Any]]], seeds: Iterable[str]) -> str:
