@@ -508,3 +508,22 @@ def test_fields_added_since_a_manifest_was_written_leave_unchanged_arms_fingerpr
     same = {label: fingerprint_of(now[label], list(old[label]["seeds"])) == old[label]["fingerprint"] for label in old}
     assert same == {"Scratch": True, "Option-Critic": True, "MLSH": True, "HAT": False, "MCP": False,
                     "Finetune": False, "HAT, source gating": False}, same
+
+
+def test_finetune_base_runs_finetune_with_the_pretrainings_ppo_as_the_runs_made_before_the_transfer_settings():
+    """The variant plans Finetune's transfer at the scale's own PPO (not its tuned transfer rate), under the job ids
+    and configs of the Finetune runs results/standard holds from before the transfer settings existed."""
+    from pathlib import Path
+
+    from hatrl.experiments.work import _same_config
+
+    results = Path(__file__).resolve().parents[2] / "results/standard"
+    graph, manifests = plan([EXPERIMENTS["comparison"]], get_scale("standard"), methods=("finetune", "finetune-base"),
+                            tasks=("TransAntContinuousGoal",))
+    arms = {s["method"]: s for s in manifests[0]["series"]}
+    base, tuned = (graph.jobs[arms[k]["seeds"]["0"]["run"]] for k in ("finetune-base", "finetune"))
+    assert base.config["ppo"]["lr"] == get_scale("standard").ppo["lr"] == 2e-5
+    assert tuned.config["ppo"]["lr"] == 6e-5 and base.id != tuned.id
+    for seed in ("0", "1", "2", "3"):
+        job = graph.jobs[arms["finetune-base"]["seeds"][seed]["run"]]
+        assert job.id.startswith("runs/transfer/TransAntContinuousGoal/finetune/1M/") and _same_config(job, results)

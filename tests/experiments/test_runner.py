@@ -676,22 +676,30 @@ def test_seeds_run_apart_and_exported_into_one_directory_make_the_report_of_one_
     assert report(merged) == report(exported)
 
 
-def test_a_sweep_into_exported_results_refuses_to_train_over_them(tmp_path, capsys):
-    """`hatrl export`'s copy holds finished runs without checkpoints: a sweep into it would have trained them
-    again over the exported results (a run without a checkpoint looked unstarted). It refuses, changing nothing;
-    the seeds not there run with --only-seeds."""
+def test_a_sweep_into_exported_results_runs_what_is_missing_and_refuses_what_needs_their_checkpoints(tmp_path):
+    """`hatrl export`'s copy holds finished runs without checkpoints. A sweep into it over more seeds runs the
+    new seeds and keeps the exported ones as done; a job there that would start from an exported run's checkpoint
+    (here: a rollout whose result is gone) is refused before anything runs, changing nothing (a run without a
+    checkpoint once looked unstarted and was trained again over the exported results)."""
     from hatrl.experiments.suite import export_results
 
     exp, out, dest = toy_experiment(), tmp_path / "res", tmp_path / "exported"
     assert run_experiments([exp], replace_seeds(1), out, workers=2, quiet=True, report=False).ok
     export_results(out, dest)
+    gone = next(iter(sorted(dest.glob("runs/transfer/*/*/*/*/seed0"))))
+    shutil.move(gone, tmp_path / "aside")
     files = {f: f.read_bytes() for f in dest.rglob("*") if f.is_file()}
-    with pytest.raises(ConfigError, match="finished results without their checkpoints.*--only-seeds"):
+    with pytest.raises(ConfigError, match=r"needs the checkpoints of.*--only-seeds; these are of seeds 0\)"):
         run_experiments([exp], TOY_SCALE, dest, workers=2, quiet=True, report=False)
     assert {f: f.read_bytes() for f in dest.rglob("*") if f.is_file()} == files
-    res = run_experiments([exp], TOY_SCALE, dest, workers=2, quiet=True, report=False, only_seeds=[1])
-    assert res.ok and all(f.read_bytes() == b for f, b in files.items() if "sweep" not in f.parts
-                          and "experiments" not in f.parts)
+    shutil.move(tmp_path / "aside", gone)
+    files = {f: f.read_bytes() for f in dest.rglob("*") if f.is_file()}
+    res = run_experiments([exp], TOY_SCALE, dest, workers=2, quiet=True, report=False)
+    graph, _ = plan([exp], TOY_SCALE)
+    assert res.ok and sorted(set(res.done) - set(res.skipped)) == sorted(j for j in graph.jobs
+                                                                         if graph.jobs[j].seed == 1)
+    assert sorted(res.skipped) == sorted(j for j in graph.jobs if graph.jobs[j].seed == 0)
+    assert all(f.read_bytes() == b for f, b in files.items() if "sweep" not in f.parts and "experiments" not in f.parts)
 
 
 def replace_seeds(n: int):

@@ -312,7 +312,8 @@ def add_arm(graph: JobGraph, arm: Arm, seed: int, scale: Scale) -> dict[str, Any
         # a transfer's own settings at this scale (Scale.transfer_kwargs/transfer_ppo, by hatrl method) under the
         # method spec's kwargs (a period arm's P, hat-keep's kept gating)
         given = {**scale.transfer_kwargs.get(m.transfer, {}), **m.transfer_kwargs} if transfer else m.transfer_kwargs
-        run_ppo = scale.transfer_ppo.get(m.transfer, {}) if transfer else {}
+        run_ppo = (scale.transfer_ppo.get(m.transfer, {}) if m.transfer_ppo is None else m.transfer_ppo) \
+            if transfer else {}
         tag, kw = kwargs_tag(m.transfer, given, transfer=transfer)
         tag += ppo_tag(run_ppo)
         if not transfer:  # Scratch: the policy kwargs are its own; a transfer's are its source's (in from-...)

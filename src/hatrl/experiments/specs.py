@@ -356,6 +356,9 @@ class MethodSpec:
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     """Policy kwargs of the first run of the arm (the pretraining, or Scratch's run); a transfer builds its kept
     networks as its source did, so it gets the same. Non-empty ones are part of the job ids."""
+    transfer_ppo: dict[str, Any] | None = None
+    """The PPO fields of the arm's transfer instead of the scale's :attr:`Scale.transfer_ppo` for its hatrl
+    method; ``{}``: the scale's own PPO, as the pretraining ran it. None: the scale's transfer settings."""
 
 
 FLAT_LOG_STD_INIT = round(math.log(0.5), 3)
@@ -386,12 +389,17 @@ The key ``finetune`` is the paper's Finetune baseline, the hatrl method ``finetu
 VARIANT_METHODS: dict[str, MethodSpec] = {m.key: m for m in (
     MethodSpec("hat-keep", "HAT, source gating", "hat", "hat",
                transfer_kwargs={"keep_gating": True, "keep_goal_norm": True}),
+    MethodSpec("finetune-base", "Finetune, the pretraining's PPO", "gaussian", "finetune", policy_kwargs=_FLAT,
+               transfer_ppo={}),
 )}
 """Transfer variants of ours beyond the paper, run only when asked for (``--methods hat,hat-keep``; the demo runs
 ``hat-keep``); the report shows them beside the paper's methods and judges no claim of the paper on them.
 ``hat-keep``: HAT's transfer keeping the source's gating network and the goal statistics it was trained on, where
 the paper re-initializes the gating (``src/hatrl/methods/hat.py``): at small budgets re-learning the steering is
-what the composite's transfer pays for (``benchmarks/results/transfer_preview.md``)."""
+what the composite's transfer pays for (``benchmarks/results/transfer_preview.md``). ``finetune-base``: Finetune
+with the pretraining's PPO (lr 2e-5) where the scale gives Finetune its tuned transfer rate; the tuning chose the
+rate by the skill at 250k steps, and this arm shows what the other rate reaches at the whole budget (its runs are
+the ones Finetune made before the transfer settings existed)."""
 
 
 def method_spec(key: str) -> MethodSpec:

@@ -197,18 +197,26 @@ def check_pretrained_runs(graph: JobGraph, out: Path, scale: Scale, added: dict[
 
 
 def check_no_results_only(graph: JobGraph, out: Path) -> None:
-    """Refuse, before anything runs, a sweep whose training jobs lie on finished runs exported without their
-    checkpoints (:func:`hatrl.runs.results_only`: e.g. ``hatrl export``'s copy used as ``--out``): it could neither
-    resume them nor train them again without losing those results. Imports are copied in again from their source."""
+    """Refuse, before anything runs, a sweep with a job that needs the checkpoint of a run ``out`` holds as finished
+    results without one (:func:`hatrl.runs.results_only`: e.g. ``hatrl export``'s copy used as ``--out``): a
+    transfer or rollout not yet done on a pretraining exported there could neither start from it nor train it
+    again without losing those results. Exported runs whose dependants are all finished are simply done (a sweep
+    over more seeds or arms into an export runs only what is missing). Imports are copied in again from their
+    source."""
     from hatrl.runs import results_only
 
-    held = [jid for jid, j in graph.jobs.items() if j.kind in ("train", "extend") and results_only(out / jid)]
-    if held:
-        seeds = sorted({graph.jobs[j].seed for j in held})
+    exported = {jid for jid, j in graph.jobs.items() if j.kind in ("train", "extend") and results_only(out / jid)}
+    needed = [(dep, jid) for jid, j in graph.jobs.items() for dep in j.deps
+              if dep in exported and not is_finished(j, out)]
+    if needed:
+        runs = sorted({dep for dep, _ in needed})
+        seeds = sorted({graph.jobs[d].seed for d in runs})
         raise ConfigError(
-            f"{len(held)} runs this sweep would train are in {out} as finished results without their checkpoints "
-            f"(as `hatrl export` copies them), e.g. {held[0]}: they are kept, not trained again. Run only the "
-            f"other seeds (--only-seeds; these are of seeds {','.join(map(str, seeds))}), or use a new --out")
+            f"{len(runs)} runs in {out} that this sweep needs the checkpoints of are there as finished results "
+            f"without their checkpoints (as `hatrl export` copies them), e.g. {needed[0][0]}, which "
+            f"{needed[0][1]} starts from: they are kept, not trained again. Run only the other seeds "
+            f"(--only-seeds; these are of seeds {','.join(map(str, seeds))}), give the checkpoints with "
+            f"--pretrained, or use a new --out")
 
 
 @contextlib.contextmanager

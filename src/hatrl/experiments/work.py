@@ -97,6 +97,10 @@ def is_finished(job: Job, out: Path) -> bool:
     # progress.csv's last row is written before the final checkpoint, so it is a cheap necessary condition.
     if last_update(d) < total:
         return False
+    if not (d / CHECKPOINT).exists():  # exported results (`hatrl export`) of a trained run: done, though nothing
+        # can start from them (a sweep that needs their checkpoint is refused: suite.check_no_results_only); an
+        # exported import is copied in again from its source (work.is_export_of)
+        return job.kind in ("train", "extend") and results_only(d)
     if _done_stamp(out, job) == _checkpoint_stamp(d):  # verified before and untouched since: skip torch.load
         return True
     return checkpoint_updates(d) >= total
