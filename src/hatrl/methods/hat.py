@@ -1,5 +1,10 @@
 """HAT and MCP, the methods: where each piece of HAT lives, its defaults, and its pretraining and transfer.
 
+To follow HAT top to bottom in one file (the policy, ``J_RL + alpha DR + beta UR``, the transfer's start and
+alternation), read :mod:`hatrl.methods.hat_reference`: plain torch, checked against the engine's loss, both of
+its gradients and its schedule (``tests/test_hat_reference.py``). This module registers the methods the engine
+runs.
+
 HAT (Tseng et al., AAAI 2021) is three things, and MCP (Peng et al. 2019) shares the first:
 
 * **the policy**: MCP's multiplicative composite of k Gaussian primitives under a gating network,
