@@ -89,7 +89,7 @@ def test_the_reference_loss_and_its_gradient_equal_the_engines_on_both_paths(eng
         lambda lp, ent, v: ppo_loss_grads(lp, np_mb["log_probs"], np_mb["advantages"], v, np_mb["values"],
                                           np_mb["returns"], ent, **loss_kw),
         grads, list(engine.groups))
-    assert total_np == pytest.approx(float(loss), rel=1e-4, abs=1e-5)
+    assert total_np == pytest.approx(float(loss.detach()), rel=1e-4, abs=1e-5)
     for q in params:
         np.testing.assert_allclose(grads[q], want[names[id(q)]].numpy(), rtol=2e-3, atol=1e-6,
                                    err_msg=names[id(q)])

@@ -10,51 +10,18 @@ with the objective ``J_RL + alpha * DR + beta * UR``, both terms maximized:
 
 The engine *minimizes*, so the loss returned here is ``-alpha * DR_bounded - beta * UR``.
 
-**Bounding DR.** KL is unbounded above: the optimizer can raise it forever by collapsing the stds (KL grows
-like ``1/sigma_q**2``) or by pushing the means apart without limit (like ``(mu_p - mu_q)**2``), and neither is
-a useful behaviour. Each term ``KL_a(pi_i‖pi_j)`` (per state, ordered pair ``i != j`` and action dimension
-``a``) is therefore **reflected at** ``kl_max``: it counts as ``kl_max - |KL - kl_max|``, i.e. as itself up to
-the bound and as a penalty beyond it, before summing over dimensions and averaging over pairs and states. The
-bound is an *attractor*, not a plateau; DR can never exceed ``kl_max * A`` per pair.
+**Bounding DR.** KL is unbounded above (collapsing stds or far-apart means raise it forever), so each term
+``KL_a(pi_i‖pi_j)`` (per state, ordered pair ``i != j`` and action dimension ``a``) is **reflected at**
+``kl_max``: it counts as ``kl_max - |KL - kl_max|``, itself up to the bound and a penalty beyond it, before
+summing over dimensions and averaging over pairs and states. DR never exceeds ``kl_max * A`` per pair; below the
+bound every gradient is the exact KL's. Why a reflection and not a clip or a squash, why per pair and dimension,
+and the measurements behind each default below: ``docs/decisions/hat-regularizers.md``.
 
-Why not a plain clip ``min(KL, kl_max)`` or a squash ``kl_max * tanh(KL / kl_max)``: both were tried and both
-run away under Adam (``benchmarks/dr_stability.py``, ``benchmarks/results/dr_stability.md``). A squash only
-shrinks the gradient, and Adam divides the gradient by its running magnitude, so a small but consistently
-signed push still takes full-size steps. A clip has no gradient past the bound, but the primitives share their
-weights across states, pairs and dimensions: the terms still below the bound (pairs whose means cross at some
-state) keep pushing the shared weights, Adam's momentum overshoots, and nothing pulls the terms already past
-the bound back, so the raw KL still climbs to ``1e5`` with means far outside the action box and stds pinned at
-their lower bound. With the reflection, terms past the bound push back and the raw KL settles at the bound.
-Per *pair* and per *dimension* (not on the mean) so that one pair or one dimension flying apart cannot pay for
-the others staying together; below the bound every gradient is the exact KL's.
-
-Settings. ``alpha`` and ``beta`` have no default here: they are the method's choice (HAT's values and why:
-:mod:`hatrl.methods.hat`; MCP's pretraining is ``alpha = beta = 0``). The settings of the terms themselves are
-defined once, here:
-
-* :data:`DEFAULT_KL_MAX` ``= 10.0`` nats per action dimension (2.0 before 2026-12-18). The first choice, 2: two
-  equal-std Gaussians whose means are 2 std apart have a per-dimension KL of 2 (``(2 sigma)^2 / (2 sigma^2)``),
-  clearly distinct behaviours whose means stay inside the ``[-1, 1]`` action box at the stds PPO reaches on MuJoCo.
-  (The paper's supplementary, which would hold its value, is not public.) **Measured too tight**
-  (``benchmarks/results/calibration.md``, findings item 11): with the calibrated PPO and rescaled gates, HAT's
-  composite at bound 2 reached 0-0.6 goals on AntContinuousGoal and 2.6 walls on HalfCheetahWall at 1M steps. The
-  bound is an attractor in units of the primitives' stds, which PPO keeps shrinking: 2 nats hold every pair's
-  means ~2 std apart in every dimension and state, and the composite's weighted mean averages such a lattice
-  out (rms action 0.04 while two of its primitives walk alone). At bound 10 (~4.5 std, about as far apart as the
-  primitives settle without DR, still inside the box) the same composite reaches 6.6 and 5.4 goals at 1M and
-  14.0 and 12.6 at 1.5M (the flat policy: 9.7 at 1M, 12.2 at 1.5M), and 8.2, 0.6 and 0.0 walls on the cheetah
-  (one seed of three takes off; bound 2: 2.6). Runs made before the change recorded only the kwargs given and
-  keep 2.0 when resumed (:attr:`hatrl.methods.registry.Method.legacy_kwargs`).
-* :data:`DEFAULT_UR_MODE` ``= "softmax"``: UR is the entropy of ``softmax(w)``, the paper's definition. The
-  ``softmax`` of weights in ``(0, 1)`` keeps UR within ``0.13`` nats of ``log k``
-  (:func:`hatrl.distributions.softmax_entropy`), so its gradient is weak; ``"normalized"`` (entropy of
-  ``w / sum w``, range ``[0, log k]``) is offered as a stronger alternative.
-* :data:`DEFAULT_DR_STD_GRAD` ``= True``: DR's gradient reaches the means and the stds, as the KL's does;
-  ``False`` makes diversity be bought by distinct means only. **Measured, and kept** (``calibration.md``, findings
-  item 22; HAT at bound 10, 1M steps, the calibrated PPO): means only reached 9.2, 12.2 and 0.0 goals on
-  AntContinuousGoal (mean 7.1, 73% of the flat policy's 9.7) against the exact gradient's 6.6, 5.4 and
-  6.8; on HalfCheetahWall 0.4 walls (seed 0; exact 8.2) and on WalkerTerrain 0.4 slopes (seed 0; exact 1.0).
-  Better on two ant seeds, worse on every other seed measured: not a robust gain, so the paper's plain KL stays.
+Settings. ``alpha`` and ``beta`` have no default here: they are the method's choice (:mod:`hatrl.methods.hat`;
+MCP's pretraining is ``alpha = beta = 0``). The settings of the terms themselves are defined once, here:
+:data:`DEFAULT_KL_MAX` (10 nats per action dimension), :data:`DEFAULT_UR_MODE` (``"softmax"``, the paper's
+definition; ``"normalized"``, the entropy of ``w / sum w``, is the stronger alternative) and
+:data:`DEFAULT_DR_STD_GRAD` (``True``: DR's gradient reaches the means and the stds, as the KL's does).
 """
 
 from __future__ import annotations

@@ -199,7 +199,7 @@ class BoxPool:
         Planes at slightly different slopes (a shallow valley) both stay: a foot near their joint touches both,
         as a foot on the seam of two boxes does, but also up to about (penetration / slope difference) from it,
         where boxes would give one contact (on the default WalkerTerrain ~1% of positions have two planes within
-        3 mm of the surface, ~2% with ``slope_ramp`` 10; measured 2026-12-19, not shown to matter).
+        3 mm of the surface, ~2% with ``slope_ramp`` 10; not shown to matter).
         """
         if not self.planes:
             return ("box",) * (last - first)

@@ -23,12 +23,9 @@ TERRAIN_REFERENCES = ("torso", "ground")
 observation): the torso's height, so each sample is the terrain at x + d minus z_torso; on flat ground every sample
 then equals minus the height above ground, which ``state[0]`` already holds, and a policy's first layer reads that
 one quantity 12-17 times over. ``"ground"``: the terrain under the torso, so each sample is the terrain's rise from
-there to x + d (all 0 on flat ground) and the height is in ``state[0]`` alone; the same information. Why it is an
-option (``benchmarks/results/calibration.md``, findings items 13 and 17): the copies looked like why the walker
-learned WalkerTerrain without slopes worse than Gymnasium's Walker2d (the same physics step for step since
-2026-12-19; before, flat pieces collided twice past the first metre, ``hatrl.envs.collision.BoxPool._modes``), but over
-more seeds the walker's distance at 1M steps varies as much with the seed (3.6-14.6 m), and on the slopes neither
-reference teaches it a slope by 1M; the default stays ``"torso"``."""
+there to x + d (all 0 on flat ground) and the height is in ``state[0]`` alone; the same information. The default
+stays ``"torso"``: measured, the reference made no difference beyond the seed's (``benchmarks/results/calibration.md``,
+the walker's terrain reference)."""
 
 
 class PlanarTerrainEnv(MujocoEnv):

@@ -34,39 +34,20 @@ only:
   primitives (gating frozen), and so on, starting with the gating;
 * ``mcp``: the primitives stay frozen throughout; gating and critic train (the MCP baseline).
 
-Defaults, and why (the paper's supplementary, which would hold its values, is not public):
+Defaults (the paper's supplementary, which would hold its values, is not public; the reasons and measurements:
+``docs/decisions/hat-regularizers.md`` for the pretraining, ``docs/decisions/hat-transfer.md`` for the transfer,
+``docs/decisions/transfer-settings.md`` for the standard preset's transfer settings):
 
-* ``alpha = 0.01`` (:data:`DEFAULT_ALPHA`): chosen at the first bound of 2 nats, where DR is at most
-  ``kl_max * A`` (16 for ``A = 8``), so ``alpha * DR <= 0.16``, the size of PPO's clipped surrogate with
-  normalized advantages; DR shapes pretraining without overriding the return. At today's bound 10 the term can
-  reach 0.8, but its gradient is what pushes, and past the bound the reflection turns it back: the primitives
-  settle at the bound, not beyond it. Whether a smaller weight learns more reliably at bound 10 is measured in
-  ``benchmarks/results/calibration.md`` (``cheetah-zoo-hat-norm-g1-kl10-a001``).
-* ``beta = 0.01`` (:data:`DEFAULT_BETA`): the same scale as the usual PPO entropy bonus (UR is an entropy).
-* ``kl_max``, ``ur_mode``, ``dr_std_grad``: the regularizers' own defaults (:mod:`hatrl.algos.regularizers`;
-  ``kl_max`` 10, 2 before 2026-12-18: :data:`HAT_LEGACY_KWARGS`).
-* **What P counts**: PPO *updates* by default (one rollout of ``n_steps`` per env and its ``n_epochs`` of
-  minibatch steps), so that each phase sees fresh on-policy data. ``period_unit="step"`` counts minibatch
-  gradient steps instead, the paper's own wording ("the number of the gradient steps before switching"): the
-  phases then alternate inside each update, on one batch. Default ``period = 5`` updates: 10 updates per
-  gating+primitives cycle (20k env steps at 2048 per update). The paper reports HAT insensitive to P (Fig. 5), which
-  the ``period`` experiment measures (``results/quick/report.md``).
-* **The critic is re-initialized on transfer** by the method (``keep_critic=False``): it predicts the source
-  task's returns, of another goal distribution. ``keep_critic=True`` loads it instead, as Finetune keeps every
-  parameter, its critic included; the ``standard`` preset (``hatrl transfer`` on the hatrl tasks, the standard
-  scale) keeps it, with the fresh gating at a rate of its own: ``docs/decisions/transfer-settings.md``.
-* **The gating is re-initialized on transfer** (``keep_gating=False``): the paper's re-initialized phi.
-  ``keep_gating=True`` loads the source's instead, a departure from the paper: the composite steers only through
-  its gating (its primitives see the state alone), and a fresh gating must learn to steer again, which took
-  pretraining ~1M steps on the ant (``benchmarks/results/transfer_preview.md``). Pair it with
-  ``keep_goal_norm=True``, so that the kept gating reads the goals normalized as it was trained to.
-* **The critic trains in both phases**: it must follow the policy whichever group changes it; freezing it for a
-  phase would make that phase's advantages stale.
-* **The goal statistics of the observation normalizer restart** (``keep_goal_norm=False``): the goal distribution
-  is exactly what the transfer changes (goals behind instead of in front), so the source's statistics would
-  map the new goals far from 0, into the clip range; keeping them measured worse (same file). The state
-  statistics are kept (:func:`~hatrl.methods.registry.keep_state_stats`): the primitives were trained on states
-  normalized by them.
+* ``alpha = beta = 0.01`` (:data:`DEFAULT_ALPHA`, :data:`DEFAULT_BETA`); ``kl_max``, ``ur_mode``, ``dr_std_grad``:
+  the regularizers' own defaults (:mod:`hatrl.algos.regularizers`);
+* ``period = 5`` PPO updates per phase (:data:`DEFAULT_PERIOD`); ``period_unit="step"`` counts minibatch gradient
+  steps instead, the paper's wording (the phases then alternate inside each update, on one batch);
+* the gating is re-initialized on transfer (``keep_gating=False``: the paper's re-initialized phi;
+  ``keep_gating=True`` with ``keep_goal_norm=True`` is our ``hat-keep`` variant), and so is the critic by default
+  (``keep_critic=False``; the ``standard`` preset keeps it); the critic trains in both phases;
+* the goal statistics of the observation normalizer restart (``keep_goal_norm=False``), the state statistics are
+  kept (:func:`~hatrl.methods.registry.keep_state_stats`): the primitives were trained on states normalized by
+  them.
 """
 
 from __future__ import annotations
@@ -83,9 +64,9 @@ from hatrl.policies.base import Policy
 from hatrl.policies.mcp import MCPPolicy
 
 DEFAULT_ALPHA = 0.01
-"""HAT's DR coefficient (see the module docstring: ``alpha * DR <= 0.16`` at the first bound, 2 nats)."""
+"""HAT's DR coefficient (``docs/decisions/hat-regularizers.md``)."""
 DEFAULT_BETA = 0.01
-"""HAT's UR coefficient (see the module docstring: the scale of PPO's entropy bonus)."""
+"""HAT's UR coefficient: the scale of PPO's entropy bonus (UR is an entropy)."""
 DEFAULT_PERIOD = 5
 """PPO updates per phase of HAT's transfer alternation (see the module docstring)."""
 
@@ -93,8 +74,8 @@ HAT_PRETRAIN_KWARGS = {"alpha": DEFAULT_ALPHA, "beta": DEFAULT_BETA, "kl_max": D
                        "ur_mode": DEFAULT_UR_MODE, "dr_std_grad": DEFAULT_DR_STD_GRAD}
 """``hatrl train --method hat --method-kwargs`` and their defaults."""
 HAT_LEGACY_KWARGS = {"kl_max": 2.0}
-"""The pretraining defaults of HAT runs made before run directories recorded every resolved kwarg (2026-12-18):
-DR's bound was 2 nats then (:data:`~hatrl.algos.regularizers.DEFAULT_KL_MAX` says why it is 10 now)."""
+"""The pretraining defaults of HAT runs made before run directories recorded every resolved kwarg: DR's bound was
+2 nats then (why it is 10 now: ``docs/decisions/hat-regularizers.md``)."""
 MCP_TRANSFER_KWARGS = {"keep_critic": False, "keep_goal_norm": False, "keep_gating": False}
 """``hatrl transfer --method mcp --method-kwargs`` and their defaults (see the module docstring)."""
 HAT_TRANSFER_KWARGS = {"period": DEFAULT_PERIOD, "period_unit": "update", **MCP_TRANSFER_KWARGS}
