@@ -347,9 +347,11 @@ def test_running_an_experiment_in_parts_accumulates_its_arms_in_the_manifest(tmp
     for m in (ant, walker, ant_again):
         write_manifests(tmp_path, m, fingerprints(exp, sc))
     got = json.loads((tmp_path / "experiments" / "comparison.json").read_text())
-    arms = sorted((s["panel"], s["label"]) for s in got["series"])
-    assert arms == [("TransAntContinuousGoal", "HAT"), ("TransAntContinuousGoal", "Scratch"),
-                    ("WalkerHalfSlope", "HAT")]  # planned again: replaced, not doubled
+    arms = [(s["panel"], s["label"]) for s in got["series"]]
+    whole = [(s["panel"], s["label"]) for s in plan(exp, sc)[1][0]["series"]]
+    assert sorted(arms) == [("TransAntContinuousGoal", "HAT"), ("TransAntContinuousGoal", "Scratch"),
+                            ("WalkerHalfSlope", "HAT")]  # planned again: replaced, not doubled
+    assert arms == sorted(arms, key=whole.index)  # in the whole plan's order, not the order the parts ran in
     other = replace(sc, transfer_steps=sc.transfer_steps // 2)
     _, other_scale = plan(exp, other, methods=("hat",), tasks=("WalkerHalfSlope",))
     write_manifests(tmp_path, other_scale, fingerprints(exp, other, tmp_path))  # other runs: replaced

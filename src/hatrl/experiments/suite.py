@@ -47,7 +47,9 @@ def merge_manifest(old: dict, new: dict, current: dict[tuple, dict[str, list]] |
     fingerprint must equal theirs over the old arm's seeds; so a change of settings drops the arms it changes
     (their runs are other runs now) and keeps the others, and so does a change of the number of seeds (an arm
     run with one seed stays while the next run plans five). An old arm without a fingerprint (a
-    manifest written before arms had one) is kept if the scale is the same (:data:`SCALE_IDENTITY`)."""
+    manifest written before arms had one) is kept if the scale is the same (:data:`SCALE_IDENTITY`). The arms
+come in the order of ``current`` (the whole experiment's plan), so the report lists them the same way whatever
+part ran last."""
     def ident(m: dict) -> dict:
         sc = json.loads(json.dumps(m.get("scale") or {}))  # as read back: tuples are lists
         return {k: sc.get(k, {} if k in _EMPTY_BY_DEFAULT else None) for k in SCALE_IDENTITY}
@@ -67,7 +69,10 @@ def merge_manifest(old: dict, new: dict, current: dict[tuple, dict[str, list]] |
         return cur is not None and all(x in cur for x in seeds) and fingerprint_of(cur, seeds) == fp
 
     kept = [s for s in old.get("series", []) if keep(s)]
-    return {**new, "series": kept + list(new["series"])}
+    # in the experiment's own order (its methods, then tasks, as a whole plan lists them), whichever part ran last
+    order = {key: i for i, key in enumerate(current)}
+    series = sorted(kept + list(new["series"]), key=lambda s: order.get(_series_key(s), len(order)))
+    return {**new, "series": series}
 
 
 def write_manifests(out: Path, manifests: list[dict],
