@@ -169,7 +169,8 @@ def test_parameter_groups_must_cover_and_be_disjoint():
 
     envs = make_vector_env("InvertedPendulum-v5", 1)
     with pytest.raises(ValueError, match="in no group"):
-        PPO(tiny_config(), Bad(envs.single_observation_space, envs.single_action_space), envs, Schedule())
+        PPO(tiny_config().ppo, Bad(envs.single_observation_space, envs.single_action_space), envs, Schedule(),
+            num_updates=1)
     envs.close()
 
 

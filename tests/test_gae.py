@@ -60,7 +60,7 @@ def test_engine_bootstraps_truncation_from_final_obs_not_termination(terminate_a
                                norm_reward=False))
     envs = make_vector_env(cfg.task, 2, "sync", cfg.env_kwargs)
     policy = _ValueIsTime(envs.single_observation_space, envs.single_action_space)
-    eng = PPO(cfg, policy, envs, Schedule())
+    eng = PPO(cfg.ppo, policy, envs, Schedule(), num_updates=cfg.num_updates)
     eng.reset(0)
     batch = eng.collect()
     t = batch.obs[:, 0]

@@ -17,9 +17,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from hatrl.agent import Agent, load_agent
 from hatrl.errors import ConfigError, StorageError, os_error_message
 from hatrl.runs import check_writable, eval_file, load_checkpoint, read_config, write_eval
 from hatrl.threads import limit_threads
+from hatrl.vec import make_vector_env
 
 if TYPE_CHECKING:
     from hatrl.algos.ppo import PPO
@@ -124,30 +126,23 @@ def evaluate_policy(run_dir: str | Path, episodes: int = 10, seed: int = 0, dete
         check_same_robot(run_dir, cfg.task, cfg.env_kwargs, task, dict(env_kwargs or {}),
                          hint="evaluate it on a task of its own robot")
         cfg = dataclasses.replace(cfg, task=task, env_kwargs=dict(env_kwargs or {}))
-    from hatrl.train import build  # (hatrl.train imports this module for its periodic evaluation)
-
     limit_threads(cfg.torch_threads)
-    engine, envs = build(cfg, n_envs=1, vector="sync")
+    envs = make_vector_env(cfg.task, 1, "sync", cfg.env_kwargs)
     try:
-        st = ckpt["engine"]
-        if ckpt["observation_space"] != envs.single_observation_space or \
-                ckpt["action_space"] != envs.single_action_space:
-            raise ConfigError(f"{cfg.task} has other observation or action spaces than the run's task: its policy "
-                              "cannot act there (evaluate on a task of the same robot and observations)")
-        engine.policy.load_state_dict(st["policy"])
-        engine.obs_norm.load_state_dict(st["obs_norm"])
-        result = run_episodes(engine, envs, episodes, seed, deterministic)
+        agent = load_agent(run_dir, envs, cfg=cfg, checkpoint=ckpt)
+        result = run_episodes(agent, envs, episodes, seed, deterministic)
     finally:
         envs.close()
     return {"task": cfg.task, "method": cfg.method, "episodes": episodes, "seed": seed,
-            "deterministic": deterministic, "env_steps_trained": st["counters"]["env_steps"], **result}
+            "deterministic": deterministic, "env_steps_trained": ckpt["engine"]["counters"]["env_steps"], **result}
 
 
-def run_episodes(engine: PPO, envs: Any, episodes: int, seed: int, deterministic: bool,
+def run_episodes(engine: Agent | PPO, envs: Any, episodes: int, seed: int, deterministic: bool,
                  max_steps: int | None = None, on_step: Callable[..., None] | None = None,
                  cut_from: int = 0) -> dict[str, Any]:
     """``episodes`` episodes of ``engine``'s policy (its mean action when ``deterministic``) on the one-env
-    vector env ``envs``, reset with ``seed``, through the engine's observation normalizer (read only).
+    vector env ``envs``, reset with ``seed``, through its observation normalizer (read only) and its fast-path
+    kernels where it has them: a loaded run's :class:`~hatrl.agent.Agent`, or the training engine itself.
 
     ``max_steps`` cuts every episode from the ``cut_from``-th (0-based) on after that many steps (the next starts
     from a reset); the episodes before it run whole, as an evaluation's, so that episode ``cut_from`` is the one
@@ -172,7 +167,7 @@ def run_episodes(engine: PPO, envs: Any, episodes: int, seed: int, deterministic
             on_step(0, 0, 0.0, {}, False)
         while len(returns) < episodes:
             obs = engine.obs_norm.normalize(raw)
-            if engine.kernels is not None:  # the engine's fast path (hatrl.kernels), as its rollouts
+            if engine.kernels is not None:  # the fast path (hatrl.kernels), as the engine's rollouts
                 step = engine.kernels.act(obs, state, deterministic=deterministic)
             else:
                 o = {k: torch.from_numpy(v) for k, v in obs.items()} if isinstance(obs, dict) \

@@ -12,8 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from hatrl.agent import make_policy
 from hatrl.algos.ppo import PPO
 from hatrl.config import TrainConfig
 from hatrl.errors import ConfigError, NonFiniteError, StorageError
@@ -36,20 +35,12 @@ def build(cfg: TrainConfig, n_envs: int | None = None, vector: str | None = None
     method_kwargs = method.resolve_kwargs(cfg.method_kwargs, transfer)
     envs = make_vector_env(cfg.task, n_envs or cfg.n_envs, vector or cfg.vector, cfg.env_kwargs, full_info)
     try:
-        torch.manual_seed(cfg.seed)  # the policy's initial parameters follow the seed too
-        try:
-            policy = method.make_policy(envs.single_observation_space, envs.single_action_space,
-                                        dict(cfg.policy_kwargs), method_kwargs)
-        except (MemoryError, RuntimeError) as e:  # torch's CPU allocator raises a RuntimeError
-            if not isinstance(e, MemoryError) and "allocate memory" not in str(e):
-                raise
-            raise ConfigError(f"the {cfg.method} policy's networks do not fit in memory ({str(e).splitlines()[0]}"
-                              "); give smaller layer sizes in --policy-kwargs") from None
+        policy = make_policy(cfg, envs.single_observation_space, envs.single_action_space)
         try:
             schedule = method.schedule(method_kwargs, transfer)
         except ValueError as e:
             raise ConfigError(f"bad --method-kwargs for {cfg.method!r}: {e}") from e
-        engine = PPO(cfg, policy, envs, schedule)
+        engine = PPO(cfg.ppo, policy, envs, schedule, num_updates=cfg.num_updates)
     except Exception:
         envs.close()
         raise

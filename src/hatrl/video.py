@@ -184,16 +184,17 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
     check_writer_installed()
     os.environ.setdefault("MUJOCO_GL", "egl")  # read when mujoco is first imported: the CLI sets it earlier
 
+    from hatrl.agent import load_agent
     from hatrl.envs import TASKS
     from hatrl.evaluation import run_episodes
     from hatrl.runs import load_checkpoint, read_config
-    from hatrl.train import build
+    from hatrl.vec import make_vector_env
 
     cfg = read_config(run_dir)
     ckpt = load_checkpoint(run_dir)
     family = next((t.family for t in TASKS.values() if t.id == cfg.task), "")
     env_kwargs = {**cfg.env_kwargs, "render_mode": "rgb_array", "width": width, "height": height}
-    engine, envs = build(replace(cfg, env_kwargs=env_kwargs), n_envs=1, vector="sync")
+    envs = make_vector_env(cfg.task, 1, "sync", env_kwargs)
     env = envs.envs[0]
     u = env.unwrapped
     every = max(1, math.ceil(1.0 / u.dt / max_fps - 1e-9)) if max_fps else 1
@@ -227,11 +228,10 @@ def record_video(run_dir: str | Path, path: str | Path, *, episodes: int = 1, ma
     # was there
     tmp = video_tmp_path(path)
     try:
-        engine.policy.load_state_dict(ckpt["engine"]["policy"])
-        engine.obs_norm.load_state_dict(ckpt["engine"]["obs_norm"])
+        agent = load_agent(run_dir, envs, cfg=replace(cfg, env_kwargs=env_kwargs), checkpoint=ckpt)
         path.parent.mkdir(parents=True, exist_ok=True)
         remove_stale_tmp(path)
-        run_episodes(engine, envs, first_episode + episodes, seed, deterministic, max_steps=max_steps,
+        run_episodes(agent, envs, first_episode + episodes, seed, deterministic, max_steps=max_steps,
                      on_step=frame, cut_from=first_episode)
         if writer is not None:
             writer.close()

@@ -19,7 +19,6 @@ import math
 import random
 import time
 from collections import deque
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,10 +26,11 @@ import torch
 from gymnasium.vector import VectorEnv
 from torch import Tensor
 
+from hatrl.algos.batch import RolloutBatch, all_finite, minibatches, rollout_buffer, stack_obs, to_torch
 from hatrl.algos.gae import compute_gae
 from hatrl.algos.losses import explained_variance, ppo_loss
 from hatrl.algos.schedules import Schedule
-from hatrl.config import TrainConfig
+from hatrl.config import PPOConfig
 from hatrl.errors import CheckpointError, ConfigError, NonFiniteError
 from hatrl.kernels import PolicyKernels, kernels_for
 from hatrl.kernels.losses import ppo_loss_grads
@@ -40,29 +40,6 @@ from hatrl.policies.base import Policy, PolicyStep
 from hatrl.vec import obs_shapes, restore_envs, snapshot_envs
 
 
-def _to_torch(obs: Any) -> Any:
-    if isinstance(obs, dict):
-        return {k: torch.from_numpy(v) for k, v in obs.items()}
-    return torch.from_numpy(obs)
-
-
-def _all_finite(obs: Any) -> bool:
-    if isinstance(obs, dict):
-        return all(np.isfinite(v).all() for v in obs.values())
-    return bool(np.isfinite(obs).all())
-
-
-def _index_obs(obs: Any, idx: Any) -> Any:
-    if isinstance(obs, dict):
-        return {k: v[idx] for k, v in obs.items()}
-    return obs[idx]
-
-
-def _numpy_views(x: Any) -> Any:
-    """Numpy views of a tensor or of a dict's tensors (no copy)."""
-    return {k: v.numpy() for k, v in x.items()} if isinstance(x, dict) else x.numpy()
-
-
 def _mean(values: list[Any]) -> float:
     """Mean of a metric's per-minibatch values: floats (numpy gradients) or 0-d tensors (autograd)."""
     if isinstance(values[0], Tensor):
@@ -70,61 +47,33 @@ def _mean(values: list[Any]) -> float:
     return float(np.mean(values))
 
 
-def _buffer(bufs: dict[str, Tensor], key: str, steps: int, like: Tensor) -> Tensor:
-    """The rollout buffer ``[steps, *like.shape]`` of ``key``, allocated at its first step (a ``setdefault``
-    would build a new ``[T, ...]`` tensor at every step only to throw it away)."""
-    buf = bufs.get(key)
-    if buf is None:
-        buf = bufs[key] = torch.zeros((steps, *like.shape), dtype=like.dtype)
-    return buf
-
-
-def _stack_obs(items: list[Any]) -> Any:
-    if isinstance(items[0], dict):
-        return {k: np.stack([o[k] for o in items]) for k in items[0]}
-    return np.stack(items)
-
-
-@dataclass
-class RolloutBatch:
-    """One rollout, flattened for the update: every tensor ``[T * N, ...]``, step-major (``t * N + env``)."""
-
-    obs: Any
-    """Normalized observations: a tensor, or a dict of tensors for a Dict space."""
-    actions: Tensor
-    log_probs: Tensor
-    """Log-probabilities of the actions under the rollout's policy."""
-    values: Tensor
-    """V(s) under the rollout's critic."""
-    advantages: Tensor
-    returns: Tensor
-    """advantages + values: the critic's targets."""
-    extras: dict[str, Tensor]
-    """The policy's per-step extras (:attr:`PolicyStep.extras`, and what :meth:`Policy.postprocess_rollout` added)."""
-    states: dict[str, Tensor]
-    """The policy's recurrent state in which each action was taken."""
-    extras_tn: dict[str, Tensor]
-    """:attr:`extras` unflattened, ``[T, N, ...]`` (for :meth:`Policy.rollout_diagnostics`)."""
-
-    @property
-    def size(self) -> int:
-        return self.actions.shape[0]
+def obs_normalizer(ppo: PPOConfig, observation_space: Any) -> ObsNormalizer:
+    """The observation normalizer ``ppo`` describes (``norm_obs``, ``norm_obs_keys``, ``clip_obs``) for
+    ``observation_space``, with fresh statistics; keys the space lacks raise a :class:`ConfigError`."""
+    try:
+        return ObsNormalizer(obs_shapes(observation_space), clip=ppo.clip_obs, enabled=ppo.norm_obs,
+                             keys=ppo.obs_norm_keys())
+    except ValueError as e:
+        raise ConfigError(f"--norm-obs-keys {ppo.norm_obs_keys!r}: {e}; give some of those, or all") from e
 
 
 class PPO:
     """The engine. Construct, call :meth:`reset` (or :meth:`load_state_dict`), then :meth:`iterate` per update.
 
     Args:
-        cfg: the resolved run configuration (PPO settings in ``cfg.ppo``).
+        p: the PPO settings (a run's ``TrainConfig.ppo``).
         policy: any :class:`Policy`.
-        envs: a Gymnasium vector env with SAME_STEP autoreset (see :func:`hatrl.vec.make_vector_env`).
+        envs: a Gymnasium vector env with SAME_STEP autoreset (see :func:`hatrl.vec.make_vector_env`); one update
+            is ``p.n_steps`` steps of each of its envs.
         schedule: which parameter groups train in each update.
+        num_updates: the run's updates (``TrainConfig.num_updates``), over which ``p.anneal_lr`` anneals.
 
-    The fast path is ``cfg.ppo.kernels`` (:mod:`hatrl.kernels`); :meth:`use_kernels` changes it.
+    The fast path is ``p.kernels`` (:mod:`hatrl.kernels`); :meth:`use_kernels` changes it.
     """
 
-    def __init__(self, cfg: TrainConfig, policy: Policy, envs: VectorEnv, schedule: Schedule) -> None:
-        self.cfg, self.p = cfg, cfg.ppo
+    def __init__(self, p: PPOConfig, policy: Policy, envs: VectorEnv, schedule: Schedule, *,
+                 num_updates: int) -> None:
+        self.p, self.num_updates = p, num_updates
         self.policy, self.envs, self.schedule = policy, envs, schedule
         self.kernels: PolicyKernels | None = None
         self.use_kernels(self.p.kernels)
@@ -148,16 +97,12 @@ class PPO:
         except RuntimeError:  # a torch without the fused CPU kernel: the same update, foreach-implemented
             self.optimizer = torch.optim.Adam(params, lr=self.p.lr, eps=self.p.adam_eps)
         self._base_lrs = [pg["lr"] for pg in self.optimizer.param_groups]
-        try:
-            self.obs_norm = ObsNormalizer(obs_shapes(envs.single_observation_space), clip=self.p.clip_obs,
-                                          enabled=self.p.norm_obs, keys=self.p.obs_norm_keys())
-        except ValueError as e:
-            raise ConfigError(f"--norm-obs-keys {self.p.norm_obs_keys!r}: {e}; give some of those, or all") from e
+        self.obs_norm = obs_normalizer(self.p, envs.single_observation_space)
         self.rew_scaler = RewardScaler(self.n_envs, self.p.gamma, clip=self.p.clip_reward,
                                        enabled=self.p.norm_reward)
         space = envs.single_action_space
         self.act_low, self.act_high = space.low.astype(np.float32), space.high.astype(np.float32)
-        self.steps_per_update = self.p.n_epochs * math.ceil(cfg.batch_size / self.p.minibatch_size)
+        self.steps_per_update = self.p.n_epochs * math.ceil(self.p.n_steps * self.n_envs / self.p.minibatch_size)
         """Minibatch gradient steps of a whole update (fewer where ``target_kl`` stops it early)."""
         self.update_idx = 0
         self.env_steps = 0
@@ -178,12 +123,12 @@ class PPO:
     def _act(self, obs: Any) -> PolicyStep:
         if self.kernels is not None:
             return self.kernels.act(obs, self.state)
-        return self.policy.act(_to_torch(obs), self.state)
+        return self.policy.act(to_torch(obs), self.state)
 
     def _value(self, obs: Any, state: dict[str, Tensor]) -> np.ndarray:
         if self.kernels is not None:
             return self.kernels.value(obs, state)
-        return self.policy.value(_to_torch(obs), state).numpy()
+        return self.policy.value(to_torch(obs), state).numpy()
 
     def _check_groups(self) -> None:
         seen: dict[int, str] = {}
@@ -251,14 +196,14 @@ class PPO:
             else:
                 obs_buf[t] = self.obs
             for k, v in self.state.items():  # the state the action was taken in (evaluate needs it)
-                _buffer(states, k, T, v)[t] = v
+                rollout_buffer(states, k, T, v)[t] = v
             step = self._act(self.obs)
             for k, v in step.extras.items():
-                _buffer(extras, k, T, v)[t] = v
+                rollout_buffer(extras, k, T, v)[t] = v
             a = step.actions.numpy()
             actions[t], log_probs[t], values[t] = a, step.log_prob.numpy(), step.value.numpy()
             raw_obs, r, term, trunc, info = self.envs.step(np.clip(a, self.act_low, self.act_high))
-            if not (_all_finite(raw_obs) and np.isfinite(r).all()):
+            if not (all_finite(raw_obs) and np.isfinite(r).all()):
                 raise NonFiniteError(f"the environment returned a non-finite observation or reward at env step "
                                      f"{self.env_steps + (t + 1) * N}; check the task or its --env-kwargs")
             end = term | trunc
@@ -272,7 +217,7 @@ class PPO:
             trunc_only = trunc & ~term
             if trunc_only.any():
                 idx = np.flatnonzero(trunc_only)
-                final = self.obs_norm.normalize(_stack_obs([info["final_obs"][i] for i in idx]))
+                final = self.obs_norm.normalize(stack_obs([info["final_obs"][i] for i in idx]))
                 sub_state = {k: v[torch.from_numpy(idx)] for k, v in state_next.items()}
                 next_values[t, idx] = self._value(final, sub_state)
             self.state = policy.reset_state(state_next, torch.from_numpy(end)) if state_next else state_next
@@ -350,7 +295,7 @@ class PPO:
         stopped_early = False
         try:
             for _epoch in range(p.n_epochs):
-                for obs, mb, mb_extras in self._minibatches(batch, as_numpy=kern is not None):
+                for obs, mb, mb_extras in minibatches(batch, p.minibatch_size, as_numpy=kern is not None):
                     select(step)
                     step += 1
                     if kern is not None:
@@ -404,32 +349,11 @@ class PPO:
     def _anneal_lr(self) -> float:
         """The learning rate of this update (set into the optimizer when annealed)."""
         if self.p.anneal_lr:
-            frac = 1.0 - self.update_idx / max(self.cfg.num_updates, 1)
+            frac = 1.0 - self.update_idx / max(self.num_updates, 1)
             for pg, base in zip(self.optimizer.param_groups, self._base_lrs, strict=True):
                 pg["lr"] = base * frac
             return self.p.lr * frac
         return self.p.lr
-
-    def _minibatches(self, batch: RolloutBatch, as_numpy: bool) -> Any:
-        """One epoch's minibatches ``(obs, {actions, log_probs, advantages, values, returns}, extras)``: the batch
-        shuffled by one ``torch.randperm`` (the same draw on both gradient paths), then sliced (views, no gather
-        per minibatch). ``as_numpy``: numpy views of the same arrays. Recurrent states ride in the extras as
-        ``state/NAME``."""
-        obs_all: Any = batch.obs
-        data: dict[str, Any] = {"actions": batch.actions, "log_probs": batch.log_probs,
-                                "advantages": batch.advantages, "values": batch.values, "returns": batch.returns}
-        extras: dict[str, Any] = {**batch.extras, **{f"state/{k}": v for k, v in batch.states.items()}}
-        perm: Any = torch.randperm(batch.size)
-        if as_numpy:
-            obs_all, data, extras, perm = (_numpy_views(obs_all), _numpy_views(data), _numpy_views(extras),
-                                           perm.numpy())
-        sh_obs = _index_obs(obs_all, perm)
-        sh = {k: v[perm] for k, v in data.items()}
-        sh_extras = {k: v[perm] for k, v in extras.items()}
-        mb = self.p.minibatch_size
-        for start in range(0, batch.size, mb):
-            sl = slice(start, start + mb)
-            yield _index_obs(sh_obs, sl), {k: v[sl] for k, v in sh.items()}, {k: v[sl] for k, v in sh_extras.items()}
 
     def _check_finite(self, trainable: list[str]) -> None:
         for g in trainable:

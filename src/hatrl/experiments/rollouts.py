@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from hatrl import kernels
+from hatrl.agent import load_agent
 from hatrl.errors import ConfigError
 from hatrl.runs import load_checkpoint, read_config
 from hatrl.threads import limit_threads
@@ -37,20 +38,15 @@ class SavedPolicy:
     """A run's policy and frozen observation normalizer, acting on single (unbatched) observations."""
 
     def __init__(self, run_dir: str | Path) -> None:
-        from hatrl.train import build
-
         self.run_dir = Path(run_dir)
         self.cfg = read_config(self.run_dir)
         ckpt = load_checkpoint(self.run_dir)
         limit_threads(self.cfg.torch_threads)
-        engine, envs = build(self.cfg, n_envs=1, vector="sync")
-        envs.close()
-        engine.policy.load_state_dict(ckpt["engine"]["policy"])
-        engine.obs_norm.load_state_dict(ckpt["engine"]["obs_norm"])
-        self.policy = engine.policy.eval()
-        self.obs_norm = engine.obs_norm
-        self.low, self.high = engine.act_low, engine.act_high
-        self.env_steps = int(ckpt["engine"]["counters"]["env_steps"])
+        agent = load_agent(self.run_dir, cfg=self.cfg, checkpoint=ckpt)
+        self.policy = agent.policy
+        self.obs_norm = agent.obs_norm
+        self.low, self.high = agent.act_low, agent.act_high
+        self.env_steps = agent.env_steps
 
     def make_env(self, **env_kwargs: Any) -> Any:
         """The run's task (its env kwargs, updated by ``env_kwargs``), wrapped as in training."""
