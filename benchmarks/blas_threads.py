@@ -36,7 +36,7 @@ def main() -> None:
     from threadpoolctl import threadpool_info, threadpool_limits
 
     from hatrl.config import PPOConfig, TrainConfig
-    from hatrl.experiments.specs import CALIBRATED_METHODS, CALIBRATED_POLICIES, CALIBRATED_PPO
+    from hatrl.experiments.scales import CALIBRATED_METHODS, CALIBRATED_POLICIES, CALIBRATED_PPO
     from hatrl.runs import cpu_name
     from hatrl.train import build
 

@@ -10,7 +10,7 @@ is the task's own measure, never the return (a survival bonus makes a standing r
   distance (``x_position``).
 
 Methods: ``flat`` (``--method gaussian`` at the experiments' initial std 0.5,
-:data:`hatrl.experiments.specs.FLAT_LOG_STD_INIT`) and ``hat`` (HAT pretraining, default sizes, DR and UR on).
+:data:`hatrl.paper.FLAT_LOG_STD_INIT`) and ``hat`` (HAT pretraining, default sizes, DR and UR on).
 Runs are resumable: a run directory that holds a run is continued with ``--resume`` (a finished one no-ops), so
 stopping this script and starting it again loses at most the updates since each run's last checkpoint.
 
@@ -386,7 +386,7 @@ def run_dir(runs: Path, cand: str, method: str, seed: int) -> Path:
 
 
 def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, out: Path) -> list[str]:
-    from hatrl.experiments.specs import FLAT_LOG_STD_INIT
+    from hatrl.paper import FLAT_LOG_STD_INIT
 
     c = CANDIDATES[cand]
     m, preset = METHODS[method]

@@ -54,7 +54,7 @@ control), one goal ~110 more (100 of progress, 10 for reaching it)."""
 
 STANDARD_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 2e-5, "gamma": 0.98, "gae_lambda": 0.8,
                 "clip_coef": 0.1, "max_grad_norm": 0.6, "vf_coef": 0.677, "kernels": "numpy"}
-"""The standard scale's PPO (``hatrl.experiments.specs.CALIBRATED_PPO`` with its 512 steps): every candidate's
+"""The standard scale's PPO (``hatrl.experiments.scales.CALIBRATED_PPO`` with its 512 steps): every candidate's
 base. Kept here as data so the study's results stay readable if the scale's settings change."""
 SOURCES = {"hat": ("pretrained/ant/hat", "pretrained/ant/seed3/hat"),
            "mcp": ("pretrained/ant/mcp", "pretrained/ant/seed3/mcp"),

@@ -85,7 +85,8 @@ def test_the_standard_scales_walker_is_the_candidate_it_was_chosen_from(calibrat
     """The candidates stay records of what their runs were made with, and the scale holds the choice: the standard
     scale's walker runs must train what `walker-w2d-sb3pol-ramp` measured (findings item 20), flat and HAT."""
     from hatrl.experiments.jobs import plan
-    from hatrl.experiments.specs import get_experiments, get_scale
+    from hatrl.experiments.scales import get_scale
+    from hatrl.experiments.specs import get_experiments
 
     cand = calibration.CANDIDATES["walker-w2d-sb3pol-ramp"]
     graph, _ = plan(get_experiments("comparison"), get_scale("standard", 1), methods=("finetune", "hat"),

@@ -476,8 +476,8 @@ def test_engine_composite_kernels_keep_a_frozen_group_bit_identical() -> None:
 def test_the_cost_model_counts_the_fast_paths() -> None:
     """A sweep's estimates (hatrl.experiments) follow the path its jobs run: the composite on the closed-form
     gradient and 8 envs at FAST_PATH_SPEEDUP's rate, a method without kernels at its default rate."""
+    from hatrl.experiments.costs import FAST_PATH_SPEEDUP, THROUGHPUT, throughput
     from hatrl.experiments.jobs import Job, est_seconds
-    from hatrl.experiments.specs import FAST_PATH_SPEEDUP, THROUGHPUT, throughput
 
     def job(method: str, kernels: str, n_envs: int) -> Job:
         cfg = tiny_config(method=method, n_envs=n_envs, total_steps=64 * n_envs, ppo={"kernels": kernels})
@@ -494,15 +494,10 @@ def test_the_cost_model_counts_the_fast_paths() -> None:
 def test_the_cost_model_counts_the_calibrated_settings() -> None:
     """A job at the calibrated networks and minibatch (the standard scale's) is costed at CALIBRATED_SPEEDUP's
     rate for its path; the calibrated learning rate alone costs nothing, nor does a wider network alone."""
+    from hatrl.experiments.costs import CALIBRATED_SPEEDUP, THROUGHPUT, is_calibrated
     from hatrl.experiments.jobs import Job, est_seconds
-    from hatrl.experiments.specs import (
-        CALIBRATED_POLICIES,
-        CALIBRATED_PPO,
-        CALIBRATED_SPEEDUP,
-        THROUGHPUT,
-        is_calibrated,
-        policy_family,
-    )
+    from hatrl.experiments.scales import CALIBRATED_POLICIES, CALIBRATED_PPO
+    from hatrl.presets import policy_family
 
     def job(method: str, path: str, n_envs: int, ppo: dict, wide: bool) -> Job:
         kwargs = CALIBRATED_POLICIES[policy_family(method)] if wide else {}

@@ -24,7 +24,7 @@ def run_cli(args, capsys):
 
 
 def test_the_scale_and_the_presets_are_one_source():
-    from hatrl.experiments.specs import (
+    from hatrl.experiments.scales import (
         CALIBRATED_METHODS,
         CALIBRATED_POLICIES,
         CALIBRATED_PPO,

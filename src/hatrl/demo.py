@@ -28,12 +28,14 @@ from dataclasses import replace
 from pathlib import Path
 
 from hatrl.errors import ConfigError
-from hatrl.experiments.specs import ANT_PAIR, SCALES, Experiment, Scale, _transfer_arm, method_spec
+from hatrl.experiments.scales import ANT_PAIR, SCALES, Scale
+from hatrl.experiments.specs import Experiment, transfer_arm
+from hatrl.paper import method_spec
 
 PRETRAINED_DIR = Path(__file__).resolve().parents[2] / "pretrained"
 """The repository's committed packed runs (a source checkout: ``src/hatrl/demo.py`` -> ``pretrained/``)."""
 DEMO_PRETRAINED = {"AntContinuousGoal/hat": "ant/hat", "AntContinuousGoal/mcp": "ant/mcp"}
-"""The demo's pretrainings by ``"<source>/<hatrl method>"`` (:attr:`~hatrl.experiments.specs.Scale.pretrained`),
+"""The demo's pretrainings by ``"<source>/<hatrl method>"`` (:attr:`~hatrl.experiments.scales.Scale.pretrained`),
 under :data:`PRETRAINED_DIR`: the standard scale's seed-0 pretrainings, packed."""
 DEMO_TRANSFER_STEPS = 100_000
 """Transfer and Scratch budget: 195 PPO updates of 512 steps (HAT's alternation, P = 5, gets ~20 phases). The
@@ -49,11 +51,11 @@ DEMO_EVAL_EPISODES = 5
 
 DEMO_METHODS = ("hat", "hat-keep", "mcp", "scratch")
 """The demo's arms: the paper's HAT, HAT keeping its gating (``hat-keep``,
-:data:`~hatrl.experiments.specs.VARIANT_METHODS`), MCP and Scratch."""
+:data:`~hatrl.paper.VARIANT_METHODS`), MCP and Scratch."""
 
 
 def _demo_arms(s: Scale, methods: tuple[str, ...]) -> list:
-    return [_transfer_arm(method_spec(k), *ANT_PAIR, s, panel=ANT_PAIR[1]) for k in methods]
+    return [transfer_arm(method_spec(k), *ANT_PAIR, s, panel=ANT_PAIR[1]) for k in methods]
 
 
 DEMO_EXPERIMENT = Experiment(

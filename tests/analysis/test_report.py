@@ -407,7 +407,8 @@ def test_a_scale_with_a_purpose_says_it_above_every_number(tmp_path):
 
 
 def test_the_tiny_scale_plans_every_experiment_in_small_budgets():
-    from hatrl.experiments.specs import SCALES, get_experiments
+    from hatrl.experiments.scales import SCALES
+    from hatrl.experiments.specs import get_experiments
 
     tiny = SCALES["tiny"]
     assert tiny.purpose and tiny.pretrain_steps <= 4096 and tiny.transfer_steps <= 2048

@@ -10,7 +10,9 @@ from toy import TOY_SCALE, toy_experiment
 from hatrl.cli import main
 from hatrl.errors import ConfigError
 from hatrl.experiments.jobs import Job, JobGraph, kwargs_tag, plan, spec_policy_kwargs
-from hatrl.experiments.specs import EXPERIMENTS, PAPER_METHODS, fmt_steps, get_experiments, get_scale
+from hatrl.experiments.scales import get_scale
+from hatrl.experiments.specs import EXPERIMENTS, fmt_steps, get_experiments
+from hatrl.paper import PAPER_METHODS
 
 CORE = ("hat", "mcp", "finetune", "scratch")  # registered by the committed methods
 
@@ -168,7 +170,7 @@ def test_the_standard_scale_runs_every_method_with_the_calibration():
     a spec's own kwargs still win (the ablation's alpha 0), transfers build their networks as their sources did, and
     the quick scale's ids and configs are as before (no calibration: nothing added to them)."""
     from hatrl.algos.regularizers import DEFAULT_KL_MAX
-    from hatrl.experiments.specs import CALIBRATED_METHODS, CALIBRATED_POLICIES, CALIBRATED_PPO
+    from hatrl.experiments.scales import CALIBRATED_METHODS, CALIBRATED_POLICIES, CALIBRATED_PPO
 
     sc = get_scale("standard")
     graph, _ = plan(get_experiments("comparison"), sc, tasks=("TransAntContinuousGoal",))
@@ -210,7 +212,7 @@ def test_a_task_calibration_reaches_the_runs_on_that_task_and_no_other():
     pair's runs stay as the scale has them."""
     from dataclasses import replace
 
-    from hatrl.experiments.specs import CALIBRATED_POLICIES, CALIBRATED_PPO
+    from hatrl.experiments.scales import CALIBRATED_POLICIES, CALIBRATED_PPO
 
     # different settings per task, so that a run taking its source's where it should take its target's shows
     src_ppo, tgt_ppo = {"lr": 5e-5, "n_epochs": 20}, {"lr": 4e-5, "n_epochs": 15}
@@ -256,7 +258,7 @@ def test_a_scales_transfer_settings_reach_its_transfers_alone_and_name_them():
     from dataclasses import replace
 
     from hatrl.experiments.jobs import ppo_tag
-    from hatrl.experiments.specs import CALIBRATED_PPO, TRANSFER_KWARGS, TRANSFER_PPO
+    from hatrl.experiments.scales import CALIBRATED_PPO, TRANSFER_KWARGS, TRANSFER_PPO
     from hatrl.presets import preset
 
     std = get_scale("standard")
@@ -299,7 +301,7 @@ def test_mlsh_masters_live_as_many_env_steps_at_every_scale():
     """MLSH's schedule is counted in updates of ~2000 env steps: at the standard scale's 512-step updates its
     pretraining gets 4x the updates per master (80 + 120), the quick scale keeps MLSH's own 20 + 30, and both give a
     master the same env steps before its reset."""
-    from hatrl.experiments.specs import mlsh_schedule
+    from hatrl.experiments.scales import mlsh_schedule
     from hatrl.methods.mlsh import METHOD_KWARGS
 
     assert mlsh_schedule(2048) == {"warmup_updates": METHOD_KWARGS["warmup_updates"],
@@ -439,7 +441,8 @@ def test_an_arm_of_fewer_seeds_stays_when_the_next_run_plans_more(tmp_path):
 
 
 def test_a_variant_of_ours_runs_in_the_comparison_only_when_asked_for():
-    from hatrl.experiments.specs import VARIANT_METHODS, select_methods
+    from hatrl.experiments.specs import select_methods
+    from hatrl.paper import VARIANT_METHODS
 
     comp = EXPERIMENTS["comparison"]
     assert "hat-keep" not in select_methods(comp, None)

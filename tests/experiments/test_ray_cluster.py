@@ -64,8 +64,8 @@ import sys
 sys.path.insert(0, {here!r})
 import test_ray_cluster as t
 from hatrl.cli import main
-from hatrl.experiments import specs
-specs.SCALES["fault"] = t.FAULT_SCALE
+from hatrl.experiments import scales, specs
+scales.SCALES["fault"] = t.FAULT_SCALE
 specs.EXPERIMENTS["fault"] = t.fault_experiment()
 sys.exit(main(["experiment", "fault", "--scale", "fault", "--out", {out!r}, "--backend", "ray",
                "--address", {address!r}, "--workers", "2", "--retries", "0", "--no-report"]))

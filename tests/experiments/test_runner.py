@@ -22,7 +22,7 @@ from toy import SLOW_SCALE, TOY_SCALE, register_flaky, slow_experiment, toy_expe
 from hatrl.analysis.curves import read_progress
 from hatrl.cli import main
 from hatrl.errors import ConfigError
-from hatrl.experiments import specs
+from hatrl.experiments import scales, specs
 from hatrl.experiments.backends import LocalBackend
 from hatrl.experiments.jobs import plan
 from hatrl.experiments.runner import LiveView, Sweep, read_status
@@ -345,7 +345,7 @@ def test_a_transient_failure_succeeds_on_retry(tmp_path):
 
 
 def test_exit_status_of_the_cli(tmp_path, monkeypatch):
-    monkeypatch.setitem(specs.SCALES, "toy", TOY_SCALE)
+    monkeypatch.setitem(scales.SCALES, "toy", TOY_SCALE)
     monkeypatch.setitem(specs.EXPERIMENTS, "toy", toy_experiment())
     assert main(["experiment", "toy", "--scale", "toy", "--out", str(tmp_path / "ok"), "--quiet"]) == 0
     flaky = register_flaky(tmp_path / "always.txt", fail_first=10**9)
@@ -562,11 +562,12 @@ def test_the_repository_commits_what_export_writes_and_ignores_the_sweep_directo
 def test_a_transfer_arm_evaluates_its_final_and_its_pretrained_policy(tmp_path):
     """The comparison's arms evaluate the final policy on the target and the pretrained one on the source task
     (``evaluate-source``); the report tabulates both."""
-    from hatrl.experiments.specs import PAPER_METHODS, Experiment, _transfer_arm
+    from hatrl.experiments.specs import Experiment, transfer_arm
+    from hatrl.paper import PAPER_METHODS
 
     counter = "hatrl_test/Counter-v0"
     exp = Experiment("comparison", "Fig. T", "toy", "toy comparison",
-                     lambda s, _m: [_transfer_arm(PAPER_METHODS["finetune"], counter, counter, s, panel="Counter")],
+                     lambda s, _m: [transfer_arm(PAPER_METHODS["finetune"], counter, counter, s, panel="Counter")],
                      ("finetune",))
     out = tmp_path / "res"
     graph, _ = plan([exp], TOY_SCALE)

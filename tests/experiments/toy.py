@@ -12,7 +12,9 @@ from pathlib import Path
 
 import gymnasium as gym
 
-from hatrl.experiments.specs import PAPER_METHODS, Arm, Experiment, Rollout, Scale
+from hatrl.experiments.scales import Scale
+from hatrl.experiments.specs import Arm, Experiment, Rollout
+from hatrl.paper import PAPER_METHODS
 
 
 def _load_conftest():

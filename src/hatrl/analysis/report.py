@@ -4,7 +4,7 @@ and the paper's claims as a checklist evaluated from the data. Reads result file
 
 Each experiment has one function below that turns its series into figures, table rows and claims, so what is
 claimed for an experiment sits next to how it is measured. A claim names its series by the paper method's key
-(:data:`hatrl.experiments.specs.PAPER_METHODS`, :data:`~hatrl.experiments.specs.ABLATION_VARIANTS`), never by a
+(:data:`hatrl.paper.PAPER_METHODS`, :data:`~hatrl.paper.ABLATION_VARIANTS`), never by a
 legend label; a key no method has is an error, and a claim whose series the results lack is listed as **not run**.
 """
 
@@ -24,7 +24,7 @@ from hatrl.analysis.clips import CLIP_SIZE, CLIP_STEPS, clips_markdown, plan_cli
 from hatrl.analysis.results import PROGRESS_KEYS, ExperimentResults, Series, load_results
 from hatrl.analysis.stats import Summary
 from hatrl.errors import ConfigError
-from hatrl.experiments.specs import ABLATION_VARIANTS, PAPER_METHODS, VARIANT_METHODS
+from hatrl.paper import ABLATION_VARIANTS, PAPER_METHODS, VARIANT_METHODS
 
 KNOWN_METHODS = {m.key: m for m in (*PAPER_METHODS.values(), *ABLATION_VARIANTS, *VARIANT_METHODS.values())}
 """Every key a claim may name."""
@@ -168,7 +168,7 @@ def _label(key: str) -> str:
     """The paper's name of method key ``key``; a key no method has is a bug in a claim below, so it raises."""
     if key not in KNOWN_METHODS:
         raise KeyError(f"a report claim names the method key {key!r}, which no method has; the keys are "
-                       f"{', '.join(KNOWN_METHODS)} (hatrl.experiments.specs)")
+                       f"{', '.join(KNOWN_METHODS)} (hatrl.paper)")
     return KNOWN_METHODS[key].label
 
 

@@ -36,7 +36,7 @@ LEGACY_ABLATION_KEYS = {"HAT": "hat", "HAT w/o DR": "hat-no-dr", "HAT w/o UR": "
                         "HAT w/o DR, UR": "hat-no-dr-ur"}
 """Manifests written before the ablation's variants had keys of their own (``results/quick``) record every variant
 as ``hat``; their labels, which were these, give the keys
-(:data:`hatrl.experiments.specs.ABLATION_VARIANTS`)."""
+(:data:`hatrl.paper.ABLATION_VARIANTS`)."""
 
 
 @dataclass
@@ -105,14 +105,14 @@ class Series:
     label: str
     """The legend label (display only: the report finds series by ``method`` and ``x``)."""
     method: str
-    """The paper method's key (:data:`hatrl.experiments.specs.PAPER_METHODS`, or an ablation variant's)."""
+    """The paper method's key (:data:`hatrl.paper.PAPER_METHODS`, or an ablation variant's)."""
     x: float | None
     spec: dict[str, Any]
     planned: int
     """Seeds planned."""
     pretrainings_planned: int = 0
     """Distinct pretrainings the seeds start from (fewer than the seeds when they share one:
-    :attr:`~hatrl.experiments.specs.Scale.pretrain_seed`)."""
+    :attr:`~hatrl.experiments.scales.Scale.pretrain_seed`)."""
     runs: dict[int, Run] = field(default_factory=dict)
     pretrain: dict[int, Run] = field(default_factory=dict)
     rollouts: dict[str, dict[int, dict[str, Any]]] = field(default_factory=dict)
@@ -131,7 +131,7 @@ class Series:
 
     def pretrain_ids(self) -> dict[int, str | None]:
         """By planned seed, the id of the pretraining job its run starts from (None: it has none, e.g. Scratch).
-        Seeds of one id share a pretraining (:attr:`~hatrl.experiments.specs.Scale.pretrain_seed`): their spread is
+        Seeds of one id share a pretraining (:attr:`~hatrl.experiments.scales.Scale.pretrain_seed`): their spread is
         the transfer's alone."""
         return {int(seed): ids.get("pretrain") for seed, ids in self.spec.get("seeds", {}).items()}
 

@@ -85,7 +85,7 @@ class WalkerTerrainEnv(PlanarTerrainEnv, utils.EzPickle):
       courses of Heess et al. 2017 ("Emergence of Locomotion Behaviours in Rich Environments") get harder along
       their length, so a gait can form on gentle slopes before it meets steep ones. Off by default (the task as
       first defined; runs recorded without it keep their meaning); the `standard` scale sets 10 m
-      (`hatrl.experiments.specs.WALKER_TASK_KWARGS`): with it rl-baselines3-zoo's walker passes 2.2 slopes at 1M
+      (`hatrl.experiments.scales.WALKER_TASK_KWARGS`): with it rl-baselines3-zoo's walker passes 2.2 slopes at 1M
       env steps (3 seeds), without it 0.4 (`benchmarks/results/calibration.md`, findings item 20).
     - `forward_reward_weight=1`, `healthy_reward=1`, `ctrl_cost_weight=1e-3`: see Rewards (Walker2d-v5's).
     - `terminate_when_unhealthy=True`, `healthy_z_range=(0.8, 2)`, `healthy_angle_range=(-1, 1)`: see Episode

@@ -39,8 +39,10 @@ Nothing here imports a method's module: methods are looked up by name in the reg
 
 from hatrl.experiments.jobs import Job, JobGraph, plan
 from hatrl.experiments.runner import Sweep, SweepResult
-from hatrl.experiments.specs import EXPERIMENTS, PAPER_METHODS, SCALES, Scale
+from hatrl.experiments.scales import SCALES, Scale
+from hatrl.experiments.specs import EXPERIMENTS
 from hatrl.experiments.suite import run_experiments
+from hatrl.paper import PAPER_METHODS
 
 __all__ = ["EXPERIMENTS", "PAPER_METHODS", "SCALES", "Job", "JobGraph", "Scale", "Sweep", "SweepResult", "plan",
            "run_experiments"]

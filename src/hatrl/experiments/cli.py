@@ -68,7 +68,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add ``experiment`` and ``report`` to the ``hatrl`` subcommands."""
     from hatrl.analysis.clips import CLIP_SIZE, CLIP_STEPS
-    from hatrl.experiments.specs import EXPERIMENTS, SCALES
+    from hatrl.experiments.scales import SCALES
+    from hatrl.experiments.specs import EXPERIMENTS
 
     names = ", ".join([*EXPERIMENTS, "all"])
     e = sub.add_parser(

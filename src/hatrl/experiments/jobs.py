@@ -13,7 +13,7 @@ experiments run into the same results directory. A job id is also its path under
     rollouts/<kind>/<params>/<run id without runs/>
 
 ``.seed<p>``: the transfer of seed s starts from the pretraining of seed p, not its own
-(:attr:`~hatrl.experiments.specs.Scale.pretrain_seed`), so it is another run than one from seed s's.
+(:attr:`~hatrl.experiments.scales.Scale.pretrain_seed`), so it is another run than one from seed s's.
 
 ``<kwargs>`` lists only the method kwargs that differ from the method's defaults (``hat-alpha0``); the saved
 config holds them all, resolved, so a run is self-describing.
@@ -38,18 +38,10 @@ from typing import Any
 
 from hatrl.config import PPOConfig, TrainConfig
 from hatrl.errors import ConfigError
-from hatrl.experiments.specs import (
-    EXPERIMENTS,
-    VARIANT_METHODS,
-    Arm,
-    Experiment,
-    MethodSpec,
-    Rollout,
-    Scale,
-    fmt_steps,
-    policy_family,
-    select_methods,
-)
+from hatrl.experiments.scales import Scale
+from hatrl.experiments.specs import EXPERIMENTS, Arm, Experiment, Rollout, fmt_steps, select_methods
+from hatrl.paper import VARIANT_METHODS, MethodSpec
+from hatrl.presets import policy_family
 
 
 def task_id(name: str) -> str:
@@ -86,7 +78,7 @@ class Job:
     """Environment steps of work, for the ETA."""
     source: str | None = None
     """The run directory an ``import`` job copies in (a finished pretraining trained elsewhere, with this job's
-    config: :attr:`~hatrl.experiments.specs.Scale.pretrained`)."""
+    config: :attr:`~hatrl.experiments.scales.Scale.pretrained`)."""
 
     def train_config(self, out: Path) -> TrainConfig:
         """The run's TrainConfig, with ``init_from`` resolved under results directory ``out``."""
@@ -153,7 +145,7 @@ class JobGraph:
         """``"<source>/<method>/seed<N>"`` of every pretraining a finished run may stand for (not a staged one, not
         a variant's or an ablation's): what ``--pretrained`` can be given."""
         self.pretrained_used: set[str] = set()
-        """The :attr:`~hatrl.experiments.specs.Scale.pretrained` keys some import job of the graph came from."""
+        """The :attr:`~hatrl.experiments.scales.Scale.pretrained` keys some import job of the graph came from."""
 
     def add(self, job: Job) -> str:
         old = self.jobs.get(job.id)
@@ -169,7 +161,7 @@ class JobGraph:
 
     def restricted(self, seeds: Iterable[int]) -> JobGraph:
         """The jobs of ``seeds`` and every job they (transitively) need, in this graph's order: a transfer of
-        seed 3 from seed 0's pretraining (:attr:`~hatrl.experiments.specs.Scale.pretrain_seed`) keeps that
+        seed 3 from seed 0's pretraining (:attr:`~hatrl.experiments.scales.Scale.pretrain_seed`) keeps that
         pretraining. ``importable`` and ``pretrained_used`` are the whole graph's (what the plan was made with)."""
         want = set(seeds)
         keep: set[str] = set()
@@ -218,9 +210,9 @@ class JobGraph:
 
 
 def est_seconds(job: Job) -> float:
-    """A job's expected duration on one worker, from :func:`~hatrl.experiments.specs.throughput` at its path and
-    settings (:func:`~hatrl.experiments.specs.is_calibrated`)."""
-    from hatrl.experiments.specs import is_calibrated, throughput
+    """A job's expected duration on one worker, from :func:`~hatrl.experiments.costs.throughput` at its path and
+    settings (:func:`~hatrl.experiments.costs.is_calibrated`)."""
+    from hatrl.experiments.costs import is_calibrated, throughput
 
     if not job.config:
         return job.steps / throughput("rollout")
@@ -264,7 +256,7 @@ def _chain(graph: JobGraph, base: str, tail: str, chain: tuple[int, ...], upto: 
 def spec_policy_kwargs(m: MethodSpec, scale: Scale, task: str | None) -> dict[str, Any]:
     """The policy kwargs of method spec ``m``'s first run at ``scale``, on ``task`` (the task it builds its
     networks on; required, so that no caller loses a task's calibration unawares): the spec's, with the scale's
-    calibration of the policy's family (:func:`~hatrl.experiments.specs.policy_family`) on top, and the task's
+    calibration of the policy's family (:func:`~hatrl.presets.policy_family`) on top, and the task's
     (:attr:`Scale.task_policy_kwargs`) on top of that."""
     first = m.pretrain if m.pretrain is not None else m.transfer
     assert first is not None, f"{m.key}: a method spec needs a pretraining or a transfer method"

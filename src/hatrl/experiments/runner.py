@@ -42,8 +42,8 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from hatrl.experiments.backends import Backend
+from hatrl.experiments.costs import THROUGHPUT
 from hatrl.experiments.jobs import Job, JobGraph
-from hatrl.experiments.specs import THROUGHPUT
 from hatrl.experiments.work import BUSY, is_finished, is_locked, last_update, safe_name, sweep_dir
 from hatrl.runs import atomic_write_text
 
@@ -308,7 +308,7 @@ class Sweep:
     def _eta(self, running: set[str], pending: list[str]) -> float:
         """Seconds left: the remaining env steps of each job at its method's measured per-worker rate (ended and
         running attempts of this sweep), summed and spread over the slots, and never less than the longest
-        running job's own remainder. A method not measured yet runs at its :data:`~hatrl.experiments.specs.THROUGHPUT`
+        running job's own remainder. A method not measured yet runs at its :data:`~hatrl.experiments.costs.THROUGHPUT`
         scaled by how fast the measured methods run relative to theirs (the machine's speed, its load)."""
         now = time.time()
         work = {m: list(v) for m, v in self._work.items()}

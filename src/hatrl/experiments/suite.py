@@ -15,7 +15,8 @@ from hatrl.errors import ConfigError
 from hatrl.experiments.backends import make_backend
 from hatrl.experiments.jobs import JobGraph, est_seconds, fingerprint_of, plan, seed_items, short_task
 from hatrl.experiments.runner import LiveView, Sweep, SweepResult
-from hatrl.experiments.specs import Experiment, Scale, get_experiments, get_scale
+from hatrl.experiments.scales import Scale, get_scale
+from hatrl.experiments.specs import Experiment, get_experiments
 from hatrl.experiments.work import RESULTS_ID, check_import, imported_from, is_export_of, is_finished
 from hatrl.runs import CONFIG, atomic_write_text, read_config
 
@@ -126,14 +127,14 @@ def cost_summary(graph: JobGraph, finished: frozenset[str] = frozenset()) -> str
     walls = ", ".join(f"{k} workers ~{max(cpu_s / k, longest) / 3600:.1f} h" for k in (2, 16, 64))
     return "\n".join(rows + [f"  {'total':10s} {len(left):5d} jobs {total / 1e6:9.2f}M env steps",
                               f"  estimated {cpu_s / 3600:.1f} CPU-hours at the measured throughput of each job's path "
-                              f"and settings (hatrl.experiments.specs.throughput); wall: {walls} "
+                              f"and settings (hatrl.experiments.costs.throughput); wall: {walls} "
                               f"(longest chain {longest / 3600:.1f} h)"])
 
 
 def with_pretrained(scale: Scale, runs: Sequence[str | Path]) -> tuple[Scale, dict[str, str]]:
     """``scale`` with each finished pretraining in ``runs`` (run directories, e.g. the committed
     ``pretrained/ant/hat``) standing for the pretraining of its own config's source task, method and seed
-    (:attr:`~hatrl.experiments.specs.Scale.pretrained`'s ``"<source>/<method>/seed<N>"``: ``hatrl experiment
+    (:attr:`~hatrl.experiments.scales.Scale.pretrained`'s ``"<source>/<method>/seed<N>"``: ``hatrl experiment
     --pretrained``); also returns the keys added, by run directory."""
     added: dict[str, str] = {}
     for r in runs:

@@ -8,7 +8,7 @@ its policy from a source run. One module per method family; importing this packa
 
 The engine (:mod:`hatrl.algos.ppo`) is the same for every method. :data:`METHODS` is this registry of hatrl
 methods (what ``--method`` takes); the paper's methods, each a pretraining and a transfer method of this registry,
-are :data:`hatrl.experiments.specs.PAPER_METHODS`.
+are :data:`hatrl.paper.PAPER_METHODS`.
 """
 
 from hatrl.methods import flat, hat, mlsh, option_critic  # noqa: F401  (importing registers them)

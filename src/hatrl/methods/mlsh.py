@@ -9,7 +9,7 @@ master that observes the goal, so no task needs resampling; a *task sample* here
 because it is MLSH's meta-learning objective: the sub-policies are shaped to be useful to a *freshly
 initialized* master that learns quickly, which is exactly the transfer condition. Defaults are MLSH's Ant
 settings (README: ``--warmup_time 20 --train_time 30``, with ~2000-step rollouts like our 2048); with other
-rollout sizes, :func:`hatrl.experiments.specs.mlsh_schedule` gives the updates that keep a master's lifetime in
+rollout sizes, :func:`hatrl.experiments.scales.mlsh_schedule` gives the updates that keep a master's lifetime in
 env steps (the ``standard`` scale's 512-step updates: 80 + 120).
 
 **Transfer** (``hatrl transfer --method mlsh --from RUN``): the sub-policies (and the low-level critic, which
