@@ -52,8 +52,10 @@ lock:
 	.venv-lock/bin/pip-compile --quiet --upgrade --generate-hashes --allow-unsafe --strip-extras \
 	  --no-emit-index-url --no-emit-find-links --extra dev --output-file $(LOCK) pyproject.toml requirements/lock.in
 
+# ruff, and the import contracts (the layers; pyproject.toml's [tool.importlinter]).
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/lint-imports
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/ppo_vs_sb3.py

@@ -22,6 +22,10 @@ def _f(default: Any, help: str, **kw: Any) -> Any:
     return field(default=default, metadata={"help": help, **kw})
 
 
+KERNELS = ("numpy", "numpy-flat", "torch")
+"""The values of :attr:`PPOConfig.kernels`, the engine's fast paths (what each is: :mod:`hatrl.kernels`)."""
+
+
 @dataclass(frozen=True)
 class PPOConfig:
     """PPO + GAE hyperparameters (one update = one rollout of ``n_steps`` per env, then ``n_epochs``)."""
@@ -83,8 +87,6 @@ class PPOConfig:
                     or not (math.isfinite(v) and v > 0):
                 raise ConfigError(f"--group-lr takes parameter-group names and learning rates > 0, e.g. "
                                   f"'{{\"gating\": 1e-3}}'; got {name!r}: {v!r}")
-        from hatrl.kernels import KERNELS
-
         if self.kernels not in KERNELS:
             raise ConfigError(f"--kernels must be one of {', '.join(KERNELS)}, got {self.kernels!r}")
         names = [k.strip() for k in self.norm_obs_keys.split(",")]

@@ -381,7 +381,7 @@ def test_ablation_manifests_from_before_variant_keys_still_make_every_claim(tmp_
 
 
 def test_budgets_are_shown_to_three_significant_digits():
-    from hatrl.analysis.report import _steps
+    from hatrl.analysis.tables import steps_text as _steps
 
     assert [_steps(n) for n in (None, 512, 198_656, 999_936, 1_000_000, 1_999_872, 2_500_000)] == \
         ["-", "512", "199k", "1M", "1M", "2M", "2.5M"]

@@ -1,11 +1,11 @@
-"""``hatrl report DIR``: ``DIR/report.md`` with the figures inline, a table of final returns per task and method,
-and the paper's claims as a checklist evaluated from the data. Reads result files only (never trains); with
-``--clips``, it also renders each arm's best and median seed (:mod:`hatrl.analysis.clips`).
+"""``hatrl report DIR``: ``DIR/report.md`` with the figures inline, a table of final returns per task and method, and
+the paper's claims as a checklist evaluated from the data. Reads result files only (never trains); with ``--clips``, it
+also renders each arm's best and median seed (:mod:`hatrl.analysis.clips`).
 
-Each experiment has one function below that turns its series into figures, table rows and claims, so what is
-claimed for an experiment sits next to how it is measured. A claim names its series by the paper method's key
-(:data:`hatrl.paper.PAPER_METHODS`, :data:`~hatrl.paper.ABLATION_VARIANTS`), never by a
-legend label; a key no method has is an error, and a claim whose series the results lack is listed as **not run**.
+Each experiment has one function below that turns its series into figures, table rows and claims, so what is claimed for
+an experiment sits next to how it is measured (the tables: :mod:`hatrl.analysis.tables`). A claim names its series by
+the paper method's key (:data:`hatrl.paper.PAPER_METHODS`, :data:`~hatrl.paper.ABLATION_VARIANTS`), never by a legend
+label; a key no method has is an error, and a claim whose series the results lack is listed as **not run**.
 """
 
 from __future__ import annotations
@@ -21,8 +21,10 @@ import numpy as np
 from hatrl.analysis import figures as fg
 from hatrl.analysis.claims import HEADER, LEVEL, MARK, MIN_SEEDS, NOT_RUN, Arm, Claim, Verdict, greater, insensitive
 from hatrl.analysis.clips import CLIP_SIZE, CLIP_STEPS, clips_markdown, plan_clips, render_clips
-from hatrl.analysis.results import PROGRESS_KEYS, ExperimentResults, Series, load_results
+from hatrl.analysis.results import ExperimentResults, Series, load_results
 from hatrl.analysis.stats import Summary
+from hatrl.analysis.tables import SHAPING_TERMS as SHAPING_TERMS  # the name the reports' tables cite
+from hatrl.analysis.tables import eval_table, eval_values, final_table, skill_panels, steps_text
 from hatrl.errors import ConfigError
 from hatrl.paper import ABLATION_VARIANTS, PAPER_METHODS, VARIANT_METHODS
 
@@ -40,118 +42,9 @@ class Section:
     claims: list[Claim] = field(default_factory=list)
 
 
-def _steps(n: float | None) -> str:
-    if n is None:
-        return "-"
-    if n >= 999_500:  # three significant digits: 97 updates of 2048 are 198,656 steps, shown "199k"; 999,936 "1M"
-        return f"{n / 1e6:.3g}M"
-    return f"{n / 1e3:.3g}k" if n >= 1e3 else f"{n:g}"
-
-
-def final_table(series: list[Series], x_name: str | None = None) -> str:
-    """Markdown table of final returns: mean, IQM, 95% bootstrap CI, seeds finished / planned, budget."""
-    if x_name is None and any(s.x is not None for s in series):
-        x_name = "x"
-    xcol = f" {x_name} |" if x_name else ""
-    rows = [f"| task |{xcol} method | mean | IQM | 95% CI | seeds | budget |",
-            "|---|" + ("---|" if x_name else "") + "---|---:|---:|---|---:|---:|"]
-    for s in series:
-        f = s.finals()
-        xv = (f" {s.x:g} |" if s.x is not None else " – |") if x_name else ""
-        if f.n == 0:
-            rows.append(f"| {s.panel} |{xv} {s.label} | – | – | – | 0/{s.planned} | {_steps(s.budget)} |")
-        else:
-            rows.append(f"| {s.panel} |{xv} {s.label} | {f.mean:.1f} | {f.iqm:.1f} | [{f.ci_lo:.1f}, {f.ci_hi:.1f}] "
-                        f"| {f.n}/{s.planned} | {_steps(s.budget)} |")
-    return "\n".join(rows)
-
-
-SHAPING_TERMS = ("reward_survive", "reward_ctrl", "reward_contact")
-"""Reward terms that are not the task: the survival bonus and the control and contact costs. What is left of an
-episode's return without them (the ant's progress and reach rewards, the walker's and cheetah's forward or
-target-speed reward) is its **task reward**: at quick budgets the survival bonus alone can make a return of
-~900 on the ant tasks from a policy that stands still."""
-
-
-def task_reward(evaluation: dict) -> float:
-    """Per-episode sum of a deterministic evaluation's reward terms, without :data:`SHAPING_TERMS`."""
-    terms = evaluation.get("reward_terms_mean", {})
-    if not terms:
-        return float("nan")
-    return float(sum(v for k, v in terms.items() if k not in SHAPING_TERMS))
-
-
-def eval_values(s: Series, kind: str = "evaluate") -> dict[str, dict[int, float]]:
-    """By seed, from the arm's ``kind`` rollouts (``evaluate``: its final policy; ``evaluate-source``: its
-    pretrained policy on the source task): ``return``, ``task reward`` and the progress measure."""
-    evs = s.rollouts.get(kind, {})
-    out = {"return": {k: e["return_mean"] for k, e in evs.items()},
-           "task reward": {k: task_reward(e) for k, e in evs.items()}}
-    for key, label in PROGRESS_KEYS:
-        vals = {k: e.get("info_at_end_mean", {}).get(key) for k, e in evs.items()}
-        if evs and all(v is not None for v in vals.values()):
-            out[label] = vals
-            break
-    return out
-
-
-def eval_summaries(s: Series, kind: str = "evaluate") -> dict[str, Summary]:
-    """:func:`eval_values` across seeds."""
-    return {k: Summary.of(list(v.values())) for k, v in eval_values(s, kind).items()}
-
-
 def arm(s: Series, values: dict[int, float], name: str | None = None) -> Arm:
     """The claim's view of series ``s``: ``values`` by seed, with the pretraining each seed started from."""
     return Arm.of(name or s.label, values, s.pretrain_ids())
-
-
-def skill_panels(panels: list[tuple[str, list[Series]]]) -> list[tuple[str, str, list[fg.SkillArm]]]:
-    """Per panel, its task's skill measure (:data:`~hatrl.analysis.results.PROGRESS_KEYS`, the first one its
-    arms' deterministic evaluations have) and, per arm that has it, the per-seed values after the transfer and
-    of its pretrained policies on the source task (:func:`hatrl.analysis.figures.plot_skill`'s input)."""
-    out = []
-    for panel, series in panels:
-        evals = [(s, eval_summaries(s), eval_summaries(s, "evaluate-source")) for s in series]
-        measures = [k for _, e, _ in evals for k in e if k not in ("return", "task reward")]
-        if not measures:
-            out.append((panel, "", []))
-            continue
-        m = measures[0]
-        out.append((panel, m, [fg.SkillArm(s.label, e[m].values, src[m].values if m in src else ())
-                               for s, e, src in evals if m in e]))
-    return out
-
-
-def eval_table(series: list[Series], x_name: str | None = None, kind: str = "evaluate") -> str | None:
-    """Markdown table of the deterministic evaluations (``kind`` rollouts: ``evaluate`` of the final policies,
-    ``evaluate-source`` of the pretrained ones on their source tasks); None when there are none."""
-    if not any(s.rollouts.get(kind) for s in series):
-        return None
-    source = kind == "evaluate-source"
-    xcol = f" {x_name} |" if x_name else ""
-    rows = [f"| {'source task' if source else 'task'} |{xcol} {'pretraining' if source else 'method'} "
-            "| return (deterministic) | task reward | progress | seeds |",
-            "|---|" + ("---|" if x_name else "") + "---|---|---|---|---:|"]
-    for s in series:
-        e = eval_summaries(s, kind)
-        panel, label = (s.spec.get("source"), f"{s.spec.get('pretrain_method')} ({s.label})") if source else \
-            (s.panel, s.label)
-        xv = (f" {s.x:g} |" if s.x is not None else " – |") if x_name else ""
-        prog = next(((k, v) for k, v in e.items() if k not in ("return", "task reward")), None)
-        ptxt = f"{prog[0]}: {prog[1].fmt(2)}" if prog else "–"
-        n, planned = e["return"].n, (s.pretrainings_planned if source else s.planned)
-        if n == 0:
-            rows.append(f"| {panel} |{xv} {label} | – | – | – | 0/{planned} |")
-        else:
-            rows.append(f"| {panel} |{xv} {label} | {e['return'].fmt()} | {e['task reward'].fmt()} | {ptxt} "
-                        f"| {n}/{planned} |")
-    one = next(e for s in series for e in s.rollouts.get(kind, {}).values())
-    what = ("each pretrained policy on its source task, what the transfers start from" if source
-            else "each final policy")
-    return (f"Deterministic evaluation of {what} (mean action, "
-            f"{one.get('episodes', '?')} episodes per seed; mean [95% bootstrap CI] across "
-            "seeds). **Task reward** is the return without the survival bonus and the control and contact costs "
-            "(`hatrl.analysis.report.SHAPING_TERMS`): what the policy does about the task.\n\n" + "\n".join(rows))
 
 
 def _result_tables(sec: Section, series: list[Series], x_name: str | None = None,
@@ -358,7 +251,7 @@ def primitive_quality(exp: ExperimentResults, fig_dir: Path) -> Section:
              fg.plot_curves([("pretraining", last)], fig_dir / "primitive_quality_pretraining", runs="pretrain"))
     _result_tables(sec, exp.series, x_name="pretrain steps", sources=exp.series)  # each stage: the x axis's quality
     for x, which in ((stages[0], "least"), (stages[-1], "most")) if stages else ():
-        _vs(exp, sec, None, "hat", "mcp", f"HAT > MCP from the {which}-trained primitives ({_steps(x)})", x=x)
+        _vs(exp, sec, None, "hat", "mcp", f"HAT > MCP from the {which}-trained primitives ({steps_text(x)})", x=x)
     return sec
 
 
@@ -374,12 +267,12 @@ def trajectories(exp: ExperimentResults, fig_dir: Path) -> Section:
         d = Summary.of([r["min_distance_mean"] for r in ro.values()])
         dist[(s.method, s.x)] = arm(s, {k: r["min_distance_mean"] for k, r in ro.items()})
         reached = np.mean([r["reached_fraction"] for r in ro.values()]) if ro else float("nan")
-        rows.append(f"| {s.label} | {_steps(s.x)} | {d.mean:.2f} | [{d.ci_lo:.2f}, {d.ci_hi:.2f}] | "
+        rows.append(f"| {s.label} | {steps_text(s.x)} | {d.mean:.2f} | [{d.ci_lo:.2f}, {d.ci_hi:.2f}] | "
                     f"{reached:.0%} | {d.n}/{s.planned} |")
     sec.tables.append("\n".join(rows))
     xs = sorted({s.x for s in exp.series if s.x is not None})
     if xs:
-        text = f"HAT gets nearer the arc-3 goal than MCP after {_steps(xs[-1])} transfer steps (min distance)"
+        text = f"HAT gets nearer the arc-3 goal than MCP after {steps_text(xs[-1])} transfer steps (min distance)"
         missing = [k for k in ("hat", "mcp") if (k, xs[-1]) not in dist]
         sec.claims.append(_not_run(exp, text, missing) if missing else Claim(
             exp.name, text, greater(dist[("hat", xs[-1])], dist[("mcp", xs[-1])], higher_is_better=False)))
@@ -507,7 +400,7 @@ def _markdown(out: Path, stamp: str, sections: list[tuple[ExperimentResults, Sec
     for e in exps:
         sc = e.scale
         lines.append(f"| {e.name} | {e.figure} | {sc.get('name', '?')} | {sc.get('seeds', '?')} | "
-                     f"{_steps(sc.get('pretrain_steps'))} | {_steps(sc.get('transfer_steps'))} |")
+                     f"{steps_text(sc.get('pretrain_steps'))} | {steps_text(sc.get('transfer_steps'))} |")
     lines += ["", "## The paper's claims", "", VERDICT_RULE, "", HEADER]
     lines += [c.markdown() for c in claims] or ["| – | no claims could be evaluated yet | |"]
     counts = {k: sum(c.verdict.status == k for c in claims) for k in MARK}

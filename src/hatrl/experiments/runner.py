@@ -21,84 +21,34 @@
 * **Order.** Seed by seed, and within a seed the job heading the longest chain of work first (a HAT pretraining
   before a flat one, a pretraining before the Scratch runs): an interrupted sweep leaves complete seeds across
   methods, and the slowest chains do not start last.
-* **Live view.** Jobs done / running / failed / pending, throughput measured from the runs' progress.csv files
-  and the ETA it implies (per method: a HAT update costs ~4x a flat one); also written to ``sweep/status.json``
-  for ``watch cat``, with the sweep's ``state`` (``running``, then ``finished`` or ``interrupted``) and the
-  ``pid`` and ``host`` of the process that writes it. A sweep killed with SIGKILL cannot say it stopped: its
-  file says ``running`` until :func:`read_status` (which the next sweep into the directory calls first) sees
-  the process gone and repairs it to ``dead`` (the jobs it was running: ``interrupted``).
+* **Live view** (:mod:`hatrl.experiments.status`). Jobs done / running / failed / pending, throughput measured
+  from the runs' progress.csv files and the ETA it implies (per method: a HAT update costs ~4x a flat one); also
+  written to ``sweep/status.json`` for ``watch cat``, with the sweep's ``state`` (``running``, then ``finished``
+  or ``interrupted``) and the ``pid`` and ``host`` of the process that writes it. A sweep killed with SIGKILL
+  cannot say it stopped: its file says ``running`` until :func:`~hatrl.experiments.status.read_status` (which the
+  next sweep into the directory calls first) sees the process gone and repairs it to ``dead`` (the jobs it was
+  running: ``interrupted``).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import socket
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from hatrl.experiments.backends import Backend
 from hatrl.experiments.costs import THROUGHPUT
 from hatrl.experiments.jobs import Job, JobGraph
+from hatrl.experiments.status import LiveView, fmt_duration, read_status
 from hatrl.experiments.work import BUSY, is_finished, is_locked, last_update, safe_name, sweep_dir
 from hatrl.runs import atomic_write_text
 
 BUSY_RETRY_S = 5.0
-STALE_AFTER_S = 300.0
-"""A status written on another host (a shared file system) with no update for this long is stale: its writer
-refreshes it every few seconds while it runs, and its pid cannot be checked from here."""
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process
-        return True
-    return True
-
-
-def read_status(out: Path) -> dict[str, Any] | None:
-    """``out/sweep/status.json`` as it is true now (None when there is none): a ``running`` status whose sweep
-    process is gone (its pid is dead on this host; on another host, no update for :data:`STALE_AFTER_S`) is
-    repaired, in the file too, to ``state: dead``, its running jobs moved to ``interrupted`` (their records
-    in ``sweep/jobs/`` as well). Rerunning the sweep resumes them."""
-    d = sweep_dir(Path(out))
-    try:
-        st = json.loads((d / "status.json").read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    if not isinstance(st, dict) or st.get("state", "running") != "running":
-        return st
-    pid, host = st.get("pid"), st.get("host")
-    if host == socket.gethostname() and isinstance(pid, int):
-        dead = not _alive(pid)
-    else:  # another host, or a file from before pids were recorded: judge by its age
-        dead = time.time() - float(st.get("updated", 0.0)) > STALE_AFTER_S
-    if not dead:
-        return st
-    stopped = {r["job"] for r in st.get("running", [])}
-    with contextlib.suppress(OSError, json.JSONDecodeError):  # a read-only copy is still reported truthfully
-        # the records too, of the jobs started after the last status write as well; a job whose lock is held is
-        # running, in another sweep into this directory
-        for f in sorted((d / "jobs").glob("*.json")):
-            rec = json.loads(f.read_text())
-            if rec.get("status") == "running" and not is_locked(Path(out), rec["id"]):
-                stopped.add(rec["id"])
-                rec["status"] = "interrupted"
-                atomic_write_text(f, json.dumps(rec, indent=1))
-    st.update(state="dead", running=[], interrupted=sorted(stopped),
-              note=f"the sweep process (pid {pid} on {host}) stopped without a word (killed?); "
-                   "rerun the command to resume")
-    with contextlib.suppress(OSError):
-        atomic_write_text(d / "status.json", json.dumps(st, indent=1))
-    return st
-
+"""Seconds before a job another sweep holds is tried again."""
 
 LOST_RETRIES = 3
 """Attempts of one job that may lose their node before it counts as failed (a job that brings its node down,
@@ -122,55 +72,6 @@ class SweepResult:
     @property
     def ok(self) -> bool:
         return not self.failed and not self.blocked and not self.interrupted
-
-
-def _fmt_duration(s: float) -> str:
-    if s != s or s == float("inf"):
-        return "?"
-    s = int(s)
-    h, m = divmod(s // 60, 60)
-    return f"{h}h{m:02d}m" if h else f"{m}m{s % 60:02d}s"
-
-
-class LiveView:
-    """One status line, redrawn in place on a terminal (every ``tty_every`` s) or printed every ``plain_every`` s
-    otherwise; job events (done, failed) on lines of their own."""
-
-    def __init__(self, stream: TextIO | None = None, quiet: bool = False, tty_every: float = 1.0,
-                 plain_every: float = 60.0) -> None:
-        self.stream = stream or sys.stderr
-        self.quiet = quiet
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.every = tty_every if self.tty else plain_every
-        self._last = 0.0
-        self._line = ""
-
-    def event(self, msg: str) -> None:
-        if self.quiet:
-            return
-        if self.tty and self._line:
-            self.stream.write("\r\x1b[K")
-        self.stream.write(f"[{time.strftime('%H:%M:%S')}] {msg}\n")
-        if self.tty and self._line:
-            self.stream.write(self._line)
-        self.stream.flush()
-
-    def status(self, line: str, force: bool = False) -> None:
-        now = time.time()
-        if self.quiet or (not force and now - self._last < self.every):
-            return
-        self._last = now
-        self._line = line
-        if self.tty:
-            self.stream.write("\r\x1b[K" + line)
-        else:
-            self.stream.write(f"[{time.strftime('%H:%M:%S')}] {line}\n")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.tty and self._line and not self.quiet:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 @dataclass
@@ -341,7 +242,7 @@ class Sweep:
                 + (f"{len(snap['lost'])} lost to dead nodes or stopped workers, " if snap["lost"] else "")
                 + f"{snap['pending']} pending | "
                 f"{'?' if rate is None else f'{rate:.0f}'} steps/s | "
-                f"ETA {_fmt_duration(snap['eta_s'] if snap['eta_s'] is not None else float('nan'))}"
+                f"ETA {fmt_duration(snap['eta_s'] if snap['eta_s'] is not None else float('nan'))}"
                 + (f" | {running}" if running else ""))
 
     def _write_status(self, snap: dict[str, Any]) -> None:
@@ -435,7 +336,7 @@ class Sweep:
             self._close_attempt(job)
             self._record(job, "done", attempt, outcome)
             resumed = f", resumed from update {outcome['resumed_from']}" if outcome.get("resumed_from") else ""
-            self.view.event(f"done    {jid} ({_fmt_duration(outcome.get('wall_s') or 0.0)}{resumed})")
+            self.view.event(f"done    {jid} ({fmt_duration(outcome.get('wall_s') or 0.0)}{resumed})")
         elif outcome.get("status") == BUSY:  # locked between our check and the worker's start (the job's record
             # says "running": it is, in the other sweep, which records its end)
             st.attempts[jid] -= 1

@@ -27,11 +27,9 @@ import weakref
 
 import torch
 
+from hatrl.config import KERNELS
 from hatrl.kernels.base import LossGrads, NumpyObs, PolicyKernels
 from hatrl.policies.base import Obs, Policy, PolicyStep
-
-KERNELS = ("numpy", "numpy-flat", "torch")
-"""The values of :attr:`hatrl.config.PPOConfig.kernels` (see the module docstring)."""
 
 
 def _registry() -> list[type[PolicyKernels]]:
