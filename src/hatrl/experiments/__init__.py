@@ -3,14 +3,16 @@
 Modules, in the order a sweep uses them:
 
 * :mod:`~hatrl.experiments.specs` — the six experiments (comparison, transfer-range, period, ablation,
-  primitive-quality, trajectories) as data: scales (seeds, budgets, and why), the paper's methods as hatrl methods,
-  arms (one curve of a figure each).
+  primitive-quality, trajectories) as data: arms (one curve of a figure each) of the paper's methods as hatrl
+  methods (:mod:`hatrl.paper`); :mod:`~hatrl.experiments.scales` — the scales (seeds, budgets, settings, and why);
+  :mod:`~hatrl.experiments.costs` — what a job costs (the throughput model behind ``--dry-run`` and the job order).
 * :mod:`~hatrl.experiments.jobs` — arms -> the job graph: one job per (task, method, seed, phase), equal work
   under equal ids, so a pretraining is shared by every transfer (and experiment) that needs it; staged runs
   (several checkpoints along one run) as chains of ``extend`` jobs.
 * :mod:`~hatrl.experiments.work` — what a job does in its worker, and "finished" decided from the results.
 * :mod:`~hatrl.experiments.runner` — the scheduler: skip finished, resume interrupted, retry failed, block
-  dependents, live view with ETA; :mod:`~hatrl.experiments.backends` — local worker processes or Ray.
+  dependents; :mod:`~hatrl.experiments.status` — its live view with ETA and ``sweep/status.json``;
+  :mod:`~hatrl.experiments.backends` — local worker processes or Ray.
 * :mod:`~hatrl.experiments.rollouts` — trajectories of saved policies (ant torso xy).
 * :mod:`~hatrl.experiments.suite` — ``hatrl experiment``: plan, write manifests, sweep, report.
 
