@@ -8,7 +8,7 @@ A group that does not train in an update has ``requires_grad=False`` for that up
 and Adam (which skips parameters whose ``.grad`` is None) moves neither it nor its moments: it is bit-identical.
 
 The engine runs the policy either plainly (:meth:`Policy.act` under ``no_grad``, autograd) or through its numpy
-kernels (:mod:`hatrl.kernels`, chosen by ``cfg.ppo.kernels``): rollout inference and, where the kernels have it,
+kernels (:mod:`hatrl.kernels`, chosen by ``PPOConfig.kernels``): rollout inference and, where the kernels have it,
 the closed-form gradient of a minibatch (into one gradient buffer whose frozen groups' stretches are never
 attached as ``.grad``, so the same holds).
 """
