@@ -2,8 +2,8 @@
 
 Times one training step's worth of work (forward, a sum loss, backward) of ``k`` MLPs of one shape on a shared
 input, at minibatch sizes 64 (PPO's minibatch) and 2048 (a rollout's batch), for MCP/HAT's
-:class:`hatrl.policies.mcp.BatchedMLP`, Option-Critic/MLSH's :class:`hatrl.policies.option_critic.BatchedMLP`
-and a ``ModuleList`` of ``k`` :func:`hatrl.policies.networks.mlp` networks (the layout most public MCP code
+:class:`hatrl.policies.networks.BatchedMLP` with its fused first layer, Option-Critic/MLSH's (the same class,
+unfused) and a ``ModuleList`` of ``k`` :func:`hatrl.policies.networks.mlp` networks (the layout most public MCP code
 uses). The three run interleaved in one process, one torch thread, medians of ``--reps`` rounds; the ratio
 (loop / batched) is what to read.
 
@@ -24,9 +24,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from hatrl.policies.mcp import BatchedMLP as McpBatched
-from hatrl.policies.networks import mlp
-from hatrl.policies.option_critic import BatchedMLP as OcBatched
+from hatrl.policies.networks import BatchedMLP, mlp
 
 RESULTS = Path(__file__).resolve().parent / "results" / "batched_primitives.md"
 
@@ -73,8 +71,9 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     for name, (in_dim, hidden, out_dim) in CONFIGS.items():
         nets = {"loop of k MLPs": Loop(args.k, in_dim, hidden, out_dim),
-                "BatchedMLP (mcp.py)": McpBatched(args.k, in_dim, hidden, out_dim),
-                "BatchedMLP (option_critic.py)": OcBatched(args.k, in_dim, hidden, out_dim, "relu")}
+                "BatchedMLP, fused (MCP/HAT)": BatchedMLP(args.k, in_dim, hidden, out_dim, "relu",
+                                                         fused_first_layer=True),
+                "BatchedMLP (Option-Critic/MLSH)": BatchedMLP(args.k, in_dim, hidden, out_dim, "relu")}
         for batch in (64, 2048):
             x = torch.randn(batch, in_dim)
             times: dict[str, list[float]] = {n: [] for n in nets}

@@ -38,6 +38,7 @@ import torch
 from hatrl.algos.regularizers import DEFAULT_KL_MAX, bounded_diversity
 from hatrl.distributions import off_diagonal_mean, pairwise_kl_per_dim
 from hatrl.methods.hat import DEFAULT_ALPHA, DEFAULT_BETA
+from hatrl.policies.composite_config import CompositeConfig
 from hatrl.policies.mcp import MCPPolicy
 
 S, G, A = 27, 2, 8
@@ -50,8 +51,9 @@ def make_policy(variant: str, seed: int) -> MCPPolicy:
     obs_space = gym.spaces.Dict({"state": box(S), "goal": box(G)})
     # reflect and unbounded run through the policy's own auxiliary_loss; clip and tanh are computed here.
     # MCP's sizes: the sizes these results were first measured with (the default preset was MCP's then).
-    return MCPPolicy(obs_space, gym.spaces.Box(-1, 1, (A,), np.float32), preset="mcp", alpha=DEFAULT_ALPHA,
-                     beta=DEFAULT_BETA, kl_max=None if variant == "unbounded" else DEFAULT_KL_MAX)
+    return MCPPolicy(obs_space, gym.spaces.Box(-1, 1, (A,), np.float32),
+                     CompositeConfig(preset="mcp", alpha=DEFAULT_ALPHA, beta=DEFAULT_BETA,
+                                     kl_max=None if variant == "unbounded" else DEFAULT_KL_MAX))
 
 
 def dr_form(kl: torch.Tensor, variant: str) -> torch.Tensor:

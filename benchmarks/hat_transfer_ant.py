@@ -6,8 +6,9 @@ exists is continued with ``--resume``, which no-ops on a finished run):
 * ``pretrain/hat-{arch}-s{seed}`` for every ``--archs`` entry (``ARCHS``: the network sizes compared, written out
   in ``--policy-kwargs``; ``mcpsize`` is MCP's): ``hatrl train --task hatrl/AntContinuousGoal-v0 --method hat``,
   ``--arch-seeds`` seeds each: the architecture comparison behind the default sizes;
-* ``pretrain/{hat,mcp}-{default}-s{seed}``: the same with the default sizes (``hatrl.policies.mcp.DEFAULT_SIZES``,
-  the ``ARCHS`` entry equal to them), ``--seeds``: the transfer sources;
+* ``pretrain/{hat,mcp}-{default}-s{seed}``: the same with the default sizes
+  (``hatrl.policies.composite_config.DEFAULT_SIZES``, the ``ARCHS`` entry equal to them), ``--seeds``: the
+  transfer sources;
 * ``transfer/hat-s{seed}``: ``hatrl transfer --from pretrain/hat-{default}-s{seed} --method hat`` (alternating
   gating / primitives every ``period`` updates, the method's default);
 * ``transfer/mcp-s{seed}``: ``hatrl transfer --from pretrain/mcp-{default}-s{seed} --method mcp`` (primitives
@@ -43,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from hatrl.analysis.curves import aligned_curves, reached_budget, read_progress
-from hatrl.policies.mcp import DEFAULT_SIZES, MCP_SIZES
+from hatrl.policies.composite_config import DEFAULT_SIZES, MCP_SIZES
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"

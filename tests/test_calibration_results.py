@@ -124,6 +124,7 @@ def test_the_log_std_gradient_paths_measure_what_log_std_mean_grad_drops(calibra
     import numpy as np
     import torch
 
+    from hatrl.policies.composite_config import CompositeConfig
     from hatrl.policies.mcp import MCPPolicy
 
     box = lambda n: gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)  # noqa: E731
@@ -133,13 +134,14 @@ def test_the_log_std_gradient_paths_measure_what_log_std_mean_grad_drops(calibra
     small = dict(primitive_trunk=(8,), primitive_branch=(), gating_hidden=(8,), gating_state_hidden=(),
                  gating_goal_hidden=(), critic_hidden=(8,), state_dependent_std=False, mean_init_gain=1.0)
     torch.manual_seed(0)
-    one = MCPPolicy(obs_space, act_space, n_primitives=1, **small)
+    one = MCPPolicy(obs_space, act_space, CompositeConfig(n_primitives=1, **small))
     assert calibration._log_std_paths(one, obs) == 0.0
     torch.manual_seed(0)
-    many = MCPPolicy(obs_space, act_space, n_primitives=4, log_std_mean_grad=False, **small)
+    many = MCPPolicy(obs_space, act_space, CompositeConfig(n_primitives=4, log_std_mean_grad=False, **small))
     with torch.no_grad():  # stds apart, so that the precision weights depend on them
         many.primitives["log_std"].pre.copy_(torch.linspace(-0.5, 0.5, 12).view(4, 3, 1))
     assert calibration._log_std_paths(many, obs) > 0.1
     assert many.log_std_mean_grad is False and one.log_std_mean_grad is True  # each left as it was built
-    state_std = MCPPolicy(obs_space, act_space, n_primitives=2, **{**small, "state_dependent_std": True})
+    state_std = MCPPolicy(obs_space, act_space,
+                          CompositeConfig(n_primitives=2, **{**small, "state_dependent_std": True}))
     assert np.isnan(calibration._log_std_paths(state_std, obs))  # no log-std parameter to measure

@@ -20,9 +20,10 @@ from hatrl.kernels.composite import CompositeKernels
 from hatrl.kernels.flat import FlatKernels
 from hatrl.kernels.losses import diversity_grads, ppo_loss_grads, utilization_grads
 from hatrl.kernels.nets import NumpyBatchedMLP, NumpyMLP, SideBySideNumpy
+from hatrl.policies.composite_config import CompositeConfig
 from hatrl.policies.gaussian import GaussianPolicy
-from hatrl.policies.mcp import BatchedMLP, MCPPolicy
-from hatrl.policies.networks import mlp
+from hatrl.policies.mcp import MCPPolicy
+from hatrl.policies.networks import BatchedMLP, mlp
 from hatrl.train import build
 from tests.conftest import tiny_config
 
@@ -71,19 +72,19 @@ def test_numpy_mlp_follows_in_place_updates_and_new_storage() -> None:
 @pytest.mark.parametrize("activation", ["relu", "tanh"])
 def test_numpy_batched_mlp_forward_and_backward_match_torch(hidden: tuple, activation: str) -> None:
     torch.manual_seed(0)
-    net = BatchedMLP(3, 7, hidden, 4, activation, out_gain=0.5)
+    net = BatchedMLP(3, 7, hidden, 4, activation, out_gain=0.5, fused_first_layer=True)
     with torch.no_grad():
         for b in net.biases:
             b.normal_()
     x = torch.randn(5, 7, requires_grad=True)
-    out = net(x)  # [B, k, out]
+    out = net(x)  # [k, B, out]
     g_out = torch.randn_like(out)
     (out * g_out).sum().backward()
     fast = NumpyBatchedMLP(net)
     got, inputs = fast.forward_keep(x.detach().numpy())
-    np.testing.assert_allclose(got, out.detach().numpy().transpose(1, 0, 2), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got, out.detach().numpy(), rtol=1e-5, atol=1e-6)
     grads = {q: np.full(q.shape, np.nan, np.float32) for q in net.parameters()}
-    d_x = fast.backward(inputs, np.ascontiguousarray(g_out.numpy().transpose(1, 0, 2)), grads)
+    d_x = fast.backward(inputs, np.ascontiguousarray(g_out.numpy()), grads)
     for name, q in net.named_parameters():
         np.testing.assert_allclose(grads[q], q.grad.numpy(), rtol=1e-4, atol=1e-6, err_msg=name)
     np.testing.assert_allclose(d_x, x.grad.numpy(), rtol=1e-4, atol=1e-6)
@@ -252,7 +253,7 @@ MCP_CASES = {
 
 def _mcp(goal: bool = True, **kw) -> MCPPolicy:
     torch.manual_seed(0)
-    p = MCPPolicy(*_spaces(goal), **{**SMALL, **kw})
+    p = MCPPolicy(*_spaces(goal), CompositeConfig(**{**SMALL, **kw}))
     with torch.no_grad():  # push some gates near 0 and others near 1, so the log-space composite is exercised
         p.gating["head"].layers[-1].bias.copy_(torch.tensor([-30.0, 8.0, 0.0, -3.0]))
         for q in p.primitives.parameters():  # as after training: nonzero biases, stds apart

@@ -12,8 +12,9 @@ import torch
 from torch.distributions import Normal
 
 from hatrl.distributions import COMPOSITE_MAX_LOG_STD
+from hatrl.policies.composite_config import CompositeConfig
 from hatrl.policies.gaussian import GaussianPolicy
-from hatrl.policies.mcp import MCPPolicy, linear_layers
+from hatrl.policies.mcp import MCPPolicy
 
 S, G, A, K, B = 7, 2, 3, 4, 16
 # Small networks keep the suite fast; the defaults are built once in test_default_sizes_follow_mcp.
@@ -28,7 +29,7 @@ def spaces(state: int = S, goal: int = G, act: int = A) -> tuple[gym.spaces.Dict
 
 def make(seed: int = 0, **kw: object) -> MCPPolicy:
     torch.manual_seed(seed)
-    return MCPPolicy(*spaces(), **{**SMALL, **kw})
+    return MCPPolicy(*spaces(), CompositeConfig(**{**SMALL, **kw}))
 
 
 def batch(seed: int = 1, n: int = B) -> dict[str, torch.Tensor]:
@@ -37,21 +38,21 @@ def batch(seed: int = 1, n: int = B) -> dict[str, torch.Tensor]:
 
 
 def test_default_and_mcp_presets() -> None:
-    mp = MCPPolicy(*spaces(), preset="mcp")
-    assert [lin.out_features for lin in linear_layers(mp.primitives["trunk"])] == [512, 256]
+    mp = MCPPolicy(*spaces(), CompositeConfig(preset="mcp"))
+    assert [lin.out_features for lin in mp.primitives["trunk"].layers] == [512, 256]
     assert [tuple(w.shape) for w in mp.primitives["branch"].weights] == [(256, 8, 256), (8, 256, 2 * A)]
-    assert [lin.out_features for lin in linear_layers(mp.gating["state"])] == [512, 256]
-    assert [lin.out_features for lin in linear_layers(mp.gating["goal"])] == [512, 256]
-    assert [lin.in_features for lin in linear_layers(mp.gating["head"])] == [512, 256]
+    assert [lin.out_features for lin in mp.gating["state"].layers] == [512, 256]
+    assert [lin.out_features for lin in mp.gating["goal"].layers] == [512, 256]
+    assert [lin.in_features for lin in mp.gating["head"].layers] == [512, 256]
     d = MCPPolicy(*spaces())  # the default preset: a 256x256 trunk, linear branches, one gating MLP on (s, g)
-    assert [lin.out_features for lin in linear_layers(d.primitives["trunk"])] == [256, 256]
+    assert [lin.out_features for lin in d.primitives["trunk"].layers] == [256, 256]
     assert [tuple(w.shape) for w in d.primitives["branch"].weights] == [(256, 8, 2 * A)]
-    assert not linear_layers(d.gating["state"]) and not linear_layers(d.gating["goal"])
-    assert [lin.in_features for lin in linear_layers(d.gating["head"])] == [S + G, 256, 256]
-    mixed = MCPPolicy(*spaces(), preset="mcp", primitive_trunk=(32,))  # explicit sizes override the preset
+    assert not d.gating["state"].layers and not d.gating["goal"].layers
+    assert [lin.in_features for lin in d.gating["head"].layers] == [S + G, 256, 256]
+    mixed = MCPPolicy(*spaces(), CompositeConfig(preset="mcp", primitive_trunk=(32,)))  # explicit sizes win
     assert mixed.sizes["primitive_trunk"] == (32,) and mixed.sizes["gating_hidden"] == (256,)
     with pytest.raises(ValueError, match="preset"):
-        MCPPolicy(*spaces(), preset="huge")
+        MCPPolicy(*spaces(), CompositeConfig(preset="huge"))
     for p in (mp, d):
         step = p.act(batch(), {})
         assert step.actions.shape == (B, A) and step.extras["weights"].shape == (B, 8)
@@ -93,7 +94,7 @@ def test_batched_primitives_equal_a_loop_over_primitives() -> None:
     p = make(primitive_branch=(16, 12))  # two branch layers: the GEMM first layer and a bmm layer
     s = batch()["state"]
     h = p.primitives["trunk"](s)
-    out = p.primitives["branch"](h)  # [B, k, 2A]
+    out = p.primitives["branch"](h)  # [k, B, 2A]
     br = p.primitives["branch"]
     for i in range(K):
         x = h
@@ -101,7 +102,7 @@ def test_batched_primitives_equal_a_loop_over_primitives() -> None:
             x = x @ br.layer_weight(layer, i) + b[i, 0]
             if layer < len(br.weights) - 1:
                 x = torch.relu(x)
-        torch.testing.assert_close(out[:, i], x)
+        torch.testing.assert_close(out[i], x)
 
 
 def test_log_std_stays_in_bounds_and_weights_underflow_safely() -> None:
@@ -113,7 +114,7 @@ def test_log_std_stays_in_bounds_and_weights_underflow_safely() -> None:
         _, log_std = p.primitive_params(s)
         assert torch.all(log_std >= -3.0) and torch.all(log_std <= 0.5)
     with torch.no_grad():  # every gate shut: sigmoid underflows to exactly 0 in float32
-        linear_layers(p.gating["head"])[-1].bias.fill_(-500.0)
+        p.gating["head"].layers[-1].bias.fill_(-500.0)
     obs = batch()
     step = p.act(obs, {})
     ev = p.evaluate(obs, step.actions, step.extras)
@@ -157,10 +158,10 @@ def test_gates_start_at_gating_init_weight_and_a_reset_restores_it() -> None:
     w = p.act(obs, {}).extras["weights"]
     assert torch.allclose(w, torch.full_like(w, 0.9), atol=0.02)
     with torch.no_grad():
-        linear_layers(p.gating["head"])[-1].bias.fill_(5.0)
+        p.gating["head"].layers[-1].bias.fill_(5.0)
     p.reset_gating(generator_seed=0)
     torch.testing.assert_close(p.act(obs, {}).extras["weights"], w, atol=0.02, rtol=0)
-    assert torch.count_nonzero(linear_layers(make().gating["head"])[-1].bias) == 0  # the default: sigmoid(0)
+    assert torch.count_nonzero(make().gating["head"].layers[-1].bias) == 0  # the default: sigmoid(0)
     for bad in (0.0, 1.0, "0.5"):
         with pytest.raises(ValueError, match="gating_init_weight"):
             make(gating_init_weight=bad)
@@ -196,7 +197,7 @@ def test_gating_temperature_divides_the_logits_and_keeps_the_initial_gates() -> 
     s, g = hot._split(obs)
     with torch.no_grad():
         # the same head weights (same seed), the bias scaled by T: logits = (W h + T b) / T = W h / T + b
-        head = linear_layers(base.gating["head"])[-1]
+        head = base.gating["head"].layers[-1]
         want = (base.gating_logits(s, g) - head.bias) / 0.25 + head.bias
         torch.testing.assert_close(hot.gating_logits(s, g), want)
         w = hot.act(obs, {}).extras["weights"]
@@ -305,16 +306,17 @@ def test_reset_gating_changes_only_the_gating() -> None:
 
 def test_load_primitives_and_compatibility_errors() -> None:
     src = make(seed=1)
-    dst = MCPPolicy(*spaces(goal=5), **SMALL)  # another task: the goal may change size
+    dst = MCPPolicy(*spaces(goal=5), CompositeConfig(**SMALL))  # another task: the goal may change size
     critic_before = [q.detach().clone() for q in dst.critic.parameters()]
     dst.load_primitives(src)
     for a, b in zip(dst.primitives.parameters(), src.primitives.parameters(), strict=True):
         assert torch.equal(a, b)
     assert all(torch.equal(a, b) for a, b in zip(dst.critic.parameters(), critic_before, strict=True))
     with pytest.raises(ValueError, match="state has 9 dims, this task's 7"):
-        MCPPolicy(*spaces(state=S), **SMALL).check_compatible(MCPPolicy(*spaces(state=9), **SMALL))
+        MCPPolicy(*spaces(state=S), CompositeConfig(**SMALL)).check_compatible(
+            MCPPolicy(*spaces(state=9), CompositeConfig(**SMALL)))
     with pytest.raises(ValueError, match="action has 4 dims"):
-        make().check_compatible(MCPPolicy(*spaces(act=4), **SMALL))
+        make().check_compatible(MCPPolicy(*spaces(act=4), CompositeConfig(**SMALL)))
     with pytest.raises(ValueError, match="primitives"):
         make().check_compatible(make(n_primitives=K + 1))
     with pytest.raises(ValueError, match="primitive_trunk"):
@@ -325,7 +327,7 @@ def test_load_primitives_and_compatibility_errors() -> None:
 
 def test_box_observation_gates_on_the_state_alone() -> None:
     torch.manual_seed(0)
-    p = MCPPolicy(gym.spaces.Box(-np.inf, np.inf, (S,), np.float32), spaces()[1], **SMALL)
+    p = MCPPolicy(gym.spaces.Box(-np.inf, np.inf, (S,), np.float32), spaces()[1], CompositeConfig(**SMALL))
     assert "goal" not in p.gating
     step = p.act(torch.randn(B, S), {})
     assert step.actions.shape == (B, A) and torch.isfinite(step.log_prob).all()
@@ -341,23 +343,24 @@ def test_load_primitives_from_a_checkpoint_state_dict() -> None:
     torch.save(src.state_dict(), buf)
     buf.seek(0)
     sd = torch.load(buf)
-    dst = MCPPolicy(*spaces(goal=3), **SMALL)
+    dst = MCPPolicy(*spaces(goal=3), CompositeConfig(**SMALL))
     gating_before = [q.detach().clone() for q in dst.gating.parameters()]
     dst.load_primitives(sd)
     for a, b in zip(dst.primitives.parameters(), src.primitives.parameters(), strict=True):
         assert torch.equal(a, b)
     assert all(torch.equal(a, b) for a, b in zip(dst.gating.parameters(), gating_before, strict=True))
     with pytest.raises(ValueError, match="state has 7 dims, this task's 9"):
-        MCPPolicy(*spaces(state=9), **SMALL).load_primitives(sd)
+        MCPPolicy(*spaces(state=9), CompositeConfig(**SMALL)).load_primitives(sd)
     with pytest.raises(ValueError, match="action has 3 dims, this task's 5"):
-        MCPPolicy(*spaces(act=5), **SMALL).load_primitives(sd)
+        MCPPolicy(*spaces(act=5), CompositeConfig(**SMALL)).load_primitives(sd)
     with pytest.raises(ValueError, match="log-std bounds"):
         make(log_std_min=-5.0).load_primitives(sd)
     with pytest.raises(ValueError, match="no MCP primitives"):
         dst.load_primitives(GaussianPolicy(*spaces()).state_dict())
     no_trunk = make(primitive_trunk=())  # the sizes are read from the branch when there is no trunk
     with pytest.raises(ValueError, match="state has 9 dims, this task's 7"):
-        no_trunk.load_primitives(MCPPolicy(*spaces(state=9), **{**SMALL, "primitive_trunk": ()}).state_dict())
+        no_trunk.load_primitives(
+            MCPPolicy(*spaces(state=9), CompositeConfig(**{**SMALL, "primitive_trunk": ()})).state_dict())
 
 
 @pytest.mark.parametrize("group", ["primitives", "gating", "critic"])
@@ -386,7 +389,7 @@ def _exact_and_stopped(obs, **stop: bool):
     with torch.no_grad():
         for p in (exact, stopped):
             p.primitives["log_std"].pre.copy_(torch.linspace(-0.8, 0.8, K * A).view(K, A, 1))
-            linear_layers(p.gating["head"])[-1].bias.copy_(torch.linspace(-1.0, 1.0, K))
+            p.gating["head"].layers[-1].bias.copy_(torch.linspace(-1.0, 1.0, K))
     actions = exact.act(obs, {}).actions.detach()
     grads, values = [], []
     for p in (exact, stopped):
@@ -482,7 +485,7 @@ def test_normalized_gates_mix_the_primitives_but_do_not_set_the_sharpness() -> N
     a = p.act(obs, {}, deterministic=True)
     torch.testing.assert_close(a.actions, plain.act(obs, {}, deterministic=True).actions)  # gates all ~0.6
     with torch.no_grad():
-        linear_layers(p.gating["head"])[-1].bias.copy_(torch.linspace(-3.0, 3.0, K))
+        p.gating["head"].layers[-1].bias.copy_(torch.linspace(-3.0, 3.0, K))
         p.primitives["log_std"].pre.copy_(torch.linspace(-0.5, 0.5, K * A).view(K, A, 1))
     s, g = obs["state"], obs["goal"]
     actions = p.act(obs, {}).actions
@@ -500,7 +503,7 @@ def test_normalized_gates_mix_the_primitives_but_do_not_set_the_sharpness() -> N
         p.primitives["log_std"].pre.zero_()
         sigma = p.primitive_params(s)[1][0, 0, 0]
         for bias in (-5.0, 0.0, 5.0):
-            linear_layers(p.gating["head"])[-1].bias.fill_(bias)
+            p.gating["head"].layers[-1].bias.fill_(bias)
             ent = p.evaluate(obs, actions, {}).entropy
             expect = A * (sigma - 0.5 * math.log(K * 0.6) + 0.5 * (1 + math.log(2 * math.pi)))
             torch.testing.assert_close(ent, torch.full_like(ent, float(expect)), rtol=1e-5, atol=1e-5)

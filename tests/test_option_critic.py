@@ -12,7 +12,8 @@ import torch
 
 from hatrl.algos.option_losses import masked_ppo_surrogate, termination_loss
 from hatrl.cli import main
-from hatrl.policies.option_critic import BatchedMLP, OptionCriticPolicy, sample_categorical
+from hatrl.policies.networks import BatchedMLP
+from hatrl.policies.option_critic import OptionCriticPolicy, sample_categorical
 from hatrl.runs import load_checkpoint
 from hatrl.train import build
 from tests.conftest import tiny_config, train_interrupted
@@ -142,15 +143,40 @@ def test_deterministic_act_is_greedy_and_reproducible():
     assert torch.equal(a.actions, b.actions) and torch.equal(a.extras["option"], b.extras["option"])
 
 
-def test_batched_mlp_matches_separate_mlps():
-    net = BatchedMLP(3, 5, (7, 4), 2, "tanh", out_gain=0.5)
+@pytest.mark.parametrize("fused", [False, True])
+def test_batched_mlp_matches_separate_mlps(fused: bool):
+    net = BatchedMLP(3, 5, (7, 4), 2, "tanh", out_gain=0.5, fused_first_layer=fused)
+    assert net.weights[0].shape == ((5, 3, 7) if fused else (3, 5, 7))
+    with torch.no_grad():
+        for b in net.biases:
+            b.normal_()
     x = torch.randn(6, 5)
     out = net(x)
     assert out.shape == (3, 6, 2)
+    torch.testing.assert_close(net.forward_feature_major(x), out.transpose(1, 2))
     for i in range(3):
-        h = torch.tanh(x @ net.weights[0][i] + net.biases[0][i])
-        h = torch.tanh(h @ net.weights[1][i] + net.biases[1][i])
-        torch.testing.assert_close(out[i], h @ net.weights[2][i] + net.biases[2][i])
+        h = torch.tanh(x @ net.layer_weight(0, i) + net.biases[0][i])
+        h = torch.tanh(h @ net.layer_weight(1, i) + net.biases[1][i])
+        torch.testing.assert_close(out[i], h @ net.layer_weight(2, i) + net.biases[2][i])
+
+
+def test_batched_mlp_layouts_draw_the_same_initial_members():
+    """Both first-layer layouts draw every member's weights in the same order: the same seed gives the same
+    networks, and a re-initialization with a generator redoes them."""
+    nets = []
+    for fused in (False, True):
+        torch.manual_seed(3)
+        nets.append(BatchedMLP(4, 5, (7,), 2, "relu", out_gain=0.5, fused_first_layer=fused))
+    for layer in range(2):
+        for i in range(4):
+            assert torch.equal(nets[0].layer_weight(layer, i), nets[1].layer_weight(layer, i))
+    before = [w.clone() for w in nets[1].weights]
+    nets[1].reset_parameters(torch.Generator().manual_seed(0))
+    assert not torch.equal(before[0], nets[1].weights[0])
+    nets[1].reset_parameters(torch.Generator().manual_seed(0))
+    again = [w.clone() for w in nets[1].weights]
+    nets[1].reset_parameters(torch.Generator().manual_seed(0))
+    assert all(torch.equal(a, w) for a, w in zip(again, nets[1].weights, strict=True))
 
 
 def test_sample_categorical_matches_the_distribution():

@@ -180,11 +180,11 @@ def test_the_coefficients_are_the_callers_and_the_settings_defaults_defined_once
 
     from hatrl.algos import regularizers as reg
     from hatrl.methods.hat import HAT_PRETRAIN_KWARGS
-    from hatrl.policies.mcp import MCPPolicy
+    from hatrl.policies.composite_config import CompositeConfig
 
     with pytest.raises(TypeError, match="alpha"):
         hat_regularizer_loss(torch.zeros(2, 3, 1), torch.zeros(2, 3, 1), torch.rand(2, 3), beta=0.1)
-    params = inspect.signature(MCPPolicy).parameters
+    params = inspect.signature(CompositeConfig).parameters
     for name, const in (("kl_max", reg.DEFAULT_KL_MAX), ("ur_mode", reg.DEFAULT_UR_MODE),
                         ("dr_std_grad", reg.DEFAULT_DR_STD_GRAD)):
         assert params[name].default == const == HAT_PRETRAIN_KWARGS[name], name

@@ -16,10 +16,15 @@ from typing import Any
 from hatrl.errors import ConfigError
 
 
-def _f(default: Any, help: str, **kw: Any) -> Any:
+def doc_field(default: Any, help: str, **kw: Any) -> Any:
+    """A dataclass field with ``default`` (a dict or list is copied per instance) and its documentation in
+    ``metadata["help"]``."""
     if isinstance(default, dict | list):
         return field(default_factory=lambda d=default: type(d)(d), metadata={"help": help, **kw})
     return field(default=default, metadata={"help": help, **kw})
+
+
+_f = doc_field  # the short name this module's fields use
 
 
 @dataclass(frozen=True)

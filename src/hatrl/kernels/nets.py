@@ -1,5 +1,5 @@
-"""The networks of :mod:`hatrl.policies.networks` and :mod:`hatrl.policies.mcp` in numpy: forward passes for
-inference, and forward passes that keep what their closed-form backward needs.
+"""The networks of :mod:`hatrl.policies.networks` in numpy: forward passes for inference, and forward passes that
+keep what their closed-form backward needs.
 
 Why numpy: at the rollout's batch of a few states and the update's minibatch of 32-64, a torch op costs ~4 us of
 dispatch and an autograd node ~10 us more, a numpy op ~1 us; the arithmetic of these small layers is less than
@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from hatrl.policies.networks import MLP
+from hatrl.policies.networks import MLP, BatchedMLP
 
 
 def _np_elu(x: np.ndarray) -> np.ndarray:
@@ -115,13 +115,15 @@ class NumpyMLP:
 
 
 class NumpyBatchedMLP:
-    """A :class:`~hatrl.policies.mcp.BatchedMLP` (k MLPs on one input) in numpy, primitive-major:
-    ``x [B, in] -> [k, B, out]``."""
+    """A :class:`~hatrl.policies.networks.BatchedMLP` with a fused first layer (the MCP primitives' branches: k
+    MLPs on one input) in numpy, primitive-major: ``x [B, in] -> [k, B, out]``."""
 
-    def __init__(self, net: nn.Module) -> None:
+    def __init__(self, net: BatchedMLP) -> None:
+        if not net.fused_first_layer:
+            raise ValueError("NumpyBatchedMLP reads a BatchedMLP built with fused_first_layer=True")
         self.net = net
-        self.act = ACTIVATIONS[net.activation]
-        self.d_act = ACTIVATION_GRADS[net.activation]
+        self.act = ACTIVATIONS[net.act]
+        self.d_act = ACTIVATION_GRADS[net.act]
 
     def _views(self) -> list[tuple[np.ndarray, np.ndarray]]:
         return [(w.detach().numpy(), b.detach().numpy()) for w, b in zip(self.net.weights, self.net.biases,

@@ -64,8 +64,8 @@ from hatrl.algos.option_losses import (
 )
 from hatrl.policies.base import Obs, Policy, PolicyEval, PolicyStep
 from hatrl.policies.gaussian import obs_dim_and_keys
-from hatrl.policies.networks import diag_gaussian_entropy, diag_gaussian_log_prob, flat_obs
-from hatrl.policies.option_critic import BatchedMLP, gather_rows, make_mlp, reinit_module, sample_categorical
+from hatrl.policies.networks import BatchedMLP, diag_gaussian_entropy, diag_gaussian_log_prob, flat_obs, mlp
+from hatrl.policies.option_critic import gather_rows, sample_categorical
 
 
 class MLSHPolicy(Policy):
@@ -74,7 +74,7 @@ class MLSHPolicy(Policy):
 
     Networks are ``hidden`` (64x64) ``activation`` (tanh) MLPs like the flat baseline's (MLSH used 32x32; the
     same size as the other baselines keeps the comparison about the hierarchy, not capacity). The k sub-policy
-    means are one :class:`~hatrl.policies.option_critic.BatchedMLP` (output gain 0.01), with state-independent
+    means are one :class:`~hatrl.policies.networks.BatchedMLP` (output gain 0.01), with state-independent
     log-stds ``[k, A]``; the master's logits start near uniform (gain 0.01).
 
     Parameter groups: ``subpolicies`` (means + log-stds), ``critic`` (the low-level critic), ``master`` (master
@@ -132,9 +132,9 @@ class MLSHPolicy(Policy):
         hidden = tuple(hidden)
         self.sub_means = BatchedMLP(n_subpolicies, state_dim, hidden, act_dim, activation, out_gain=0.01)
         self.sub_log_std = nn.Parameter(torch.full((n_subpolicies, act_dim), self.log_std_init))
-        self.critic = make_mlp(in_dim + n_subpolicies + 1, hidden, 1, activation, out_gain=1.0)
-        self.master = make_mlp(in_dim, hidden, n_subpolicies, activation, out_gain=0.01)
-        self.master_critic = make_mlp(in_dim, hidden, 1, activation, out_gain=1.0)
+        self.critic = mlp(in_dim + n_subpolicies + 1, hidden, 1, activation, out_gain=1.0)
+        self.master = mlp(in_dim, hidden, n_subpolicies, activation, out_gain=0.01)
+        self.master_critic = mlp(in_dim, hidden, 1, activation, out_gain=1.0)
 
     # ------------------------------------------------------------------ networks
 
@@ -248,10 +248,10 @@ class MLSHPolicy(Policy):
 
     def reset_group(self, name: str) -> None:
         if name == "master":
-            reinit_module(self.master)
-            reinit_module(self.master_critic)
+            self.master.reset_parameters()
+            self.master_critic.reset_parameters()
         elif name == "critic":
-            reinit_module(self.critic)
+            self.critic.reset_parameters()
         elif name == "subpolicies":
             self.sub_means.reset_parameters()
             with torch.no_grad():

@@ -1,51 +1,26 @@
-"""Small network builders shared by the policies."""
+"""The networks every policy is built from: the plain :class:`MLP` and the :class:`BatchedMLP` (k MLPs of one
+shape on one input), with their one activation table (:data:`ACTIVATIONS`) and their one initialization scheme
+(orthogonal, gain ``sqrt 2`` on hidden layers and ``out_gain`` on the output, zero biases, as CleanRL/SB3 PPO),
+which ``reset_parameters`` redoes in place.
+
+The numpy twins the engine's fast path runs are in :mod:`hatrl.kernels.nets`.
+"""
 
 from __future__ import annotations
 
 import math
 import numbers
 from collections.abc import Sequence
+from itertools import pairwise
 from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
-_ACT_FN = {"tanh": torch.tanh, "relu": torch.relu, "elu": F.elu}
+ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu, "elu": F.elu}
+"""The activations a network may use, by name: functions, not modules (no per-layer Module dispatch)."""
 LOG_2PI = math.log(2 * math.pi)
-
-
-class MLP(nn.Module):
-    """Linear layers with an activation between them, run functionally in one module call.
-
-    Equivalent to an ``nn.Sequential`` of ``Linear``/activation modules, but the rollout calls the policy once per
-    env step, where ``nn.Module.__call__`` dispatch per layer costs as much as the tiny matmuls themselves. Its numpy
-    twin is :class:`hatrl.kernels.nets.NumpyMLP`.
-    """
-
-    def __init__(self, sizes: Sequence[int], activation: str, out_gain: float | None) -> None:
-        super().__init__()
-        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=False))
-        self.act = _ACT_FN[activation]
-        self.activate_last = out_gain is None  # a trunk ends with its activation
-        n = len(self.layers)
-        for i, lin in enumerate(self.layers):
-            last = i == n - 1
-            nn.init.orthogonal_(lin.weight, math.sqrt(2) if (not last or out_gain is None) else out_gain)
-            nn.init.zeros_(lin.bias)
-
-    def forward(self, x: Tensor) -> Tensor:
-        layers = self.layers._modules.values()  # plain dict access: Module.__getattr__ costs ~1 us per lookup
-        n = len(layers)
-        act = self.act
-        for i, lin in enumerate(layers):
-            p = lin._parameters
-            x = F.linear(x, p["weight"], p["bias"])
-            if i < n - 1 or self.activate_last:
-                x = act(x)
-        return x
-
 
 MAX_WIDTH = 16384
 """The widest hidden layer a policy may ask for (a 16384x16384 layer already holds 1 GiB of float32 weights); a
@@ -60,15 +35,146 @@ def check_hidden(hidden: Any, what: str = "hidden layer sizes") -> None:
         raise ValueError(f"{what} must be a list of integers from 1 to {MAX_WIDTH} like [64, 64], got {hidden!r}")
 
 
-def mlp(in_dim: int, hidden: Sequence[int], out_dim: int | None, activation: str = "tanh",
-        out_gain: float = 1.0) -> MLP:
-    """An MLP with orthogonal init (gain sqrt(2) on hidden layers, ``out_gain`` on the output), as in
-    CleanRL/SB3 PPO. ``out_dim=None`` ends with the last hidden activation (a trunk)."""
+def check_activation(activation: Any) -> None:
+    """Raise a ValueError unless ``activation`` names one of :data:`ACTIVATIONS`."""
     if not isinstance(activation, str) or activation not in ACTIVATIONS:
         raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+
+
+def _orthogonal_gain(last: bool, out_gain: float | None) -> float:
+    """The scheme's gain of a layer: ``out_gain`` for the output layer, ``sqrt 2`` for hidden ones (and for every
+    layer of a trunk, ``out_gain=None``)."""
+    return out_gain if (last and out_gain is not None) else math.sqrt(2)
+
+
+class MLP(nn.Module):
+    """Linear layers with an activation between them, run functionally in one module call: ``[B, in] -> [B, out]``.
+
+    Equivalent to an ``nn.Sequential`` of ``Linear``/activation modules, but the rollout calls the policy once per
+    env step, where ``nn.Module.__call__`` dispatch per layer costs as much as the tiny matmuls themselves. Its numpy
+    twin is :class:`hatrl.kernels.nets.NumpyMLP`.
+
+    ``sizes``: ``[in, hidden..., out]``. ``out_gain=None`` makes a trunk: every layer is hidden (gain ``sqrt 2``)
+    and the last one is followed by the activation too. :attr:`out_dim` is ``sizes[-1]`` (the input size of an
+    MLP without layers, which passes its input through).
+    """
+
+    def __init__(self, sizes: Sequence[int], activation: str, out_gain: float | None) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in pairwise(sizes))
+        self.act = ACTIVATIONS[activation]
+        self.out_gain = out_gain
+        self.activate_last = out_gain is None  # a trunk ends with its activation
+        self.out_dim = int(sizes[-1])
+        self.reset_parameters()
+
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """(Re-)initialize in place with the scheme of the module docstring, so optimizers keep pointing at the
+        same tensors; ``generator`` makes it reproducible without touching the global RNG (``None``: the global
+        RNG, as at construction)."""
+        n = len(self.layers)
+        with torch.no_grad():
+            for i, lin in enumerate(self.layers):
+                nn.init.orthogonal_(lin.weight, _orthogonal_gain(i == n - 1, self.out_gain), generator=generator)
+                nn.init.zeros_(lin.bias)
+
+    def forward(self, x: Tensor) -> Tensor:
+        layers = self.layers._modules.values()  # plain dict access: Module.__getattr__ costs ~1 us per lookup
+        n = len(layers)
+        act = self.act
+        for i, lin in enumerate(layers):
+            p = lin._parameters
+            x = F.linear(x, p["weight"], p["bias"])
+            if i < n - 1 or self.activate_last:
+                x = act(x)
+        return x
+
+
+def mlp(in_dim: int, hidden: Sequence[int], out_dim: int | None, activation: str = "tanh",
+        out_gain: float = 1.0) -> MLP:
+    """An :class:`MLP` ``in_dim -> hidden... -> out_dim``, checked; ``out_dim=None`` ends with the last hidden
+    activation (a trunk)."""
+    check_activation(activation)
     check_hidden(hidden)
     sizes = [in_dim, *hidden] + ([] if out_dim is None else [out_dim])
     return MLP(sizes, activation, None if out_dim is None else out_gain)
+
+
+class BatchedMLP(nn.Module):
+    """k MLPs of one shape on one shared input, computed together: one GEMM or ``bmm`` per layer over all k
+    members instead of a Python loop over k networks (``benchmarks/results/batched_primitives.md``).
+
+    Parameters: ``weights[l]`` and ``biases[l]`` (``[k, 1, out]``) per layer ``l``; every weight but the first is
+    ``[k, in, out]``. The first layer's weight is ``[k, in, out]`` too, or, with ``fused_first_layer``, ``[in, k,
+    out]``: the first layer is then one ``[B, in] @ [in, k*out]`` GEMM on a free view (a ``[k, in, out]`` layout
+    would need a transpose copy per call, which at the MCP primitives' sizes costs more than the matmul itself).
+    Member ``i``'s weight ``[in, out]`` in layer ``l`` is :meth:`layer_weight`, its bias ``biases[l][i, 0]``.
+
+    Initialization per member is :class:`MLP`'s (orthogonal, gain ``sqrt 2`` on hidden layers, ``out_gain`` on
+    the output, zero biases), drawn layer by layer, member by member.
+
+    Two outputs, one a view of the other's computation: :meth:`forward` ``[k, B, out]`` and
+    :meth:`forward_feature_major` ``[k, out, B]``; each layout computes natively the one that suits it
+    (``[k, B, out]`` by default, ``[k, out, B]`` when fused).
+    """
+
+    def __init__(self, k: int, in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "tanh",
+                 out_gain: float = 1.0, *, fused_first_layer: bool = False) -> None:
+        super().__init__()
+        check_activation(activation)
+        check_hidden(hidden)
+        dims = [in_dim, *hidden, out_dim]
+        self.k, self.out_gain, self.fused_first_layer = k, out_gain, fused_first_layer
+        first = (in_dim, k, dims[1]) if fused_first_layer else (k, in_dim, dims[1])
+        shapes = [first] + [(k, a, b) for a, b in pairwise(dims[1:])]
+        self.weights = nn.ParameterList(nn.Parameter(torch.empty(shape)) for shape in shapes)
+        self.biases = nn.ParameterList(nn.Parameter(torch.zeros(k, 1, b)) for b in dims[1:])
+        self.act = ACTIVATIONS[activation]
+        self.reset_parameters()
+
+    def layer_weight(self, layer: int, i: int) -> Tensor:
+        """Member ``i``'s weight ``[in, out]`` in ``layer`` (a view)."""
+        w = self.weights[layer]
+        return w[:, i] if (layer == 0 and self.fused_first_layer) else w[i]
+
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """(Re-)initialize in place, as :meth:`MLP.reset_parameters`."""
+        n = len(self.weights)
+        with torch.no_grad():
+            for layer in range(n):
+                gain = _orthogonal_gain(layer == n - 1, self.out_gain)
+                for i in range(self.k):  # init only, not the hot path
+                    w = torch.empty_like(self.layer_weight(layer, i))  # a fused layer's member is not contiguous
+                    self.layer_weight(layer, i).copy_(nn.init.orthogonal_(w, gain, generator=generator))
+                self.biases[layer].zero_()
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``x [B, in] -> [k, B, out]`` (with ``fused_first_layer``, a view of :meth:`forward_feature_major`)."""
+        if self.fused_first_layer:
+            return self.forward_feature_major(x).transpose(1, 2)
+        h = torch.matmul(x, self.weights[0]) + self.biases[0]  # [B, in] @ [k, in, out] broadcasts to [k, B, out]
+        for layer in range(1, len(self.weights)):  # (slicing a ParameterList would build a Module per call)
+            h = torch.baddbmm(self.biases[layer], self.act(h), self.weights[layer])
+        return h
+
+    def forward_feature_major(self, x: Tensor) -> Tensor:
+        """``x [B, in] -> [k, out, B]`` (without ``fused_first_layer``, a view of :meth:`forward`).
+
+        Fused, every layer computes ``W^T h^T``, so the batch is the contiguous dim. The GEMMs read the stored
+        weights and biases through transposed views (BLAS takes the transposes as flags, no copy). The result suits
+        a reduction over ``k`` that broadcasts over pairs (the composite, the pairwise KLs): with ``[k, A, B]``
+        their innermost contiguous run is ``A * B`` long, not ``A``.
+        """
+        if not self.fused_first_layer:
+            return self.forward(x).transpose(1, 2)
+        w0, b0 = self.weights[0], self.biases[0]
+        d_in, k, d_out = w0.shape
+        # One addmm: bias [k, 1, out] and weight [in, k, out] flatten k-major alike, as free views.
+        h = torch.addmm(b0.view(k * d_out, 1), w0.view(d_in, k * d_out).t(), x.t()).view(k, d_out, -1)
+        for layer in range(1, len(self.weights)):
+            w, b = self.weights[layer], self.biases[layer]
+            h = torch.baddbmm(b.transpose(1, 2), w.transpose(1, 2), self.act(h))
+        return h
 
 
 def flat_obs(obs: Tensor | dict[str, Tensor], keys: Sequence[str] | None) -> Tensor:

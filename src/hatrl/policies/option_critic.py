@@ -43,13 +43,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from itertools import pairwise
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from hatrl.algos.option_losses import (
@@ -61,75 +59,7 @@ from hatrl.algos.option_losses import (
 )
 from hatrl.policies.base import Obs, Policy, PolicyEval, PolicyStep
 from hatrl.policies.gaussian import obs_dim_and_keys
-from hatrl.policies.networks import (
-    check_hidden,
-    diag_gaussian_entropy,
-    diag_gaussian_log_prob,
-    flat_obs,
-    mlp,
-)
-
-_ACT_FN = {"tanh": torch.tanh, "relu": torch.relu, "elu": F.elu}
-
-
-class BatchedMLP(nn.Module):
-    """k independent MLPs of one shape on one shared input: ``x [B, in] -> [k, B, out]``.
-
-    One ``matmul``/``baddbmm`` per layer over all k members instead of a Python loop over k networks (the loop
-    costs about twice as much at minibatch 64, ``benchmarks/results/batched_primitives.md``). Member ``i`` has
-    weights ``weights[l][i]`` (``[in, out]``) and biases ``biases[l][i, 0]``; initialization per member matches
-    :func:`hatrl.policies.networks.mlp` (orthogonal, gain sqrt 2 on hidden layers, ``out_gain`` on the output,
-    zero biases).
-    """
-
-    def __init__(self, k: int, in_dim: int, hidden: Sequence[int], out_dim: int, activation: str = "tanh",
-                 out_gain: float = 1.0) -> None:
-        super().__init__()
-        if activation not in _ACT_FN:
-            raise ValueError(f"activation must be one of {sorted(_ACT_FN)}, got {activation!r}")
-        check_hidden(hidden)
-        dims = [in_dim, *hidden, out_dim]
-        self.weights = nn.ParameterList(nn.Parameter(torch.empty(k, a, b)) for a, b in pairwise(dims))
-        self.biases = nn.ParameterList(nn.Parameter(torch.zeros(k, 1, b)) for b in dims[1:])
-        self.act = _ACT_FN[activation]
-        self.out_gain = out_gain
-        self.reset_parameters()
-
-    @torch.no_grad()
-    def reset_parameters(self) -> None:
-        n = len(self.weights)
-        for layer, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            gain = self.out_gain if layer == n - 1 else math.sqrt(2)
-            for i in range(w.shape[0]):
-                nn.init.orthogonal_(w[i], gain)
-            b.zero_()
-
-    def forward(self, x: Tensor) -> Tensor:
-        n = len(self.weights)
-        h = torch.matmul(x, self.weights[0]) + self.biases[0]  # [B, in] @ [k, in, out] broadcasts to [k, B, out]
-        for layer in range(1, n):
-            h = torch.baddbmm(self.biases[layer], self.act(h), self.weights[layer])
-        return h
-
-
-def reinit_module(module: nn.Module) -> None:
-    """Re-initialize a :func:`make_mlp` network or a :class:`BatchedMLP` exactly as at construction."""
-    if isinstance(module, BatchedMLP):
-        module.reset_parameters()
-        return
-    layers = list(module.layers)
-    with torch.no_grad():
-        for i, lin in enumerate(layers):
-            last = i == len(layers) - 1 and not module.activate_last
-            nn.init.orthogonal_(lin.weight, module.out_gain if last else math.sqrt(2))
-            nn.init.zeros_(lin.bias)
-
-
-def make_mlp(in_dim: int, hidden: Sequence[int], out_dim: int, activation: str, out_gain: float) -> nn.Module:
-    """:func:`mlp` that remembers its output gain, so that :func:`reinit_module` can redo its initialization."""
-    net = mlp(in_dim, hidden, out_dim, activation, out_gain=out_gain)
-    net.out_gain = out_gain
-    return net
+from hatrl.policies.networks import BatchedMLP, diag_gaussian_entropy, diag_gaussian_log_prob, flat_obs, mlp
 
 
 def sample_categorical(log_probs: Tensor) -> Tensor:
@@ -156,9 +86,9 @@ class OptionCriticPolicy(Policy):
     Networks (DAC's ``OptionGaussianActorCriticNet`` layout: separate bodies per option and per role), each
     ``hidden`` (64x64) with ``activation`` (tanh, as the flat baseline):
 
-    * ``option_means``: k MLPs (one :class:`BatchedMLP`) to the action mean, output gain 0.01 (near-zero initial
-      mean, as :class:`~hatrl.policies.gaussian.GaussianPolicy`); ``option_log_std`` ``[k, A]``,
-      state-independent, initialized to ``log_std_init``.
+    * ``option_means``: k MLPs (one :class:`~hatrl.policies.networks.BatchedMLP`) to the action mean, output
+      gain 0.01 (near-zero initial mean, as :class:`~hatrl.policies.gaussian.GaussianPolicy`);
+      ``option_log_std`` ``[k, A]``, state-independent, initialized to ``log_std_init``.
     * ``terminations``: k MLPs to a logit; ``beta = sigmoid``. Output gain 0.01: ``beta ~ 0.5`` at the start
       (DeepRL initializes this head with scale 1e-3 too), so options start short and the termination gradient
       and the deliberation cost decide how long they become.
@@ -209,8 +139,8 @@ class OptionCriticPolicy(Policy):
         self.option_means = BatchedMLP(n_options, in_dim, hidden, act_dim, activation, out_gain=0.01)
         self.option_log_std = nn.Parameter(torch.full((n_options, act_dim), self.log_std_init))
         self.terminations = BatchedMLP(n_options, in_dim, hidden, 1, activation, out_gain=0.01)
-        self.policy_over_options = make_mlp(in_dim, hidden, n_options, activation, out_gain=0.01)
-        self.critic = make_mlp(in_dim, hidden, n_options, activation, out_gain=1.0)
+        self.policy_over_options = mlp(in_dim, hidden, n_options, activation, out_gain=0.01)
+        self.critic = mlp(in_dim, hidden, n_options, activation, out_gain=1.0)
 
     # ------------------------------------------------------------------ networks
 
@@ -328,7 +258,7 @@ class OptionCriticPolicy(Policy):
             with torch.no_grad():
                 self.option_log_std.fill_(self.log_std_init)
         elif name in ("terminations", "policy_over_options", "critic"):
-            reinit_module(getattr(self, name))
+            getattr(self, name).reset_parameters()
         else:
             super().reset_group(name)
 
