@@ -12,7 +12,7 @@ import torch
 from torch.distributions import Normal
 
 from hatrl.distributions import COMPOSITE_MAX_LOG_STD
-from hatrl.policies.composite_config import CompositeConfig
+from hatrl.policies.composite_config import PRESETS, CompositeConfig
 from hatrl.policies.gaussian import GaussianPolicy
 from hatrl.policies.mcp import MCPPolicy
 
@@ -60,6 +60,30 @@ def test_default_and_mcp_presets() -> None:
         assert torch.allclose(step.extras["weights"], torch.full((B, 8), 0.5), atol=0.05)
         mu, log_std = p.primitive_params(batch()["state"])
         assert torch.allclose(log_std, torch.zeros_like(log_std), atol=0.05)
+
+
+def test_the_config_is_the_policy_kwargs() -> None:
+    """A run's ``policy_kwargs`` are the config's fields: JSON lists become tuples, an unknown key is a TypeError
+    (the method's factory turns it into a ConfigError naming --policy-kwargs), a bad value a ValueError."""
+    from hatrl.errors import ConfigError
+    from hatrl.methods import get_method
+
+    assert CompositeConfig(primitive_trunk=[32], critic_hidden=[8]) == CompositeConfig(primitive_trunk=(32,),
+                                                                                       critic_hidden=(8,))
+    assert CompositeConfig(preset="mcp").sizes == PRESETS["mcp"]
+    assert CompositeConfig(preset="mcp", gating_hidden=[7]).sizes == {**PRESETS["mcp"], "gating_hidden": (7,)}
+    assert MCPPolicy(*spaces(), CompositeConfig(n_primitives=3)).config.n_primitives == 3
+    with pytest.raises(TypeError, match="bogus"):
+        CompositeConfig(bogus=1)
+    for bad in ({"activation": "sigmoid"}, {"gating_goal_hidden": [0]}, {"gating_init_weight": 1.0},
+                {"state_dependent_std": "yes"}, {"alpha": -1.0}):
+        with pytest.raises(ValueError):
+            CompositeConfig(**bad)
+    make_policy = get_method("mcp").make_policy
+    with pytest.raises(ConfigError, match="--policy-kwargs"):
+        make_policy(*spaces(), {"bogus": 1}, {})
+    with pytest.raises(ConfigError, match="activation"):
+        make_policy(*spaces(), {"activation": "sigmoid"}, {})
 
 
 @pytest.mark.parametrize("state_dependent_std", [True, False])
