@@ -27,11 +27,10 @@ FAST_PATH_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
     ("numpy", True): {"gaussian": 1.47, "finetune": 1.47, "hat": 1.87, "mcp": 1.82},
 }
 """The engine's fast paths' env steps per CPU-second against :data:`THROUGHPUT`'s, by ``(--kernels, at least 8
-envs)`` and method (others: 1), measured side by side at the default sizes and PPO settings on one BLAS
-thread (``benchmarks/results/hat_cost.md``, 2026-12-18: HAT pretraining and transfer, the flat policy; MCP's
-taken as HAT's transfer, which like it trains without DR and UR gradients). The closed-form composite gradient
-(``numpy``) changes float32 rounding only; 8 envs of ``n_steps / 8`` change the rollout's segments, and at the
-calibrated settings they learn worse (``hat_cost.md``, the learning check), so no scale uses them."""
+envs)`` and method (others: 1), measured side by side at the default sizes and PPO settings on one BLAS thread
+(``benchmarks/results/hat_cost.md``; how each factor was derived: ``benchmarks/results/experiment_costs.md``). The
+closed-form composite gradient (``numpy``) changes float32 rounding only; 8 envs of ``n_steps / 8`` change the
+rollout's segments, and at the calibrated settings they learn worse (``hat_cost.md``), so no scale uses them."""
 
 
 _FLAT_CALIBRATED = {"gaussian": 0.72, "finetune": 0.72, "option-critic": 0.46, "mlsh": 0.58}
@@ -43,19 +42,10 @@ CALIBRATED_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
 }
 """Env steps per CPU-second at the calibrated settings (:data:`~hatrl.experiments.scales.CALIBRATED_PPO`'s minibatch of
 32 and :data:`~hatrl.experiments.scales.CALIBRATED_POLICIES`' 256x256 ReLU networks, the ``standard`` scale's), against
-:data:`THROUGHPUT`'s (the default settings on the default path), by ``(--kernels, at least 8 envs)`` and method.
-Measured side by side with the defaults in one run on one BLAS thread (``benchmarks/results/hat_cost.md``, 2026-12-18:
-the flat policy 968 against 700 us per env step on the default path, HAT 2057 against 1549 there and 1508 on the
-closed-form gradient, ...; MCP's taken as HAT's transfer, which also trains without DR and UR). The calibrated flat
-policy is ~1.4x slower per step (four times the first layers' width, twice the minibatches per epoch); the composite
-loses less, and its closed-form gradient gains more at the smaller minibatch (autograd's per-op cost weighs more).
-Option-Critic and MLSH (no closed-form kernels; 4 options or sub-policies of the flat policy's size, plus their
-terminations, policy over options or master) from the standard sweep itself (2026-12-19, AMD EPYC, the CPU time of its
-worker processes over 5 minutes): 184 and 250 env steps per CPU-second, against the flat policy's 1004 in the same sweep
-on the same machine the day before (its pretraining's median), i.e. 0.18x and 0.25x the flat policy's rate, which these
-factors keep relative to the flat policy's (0.72 x 2380 x 184/1004 / 680 = 0.46, 0.72 x 2380 x 250/1004 / 740 = 0.58).
-That machine runs every method at ~0.6x :data:`THROUGHPUT`'s base (measured on the Intel machine), so there a
-``--dry-run`` under-estimates the CPU-hours by that much (``benchmarks/results/experiment_costs.md``)."""
+:data:`THROUGHPUT`'s (the default settings on the default path), by ``(--kernels, at least 8 envs)`` and method:
+the composite's and the flat policy's measured side by side with the defaults in one run on one BLAS thread
+(``benchmarks/results/hat_cost.md``), Option-Critic's and MLSH's from the standard sweep relative to the flat
+policy's rate there. How each factor was derived, and on which machine: ``benchmarks/results/experiment_costs.md``."""
 
 
 def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1, calibrated: bool = False) -> float:
@@ -72,10 +62,8 @@ def is_calibrated(config: dict[str, Any]) -> bool:
     minibatch and its method's calibrated networks (:data:`~hatrl.experiments.scales.CALIBRATED_POLICIES`). What decides
     the cost is the network widths and the minibatch; the learning rate, gamma and the like cost nothing. Not modelled:
     the epochs per update. The walker pair's runs (:data:`~hatrl.experiments.scales.WALKER_PPO`: 20 epochs at minibatch
-    32, 64x64 networks) are costed at the default settings' rates, which they happen to match (measured on the AMD EPYC,
-    2-3 jobs on 2 cores: the flat walker ~1600 env steps per second, HAT ~710, against ~1430 and ~700 that the model
-    gives there): four times the default's gradient steps per env step on small networks, on a cheaper simulator than
-    the ant's."""
+    32, 64x64 networks) are costed at the default settings' rates, which they match as measured
+    (``benchmarks/results/experiment_costs.md``)."""
     ppo, kwargs = config.get("ppo", {}), config.get("policy_kwargs", {})
     calibrated = CALIBRATED_POLICIES[policy_family(config["method"])]
     return (ppo.get("minibatch_size") == CALIBRATED_PPO["minibatch_size"]

@@ -12,7 +12,7 @@ Budgets (see :data:`SCALES`), and why. What each scale costs (``hatrl experiment
   transfer comparison (primitive quality is itself an experiment, with stages 0.5M, 1M, 2M, 5M from barely
   walking to converged). 5x the transfer budget is the margin; it is also most of the cost (pretraining is most
   of the env steps): a cluster's job (``--backend ray``).
-* ``standard``: the scale at which the skills are learned (issue 17). **The calibrated settings**
+* ``standard``: the scale at which the skills are learned. **The calibrated settings**
   (:data:`CALIBRATED_PPO`, :data:`CALIBRATED_POLICIES`, :data:`CALIBRATED_METHODS`: the flat policy walks to 9.7
   goals per episode on the ant at 1M steps under them, and HAT with DR and UR on reaches its skill by 1.5M;
   ``benchmarks/results/calibration.md``), **2M pretraining** (the composite's 1.5M plus a margin, the flat policy's

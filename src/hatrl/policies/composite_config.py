@@ -105,29 +105,15 @@ class CompositeConfig:
         True, "whether the gating's gradient reaches the composite through its std as well as its mean (``True``, "
               "the exact gradient). ``False`` stops the std path: the policy is the same distribution, the "
               "primitives and the critic get the same gradient, but the gating learns only *which* primitives to "
-              "follow, not how sharp their product is; the sharpness is the primitives' log-stds' to learn. Why it "
-              "exists: PPO lowers a policy's noise steadily, and through the gates it does so by opening all of "
-              "them together. Under Adam that common push moves the gating's output bias at about one learning "
-              "rate per step, so the gates saturate (0.95 -> 0.9999 within 1M steps on AntContinuousGoal, "
-              "``benchmarks/results/calibration.md``). A saturated gate has ``dw/dlogit ~ 0`` and weights the "
-              "primitives evenly, so the gating cannot steer any more. Only a goal-blind composite is left, and on "
-              "a goal task it stands still. Its cost: nothing then holds the gates' common level, so once they "
-              "spread apart the composite can grow noisier than the PPO objective would have it. Measured on the "
-              "ant: entropy -6.7 -> -4.0 between 768k and 1M steps, while the primitives' log-stds kept falling")
+              "follow, not how sharp their product is; the sharpness is the primitives' log-stds' to learn "
+              "(why it exists and what it measured: ``docs/decisions/composite-options.md``)")
     log_std_mean_grad: bool = doc_field(
         True, "whether the primitives' log-stds get the gradient of the composite's *mean* too (``True``, the "
               "exact gradient): the mean weights primitive ``i`` by ``p_i = (w_i / sigma_i^2) / sum_j (w_j / "
               "sigma_j^2)``, so its log-std also moves the mean, by ``-2 p_i (mu_i - mean)``. ``False`` stops that "
               "path: the same distribution, the same gradients into the means, the gating and the critic, and the "
-              "log-stds learn only how sharp the composite is. Why it exists: once the primitives' means are apart "
-              "(DR's bound holds them ~4.5 of their own stds apart), the mean path's term is several times the std "
-              "path's in size and of random sign (it goes with the sampled noise ``z``, the std path with ``z^2 - "
-              "1``). Adam divides by the gradient's running size, so the log-stds then move a few times slower "
-              "than the flat policy's one log-std: on the ramped walker the composite kept ~2.5x the flat policy's "
-              "noise at 1M steps, while one primitive alone sharpens as fast as the flat policy "
-              "(``benchmarks/results/calibration.md``, findings item 21). Measured with it: the noise follows the "
-              "flat policy's, but the skill at 1M did not rise (walker 0.93 against 0.73 slopes over 3 seeds, ant "
-              "4.5 against 6.0 goals over 2), so the default stays the exact gradient")
+              "log-stds learn only how sharp the composite is (why it exists and what it measured: "
+              "``docs/decisions/composite-options.md``; the default stays the exact gradient)")
     gating_normalized: bool = doc_field(
         False, "whether the composite reads the gates rescaled to a fixed sum, ``k * gating_init_weight`` "
                "(``True``), instead of as they are (``False``, MCP's rule). Rescaled, the gates set only how the "
@@ -152,12 +138,9 @@ class CompositeConfig:
         1.0, "``T``, the gates are ``sigmoid(head(s, g) / T)``. ``1`` (default): MCP's gating. Adam steps each "
              "parameter by about one learning rate whatever its gradient's size, so below 1 the logits move ``1 / "
              "T`` times faster per update than at 1: the gating learns faster than the primitives it selects, at "
-             "the same learning rate. Why it exists: on the ant (``benchmarks/results/calibration.md``, findings "
-             "item 11) the primitives learned to walk (two of eight, each alone, walked 13.2 and 10.5 m in 500 "
-             "steps at 819k) while the gates stayed within 0.2-0.5 of each other and mixed them: the composite's "
-             "mean averaged the primitives out (rms action 0.04) and it moved 3.2 m. Not calibrated yet: a wider "
-             "DR bound fixed that without it (item 11). The initial bias is scaled with ``T`` (every gate still "
-             "starts at ``gating_init_weight``); the initial spread of the logits is ``gating_init_gain / T``")
+             "the same learning rate (why it exists and what it measured: "
+             "``docs/decisions/composite-options.md``). The initial bias is scaled with ``T`` (every gate still starts at ``gating_init_weight``); the initial "
+             "spread of the logits is ``gating_init_gain / T``")
     state_key: str = doc_field("state", "the Dict observation's state key (the primitives read only this entry)")
     goal_key: str = doc_field("goal", "the Dict observation's goal key (read by the gating and the critic)")
 
