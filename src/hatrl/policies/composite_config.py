@@ -139,8 +139,8 @@ class CompositeConfig:
              "parameter by about one learning rate whatever its gradient's size, so below 1 the logits move ``1 / "
              "T`` times faster per update than at 1: the gating learns faster than the primitives it selects, at "
              "the same learning rate (why it exists and what it measured: "
-             "``docs/decisions/composite-options.md``). The initial bias is scaled with ``T`` (every gate still starts at ``gating_init_weight``); the initial "
-             "spread of the logits is ``gating_init_gain / T``")
+             "``docs/decisions/composite-options.md``). The initial bias is scaled with ``T`` (every gate still "
+             "starts at ``gating_init_weight``); the initial spread of the logits is ``gating_init_gain / T``")
     state_key: str = doc_field("state", "the Dict observation's state key (the primitives read only this entry)")
     goal_key: str = doc_field("goal", "the Dict observation's goal key (read by the gating and the critic)")
 
