@@ -107,10 +107,12 @@ _SB3_COMPOSITE = {"primitive_trunk": [64, 64], "gating_hidden": [64, 64], "activ
 primitives at log-std ln(4)/2 under gates of 1/2 make the composite's std 1, the flat policy's. Otherwise the ant's
 calibrated composite (parameter stds, rescaled gates at gain 1)."""
 
-CANDIDATES_K4_HAT = {**_PSTD, "gating_std_grad": False, "n_primitives": 4,
-                     "log_std_init": round(-2.0 + math.log(2.0) / 2, 3)}
-"""4 primitives, the gates' gradient through the mean only; the composite starts at std exp(-2) (4 gates at 1/2)."""
-
+# Removed from the registry: the candidates that set a composite option the library no longer has (the gates'
+# gradient through the composite's mean only, the log-stds' through its std only, a gating temperature: removed
+# after these measurements, docs/decisions/composite-options.md), which can no longer run. Their results stay in
+# benchmarks/results/calibration.md: ant-zoo-hat-meangrad, ant-zoo-hat-meangrad-k4, ant-zoo-hat-norm-k4,
+# ant-zoo-hat-norm-g1-k4, ant-zoo-hat-meangrad-k4-nodr, ant-zoo-hat-meangrad-k4-lr6e5, walker-w2d-sb3pol-ramp-lsstd,
+# cheetah-zoo-hat-norm-g1-k4, ant-zoo-hat-norm-g1-kl10-lsstd, ant-zoo-hat-norm-g1-t025.
 CANDIDATES: dict[str, dict] = {
     "ant-v5costs": {"task": ANT, "env_kwargs": {}},
     "ant-pybullet": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0]}},
@@ -151,40 +153,14 @@ CANDIDATES: dict[str, dict] = {
     "ant-p3-zoo-pstd-fast-mb64": {**_ZOO, "hat": _PSTD,
                                   "ppo": {**_ZOO["ppo"], "n_steps": 64, "minibatch_size": 64, "kernels": "numpy"},
                                   "train": {"n_envs": 8}},
-    # The composite on the ant as it is (the chosen task), with the gates' gradient through the composite's mean
-    # only (gating_std_grad=False): PPO can no longer sharpen the composite by opening every gate, which
-    # saturated them in every run above; the closed-form gradient (kernels "numpy"), one env of 512 steps as
-    # the flat runs
-    "ant-zoo-hat-meangrad": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_std_grad": False},
-                             "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
-    # the same with 4 primitives (each primitive's share of the mean, and of the gates' gradient, doubles);
-    # the initial composite std still exp(-2): log-std -2 + ln(4 * 0.5) / 2
-    "ant-zoo-hat-meangrad-k4": {**_ZOO, "env_kwargs": {}, "hat": CANDIDATES_K4_HAT,
-                                "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     # the gates rescaled to a fixed sum (gating_normalized): the exact gradient, and the gates mix the primitives
     # without setting the composite's sharpness (neither the saturation of the exact gradient nor the drift of
     # the mean-only one can change its noise)
     "ant-zoo-hat-norm": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_normalized": True},
                          "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
-    "ant-zoo-hat-norm-k4": {**_ZOO, "env_kwargs": {},
-                            "hat": {**CANDIDATES_K4_HAT, "gating_std_grad": True, "gating_normalized": True},
-                            "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     # the same with the gates starting to vary with (s, g) (gating_init_gain 1): the default start is symmetric
     # (every gate 0.5 and every primitive's mean ~0, so every primitive gets the same gradient and the gating none)
     "ant-zoo-hat-norm-g1": _norm_g1(ANT),
-    "ant-zoo-hat-norm-g1-k4": {**_ZOO, "env_kwargs": {},
-                               "hat": {**CANDIDATES_K4_HAT, "gating_std_grad": True, "gating_normalized": True,
-                                       "gating_init_gain": 1.0},
-                               "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
-    # the 4-primitive composite without DR and UR (MCP's pretraining): what does DR cost the composite's learning?
-    "ant-zoo-hat-meangrad-k4-nodr": {**_ZOO, "env_kwargs": {}, "hat": CANDIDATES_K4_HAT,
-                                     "hat_method": {"alpha": 0.0, "beta": 0.0},
-                                     "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
-    # the 4-primitive composite at 3x the learning rate (the zoo's 2e-5 was tuned for one 256x256 MLP; the
-    # gating learns its steering only through the spread of the primitives' means, a weaker signal)
-    "ant-zoo-hat-meangrad-k4-lr6e5": {**_ZOO, "env_kwargs": {},
-                                      "hat": CANDIDATES_K4_HAT,
-                                      "ppo": {**_ZOO["ppo"], "lr": 6e-5, "kernels": "numpy"}},
     # issue 16's learning check of the 8-env rollout (8 envs x 64 steps: the same 512 per update) on the policy that
     # learns the skill, the flat one, against ant-v5costs-zoo's 3 seeds of one env x 512
     "ant-v5costs-zoo-8env": {**_ZOO, "env_kwargs": {}, "ppo": {**_ZOO["ppo"], "n_steps": 64},
@@ -194,10 +170,11 @@ CANDIDATES: dict[str, dict] = {
     # rl-baselines3-zoo's PPO for Walker2d (hyperparams/ppo.yml: n_steps 512, batch 32, lr 5.05e-5, 20 epochs,
     # gamma 0.99, lambda 0.95, clip 0.1, max-grad-norm 1, vf 0.872, ent 5.85e-4), with the ant's 256x256 ReLU at
     # log-std -2 (not the zoo walker's policy: see walker-w2d-sb3pol below):
-    # the ant's settings fall after ~150 steps on WalkerTerrain
+    # the ant's settings fall after ~150 steps on WalkerTerrain (flat runs only: the composite it named, with an
+    # option since removed, never ran)
     "walker-zoo-w2d": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {},
                        "ppo": _W2D_PPO,
-                       "flat": _ZOO["flat"], "hat": {**_PSTD, "gating_std_grad": False}},
+                       "flat": _ZOO["flat"]},
     # the same PPO on Gymnasium's own Walker2d-v5 (flat ground): is WalkerTerrain harder to learn, or is it PPO?
     "walker2d-stock-w2d": {"task": "Walker2d-v5", "env_kwargs": {}, "ppo": _W2D_PPO, "flat": _ZOO["flat"]},
     # on Walker2d-v5 the same PPO walks (2049 return, 950 steps at 1M), on WalkerTerrain it falls at x ~ 3 m,
@@ -283,14 +260,6 @@ CANDIDATES: dict[str, dict] = {
                                        "hat": {**_SB3_COMPOSITE, "n_primitives": 1,
                                                "log_std_init": round(-math.log(2.0) / 2, 3)},
                                        "hat_method": {"alpha": 0.0, "beta": 0.0}},
-    # HAT there with the primitives' log-stds learning the composite's sharpness only (log_std_mean_grad false): the
-    # exact gradient also moves them through the mean's precision weights, a term several times the std path's in
-    # size once the means are apart, and of random sign, so under Adam the composite sharpens slower than one
-    # primitive alone or the flat policy (findings item 21)
-    "walker-w2d-sb3pol-ramp-lsstd": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
-                                     "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
-                                     "hat": {**_SB3_COMPOSITE, "log_std_mean_grad": False},
-                                     "hat_method": {"kl_max": 10.0}},
     # HAT there with DR's gradient on the means only (dr_std_grad false): at the walker's initial noise (primitive
     # std 2, composite 1) the composite's noise stays high (std ~0.72 per dimension at 1M, the flat policy's 0.27)
     # while DR sits at its bound; past the bound DR's reflection raises the stds. Does the composite sharpen, and
@@ -317,11 +286,7 @@ CANDIDATES: dict[str, dict] = {
     "cheetah-zoo-hat": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}, "hat": _PSTD,
                         "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     "cheetah-zoo-hat-norm-g1": _norm_g1(CHEETAH),
-    # is it the averaging of diverse primitives (findings item 8)? Fewer primitives, and no DR (no push apart)
-    "cheetah-zoo-hat-norm-g1-k4": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {},
-                                   "hat": {**CANDIDATES_K4_HAT, "gating_std_grad": True, "gating_normalized": True,
-                                           "gating_init_gain": 1.0},
-                                   "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
+    # is it the averaging of diverse primitives (findings item 8)? No DR (no push apart)
     "cheetah-zoo-hat-norm-g1-nodr": _norm_g1(CHEETAH, {"alpha": 0.0, "beta": 0.0}),
     # issue 16's learning check on the composite that learns its skill: 8 envs x 64 steps (the same 512 per update)
     "cheetah-zoo-hat-norm-g1-nodr-8env": _norm_g1(CHEETAH, {"alpha": 0.0, "beta": 0.0}, {"n_steps": 64},
@@ -340,17 +305,8 @@ CANDIDATES: dict[str, dict] = {
     # the same on the cheetah (ant-zoo-hat-norm-g1-kl10-drmean's first two seeds reached 110% of the flat policy at
     # 1M, findings item 21); with the ant's third seed it decided against it as HAT's default (item 22)
     "cheetah-zoo-hat-norm-g1-kl10-drmean": _norm_g1(CHEETAH, {"kl_max": 10.0, "dr_std_grad": False}),
-    # the primitives' log-stds by the std path only (walker-w2d-sb3pol-ramp-lsstd's question on the ant: its
-    # composites' log-std gradient through the mean is ~4.8x that through the std at 2M, calibration_noise.md)
-    "ant-zoo-hat-norm-g1-kl10-lsstd": _norm_g1(ANT, {"kl_max": 10.0},
-                                               hat={**_NORM_G1, "log_std_mean_grad": False}),
     # the cheetah's better DR weight at bound 10 (findings item 14) on the ant, before it can be HAT's default
     "ant-zoo-hat-norm-g1-kl10-a001": _norm_g1(ANT, {"kl_max": 10.0, "alpha": 0.001}),
-    # the gates mix primitives that walk alone (findings item 11): a gating that learns 4x faster, DR on; gain
-    # 0.25 / T 0.25: the logits start as varied as -norm-g1's
-    "ant-zoo-hat-norm-g1-t025": {**_ZOO, "env_kwargs": {}, "hat": {**_PSTD, "gating_normalized": True,
-                                                                  "gating_init_gain": 0.25, "gating_temperature": 0.25},
-                                 "ppo": {**_ZOO["ppo"], "kernels": "numpy"}},
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
 }
@@ -797,8 +753,7 @@ def noise(runs: Path, cands: list[str], run_dirs: list[Path] = ()) -> str:
              "them). A composite's primitives: their own means' mean |mean|, the share past the box, their mean "
              "std; its gates' mean. Mean path / std path: the rms over the states, of one action each sampled "
              "from the policy (torch seed 0), of the log-prob's gradient on the primitives' log-std parameters "
-             "through the composite's mean (its precision weights), over that through its std "
-             "(`log_std_mean_grad`: what `False` drops).", "",
+             "through the composite's mean (its precision weights), over that through its std.", "",
              "| candidate | method | seed | env steps | steps | std | past the box | primitives: "
              "mean abs mean, past the box, std | gates mean | log-std gradient: mean path / std path |",
              "|---|---|---:|---:|---:|---|---:|---|---:|---:|"]
@@ -858,7 +813,8 @@ def noise(runs: Path, cands: list[str], run_dirs: list[Path] = ()) -> str:
 def _log_std_paths(pol: Any, obs: Any) -> float:
     """rms over the states ``obs`` (one action each, sampled with torch seed 0) of the log-prob's gradient on
     a composite's state-independent log-std parameters through its mean, over that through its std: the exact
-    gradient minus the one with ``log_std_mean_grad`` off, over the latter. NaN for state-dependent stds."""
+    gradient minus the one with the composite's mean held fixed (the log-std parameters reach the mean only
+    through its precision weights), over the latter. NaN for state-dependent stds."""
     import torch
 
     param = getattr(pol.primitives, "log_std", None)
@@ -867,20 +823,20 @@ def _log_std_paths(pol: Any, obs: Any) -> float:
     torch.manual_seed(0)
     with torch.no_grad():
         actions = pol.act(obs, {}).actions
-    kept = pol.log_std_mean_grad
     per = {}
     try:
-        for flag in (True, False):
-            pol.log_std_mean_grad = flag
+        for through_mean in (True, False):
             rows = []
             for i in range(len(actions)):
                 pol.zero_grad(set_to_none=True)
                 one = {k: v[i:i + 1] for k, v in obs.items()} if isinstance(obs, dict) else obs[i:i + 1]
-                pol.evaluate(one, actions[i:i + 1], {}).log_prob.sum().backward()
+                mean, log_std = pol._forward(one)[:2]
+                mean = mean if through_mean else mean.detach()
+                z = (actions[i:i + 1] - mean) * torch.exp(-log_std)
+                (-(0.5 * z * z + log_std).sum()).backward()  # the log-prob, up to its constant
                 rows.append(param.pre.grad.flatten().clone())
-            per[flag] = torch.stack(rows)
+            per[through_mean] = torch.stack(rows)
     finally:
-        pol.log_std_mean_grad = kept
         pol.zero_grad(set_to_none=True)
     return float((per[True] - per[False]).pow(2).mean().sqrt() / per[False].pow(2).mean().sqrt())
 

@@ -114,9 +114,9 @@ def test_a_candidate_keeps_the_regularizer_settings_of_its_time(calibration, tmp
     assert "--method-kwargs" not in flat
 
 
-def test_the_log_std_gradient_paths_measure_what_log_std_mean_grad_drops(calibration):
+def test_the_log_std_gradient_paths_measure_the_path_through_the_mean(calibration):
     """``--noise``'s last column: 0 with one primitive (the mean does not depend on its log-std), > 0 once the
-    primitives' means and stds are apart, the policy's own setting left as it was; NaN for state-dependent stds.
+    primitives' means and stds are apart, no gradient left on the policy; NaN for state-dependent stds.
 
     This tests the benchmark's private measure directly, and rightly: its value on a trained run has no known
     answer (the test above checks that ``--noise`` fills the column), while on these built policies the answer is
@@ -138,11 +138,11 @@ def test_the_log_std_gradient_paths_measure_what_log_std_mean_grad_drops(calibra
     one = MCPPolicy(obs_space, act_space, CompositeConfig(n_primitives=1, **small))
     assert calibration._log_std_paths(one, obs) == 0.0
     torch.manual_seed(0)
-    many = MCPPolicy(obs_space, act_space, CompositeConfig(n_primitives=4, log_std_mean_grad=False, **small))
+    many = MCPPolicy(obs_space, act_space, CompositeConfig(n_primitives=4, **small))
     with torch.no_grad():  # stds apart, so that the precision weights depend on them
         many.primitives["log_std"].pre.copy_(torch.linspace(-0.5, 0.5, 12).view(4, 3, 1))
     assert calibration._log_std_paths(many, obs) > 0.1
-    assert many.log_std_mean_grad is False and one.log_std_mean_grad is True  # each left as it was built
+    assert all(q.grad is None for q in (*one.parameters(), *many.parameters()))
     state_std = MCPPolicy(obs_space, act_space,
                           CompositeConfig(n_primitives=2, **{**small, "state_dependent_std": True}))
     assert np.isnan(calibration._log_std_paths(state_std, obs))  # no log-std parameter to measure

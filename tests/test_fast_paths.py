@@ -238,16 +238,8 @@ MCP_CASES = {
     "param-std": {"state_dependent_std": False, "log_std_init": -1.3},
     "param-std-default-shape": {"state_dependent_std": False, "gating_state_hidden": (), "gating_goal_hidden": (),
                                 "primitive_branch": ()},
-    "gating-mean-grad-only": {"state_dependent_std": False, "gating_std_grad": False},
-    "gating-mean-grad-only-state-std": {"gating_std_grad": False, "gating_state_hidden": (),
-                                        "gating_goal_hidden": ()},
     "gating-normalized": {"state_dependent_std": False, "gating_normalized": True, "gating_init_weight": 0.7},
-    "gating-normalized-mean-grad-only": {"gating_normalized": True, "gating_std_grad": False},
-    "log-std-std-grad-only": {"state_dependent_std": False, "log_std_mean_grad": False},
-    "log-std-std-grad-only-state-std": {"log_std_mean_grad": False, "gating_normalized": True},
-    "gating-temperature": {"state_dependent_std": False, "gating_normalized": True, "gating_temperature": 0.25,
-                           "gating_init_gain": 1.0, "gating_state_hidden": (), "gating_goal_hidden": ()},
-    "gating-temperature-encoders": {"gating_temperature": 3.0, "gating_init_weight": 0.3},
+    "gating-normalized-state-std": {"gating_normalized": True},
 }
 
 

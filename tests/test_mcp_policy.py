@@ -3,6 +3,7 @@ parameter groups, freezing by group, gating re-initialization and the transfer c
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -84,6 +85,28 @@ def test_the_config_is_the_policy_kwargs() -> None:
         make_policy(*spaces(), {"bogus": 1}, {})
     with pytest.raises(ConfigError, match="activation"):
         make_policy(*spaces(), {"activation": "sigmoid"}, {})
+
+
+@pytest.mark.parametrize("name,value", [("gating_std_grad", True), ("log_std_mean_grad", False),
+                                        ("gating_temperature", 1.0)])
+def test_a_removed_option_is_rejected_with_where_its_measurements_are(name: str, value: object) -> None:
+    """A saved run config's or ``--policy-kwargs``' removed option, even at its old default, gets one error that
+    says it was removed and points to its decision page (not a bare unknown key); CompositeConfig has no such
+    field."""
+    from hatrl.errors import ConfigError
+    from hatrl.methods import get_method
+    from hatrl.policies.composite_config import REMOVED_OPTIONS, check_removed_options
+
+    assert name in REMOVED_OPTIONS
+    assert name not in {f.name for f in dataclasses.fields(CompositeConfig)}
+    with pytest.raises(TypeError, match=name):
+        CompositeConfig(n_primitives=3, **{name: value})
+    with pytest.raises(TypeError, match=rf"^{name}: removed .*docs/decisions/composite-options\.md"):
+        check_removed_options({"n_primitives": 3, name: value})
+    check_removed_options(dict(SMALL))  # the others pass
+    for method in ("mcp", "hat"):
+        with pytest.raises(ConfigError, match=rf"bad --policy-kwargs .*{name}: removed .*composite-options\.md"):
+            get_method(method).make_policy(*spaces(), {**SMALL, name: value}, {})
 
 
 @pytest.mark.parametrize("state_dependent_std", [True, False])
@@ -210,31 +233,6 @@ def test_gating_init_gain_starts_the_gates_varying_with_the_goal_and_a_reset_kee
     for bad in (-0.1, 11.0, "1"):
         with pytest.raises(ValueError, match="gating_init_gain"):
             make(gating_init_gain=bad)
-
-
-def test_gating_temperature_divides_the_logits_and_keeps_the_initial_gates() -> None:
-    obs = batch(n=64)
-    torch.manual_seed(0)
-    base = make(gating_init_gain=1.0, gating_init_weight=0.3)
-    torch.manual_seed(0)
-    hot = make(gating_init_gain=1.0, gating_init_weight=0.3, gating_temperature=0.25)
-    s, g = hot._split(obs)
-    with torch.no_grad():
-        # the same head weights (same seed), the bias scaled by T: logits = (W h + T b) / T = W h / T + b
-        head = base.gating["head"].layers[-1]
-        want = (base.gating_logits(s, g) - head.bias) / 0.25 + head.bias
-        torch.testing.assert_close(hot.gating_logits(s, g), want)
-        w = hot.act(obs, {}).extras["weights"]
-        torch.testing.assert_close(w, torch.sigmoid(want))
-    for p in (make(gating_temperature=0.5), make(gating_temperature=5.0)):  # the default small gain: every gate
-        torch.testing.assert_close(p.act(obs, {}).extras["weights"], torch.full((64, p.n_primitives), 0.5),
-                                   atol=0.02, rtol=0)  # at gating_init_weight whatever T
-    reset = make(gating_init_weight=0.2, gating_temperature=0.5)
-    reset.reset_gating(generator_seed=1)
-    torch.testing.assert_close(reset.act(obs, {}).extras["weights"].mean(), torch.tensor(0.2), atol=0.02, rtol=0)
-    for bad in (0.0, -1.0, 1000.0, "1"):
-        with pytest.raises(ValueError, match="gating_temperature"):
-            make(gating_temperature=bad)
 
 
 def test_parameter_groups_are_disjoint_and_cover_everything() -> None:
@@ -404,98 +402,38 @@ def test_reset_group_touches_only_that_group(group: str) -> None:
         p.reset_group("actor")
 
 
-def _exact_and_stopped(obs, **stop: bool):
-    """Two composites alike but for the gradient path ``stop`` turns off (primitive stds apart, gates apart, so
-    that every path carries a gradient), actions sampled from the first, and each one's parameter gradients of
-    ``mean log_prob + 0.3 mean entropy``; asserts that both have the same log-probs and entropies."""
+def test_the_composites_gradient_is_the_exact_one() -> None:
+    """Every parameter's gradient of ``mean log_prob + 0.3 mean entropy`` (primitive stds apart, gates apart, so
+    that every path carries a gradient: the gates' through the composite's mean and std, the log-stds' through its
+    std and its mean's precision weights) equals that of MCP's product of Gaussians computed directly (precision
+    ``sum w / sigma^2``), nothing detached."""
+    obs = batch()
     kw = {"state_dependent_std": False, "log_std_init": -1.0}
-    exact, stopped = make(**kw), make(**kw, **stop)
+    p = make(**kw)
     with torch.no_grad():
-        for p in (exact, stopped):
-            p.primitives["log_std"].pre.copy_(torch.linspace(-0.8, 0.8, K * A).view(K, A, 1))
-            p.gating["head"].layers[-1].bias.copy_(torch.linspace(-1.0, 1.0, K))
-    actions = exact.act(obs, {}).actions.detach()
-    grads, values = [], []
-    for p in (exact, stopped):
-        p.zero_grad(set_to_none=True)
-        ev = p.evaluate(obs, actions, {})
-        (ev.log_prob.mean() + 0.3 * ev.entropy.mean()).backward()
-        grads.append({n: q.grad.clone() for n, q in p.named_parameters() if q.grad is not None})
-        values.append((ev.log_prob.detach(), ev.entropy.detach()))
-    torch.testing.assert_close(values[0], values[1])  # the same distribution
-    return exact, stopped, actions, grads[0], grads[1]
+        p.primitives["log_std"].pre.copy_(torch.linspace(-0.8, 0.8, K * A).view(K, A, 1))
+        p.gating["head"].layers[-1].bias.copy_(torch.linspace(-1.0, 1.0, K))
+    actions = p.act(obs, {}).actions.detach()
+    p.zero_grad(set_to_none=True)
+    ev = p.evaluate(obs, actions, {})
+    (ev.log_prob.mean() + 0.3 * ev.entropy.mean()).backward()
 
-
-def _reference_parts(like: MCPPolicy, obs):
-    """A fresh exact-gradient copy of ``like`` and, on ``obs``, its primitives' means ``[B, k, A]``, gates
-    ``[B, k, 1]`` and precisions ``1 / sigma^2``: the pieces of the product of Gaussians computed directly."""
-    ref = make(state_dependent_std=False, log_std_init=-1.0)
-    ref.load_state_dict(like.state_dict())
+    ref = make(**kw)
+    ref.load_state_dict(p.state_dict())
     ref.zero_grad(set_to_none=True)
-    mu, log_std = ref.primitive_params(obs["state"])
-    return ref, mu, torch.sigmoid(ref.gating_logits(obs["state"], obs["goal"]))[..., None], torch.exp(-2.0 * log_std)
-
-
-def test_gating_std_grad_false_stops_only_the_gates_path_through_the_std() -> None:
-    """``gating_std_grad=False``: the same distribution and the same primitive and critic gradients; the gating's
-    gradient is that of a reference built from the numerical product rule with the weights detached in the
-    precision only, and the entropy (a function of the std alone) sends the gating nothing."""
-    obs = batch()
-    exact, stopped, actions, ge, gs = _exact_and_stopped(obs, gating_std_grad=False)
-    for n in ge:
-        if not n.startswith("gating."):
-            torch.testing.assert_close(ge[n], gs[n], msg=n)
-    gating_names = [n for n in ge if n.startswith("gating.")]
-    assert any(not torch.allclose(ge[n], gs[n]) for n in gating_names)
-
-    # The reference: MCP's product of Gaussians, computed directly (precision = sum w / sigma^2), weights detached
-    # in the precision only.
-    ref, mu, w, inv_var = _reference_parts(stopped, obs)
-    mean = (w * inv_var * mu).sum(1) / (w * inv_var).sum(1)
-    std = (w.detach() * inv_var).sum(1).rsqrt()
-    dist = Normal(mean, std)
+    s, g = obs["state"], obs["goal"]
+    mu, log_std = ref.primitive_params(s)
+    w, inv_var = torch.sigmoid(ref.gating_logits(s, g))[..., None], torch.exp(-2.0 * log_std)
+    prec = (w * inv_var).sum(1)
+    dist = Normal((w * inv_var * mu).sum(1) / prec, prec.rsqrt())
+    torch.testing.assert_close(ev.log_prob, dist.log_prob(actions).sum(-1).detach(), rtol=1e-5, atol=1e-5)
     (dist.log_prob(actions).sum(-1).mean() + 0.3 * dist.entropy().sum(-1).mean()).backward()
+    got = {n: q.grad for n, q in p.named_parameters() if q.grad is not None}
     for n, q in ref.named_parameters():
-        if n.startswith("gating."):
-            torch.testing.assert_close(q.grad, gs[n], rtol=1e-4, atol=1e-6, msg=n)
-
-    # The entropy depends on the std only: with the std path stopped, it sends the gating no gradient.
-    stopped.zero_grad(set_to_none=True)
-    stopped.evaluate(obs, actions, {}).entropy.mean().backward()
-    assert all(torch.count_nonzero(q.grad) == 0 for n, q in stopped.named_parameters()
-               if n.startswith("gating.") and q.grad is not None)
-    with pytest.raises(ValueError, match="gating_std_grad"):
-        make(gating_std_grad=0)  # type: ignore[arg-type]
-
-
-def test_log_std_mean_grad_false_stops_only_the_log_stds_path_through_the_mean() -> None:
-    """``log_std_mean_grad=False``: the same distribution and the same gradients into the means, the gating and
-    the critic; the log-stds' gradient is that of the numerical product rule with the log-stds detached in the
-    mean's precision weights only, so a loss of the mean alone sends them nothing."""
-    obs = batch()
-    exact, stopped, actions, ge, gs = _exact_and_stopped(obs, log_std_mean_grad=False)
-    std_param = "primitives.log_std.pre"
-    for n in ge:
-        if n != std_param:
-            torch.testing.assert_close(ge[n], gs[n], msg=n)
-    assert not torch.allclose(ge[std_param], gs[std_param])
-
-    # the reference: the product of Gaussians, computed directly, log-stds detached in the mean
-    ref, mu, w, inv_var = _reference_parts(stopped, obs)
-    mean = (w * inv_var.detach() * mu).sum(1) / (w * inv_var.detach()).sum(1)
-    dist = Normal(mean, (w * inv_var).sum(1).rsqrt())
-    (dist.log_prob(actions).sum(-1).mean() + 0.3 * dist.entropy().sum(-1).mean()).backward()
-    torch.testing.assert_close(ref.primitives["log_std"].pre.grad, gs[std_param], rtol=1e-4, atol=1e-6)
-
-    stopped.zero_grad(set_to_none=True)  # a loss of the mean alone: nothing reaches the log-stds
-    mean_only, _, _, _, _, _ = stopped._forward(obs)
-    mean_only.pow(2).sum().backward()
-    got = stopped.primitives["log_std"].pre.grad
-    assert got is None or torch.count_nonzero(got) == 0
-    assert any(q.grad is not None and torch.count_nonzero(q.grad) > 0 for n, q in stopped.named_parameters()
-               if n.startswith("primitives.") and n != std_param)  # while the means do get it
-    with pytest.raises(ValueError, match="log_std_mean_grad"):
-        make(log_std_mean_grad=1)  # type: ignore[arg-type]
+        if n.startswith(("primitives.", "gating.")):
+            torch.testing.assert_close(got[n], q.grad, rtol=1e-4, atol=1e-6, msg=n)
+    assert torch.count_nonzero(got["primitives.log_std.pre"]) > 0
+    assert any(torch.count_nonzero(got[n]) > 0 for n in got if n.startswith("gating."))
 
 
 def test_normalized_gates_mix_the_primitives_but_do_not_set_the_sharpness() -> None:

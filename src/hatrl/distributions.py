@@ -52,8 +52,7 @@ COMPOSITE_MAX_LOG_STD = 5.0
 
 
 def composite_gaussian_log_w(mu: Tensor, log_std: Tensor, log_w: Tensor,
-                             max_log_std: float | None = COMPOSITE_MAX_LOG_STD, *,
-                             weights_std_grad: bool = True, log_std_mean_grad: bool = True) -> tuple[Tensor, Tensor]:
+                             max_log_std: float | None = COMPOSITE_MAX_LOG_STD) -> tuple[Tensor, Tensor]:
     """The multiplicative composite of diagonal Gaussians, from log-weights.
 
     Args:
@@ -62,13 +61,6 @@ def composite_gaussian_log_w(mu: Tensor, log_std: Tensor, log_w: Tensor,
         log_w: log gating weights ``[B, k]`` (finite; e.g. ``logsigmoid(logits)``).
         max_log_std: cap on the composite log-std via a precision floor ``exp(-2 max_log_std)``
             (``None``: the pure rule, no floor).
-        weights_std_grad: whether the gradient of the composite's log-std reaches ``log_w`` (``False``: the
-            weights' gradient comes through the mean only; the values, and the gradient into ``mu`` and
-            ``log_std``, are unchanged).
-        log_std_mean_grad: whether the gradient of the composite's mean reaches ``log_std`` (through the
-            precision weights ``w_i / sigma_i^2`` of the mean; ``False``: the primitives' log-stds learn only
-            the composite's sharpness, through its log-std; the values, and the gradient into ``mu`` and
-            ``log_w``, are unchanged).
 
     Returns:
         ``(mean [B, A], log_std [B, A])`` of the composite Gaussian.
@@ -76,11 +68,7 @@ def composite_gaussian_log_w(mu: Tensor, log_std: Tensor, log_w: Tensor,
     # log(w_i / sigma_i^2), [k, B, A] (primitive-major, see the module docstring); everything below is a
     # softmax/logsumexp over k, stable for any scale.
     log_prec = torch.sub(log_w.t().unsqueeze(-1), log_std.transpose(0, 1), alpha=2.0)
-    mean_prec = log_prec if log_std_mean_grad else torch.sub(log_w.t().unsqueeze(-1),
-                                                             log_std.detach().transpose(0, 1), alpha=2.0)
-    mean = (torch.softmax(mean_prec, dim=0) * mu.transpose(0, 1)).sum(0)
-    if not weights_std_grad:
-        log_prec = torch.sub(log_w.detach().t().unsqueeze(-1), log_std.transpose(0, 1), alpha=2.0)
+    mean = (torch.softmax(log_prec, dim=0) * mu.transpose(0, 1)).sum(0)
     log_precision = torch.logsumexp(log_prec, dim=0)
     if max_log_std is not None:
         log_precision = torch.logaddexp(log_precision, _scalar(-2.0 * max_log_std, log_precision))

@@ -84,7 +84,7 @@ class CompositeKernels(PolicyKernels):
         return mu, th, th * self._half + self._offset
 
     def _gating(self, s: np.ndarray, g: np.ndarray | None, sg: np.ndarray) -> tuple[np.ndarray, list]:
-        """``(logits [B, k], what the backward needs)``: the head's output over the gating temperature ``T``."""
+        """``(logits [B, k], what the backward needs)``: the head's output."""
         if g is None:
             enc, e_in = self.g_state.forward_keep(s)
             out, h_in = self.g_head.forward_keep(enc)
@@ -97,14 +97,10 @@ class CompositeKernels(PolicyKernels):
             eg, eg_in = self.g_goal.forward_keep(g)
             out, h_in = self.g_head.forward_keep(np.concatenate([es, eg], axis=-1))
             keep = [h_in, es, es_in, eg, eg_in]
-        t = self.policy.gating_temperature
-        return (out if t == 1.0 else out / np.float32(t)), keep
+        return out, keep
 
     def _gating_backward(self, keep: list, logits: np.ndarray, d_logits: np.ndarray,
                          grads: dict[nn.Parameter, np.ndarray]) -> None:
-        t = self.policy.gating_temperature
-        if t != 1.0:  # logits = out / T: d out = d logits / T
-            logits, d_logits = logits * np.float32(t), d_logits / np.float32(t)
         if len(keep) == 1:
             self.g_head.backward(keep[0], logits, d_logits, grads)
         elif len(keep) == 3:
@@ -218,8 +214,7 @@ class CompositeKernels(PolicyKernels):
         d_big_l = (-0.5 * (d_lp[:, None] * (z * z - 1.0) + d_ent[:, None])) * factor  # d loss / d L
         d_log_prec = p * ((mu - mean) * d_mean + d_big_l)  # [k, B, A]
         if train_gate:
-            # gating_std_grad=False: the gates' gradient through the mean only (the d L term dropped)
-            d_log_w = (d_log_prec if pol.gating_std_grad else p * ((mu - mean) * d_mean)).sum(2).T  # [B, k]
+            d_log_w = d_log_prec.sum(2).T  # [B, k]
             if pol.gating_normalized:  # through log w - logsumexp(log w) + const
                 q = w / w.sum(1, keepdims=True)
                 d_log_w = d_log_w - q * d_log_w.sum(1, keepdims=True)
@@ -228,9 +223,7 @@ class CompositeKernels(PolicyKernels):
             self._gating_backward(g_keep, logits, d_log_w * (1.0 - w), grads)
         if train_prim:
             d_mu = p * d_mean
-            # log_std_mean_grad=False: the log-stds' gradient through the composite's std only (the mean's
-            # precision-weight term dropped)
-            d_ls = -2.0 * (d_log_prec if pol.log_std_mean_grad else p * d_big_l)
+            d_ls = -2.0 * d_log_prec
             if g_m is not None:
                 d_mu = d_mu - np.float32(alpha) * g_m.reshape(mu.shape)
                 if g_l is not None:

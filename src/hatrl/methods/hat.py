@@ -61,7 +61,7 @@ from hatrl.algos.schedules import Alternating, Fixed, Schedule
 from hatrl.errors import ConfigError
 from hatrl.methods.registry import Method, keep_state_stats, register_method
 from hatrl.policies.base import Policy
-from hatrl.policies.composite_config import CompositeConfig
+from hatrl.policies.composite_config import CompositeConfig, check_removed_options
 from hatrl.policies.mcp import MCPPolicy
 
 DEFAULT_ALPHA = 0.01
@@ -97,6 +97,7 @@ def _mcp_policy(obs_space: gym.Space, act_space: gym.spaces.Box, policy_kwargs: 
         except ConfigError as e:
             raise ConfigError(f"bad --method-kwargs for the HAT policy: {e}") from None
     try:
+        check_removed_options(policy_kwargs)  # a saved run config may still name one
         # transfer: reg is empty, alpha = beta = 0
         return MCPPolicy(obs_space, act_space, CompositeConfig(**policy_kwargs, **reg))
     except TypeError as e:

@@ -39,6 +39,21 @@ DEFAULT_SIZES = PRESETS["default"]
 MCP_SIZES = PRESETS["mcp"]
 PRESET_SIZES = tuple(DEFAULT_SIZES)
 """The names of the sizes a preset sets."""
+REMOVED_OPTIONS = ("gating_std_grad", "log_std_mean_grad", "gating_temperature")
+"""Options the composite once had, removed after calibration measured them no better than the exact gradient and
+MCP's gating (what they did and what they measured: ``docs/decisions/composite-options.md``). A run's
+``policy_kwargs`` that name one are rejected with that pointer (:func:`check_removed_options`) rather than as an
+unknown key."""
+
+
+def check_removed_options(kwargs: dict[str, object]) -> None:
+    """Raise a TypeError (what :class:`CompositeConfig` raises for an unknown key) if ``kwargs``, a run's
+    ``policy_kwargs``, name one of :data:`REMOVED_OPTIONS`: that it was removed and where its measurements are."""
+    removed = [name for name in REMOVED_OPTIONS if name in kwargs]
+    if removed:
+        raise TypeError(f"{', '.join(removed)}: removed from the composite policy (the exact gradient and MCP's "
+                        f"gating are what it computes; what the option did and what it measured: "
+                        f"docs/decisions/composite-options.md); drop it from the config")
 
 
 @dataclass(frozen=True)
@@ -101,28 +116,15 @@ class CompositeConfig:
              "composite's precision is ``sum_i w_i / sigma_i^2``, so gates that start below 1 can shrink the "
              "composite's noise by opening, much faster than a log-std parameter moves; gates that start near 1 "
              "leave the noise to the primitives' log-stds")
-    gating_std_grad: bool = doc_field(
-        True, "whether the gating's gradient reaches the composite through its std as well as its mean (``True``, "
-              "the exact gradient). ``False`` stops the std path: the policy is the same distribution, the "
-              "primitives and the critic get the same gradient, but the gating learns only *which* primitives to "
-              "follow, not how sharp their product is; the sharpness is the primitives' log-stds' to learn "
-              "(why it exists and what it measured: ``docs/decisions/composite-options.md``)")
-    log_std_mean_grad: bool = doc_field(
-        True, "whether the primitives' log-stds get the gradient of the composite's *mean* too (``True``, the "
-              "exact gradient): the mean weights primitive ``i`` by ``p_i = (w_i / sigma_i^2) / sum_j (w_j / "
-              "sigma_j^2)``, so its log-std also moves the mean, by ``-2 p_i (mu_i - mean)``. ``False`` stops that "
-              "path: the same distribution, the same gradients into the means, the gating and the critic, and the "
-              "log-stds learn only how sharp the composite is (why it exists and what it measured: "
-              "``docs/decisions/composite-options.md``; the default stays the exact gradient)")
     gating_normalized: bool = doc_field(
         False, "whether the composite reads the gates rescaled to a fixed sum, ``k * gating_init_weight`` "
                "(``True``), instead of as they are (``False``, MCP's rule). Rescaled, the gates set only how the "
                "primitives are mixed, not how sharp their product is: ``pi ~ prod_i pi_i^(s w_i / sum w)``, the "
                "composite's mean unchanged (it depends on the gates' ratios only), its precision ``s sum_i (w_i / "
                "sum w) / sigma_i^2``. The gradient stays exact, and neither saturating all gates (the exact "
-               "gradient's failure) nor closing them all (``gating_std_grad=False``'s) changes the composite's "
-               "noise. It equals MCP's rule at initialization, when every gate is at ``gating_init_weight``. UR and "
-               "the logged weights use the gates as they are")
+               "gradient's failure) nor closing them all changes the composite's noise. It equals MCP's rule at "
+               "initialization, when every gate is at ``gating_init_weight``. UR and the logged weights use the "
+               "gates as they are")
     gating_init_gain: float = doc_field(
         0.01, "orthogonal gain of the gating's output layer, at construction and when "
               ":meth:`~hatrl.policies.mcp.MCPPolicy.reset_gating` re-initializes it for transfer. ``0.01`` "
@@ -134,13 +136,6 @@ class CompositeConfig:
               "the symmetry. A gain near ``1`` starts the gates varying with ``(s, g)`` (logits of std ~1 around "
               "their bias), so each primitive is trained most on the goals where its gate is open and the "
               "primitives specialize from the first update")
-    gating_temperature: float = doc_field(
-        1.0, "``T``, the gates are ``sigmoid(head(s, g) / T)``. ``1`` (default): MCP's gating. Adam steps each "
-             "parameter by about one learning rate whatever its gradient's size, so below 1 the logits move ``1 / "
-             "T`` times faster per update than at 1: the gating learns faster than the primitives it selects, at "
-             "the same learning rate (why it exists and what it measured: "
-             "``docs/decisions/composite-options.md``). The initial bias is scaled with ``T`` (every gate still "
-             "starts at ``gating_init_weight``); the initial spread of the logits is ``gating_init_gain / T``")
     state_key: str = doc_field("state", "the Dict observation's state key (the primitives read only this entry)")
     goal_key: str = doc_field("goal", "the Dict observation's goal key (read by the gating and the critic)")
 
@@ -153,15 +148,12 @@ class CompositeConfig:
             raise ValueError(f"need log_std_min < log_std_init < log_std_max, got "
                              f"{self.log_std_min}, {self.log_std_init}, {self.log_std_max}")
         check_coefficients(self.alpha, self.beta, self.kl_max)
-        for name in ("state_dependent_std", "gating_std_grad", "log_std_mean_grad", "gating_normalized"):
+        for name in ("state_dependent_std", "gating_normalized"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not (isinstance(self.gating_init_gain, int | float) and 0.0 <= self.gating_init_gain <= 10.0):
             raise ValueError(f"gating_init_gain must lie in [0, 10] (the orthogonal gain of the gating's output "
                              f"layer), got {self.gating_init_gain!r}")
-        if not (isinstance(self.gating_temperature, int | float) and 0.01 <= self.gating_temperature <= 100.0):
-            raise ValueError(f"gating_temperature must lie in [0.01, 100] (the gates are sigmoid(logits / T)), got "
-                             f"{self.gating_temperature!r}")
         if not (isinstance(self.gating_init_weight, int | float) and 0.0 < self.gating_init_weight < 1.0):
             raise ValueError(f"gating_init_weight must lie in (0, 1) (every gate's initial sigmoid output), got "
                              f"{self.gating_init_weight!r}")

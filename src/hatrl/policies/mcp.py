@@ -94,9 +94,8 @@ class MCPPolicy(Policy):
         self.alpha, self.beta, self.kl_max, self.ur_mode = float(c.alpha), float(c.beta), c.kl_max, c.ur_mode
         self.dr_std_grad = c.dr_std_grad
         self.state_dependent_std = c.state_dependent_std
-        self.gating_init_gain, self.gating_temperature = float(c.gating_init_gain), float(c.gating_temperature)
+        self.gating_init_gain = float(c.gating_init_gain)
         self.gating_init_weight = float(c.gating_init_weight)
-        self.gating_std_grad, self.log_std_mean_grad = c.gating_std_grad, c.log_std_mean_grad
         self.gating_normalized = c.gating_normalized
 
         trunk = mlp(self.state_dim, sizes["primitive_trunk"], None, c.activation)
@@ -133,11 +132,11 @@ class MCPPolicy(Policy):
     # ---- the networks ----
 
     def _init_gating_bias(self) -> None:
-        """The gating head's output bias at ``T * logit(gating_init_weight)`` (0 for the default 1/2), so that
-        every gate starts at ``gating_init_weight`` whatever the temperature ``T``."""
+        """The gating head's output bias at ``logit(gating_init_weight)`` (0 for the default 1/2), so that every
+        gate starts at ``gating_init_weight``."""
         w0 = self.gating_init_weight
         with torch.no_grad():
-            self.gating["head"].layers[-1].bias.fill_(self.gating_temperature * math.log(w0 / (1.0 - w0)))
+            self.gating["head"].layers[-1].bias.fill_(math.log(w0 / (1.0 - w0)))
 
     def _init_log_std_bias(self) -> None:
         with torch.no_grad():
@@ -173,16 +172,14 @@ class MCPPolicy(Policy):
         return out[:, :a].permute(2, 0, 1), log_std.permute(2, 0, 1)
 
     def gating_logits(self, s: Tensor, g: Tensor | None, sg: Tensor | None = None) -> Tensor:
-        """Gating pre-activations ``[B, k]`` (the head's output over ``gating_temperature``); ``w =
-        sigmoid(logits)``. ``sg``: ``cat([s, g])`` if already made."""
+        """Gating pre-activations ``[B, k]`` (the head's output); ``w = sigmoid(logits)``. ``sg``: ``cat([s, g])``
+        if already made."""
         if g is None:
-            out = self.gating["head"].forward(self.gating["state"].forward(s))
-        elif self._gating_reads_concat:  # no encoders: the head reads (s, g) itself
-            out = self.gating["head"].forward(torch.cat([s, g], dim=-1) if sg is None else sg)
-        else:
-            out = self.gating["head"].forward(
-                torch.cat([self.gating["state"].forward(s), self.gating["goal"].forward(g)], dim=-1))
-        return out if self.gating_temperature == 1.0 else out / self.gating_temperature
+            return self.gating["head"].forward(self.gating["state"].forward(s))
+        if self._gating_reads_concat:  # no encoders: the head reads (s, g) itself
+            return self.gating["head"].forward(torch.cat([s, g], dim=-1) if sg is None else sg)
+        return self.gating["head"].forward(
+            torch.cat([self.gating["state"].forward(s), self.gating["goal"].forward(g)], dim=-1))
 
     def _forward(self, obs: Obs) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
         """``(mean [B, A], log_std [B, A], w [B, k], mu [B, k, A], prim_log_std [B, k, A], value [B])``."""
@@ -192,8 +189,7 @@ class MCPPolicy(Policy):
         # logsigmoid is exact where sigmoid underflows to 0, so the composite never sees log(0).
         log_w = F.logsigmoid(self.gating_logits(s, g, sg))
         mean, log_std = composite_gaussian_log_w(mu, prim_log_std, self.composite_log_weights(log_w),
-                                                 self.composite_log_std_max, weights_std_grad=self.gating_std_grad,
-                                                 log_std_mean_grad=self.log_std_mean_grad)
+                                                 self.composite_log_std_max)
         return mean, log_std, log_w.exp(), mu, prim_log_std, self.critic.forward(sg).squeeze(-1)
 
     def composite_log_weights(self, log_w: Tensor) -> Tensor:
