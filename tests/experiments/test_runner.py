@@ -705,3 +705,13 @@ def test_a_sweep_into_exported_results_runs_what_is_missing_and_refuses_what_nee
 
 def replace_seeds(n: int):
     return dataclasses.replace(TOY_SCALE, seeds=n)
+
+
+def test_the_sweep_imports_what_its_jobs_run_before_forking_them():
+    """The local backend's workers are forked from the sweep's process with the modules its jobs run already
+    imported (the rollout jobs' too): a module imported lazily in a worker would be read from the checkout as it
+    is then, beside the old modules in memory."""
+    code = ("import sys; from hatrl.experiments.backends import _warm_imports; _warm_imports(); "
+            "print(all(m in sys.modules for m in ('hatrl.experiments.rollouts', 'hatrl.train', 'hatrl.methods')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "True"

@@ -91,9 +91,12 @@ def _child(job_dict: dict[str, Any], out: str, outcome_file: str) -> None:
 def _warm_imports() -> None:
     """Import in the sweep's process what every job imports, so forked workers inherit it: the first
     ``torch.optim.Adam`` alone pulls in ``torch._dynamo`` (~2 s here), which every job would otherwise repeat.
-    Nothing here starts a thread, so forking stays safe."""
+    The rollouts module is among them too: imported lazily in a worker, it would be read from the files on disk
+    at that moment, so a checkout changed under a running sweep would reach its rollout jobs beside the old
+    modules in memory. Nothing here starts a thread, so forking stays safe."""
     import torch
 
+    import hatrl.experiments.rollouts  # noqa: F401  (the rollout jobs' own, imported lazily by work.run_job)
     import hatrl.methods  # noqa: F401
     import hatrl.train  # noqa: F401  (and hatrl.evaluation, hatrl.transfer: it imports them)
 
