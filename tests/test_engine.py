@@ -205,23 +205,27 @@ def test_direct_fused_adam_step_is_bit_identical_to_optimizer_step():
 
 
 @pytest.mark.parametrize("n_envs", [1, 2])
-def test_training_vector_env_equals_gymnasiums_sync_env_except_for_the_info(n_envs):
+@pytest.mark.parametrize("task", ["hatrl/AntContinuousGoal-v0", "Hopper-v5"])  # a Dict and a Box observation
+def test_training_vector_env_equals_gymnasiums_sync_env_except_for_the_info(n_envs, task):
     from hatrl.vec import FinalObsSyncVectorEnv
 
-    kw = {"max_episode_steps": 15}  # truncations, besides the ant's falls (terminations) under random actions
-    full = make_vector_env("hatrl/AntContinuousGoal-v0", n_envs, env_kwargs=kw)
-    lean = make_vector_env("hatrl/AntContinuousGoal-v0", n_envs, env_kwargs=kw, full_info=False)
+    kw = {"max_episode_steps": 15}  # truncations, besides falls (terminations) under random actions
+    full = make_vector_env(task, n_envs, env_kwargs=kw)
+    lean = make_vector_env(task, n_envs, env_kwargs=kw, full_info=False)
     assert isinstance(lean, FinalObsSyncVectorEnv) and not isinstance(full, FinalObsSyncVectorEnv)
+    assert lean._one_box_env == (n_envs == 1)  # one env: the direct path
     o1, _ = full.reset(seed=3)
     o2, _ = lean.reset(seed=3)
     rng = np.random.default_rng(0)
     ends = 0
+    keys = list(o1) if isinstance(o1, dict) else [None]
+    pick = lambda o, k: o if k is None else o[k]  # noqa: E731
     for _ in range(80):
-        a = rng.uniform(-1, 1, (n_envs, 8)).astype(np.float32)
+        a = rng.uniform(-1, 1, (n_envs, full.single_action_space.shape[0])).astype(np.float32)
         o1, r1, te1, tr1, i1 = full.step(a)
         o2, r2, te2, tr2, i2 = lean.step(a)
-        for k in o1:
-            np.testing.assert_array_equal(o1[k], o2[k])
+        for k in keys:
+            np.testing.assert_array_equal(pick(o1, k), pick(o2, k))
         np.testing.assert_array_equal(r1, r2)
         np.testing.assert_array_equal(te1, te2)
         np.testing.assert_array_equal(tr1, tr2)
@@ -229,8 +233,8 @@ def test_training_vector_env_equals_gymnasiums_sync_env_except_for_the_info(n_en
         ends += int(end.sum())
         assert set(i2) <= {"final_obs", "_final_obs"}
         for i in np.flatnonzero(end):
-            for k in o1:
-                np.testing.assert_array_equal(i1["final_obs"][i][k], i2["final_obs"][i][k])
+            for k in keys:
+                np.testing.assert_array_equal(pick(i1["final_obs"][i], k), pick(i2["final_obs"][i], k))
     assert ends >= n_envs * 4  # the comparison went through several autoresets
     full.close()
     lean.close()

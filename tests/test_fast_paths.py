@@ -240,6 +240,14 @@ MCP_CASES = {
                                 "primitive_branch": ()},
     "gating-normalized": {"state_dependent_std": False, "gating_normalized": True, "gating_init_weight": 0.7},
     "gating-normalized-state-std": {"gating_normalized": True},
+    # the primitives, the gating and the critic of one depth and activation: acting runs them side by side
+    "side-by-side": {"primitive_trunk": (16, 16), "primitive_branch": (), "gating_state_hidden": (),
+                     "gating_goal_hidden": (), "gating_hidden": (16, 16), "critic_hidden": (16, 16),
+                     "activation": "relu", "critic_activation": "relu"},
+    "side-by-side-stacked-param-std": {"primitive_trunk": (128, 128), "primitive_branch": (), "gating_state_hidden": (),
+                                       "gating_goal_hidden": (), "gating_hidden": (128, 128),
+                                       "critic_hidden": (128, 128), "activation": "tanh", "critic_activation": "tanh",
+                                       "state_dependent_std": False, "gating_normalized": True},
 }
 
 
@@ -280,7 +288,39 @@ def test_composite_act_kernel_equals_the_torch_path(case: str) -> None:
     pol = _mcp(**MCP_CASES[case])
     kern = kernels_for(pol, "numpy")
     assert isinstance(kern, CompositeKernels) and kern.has_grads
+    assert (kern.side_by_side is not None) == case.startswith("side-by-side")  # which path acting takes
     _check_act(pol, kern, _obs(_spaces()[0], 4))
+    _check_act(pol, kern, _obs(_spaces()[0], 1))  # the rollout's batch of one
+
+
+@pytest.mark.parametrize("goal", [True, False])
+def test_composite_side_by_side_acting_follows_every_change_of_the_networks(goal: bool) -> None:
+    from hatrl.kernels.optim import adam_step
+
+    torch.manual_seed(0)
+    pol = MCPPolicy(*_spaces(goal), CompositeConfig(**{**SMALL, **MCP_CASES["side-by-side"]}))
+    kern = kernels_for(pol, "numpy")
+    obs = _obs(_spaces(goal)[0], 3)
+    assert kern.side_by_side is not None
+    _check_act(pol, kern, obs)
+    with torch.no_grad():  # in place, as the optimizer: each network in turn
+        pol.primitives["trunk"].layers[1].weight.mul_(1.5)
+        pol.gating["head"].layers[0].bias.add_(0.3)
+        pol.critic.layers[-1].weight.mul_(-2.0)
+    _check_act(pol, kern, obs)
+    pol.reset_group("gating")
+    _check_act(pol, kern, obs)  # re-initialized (a transfer's fresh gating)
+    pol.load_state_dict({k: v + 0.01 * torch.randn_like(v) for k, v in pol.state_dict().items()})
+    _check_act(pol, kern, obs)
+    params = list(pol.parameters())  # the engine's fused Adam step, which moves no version counter by itself
+    opt = torch.optim.Adam(params, lr=0.05, fused=True)
+    for fast in (False, True):
+        pol.evaluate(obs, torch.zeros(3, pol.action_dim), {}).log_prob.sum().backward()
+        adam_step(opt, params, fast=fast)
+        _check_act(pol, kern, obs)
+    other = MCPPolicy(*_spaces(goal), CompositeConfig(**{**SMALL, **MCP_CASES["side-by-side"],
+                                                          "critic_hidden": (16,)}))
+    assert kernels_for(other, "numpy").side_by_side is None  # another depth: the networks one by one
 
 
 def test_flat_act_kernel_equals_the_torch_path() -> None:

@@ -71,3 +71,24 @@ def test_obs_normalizer_leaves_the_keys_it_does_not_normalize_as_they_are():
         ObsNormalizer({"state": (3,), "goal": (2,)}, keys=frozenset({"terrain"}))
     with pytest.raises(ValueError, match="Box"):
         ObsNormalizer((3,), keys=frozenset({"state"}))
+
+
+def test_running_mean_std_one_by_one_is_the_general_formula_to_the_last_bit():
+    # The batch-of-one path drops a multiplication by 1 and an addition of 0 from Chan et al.'s formula; a run's
+    # normalizer statistics (and so its resume) must not move by a bit.
+    def general(mean, var, count, x):
+        batch_mean, batch_var, batch_count = x.mean(axis=0), x.var(axis=0), x.shape[0]
+        delta = batch_mean - mean
+        total = count + batch_count
+        m2 = var * count + batch_var * batch_count + delta**2 * count * batch_count / total
+        return mean + delta * batch_count / total, m2 / total, total
+
+    rng = np.random.default_rng(3)
+    rms = RunningMeanStd((5,))
+    mean, var, count = rms.mean.copy(), rms.var.copy(), rms.count
+    for x in rng.standard_normal((300, 1, 5)) * rng.uniform(0.1, 50, 5) + 7:
+        rms.update(x)
+        mean, var, count = general(mean, var, count, x)
+        np.testing.assert_array_equal(rms.mean, mean)
+        np.testing.assert_array_equal(rms.var, var)
+        assert rms.count == count

@@ -24,10 +24,16 @@ class RunningMeanStd:
         """Fold in a batch ``x`` of shape ``[B, *shape]``."""
         x = np.asarray(x, np.float64)
         batch_count = x.shape[0]
-        if batch_count == 1:  # the rollout's common case: numpy's mean/var dispatch dominates otherwise
-            batch_mean, batch_var = x[0], 0.0
-        else:
-            batch_mean, batch_var = x.mean(axis=0), x.var(axis=0)
+        if batch_count == 1:  # the rollout's common case, in fewer operations (each ~1 us at this size)
+            # the general formula below with a batch variance of 0 and a count of 1: the terms dropped are a
+            # multiplication by 1 and an addition of 0, so the result is the same to the last bit
+            delta = x[0] - self.mean
+            total = self.count + 1
+            self.mean = self.mean + delta / total
+            self.var = (self.var * self.count + delta * delta * self.count / total) / total
+            self.count = total
+            return
+        batch_mean, batch_var = x.mean(axis=0), x.var(axis=0)
         delta = batch_mean - self.mean
         total = self.count + batch_count
         self.mean = self.mean + delta * batch_count / total

@@ -192,8 +192,14 @@ class FinalObsSyncVectorEnv(SyncVectorEnv):
         missing = [a for a in self.INTERNALS if not hasattr(self, a)]
         if missing:
             raise NotImplementedError(f"this Gymnasium's SyncVectorEnv has no {missing}")
+        space = self.single_observation_space
+        self._one_box_env = self.num_envs == 1 and isinstance(self._observations, dict | np.ndarray) and (
+            isinstance(space, gym.spaces.Box) or (isinstance(space, gym.spaces.Dict)
+                                                  and all(isinstance(v, gym.spaces.Box) for v in space.values())))
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if self._one_box_env:
+            return self._step_one(actions)
         infos: dict[str, Any] = {}
         for i, action in enumerate(iterate(self.action_space, actions)):
             env = self.envs[i]
@@ -206,6 +212,27 @@ class FinalObsSyncVectorEnv(SyncVectorEnv):
         self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
         return (copy.deepcopy(self._observations) if self.copy else self._observations, np.copy(self._rewards),
                 np.copy(self._terminations), np.copy(self._truncations), infos)
+
+    def _step_one(self, actions: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """:meth:`step` of one env whose observations are a Box or a Dict of Boxes: the same, its observation
+        written into the batch's arrays directly (Gymnasium's generic ``iterate`` and ``concatenate`` cost ~20 us
+        per step at batch 1)."""
+        infos: dict[str, Any] = {}
+        env = self.envs[0]
+        obs, self._rewards[0], self._terminations[0], self._truncations[0], _ = env.step(actions[0])
+        if self._terminations[0] or self._truncations[0]:
+            infos = self._add_info(infos, {"final_obs": obs}, 0)
+            obs, _ = env.reset()
+        self._env_obs[0] = obs
+        out = self._observations
+        if isinstance(out, dict):
+            for k, v in out.items():
+                v[0] = obs[k]
+        else:
+            out[0] = obs
+        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        return (copy.deepcopy(out) if self.copy else out, np.copy(self._rewards), np.copy(self._terminations),
+                np.copy(self._truncations), infos)
 
 
 def make_vector_env(task: str, n_envs: int, vector: str = "sync",

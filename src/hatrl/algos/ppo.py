@@ -202,7 +202,8 @@ class PPO:
                 rollout_buffer(extras, k, T, v)[t] = v
             a = step.actions.numpy()
             actions[t], log_probs[t], values[t] = a, step.log_prob.numpy(), step.value.numpy()
-            raw_obs, r, term, trunc, info = self.envs.step(np.clip(a, self.act_low, self.act_high))
+            # np.minimum(np.maximum(...)): np.clip's result, without its Python wrapper (~3 us at batch 1)
+            raw_obs, r, term, trunc, info = self.envs.step(np.minimum(np.maximum(a, self.act_low), self.act_high))
             if not (all_finite(raw_obs) and np.isfinite(r).all()):
                 raise NonFiniteError(f"the environment returned a non-finite observation or reward at env step "
                                      f"{self.env_steps + (t + 1) * N}; check the task or its --env-kwargs")
@@ -214,8 +215,7 @@ class PPO:
             self.obs = self.obs_norm.normalize(raw_obs)
             state_next = step.state
             # Bootstrap truncated episodes from their true final observation (SAME_STEP autoreset).
-            trunc_only = trunc & ~term
-            if trunc_only.any():
+            if trunc.any() and (trunc_only := trunc & ~term).any():
                 idx = np.flatnonzero(trunc_only)
                 final = self.obs_norm.normalize(stack_obs([info["final_obs"][i] for i in idx]))
                 sub_state = {k: v[torch.from_numpy(idx)] for k, v in state_next.items()}

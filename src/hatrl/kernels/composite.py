@@ -26,7 +26,7 @@ from torch import Tensor, nn
 
 from hatrl.kernels.base import LossGrads, NumpyObs, PolicyKernels
 from hatrl.kernels.losses import diversity_grads, utilization_grads
-from hatrl.kernels.nets import ACTIVATION_GRADS, NumpyBatchedMLP, NumpyMLP
+from hatrl.kernels.nets import ACTIVATION_GRADS, Chain, NumpyBatchedMLP, NumpyMLP, SideBySideNumpy
 from hatrl.policies.base import Policy, PolicyStep
 from hatrl.policies.mcp import MCPPolicy
 
@@ -45,6 +45,7 @@ class CompositeKernels(PolicyKernels):
         self.critic = NumpyMLP(policy.critic)
         self._half = 0.5 * (policy.log_std_max - policy.log_std_min)
         self._offset = policy.log_std_min + self._half
+        self.side_by_side = self._side_by_side_net()
 
     @staticmethod
     def applies(policy: Policy) -> bool:
@@ -113,11 +114,12 @@ class CompositeKernels(PolicyKernels):
             self.g_state.backward(es_in, es, d_cat[:, :es.shape[1]], grads)
             self.g_goal.backward(eg_in, eg, d_cat[:, es.shape[1]:], grads)
 
-    def _composite(self, mu: np.ndarray, prim_log_std: np.ndarray, log_w: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _composite(self, mu: np.ndarray, prim_log_std: np.ndarray, log_w: np.ndarray, grads: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
         """``(mean [B, A], log_std [B, A], p [k, B, A], d L' / d L)`` of
         :func:`hatrl.distributions.composite_gaussian_log_w`, in the same log-space form (``p``: the softmax
-        over the primitives' log-precisions, what the mean's weights are)."""
+        over the primitives' log-precisions, what the mean's weights are); the last two None without ``grads``
+        (acting needs neither)."""
         log_prec = log_w.T[:, :, None] - 2.0 * prim_log_std  # [k, B, A]: log(w_i / sigma_i^2)
         top = log_prec.max(0)
         e = np.exp(log_prec - top)
@@ -127,9 +129,10 @@ class CompositeKernels(PolicyKernels):
         factor = np.float32(1.0)
         if self.policy.composite_log_std_max is not None:
             floored = np.logaddexp(log_precision, np.float32(-2.0 * self.policy.composite_log_std_max))
-            factor = np.exp(log_precision - floored)
+            factor = np.exp(log_precision - floored) if grads else None
             log_precision = floored
-        return mean, (-0.5 * log_precision).astype(np.float32), e / total, factor
+        log_std = (-0.5 * log_precision).astype(np.float32, copy=False)
+        return (mean, log_std, e / total, factor) if grads else (mean, log_std, None, None)
 
     def _composite_log_weights(self, log_w: np.ndarray) -> np.ndarray:
         """:meth:`MCPPolicy.composite_log_weights`."""
@@ -141,25 +144,61 @@ class CompositeKernels(PolicyKernels):
 
     # ---- the interface ----
 
+    def _side_by_side_net(self) -> SideBySideNumpy | None:
+        """The primitives, the gating head and the critic as one side-by-side network on ``cat(state, goal)``
+        (:class:`SideBySideNumpy`; the primitives read the state's columns), for :meth:`act`: where the gating head
+        reads the state and goal themselves (no encoders), the primitives' branch is one layer, and the three
+        networks have one depth and activation (the default shapes). None otherwise: :meth:`act` then runs them
+        one by one. Its output per state: the branch's ``k * D`` outputs (k-major), the ``k`` gating logits, the
+        value; :attr:`SideBySideNumpy.derived` is a state-independent log-std ``[k, 1, A]``. Like the other
+        numpy networks here, it reads the modules the policy had when these kernels were made."""
+        pol = self.policy
+        gating, prim = pol.gating, pol.primitives
+        reads_all = pol._gating_reads_concat or (not pol.goal_dim and not gating["state"].layers)
+        if not reads_all or len(prim["branch"].weights) != 1:
+            return None
+        tensors, derive = [], None
+        if not pol.state_dependent_std:
+            tensors = [prim["log_std"].pre]
+            derive = lambda t: np.tanh(t[0].transpose(0, 2, 1)) * self._half + self._offset  # noqa: E731
+        try:
+            return SideBySideNumpy([Chain(prim["trunk"], prim["branch"]), Chain(gating["head"]), Chain(pol.critic)],
+                                   tensors, derive, columns=[slice(0, pol.state_dim), None, None])
+        except ValueError:  # another depth or activation: the networks one by one
+            return None
+
     def act(self, obs: NumpyObs, state: dict[str, Tensor], deterministic: bool = False) -> PolicyStep:
         """:meth:`MCPPolicy.act`: the same composite, computed in the same log-space form, and the same draws
         from torch's generator."""
         pol = self.policy
         s, g, sg = self._split(obs)
-        mu, _, prim_log_std = self._prim_log_std(self.branch.forward(self.trunk.forward(s)))  # [k, B, A]
-        logits, _ = self._gating(s, g, sg)
+        net = self.side_by_side
+        if net is not None:
+            out = net(sg)
+            b, k, a = s.shape[0], pol.n_primitives, pol.action_dim
+            d = out.shape[1] - k - 1  # k * D: the branch's outputs
+            branch = out[:, :d].reshape(b, k, d // k).transpose(1, 0, 2)  # [k, B, D]
+            if pol.state_dependent_std:
+                mu, prim_log_std = branch[..., :a], np.tanh(branch[..., a:]) * self._half + self._offset
+            else:
+                mu, prim_log_std = branch, net.derived
+            logits, value = out[:, d:d + k], out[:, d + k].copy()
+        else:
+            mu, _, prim_log_std = self._prim_log_std(self.branch.forward(self.trunk.forward(s)))  # [k, B, A]
+            logits, _ = self._gating(s, g, sg)
+            value = self.critic.forward(sg)[:, 0]
         log_w = -np.logaddexp(0.0, -logits)  # logsigmoid, exact where sigmoid underflows
-        mean, log_std, _, _ = self._composite(mu, prim_log_std, self._composite_log_weights(log_w))
-        value = self.critic.forward(sg)[:, 0]
-        extras = {"weights": torch.from_numpy(np.exp(log_w).astype(np.float32))}
+        mean, log_std, _, _ = self._composite(mu, prim_log_std, self._composite_log_weights(log_w), grads=False)
+        extras = {"weights": torch.from_numpy(np.exp(log_w).astype(np.float32, copy=False))}
         if deterministic:
             actions, log_prob = mean, -pol._log_prob_const - log_std.sum(-1)
         else:
             eps = torch.randn(mean.shape).numpy()
             actions = mean + eps * np.exp(log_std)
             log_prob = -pol._log_prob_const - (log_std + 0.5 * eps * eps).sum(-1)
-        return PolicyStep(torch.from_numpy(actions.astype(np.float32)),
-                          torch.from_numpy(log_prob.astype(np.float32)), torch.from_numpy(value), extras=extras)
+        return PolicyStep(torch.from_numpy(actions.astype(np.float32, copy=False)),
+                          torch.from_numpy(log_prob.astype(np.float32, copy=False)), torch.from_numpy(value),
+                          extras=extras)
 
     def value(self, obs: NumpyObs, state: dict[str, Tensor]) -> np.ndarray:
         return self.critic.forward(self._split(obs)[2])[:, 0]

@@ -170,39 +170,98 @@ class NumpyBatchedMLP:
         return g2 @ w0.reshape(d_in, k * d_out).T if input_grad else None
 
 
+STACK_MIN_WIDTH = 128
+"""Deeper layers of :class:`SideBySideNumpy` whose blocks share one shape at least this wide run as one stacked
+``[n, in, out]`` product, narrower ones as one block-diagonal GEMM. At batch 1 a product is memory-bound: the
+block-diagonal matrix reads ``n`` times the stacked one's weights (three 256x256 blocks: 2.4 MB against 0.8 MB),
+while a stacked product costs a few microseconds more of dispatch, which only pays from about this width
+(``benchmarks/results/rollout_cost.md``)."""
+
+
+class Chain:
+    """A stack of linear layers ``x -> act(x @ w_t + b) -> ... -> x @ w_t + b`` read from modules' parameters: an
+    :class:`~hatrl.policies.networks.MLP`, or MLPs composed, optionally ending in a
+    :class:`~hatrl.policies.networks.BatchedMLP` of one fused layer (k heads on one input, ``[in, k * out]``,
+    k-major as :class:`NumpyBatchedMLP`'s first layer). What :class:`SideBySideNumpy` fuses."""
+
+    def __init__(self, *nets: MLP | BatchedMLP) -> None:
+        self.slots: list[tuple[dict, str, bool]] = []  # (a module's parameter dict, name, is a fused [in, k, out])
+        self.activate: list[bool] = []
+        self.act: Callable | None = None
+        for j, net in enumerate(nets):
+            last_net = j == len(nets) - 1
+            if isinstance(net, BatchedMLP):
+                if not (net.fused_first_layer and len(net.weights) == 1 and last_net):
+                    raise ValueError("a Chain ends in a BatchedMLP of one fused layer, or has none")
+                self.slots += [(net.weights._parameters, "0", True), (net.biases._parameters, "0", True)]
+                self.activate.append(False)
+                continue
+            layers = list(net.layers._modules.values())
+            if layers and self.act not in (None, net.act):
+                raise ValueError("a Chain's MLPs share one activation")
+            self.act = net.act if layers else self.act
+            for i, lin in enumerate(layers):
+                self.slots += [(lin._parameters, "weight", False), (lin._parameters, "bias", False)]
+                self.activate.append(i < len(layers) - 1 or net.activate_last)
+        if not self.activate:
+            raise ValueError("a Chain needs at least one layer")
+
+    def params(self) -> list[Tensor]:
+        return [d[name] for d, name, _ in self.slots]
+
+    def arrays(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """``[(w_t [in, out], b [out])]`` per layer: numpy views of the parameters."""
+        out = []
+        for (dw, nw, fused), (db, nb, _) in zip(self.slots[::2], self.slots[1::2], strict=True):
+            w, b = dw[nw].detach().numpy(), db[nb].detach().numpy()
+            out.append((w.reshape(w.shape[0], -1), b.reshape(-1)) if fused else (w.T, b))
+        return out
+
+
 class SideBySideNumpy:
-    """Several MLPs that read the same input, run in numpy as **one** MLP whose layers are theirs side by side
-    (the first layers concatenated, deeper ones block-diagonal), for batch-1 inference.
+    """Several networks run in numpy as **one** network whose layers are theirs side by side (the first layers
+    concatenated, deeper ones block-diagonal or stacked), for batch-1 inference.
 
-    The flat policy's actor and critic are two 64x64 MLPs on the same observation; at batch 1 each numpy call
-    costs ~1 us of overhead whatever its size, so one pass through [in, 128] -> [128, 128] -> [128, A + 1] costs
-    about half of two passes (and the 128x128 block-diagonal product wastes only ~8k multiply-adds). The fused
-    weights are copies, rebuilt when any parameter changed: a parameter is replaced, gets new storage, or is
-    written in place (its version counter moves: ``load_state_dict``, re-initialization and optimizers do;
+    At batch 1 each numpy call costs ~1 us of overhead whatever its size, so one pass through the fused layers
+    costs about what one network's pass does: the flat policy's actor and critic are two MLPs on the same
+    observation, the composite's primitives, gating and critic three (:class:`Chain`). A deeper layer whose blocks
+    share one shape at least :data:`STACK_MIN_WIDTH` wide is one stacked ``[n, in, out]`` product; otherwise one
+    block-diagonal GEMM (the zero blocks add exact zeros). ``columns``: which columns of the common input each
+    network reads (a slice per network; None: all of them, the default), so networks reading a part of the input
+    (the primitives read the state, the gating and the critic the state and the goal) share the first GEMM.
+
+    The fused weights are copies, rebuilt when any parameter changed: a parameter is replaced, gets new storage,
+    or is written in place (its version counter moves: ``load_state_dict``, re-initialization and optimizers do;
     fused Adam does not as of torch 2.13, so :func:`hatrl.kernels.optim.adam_step` bumps it). The output is
-    ``[B, sum of out dims]``, the MLPs' outputs side by side; it agrees with their ``forward`` to float32
-    rounding (the zero blocks add exact zeros, but the GEMM kernel differs).
+    ``[B, sum of out dims]``, the networks' outputs side by side; it agrees with their ``forward`` to float32
+    rounding (the GEMM kernel differs).
 
-    The MLPs must have the same depth, input size, activation and last-layer activation. ``derive`` computes
-    constants from numpy copies of the extra ``tensors`` (e.g. a state-independent log-std) whenever the cache is
-    rebuilt; :attr:`derived` holds its result."""
+    The networks must have the same depth, activation and activation pattern. ``derive`` computes constants from
+    numpy copies of the extra ``tensors`` (e.g. a state-independent log-std) whenever the cache is rebuilt;
+    :attr:`derived` holds its result."""
 
-    def __init__(self, mlps: Sequence[MLP], tensors: Sequence[Tensor] = (),
-                 derive: Callable[[list[np.ndarray]], Any] | None = None) -> None:
-        self.mlps, self.tensors, self.derive = list(mlps), list(tensors), derive
-        depth = {len(m.layers) for m in self.mlps}
-        if len(depth) != 1 or len({m.act for m in self.mlps}) != 1 or len({m.activate_last for m in self.mlps}) != 1 \
-                or len({m.layers[0].in_features for m in self.mlps}) != 1:
-            raise ValueError("SideBySideNumpy needs MLPs of one depth, input size and activation")
-        self.act = ACTIVATIONS[self.mlps[0].act]
-        self.activate_last = self.mlps[0].activate_last
-        # where each parameter lives (its module's parameter dict and name): a replaced Parameter is seen there
-        self._slots = [(lin._parameters, name) for m in self.mlps for lin in m.layers._modules.values()
-                       for name in ("weight", "bias")]
+    def __init__(self, mlps: Sequence[MLP | Chain], tensors: Sequence[Tensor] = (),
+                 derive: Callable[[list[np.ndarray]], Any] | None = None,
+                 columns: Sequence[slice | None] | None = None) -> None:
+        chains = [m if isinstance(m, Chain) else Chain(m) for m in mlps]
+        self.mlps, self.chains, self.tensors, self.derive = list(mlps), chains, list(tensors), derive
+        acts = {c.act for c in chains if any(c.activate)}
+        if len({len(c.activate) for c in chains}) != 1 or len({tuple(c.activate) for c in chains}) != 1 \
+                or len(acts) > 1:
+            raise ValueError("SideBySideNumpy needs networks of one depth, input size and activation")
+        self.columns = list(columns) if columns is not None else [None] * len(chains)
+        if len(self.columns) != len(chains):
+            raise ValueError(f"columns: one per network ({len(chains)}), got {len(self.columns)}")
+        widths = {c.arrays()[0][0].shape[0] for c, col in zip(chains, self.columns, strict=True) if col is None}
+        if len(widths) > 1:
+            raise ValueError("SideBySideNumpy needs networks of one depth, input size and activation")
+        self.act = ACTIVATIONS[acts.pop()] if acts else None
+        self.activate = chains[0].activate
+        self._slots = [(d, name) for c in chains for d, name, _ in c.slots]
         self._cached: list[Tensor] = []
         self._versions: list[int] = []
         self._ptr = 0
-        self._plan: list[tuple[np.ndarray, np.ndarray]] = []
+        self._plan: list[tuple[bool, np.ndarray, np.ndarray]] = []
         self.derived: Any = None
 
     def _valid(self) -> bool:
@@ -215,19 +274,30 @@ class SideBySideNumpy:
         return [q._version for q in cached] == self._versions
 
     def _rebuild(self) -> None:
+        layers = [c.arrays() for c in self.chains]
         plan = []
-        for layer in range(len(self.mlps[0].layers)):
-            ws = [m.layers[layer].weight.detach().numpy() for m in self.mlps]  # [out_i, in_i]
-            bs = [m.layers[layer].bias.detach().numpy() for m in self.mlps]
+        for layer in range(len(self.activate)):
+            blocks = [arrs[layer] for arrs in layers]
+            bias = np.concatenate([b for _, b in blocks]).astype(np.float32)
             if layer == 0:
-                w_t = np.ascontiguousarray(np.concatenate(ws, axis=0).T)
+                n_in = max((w.shape[0] if col is None else col.stop) for (w, _), col in zip(blocks, self.columns,
+                                                                                            strict=True))
+                w_t = np.zeros((n_in, sum(w.shape[1] for w, _ in blocks)), np.float32)
+                c = 0
+                for (w, _), col in zip(blocks, self.columns, strict=True):
+                    w_t[slice(0, w.shape[0]) if col is None else col, c:c + w.shape[1]] = w
+                    c += w.shape[1]
+                plan.append((False, w_t, bias))
+            elif len({w.shape for w, _ in blocks}) == 1 and min(blocks[0][0].shape) >= STACK_MIN_WIDTH:
+                stacked = np.ascontiguousarray(np.stack([w for w, _ in blocks]))
+                plan.append((True, stacked, bias.reshape(len(blocks), 1, -1)))
             else:
-                w_t = np.zeros((sum(w.shape[1] for w in ws), sum(w.shape[0] for w in ws)), np.float32)
+                w_t = np.zeros((sum(w.shape[0] for w, _ in blocks), sum(w.shape[1] for w, _ in blocks)), np.float32)
                 r = c = 0
-                for w in ws:
-                    w_t[r:r + w.shape[1], c:c + w.shape[0]] = w.T
-                    r, c = r + w.shape[1], c + w.shape[0]
-            plan.append((w_t, np.concatenate(bs).astype(np.float32)))
+                for w, _ in blocks:
+                    w_t[r:r + w.shape[0], c:c + w.shape[1]] = w
+                    r, c = r + w.shape[0], c + w.shape[1]
+                plan.append((False, w_t, bias))
         self._plan = plan
         self.derived = self.derive([t.detach().numpy().copy() for t in self.tensors]) if self.derive else None
         self._cached = [d[name] for d, name in self._slots] + self.tensors
@@ -237,11 +307,21 @@ class SideBySideNumpy:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         if not self._valid():
             self._rebuild()
-        act, plan = self.act, self._plan
-        last = len(plan) - 1
-        for i, (w_t, b) in enumerate(plan):
-            x = x @ w_t
-            x += b
-            if i < last or self.activate_last:
+        act, activate = self.act, self.activate
+        b = x.shape[0]
+        stacked_layout = False  # x is [n, B, in] (between stacked layers) rather than [B, n * in]
+        for i, (stacked, w, bias) in enumerate(self._plan):
+            if stacked:
+                if not stacked_layout:
+                    x = x.reshape(b, w.shape[0], w.shape[1]).transpose(1, 0, 2)
+                x = x @ w
+                stacked_layout = True
+            else:
+                if stacked_layout:
+                    x = x.transpose(1, 0, 2).reshape(b, -1)
+                x = x @ w
+                stacked_layout = False
+            x += bias
+            if activate[i]:
                 x = act(x)
-        return x
+        return x.transpose(1, 0, 2).reshape(b, -1) if stacked_layout else x
