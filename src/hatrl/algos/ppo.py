@@ -188,6 +188,8 @@ class PPO:
         frozen = self.frozen_obs_keys()
         extras: dict[str, Tensor] = {}
         states: dict[str, Tensor] = {}
+        # numpy views of those torch buffers, written at every step (a torch __setitem__ costs a few us more)
+        views: dict[tuple[str, str], np.ndarray] = {}
         policy = self.policy
         for t in range(T):
             if isinstance(obs_buf, dict):
@@ -196,10 +198,16 @@ class PPO:
             else:
                 obs_buf[t] = self.obs
             for k, v in self.state.items():  # the state the action was taken in (evaluate needs it)
-                rollout_buffer(states, k, T, v)[t] = v
+                view = views.get(("state", k))
+                if view is None:
+                    view = views["state", k] = rollout_buffer(states, k, T, v).numpy()
+                view[t] = v.numpy()
             step = self._act(self.obs)
             for k, v in step.extras.items():
-                rollout_buffer(extras, k, T, v)[t] = v
+                view = views.get(("extra", k))
+                if view is None:
+                    view = views["extra", k] = rollout_buffer(extras, k, T, v).numpy()
+                view[t] = v.numpy()
             a = step.actions.numpy()
             actions[t], log_probs[t], values[t] = a, step.log_prob.numpy(), step.value.numpy()
             # np.minimum(np.maximum(...)): np.clip's result, without its Python wrapper (~3 us at batch 1)
