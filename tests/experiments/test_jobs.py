@@ -494,25 +494,44 @@ def test_only_seeds_out_of_range_or_not_numbers_is_one_clear_error(tmp_path, cap
     assert "(seeds 2)" in out and "hat/300k/seed2" in out and "seed0" not in out and "seed1" not in out
 
 
-def test_fields_added_since_a_manifest_was_written_leave_unchanged_arms_fingerprints_as_they_were():
-    """The arms of the ant comparison whose runs have not changed since the frozen 4-seed manifest was written
-    (Scratch, Option-Critic, MLSH: results/standard-pretraining-ppo) plan today with the fingerprints it recorded,
-    so a sweep over other methods keeps them in results/standard's manifest. A config field added without an
-    entry in jobs.LATER_FIELDS (its value that changes nothing) fails here; the arms whose settings really changed
-    (HAT, MCP, Finetune: the tuned transfer settings) must not match."""
+# The arms of every committed manifest that plan today with the fingerprint they recorded. The others changed
+# settings since (the tuned transfer settings: HAT, MCP, Finetune and hat-keep of the demo and of the 4-seed
+# comparison at the pretraining's PPO), and must not match.
+COMMITTED_FINGERPRINTS = {
+    "results/demo/experiments/demo.json": {"Scratch"},
+    "results/standard/experiments/comparison.json": {"HAT", "MCP", "Finetune", "Scratch", "Option-Critic", "MLSH",
+                                                     "HAT, source gating", "Finetune, the pretraining's PPO"},
+    "results/standard-pretraining-ppo/experiments/comparison.json": {"Scratch", "Option-Critic", "MLSH"},
+}
+
+
+def test_every_committed_manifest_plans_today_with_the_fingerprints_its_unchanged_arms_recorded():
+    """Every committed manifest that records fingerprints (``results/*/experiments/*.json``), planned today at its
+    scale: exactly the arms whose runs have not changed since it was written keep their fingerprints (and so their
+    job ids, which the fingerprint hashes), so a sweep over other methods keeps them in the manifest. A config field
+    added without an entry in jobs.LATER_FIELDS (its value that changes nothing), or one removed without an entry
+    in jobs.REMOVED_FIELDS (the value every run recorded), fails here."""
     import json
     from pathlib import Path
 
+    from hatrl.demo import DEMO_EXPERIMENT, demo_scale
     from hatrl.experiments.jobs import fingerprint_of
     from hatrl.experiments.suite import fingerprints
 
-    frozen = Path(__file__).resolve().parents[2] / "results/standard-pretraining-ppo/experiments/comparison.json"
-    old = {s["label"]: s for s in json.loads(frozen.read_text())["series"]}
-    now = {k[1]: v for k, v in fingerprints([EXPERIMENTS["comparison"]], get_scale("standard"))["comparison"].items()
-           if k[0] == "TransAntContinuousGoal"}
-    same = {label: fingerprint_of(now[label], list(old[label]["seeds"])) == old[label]["fingerprint"] for label in old}
-    assert same == {"Scratch": True, "Option-Critic": True, "MLSH": True, "HAT": False, "MCP": False,
-                    "Finetune": False, "HAT, source gating": False}, same
+    root = Path(__file__).resolve().parents[2]
+    found = {}
+    for f in sorted(root.glob("results/*/experiments/*.json")):
+        m = json.loads(f.read_text())
+        if not any("fingerprint" in s for s in m["series"]):
+            continue  # written before arms recorded one (results/quick): merged by scale, not by fingerprint
+        demo = m["experiment"] == DEMO_EXPERIMENT.name
+        exp = DEMO_EXPERIMENT if demo else EXPERIMENTS[m["experiment"]]
+        now = fingerprints([exp], demo_scale() if demo else get_scale(m["scale"]["name"]), f.parents[1])[exp.name]
+        found[str(f.relative_to(root))] = {
+            s["label"] for s in m["series"]
+            if (s["panel"], s["label"], s["x"]) in now and fingerprint_of(now[s["panel"], s["label"], s["x"]],
+                                                                          list(s["seeds"])) == s["fingerprint"]}
+    assert found == COMMITTED_FINGERPRINTS
 
 
 def test_finetune_base_runs_finetune_with_the_pretrainings_ppo_as_the_runs_made_before_the_transfer_settings():

@@ -365,7 +365,7 @@ run before the field existed keeps its fingerprint, and a sweep over other metho
 (without this, adding ``preset`` to TrainConfig dropped Scratch, Option-Critic and MLSH from results/standard's
 manifest). A new field of TrainConfig or PPOConfig, or a new method kwarg the specs pass, that changes nothing at
 its default belongs here: tests/experiments/test_jobs.py checks the arms whose runs did not change against the
-fingerprints committed in results/standard-pretraining-ppo."""
+fingerprints of every committed manifest."""
 
 
 def _without_later_fields(config: dict[str, Any] | None) -> dict[str, Any] | None:
