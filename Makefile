@@ -54,7 +54,7 @@ lock:
 
 # ruff, and the import contracts (the layers; pyproject.toml's [tool.importlinter]).
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks tools
 	$(BIN)/lint-imports
 
 bench: $(STAMP)
