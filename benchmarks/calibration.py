@@ -83,10 +83,6 @@ def _norm_g1(task: str = ANT, hat_method: dict | None = None, ppo: dict | None =
 CANDIDATE_KL_MAX = 2.0
 """DR's bound of every HAT candidate that does not name its own: the library default when they were defined (it is
 10 since findings item 11), so that each candidate means what its runs were made with."""
-CANDIDATE_DR_STD_GRAD = True
-"""Whether DR's gradient reaches the stds, for every HAT candidate that does not name its own: the library default
-when they were defined (findings item 21 measured the alternative), so that each candidate means what its runs were
-made with whatever HAT's default becomes."""
 
 _W2D_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 5.05e-5, "n_epochs": 20, "gamma": 0.99, "gae_lambda": 0.95,
             "clip_coef": 0.1, "max_grad_norm": 1.0, "vf_coef": 0.872, "ent_coef": 5.85e-4}
@@ -109,10 +105,12 @@ calibrated composite (parameter stds, rescaled gates at gain 1)."""
 
 # Removed from the registry: the candidates that set a composite option the library no longer has (the gates'
 # gradient through the composite's mean only, the log-stds' through its std only, a gating temperature: removed
-# after these measurements, docs/decisions/composite-options.md), which can no longer run. Their results stay in
+# after these measurements, docs/decisions/composite-options.md; DR's gradient through the primitives' means only,
+# removed likewise, docs/decisions/hat-regularizers.md), which can no longer run. Their results stay in
 # benchmarks/results/calibration.md: ant-zoo-hat-meangrad, ant-zoo-hat-meangrad-k4, ant-zoo-hat-norm-k4,
 # ant-zoo-hat-norm-g1-k4, ant-zoo-hat-meangrad-k4-nodr, ant-zoo-hat-meangrad-k4-lr6e5, walker-w2d-sb3pol-ramp-lsstd,
-# cheetah-zoo-hat-norm-g1-k4, ant-zoo-hat-norm-g1-kl10-lsstd, ant-zoo-hat-norm-g1-t025.
+# cheetah-zoo-hat-norm-g1-k4, ant-zoo-hat-norm-g1-kl10-lsstd, ant-zoo-hat-norm-g1-t025, walker-w2d-sb3pol-ramp-drmean,
+# ant-zoo-hat-norm-g1-kl10-drmean, cheetah-zoo-hat-norm-g1-kl10-drmean.
 CANDIDATES: dict[str, dict] = {
     "ant-v5costs": {"task": ANT, "env_kwargs": {}},
     "ant-pybullet": {"task": ANT, "env_kwargs": {"ctrl_cost_weight": 0.05, "healthy_z_range": [0.2, 10.0]}},
@@ -260,13 +258,6 @@ CANDIDATES: dict[str, dict] = {
                                        "hat": {**_SB3_COMPOSITE, "n_primitives": 1,
                                                "log_std_init": round(-math.log(2.0) / 2, 3)},
                                        "hat_method": {"alpha": 0.0, "beta": 0.0}},
-    # HAT there with DR's gradient on the means only (dr_std_grad false): at the walker's initial noise (primitive
-    # std 2, composite 1) the composite's noise stays high (std ~0.72 per dimension at 1M, the flat policy's 0.27)
-    # while DR sits at its bound; past the bound DR's reflection raises the stds. Does the composite sharpen, and
-    # learn the slopes sooner, when DR must buy its diversity with the means alone?
-    "walker-w2d-sb3pol-ramp-drmean": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_ramp": 10.0},
-                                      "ppo": _W2D_PPO, "flat": _SB3_POLICY, "hat_ppo": {"kernels": "numpy"},
-                                      "hat": _SB3_COMPOSITE, "hat_method": {"kl_max": 10.0, "dr_std_grad": False}},
     "walker-w2d-sb3pol-s10": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_range_deg": [-10.0, 10.0]},
                               "ppo": _W2D_PPO, "flat": _SB3_POLICY},
     "walker-w2d-sb3pol-flat": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {"slope_range_deg": [0.0, 0.0]},
@@ -299,12 +290,6 @@ CANDIDATES: dict[str, dict] = {
     "cheetah-zoo-hat-norm-g1-kl10-a001": _norm_g1(CHEETAH, {"kl_max": 10.0, "alpha": 0.001}),
     "ant-zoo-hat-norm-g1-nodr": _norm_g1(ANT, {"alpha": 0.0, "beta": 0.0}),
     "ant-zoo-hat-norm-g1-kl10": _norm_g1(ANT, {"kl_max": 10.0}),
-    # DR's gradient on the means only (walker-w2d-sb3pol-ramp-drmean's question on the ant: at 2M the standard
-    # scale's HAT composite is 1.4x as noisy as the flat policy and MCP's, calibration_noise.md)
-    "ant-zoo-hat-norm-g1-kl10-drmean": _norm_g1(ANT, {"kl_max": 10.0, "dr_std_grad": False}),
-    # the same on the cheetah (ant-zoo-hat-norm-g1-kl10-drmean's first two seeds reached 110% of the flat policy at
-    # 1M, findings item 21); with the ant's third seed it decided against it as HAT's default (item 22)
-    "cheetah-zoo-hat-norm-g1-kl10-drmean": _norm_g1(CHEETAH, {"kl_max": 10.0, "dr_std_grad": False}),
     # the cheetah's better DR weight at bound 10 (findings item 14) on the ant, before it can be HAT's default
     "ant-zoo-hat-norm-g1-kl10-a001": _norm_g1(ANT, {"kl_max": 10.0, "alpha": 0.001}),
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
@@ -354,9 +339,8 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
     rollout = int(c.get("ppo", {}).get("n_steps", 2048)) * int(c.get("train", {}).get("n_envs", 1))
     every = max(1, eval_every * 2048 // rollout)
     if preset != "flat":
-        # the candidates were defined when DR's default bound was 2 nats and its gradient reached the stds: they
-        # keep both unless they name theirs
-        kwargs = {"kl_max": CANDIDATE_KL_MAX, "dr_std_grad": CANDIDATE_DR_STD_GRAD, **c.get("hat_method", {})}
+        # the candidates were defined when DR's default bound was 2 nats: they keep it unless they name theirs
+        kwargs = {"kl_max": CANDIDATE_KL_MAX, **c.get("hat_method", {})}
         ppo += ["--method-kwargs", json.dumps(kwargs)]
     cmd = [sys.executable, "-m", "hatrl.cli", "train", "--task", c["task"], "--method", m, "--steps", str(steps),
            "--seed", str(seed), "--env-kwargs", json.dumps(c["env_kwargs"]), "--policy-kwargs", json.dumps(policy),

@@ -107,9 +107,9 @@ def test_a_candidate_keeps_the_regularizer_settings_of_its_time(calibration, tmp
         cmd = calibration.train_cmd(cand, "hat", 0, 2048, 1, tmp_path / "r")
         return json.loads(cmd[cmd.index("--method-kwargs") + 1])
 
-    assert method_kwargs("ant-zoo-hat-norm-g1") == {"kl_max": 2.0, "dr_std_grad": True}
-    assert method_kwargs("ant-zoo-hat-norm-g1-kl10") == {"kl_max": 10.0, "dr_std_grad": True}
-    assert method_kwargs("ant-zoo-hat-norm-g1-kl10-drmean") == {"kl_max": 10.0, "dr_std_grad": False}
+    assert method_kwargs("ant-zoo-hat-norm-g1") == {"kl_max": 2.0}
+    assert method_kwargs("ant-zoo-hat-norm-g1-kl10") == {"kl_max": 10.0}
+    assert method_kwargs("ant-zoo-hat-norm-g1-kl10-a001") == {"kl_max": 10.0, "alpha": 0.001}
     flat = calibration.train_cmd("ant-zoo-hat-norm-g1", "flat", 0, 2048, 1, tmp_path / "r")
     assert "--method-kwargs" not in flat
 

@@ -175,8 +175,7 @@ def test_ppo_loss_grads_clipped_ratio_has_no_policy_gradient() -> None:
 
 
 @pytest.mark.parametrize("kl_max", [2.0, 0.3, None])
-@pytest.mark.parametrize("std_grad", [True, False])
-def test_diversity_and_utilization_grads_match_autograd(kl_max: float | None, std_grad: bool) -> None:
+def test_diversity_and_utilization_grads_match_autograd(kl_max: float | None) -> None:
     g = torch.Generator().manual_seed(0)
     b, k, a = 6, 4, 3
     mu = (torch.randn(b, k, a, generator=g) * 0.8).requires_grad_(True)
@@ -185,11 +184,10 @@ def test_diversity_and_utilization_grads_match_autograd(kl_max: float | None, st
     for mode in ("softmax", "normalized"):
         for t in (mu, log_std, w):
             t.grad = None
-        loss, metrics = hat_regularizer_loss(mu, log_std, w, alpha=1.0, beta=1.0, kl_max=kl_max, ur_mode=mode,
-                                             dr_std_grad=std_grad)
+        loss, metrics = hat_regularizer_loss(mu, log_std, w, alpha=1.0, beta=1.0, kl_max=kl_max, ur_mode=mode)
         loss.backward()
         flat = lambda x: x.detach().numpy().transpose(1, 2, 0).reshape(k, a * b)  # noqa: E731  [k, A * B]
-        dr, raw, above, g_m, g_l = diversity_grads(flat(mu), flat(log_std), kl_max, b, std_grad=std_grad)
+        dr, raw, above, g_m, g_l = diversity_grads(flat(mu), flat(log_std), kl_max, b)
         ur, d_w = utilization_grads(w.detach().numpy(), mode)
         assert dr == pytest.approx(float(metrics["hat/dr"]), rel=1e-5)
         assert raw == pytest.approx(float(metrics["hat/pairwise_kl"]), rel=1e-5)
@@ -197,10 +195,7 @@ def test_diversity_and_utilization_grads_match_autograd(kl_max: float | None, st
         assert ur == pytest.approx(float(metrics["hat/ur"]), rel=1e-6)
         # the loss is -DR - UR
         np.testing.assert_allclose(-g_m, flat(mu.grad), rtol=1e-4, atol=1e-6)
-        if std_grad:
-            np.testing.assert_allclose(-g_l, flat(log_std.grad), rtol=1e-4, atol=1e-6)
-        else:
-            assert g_l is None
+        np.testing.assert_allclose(-g_l, flat(log_std.grad), rtol=1e-4, atol=1e-6)
         np.testing.assert_allclose(-d_w, w.grad.numpy(), rtol=1e-4, atol=1e-7)
     assert 0.0 < above < 1.0 or kl_max != 0.3  # the small bound has terms on both sides
 
@@ -333,7 +328,7 @@ def _compare_grads(pol, kern, obs, actions, trainable, kw) -> None:
 
 @pytest.mark.parametrize("case", list(MCP_CASES))
 @pytest.mark.parametrize("reg", [dict(alpha=0.5, beta=0.3), dict(alpha=0.0, beta=0.0),
-                                 dict(alpha=0.5, beta=0.3, kl_max=None, ur_mode="normalized", dr_std_grad=False)])
+                                 dict(alpha=0.5, beta=0.3, kl_max=None, ur_mode="normalized")])
 def test_composite_loss_grads_match_autograd(case: str, reg: dict) -> None:
     pol = _mcp(**MCP_CASES[case], **reg)
     kern = kernels_for(pol, "numpy")

@@ -55,7 +55,7 @@ def _reference_loss(engine, obs, mb):
 def test_the_settings_are_hats_pretraining_at_the_standard_preset(engine_and_batch):
     pol = engine_and_batch[0].policy
     assert (pol.alpha, pol.beta, pol.kl_max) == (0.01, 0.01, 10.0) and pol.gating_normalized
-    assert pol.composite_log_std_max is not None and pol.ur_mode == "softmax" and pol.dr_std_grad
+    assert pol.composite_log_std_max is not None and pol.ur_mode == "softmax"
 
 
 def test_the_reference_loss_and_its_gradient_equal_the_engines_on_both_paths(engine_and_batch):

@@ -109,6 +109,32 @@ def test_a_removed_option_is_rejected_with_where_its_measurements_are(name: str,
             get_method(method).make_policy(*spaces(), {**SMALL, name: value}, {})
 
 
+@pytest.mark.parametrize("value", [True, False])
+def test_dr_std_grad_was_removed_and_naming_it_is_one_error_that_says_how_to_fix_it(tmp_path, capsys, value):
+    """DR's gradient always reaches the primitives' means and stds now (what ``dr_std_grad=true`` did; ``false``
+    measured no better): HAT's ``--method-kwargs`` or ``--policy-kwargs`` naming it, at either value, get one error
+    that says so, where the measurements are and how to fix the config; nothing is written."""
+    from hatrl.cli import main
+    from hatrl.errors import ConfigError
+    from hatrl.methods import get_method
+
+    fix = r"hat-regularizers\.md\)\. Delete it from the config; .*tools/restamp_removed_options\.py RUN_DIR"
+    with pytest.raises(ConfigError, match=rf"^--method-kwargs of the HAT method: dr_std_grad: removed \(hatrl always "
+                                          rf"computes DR's gradient on the primitives' means and stds .*, what "
+                                          rf"dr_std_grad=true did; .*{fix}"):
+        get_method("hat").resolve_kwargs({"alpha": 0.1, "dr_std_grad": value})
+    with pytest.raises(ConfigError, match=rf"bad --policy-kwargs .*dr_std_grad: removed .*{fix}"):
+        get_method("hat").make_policy(*spaces(), {**SMALL, "dr_std_grad": value}, {})
+    out = tmp_path / "r"
+    assert main(["train", "--task", "hatrl_test/DictCounter-v0", "--method", "hat", "--steps", "64", "--n-steps",
+                 "64", "--out", str(out), "--method-kwargs", f'{{"dr_std_grad": {str(value).lower()}}}']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "dr_std_grad: removed" in err[0] and "restamp_removed_options.py" in err[0], err
+    assert not out.exists()
+    with pytest.raises(ConfigError, match="unknown"):  # MCP's pretraining never took it
+        get_method("mcp").resolve_kwargs({"dr_std_grad": True})
+
+
 @pytest.mark.parametrize("state_dependent_std", [True, False])
 def test_log_prob_and_entropy_match_a_normal_reference(state_dependent_std: bool) -> None:
     p = make(state_dependent_std=state_dependent_std, log_std_init=-0.7)

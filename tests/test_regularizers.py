@@ -101,28 +101,6 @@ def test_fused_batch_dr_matches_autograd_on_the_reference(layout: str) -> None:
     assert per_state.mean().item() == pytest.approx(ref_dr.item(), rel=1e-10)
 
 
-def test_dr_through_the_means_only_leaves_the_stds_alone() -> None:
-    """``std_grad=False``: the same value, no gradient on the log-stds, and on the means exactly the gradient of
-    the reference KL with the stds held constant."""
-    torch.manual_seed(5)
-    B, k, A = 6, 4, 3
-    mu = (1.5 * torch.randn(B, k, A, dtype=torch.float64)).requires_grad_()
-    log_std = (0.7 * torch.randn(B, k, A, dtype=torch.float64)).requires_grad_()
-    kl_max = 1.0
-    loss, m = diversity_loss(mu, log_std, alpha=0.3, kl_max=kl_max, std_grad=False)
-    both, _ = diversity_loss(mu, log_std, alpha=0.3, kl_max=kl_max)
-    assert loss.item() == both.item()
-    g_mu, g_ls = torch.autograd.grad(loss, [mu, log_std], allow_unused=True)
-    assert g_ls is None or torch.count_nonzero(g_ls) == 0
-    terms = torch_pairwise_kl_per_dim(mu, log_std.detach())
-    ref_dr = torch.stack([torch.where(v <= kl_max, v, 2 * kl_max - v).sum(-1) for v in terms.values()]).mean()
-    (ref,) = torch.autograd.grad(-0.3 * ref_dr, [mu])
-    torch.testing.assert_close(g_mu, ref, rtol=1e-10, atol=1e-12)
-    assert torch.count_nonzero(g_mu) > 0
-    with pytest.raises(ConfigError, match="dr_std_grad"):
-        diversity_loss(mu, log_std, alpha=0.3, std_grad="no")  # type: ignore[arg-type]
-
-
 def test_utilization_by_hand() -> None:
     w = torch.tensor([[0.2, 0.9, 0.5], [0.5, 0.5, 0.5]])
     ents = []
@@ -185,8 +163,7 @@ def test_the_coefficients_are_the_callers_and_the_settings_defaults_defined_once
     with pytest.raises(TypeError, match="alpha"):
         hat_regularizer_loss(torch.zeros(2, 3, 1), torch.zeros(2, 3, 1), torch.rand(2, 3), beta=0.1)
     params = inspect.signature(CompositeConfig).parameters
-    for name, const in (("kl_max", reg.DEFAULT_KL_MAX), ("ur_mode", reg.DEFAULT_UR_MODE),
-                        ("dr_std_grad", reg.DEFAULT_DR_STD_GRAD)):
+    for name, const in (("kl_max", reg.DEFAULT_KL_MAX), ("ur_mode", reg.DEFAULT_UR_MODE)):
         assert params[name].default == const == HAT_PRETRAIN_KWARGS[name], name
     assert params["alpha"].default == params["beta"].default == 0.0  # off: MCP's objective
     with pytest.raises(ConfigError, match="ur_mode"):

@@ -131,3 +131,46 @@ def test_a_run_that_a_training_holds_is_refused(tool, tmp_path, capsys):
         assert tool.main([str(tmp_path / "tree")]) == 1
     assert "running training" in capsys.readouterr().err
     assert _snapshot(files) == before
+
+
+POLICY = {"n_primitives": 3, "primitive_trunk": [16], "primitive_branch": [16], "gating_state_hidden": [16],
+          "gating_goal_hidden": [8], "gating_hidden": [16], "critic_hidden": [16]}
+
+
+def test_a_run_made_before_the_removal_is_refused_until_restamped_and_then_resumes_bit_identically(tool, tmp_path):
+    """A HAT run whose config records ``dr_std_grad: true`` (as every HAT pretraining made before the removal does):
+    reading, evaluating or resuming it is one error naming the re-stamp; re-stamped, it reads as a run made today
+    and resumes bit-identically with one that never recorded it."""
+    import shutil
+
+    import torch
+    from conftest import tiny_config
+
+    from hatrl.errors import RunDirError
+    from hatrl.evaluation import evaluate
+    from hatrl.runs import CHECKPOINT, read_config
+    from hatrl.train import train
+
+    def cfg(updates: int):
+        return tiny_config("hatrl_test/DictCounter-v0", method="hat", total_steps=64 * updates, policy_kwargs=POLICY,
+                           method_kwargs={"alpha": 0.5, "beta": 0.1})
+
+    new = train(cfg(2), tmp_path / "new", progress=False)
+    old = tmp_path / "old"
+    shutil.copytree(new, old)
+    meta = json.loads((old / "config.json").read_text())
+    meta["config"]["method_kwargs"]["dr_std_grad"] = True
+    (old / "config.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
+    refused = r"old/config.json records an option hatrl no longer has: dr_std_grad: removed .*restamp_removed_options"
+    for attempt in (lambda: read_config(old), lambda: evaluate(old, episodes=1),
+                    lambda: train(cfg(4), old, resume=True, progress=False)):
+        with pytest.raises(RunDirError, match=refused):
+            attempt()
+    assert json.loads((old / "config.json").read_text()) == meta  # refused before anything was written
+
+    assert tool.main([str(old)]) == 0
+    assert read_config(old) == read_config(new)
+    for run in (new, old):
+        train(cfg(4), run, resume=True, progress=False)
+    a, b = (torch.load(r / CHECKPOINT, weights_only=False)["engine"]["policy"] for r in (new, old))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

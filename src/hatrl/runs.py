@@ -410,7 +410,8 @@ def discard_unstarted(path: Path, remove_dir: bool = False) -> bool:
 def read_config(path: str | Path) -> TrainConfig:
     """The TrainConfig saved in run directory ``path``, its method kwargs complete: as recorded, and for a run made
     before runs recorded every resolved kwarg, filled with the defaults it was made with
-    (:meth:`hatrl.methods.registry.Method.recorded_kwargs`)."""
+    (:meth:`hatrl.methods.registry.Method.recorded_kwargs`). A RunDirError for a config that names an option hatrl
+    has removed (:data:`hatrl.policies.composite_config.REMOVED_OPTIONS`): its message says how to re-stamp it."""
     f = Path(path) / CONFIG
     if not f.exists():
         raise RunDirError(f"{path} is not a hatrl run directory (no {CONFIG})")
@@ -419,7 +420,13 @@ def read_config(path: str | Path) -> TrainConfig:
     except (json.JSONDecodeError, KeyError, TypeError) as e:
         raise RunDirError(f"{f} is unreadable ({e}); it was not written by hatrl or is damaged") from e
     from hatrl.methods import METHODS
+    from hatrl.policies.composite_config import check_removed_options
 
+    try:  # one error that says what to do, not a difference from every plan or an unknown key
+        check_removed_options(cfg.policy_kwargs)
+        check_removed_options(cfg.method_kwargs, method=cfg.method)
+    except TypeError as e:
+        raise RunDirError(f"{f} records an option hatrl no longer has: {e}") from None
     method = METHODS.get(cfg.method)
     if method is None:  # a method this hatrl does not have: as saved (building it names the problem)
         return cfg

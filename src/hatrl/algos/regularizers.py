@@ -14,14 +14,14 @@ The engine *minimizes*, so the loss returned here is ``-alpha * DR_bounded - bet
 ``KL_a(pi_i‖pi_j)`` (per state, ordered pair ``i != j`` and action dimension ``a``) is **reflected at**
 ``kl_max``: it counts as ``kl_max - |KL - kl_max|``, itself up to the bound and a penalty beyond it, before
 summing over dimensions and averaging over pairs and states. DR never exceeds ``kl_max * A`` per pair; below the
-bound every gradient is the exact KL's. Why a reflection and not a clip or a squash, why per pair and dimension,
-and the measurements behind each default below: ``docs/decisions/hat-regularizers.md``.
+bound every gradient is the exact KL's, through the primitives' means and stds alike. Why a reflection and not a
+clip or a squash, why per pair and dimension, why through the stds too, and the measurements behind each default
+below: ``docs/decisions/hat-regularizers.md``.
 
 Settings. ``alpha`` and ``beta`` have no default here: they are the method's choice (:mod:`hatrl.methods.hat`;
 MCP's pretraining is ``alpha = beta = 0``). The settings of the terms themselves are defined once, here:
-:data:`DEFAULT_KL_MAX` (10 nats per action dimension), :data:`DEFAULT_UR_MODE` (``"softmax"``, the paper's
-definition; ``"normalized"``, the entropy of ``w / sum w``, is the stronger alternative) and
-:data:`DEFAULT_DR_STD_GRAD` (``True``: DR's gradient reaches the means and the stds, as the KL's does).
+:data:`DEFAULT_KL_MAX` (10 nats per action dimension) and :data:`DEFAULT_UR_MODE` (``"softmax"``, the paper's
+definition; ``"normalized"``, the entropy of ``w / sum w``, is the stronger alternative).
 """
 
 from __future__ import annotations
@@ -45,8 +45,6 @@ DEFAULT_KL_MAX = 10.0
 """Nats, per primitive pair and action dimension: where DR is reflected (see the module docstring)."""
 DEFAULT_UR_MODE: URMode = "softmax"
 """UR as the entropy of ``softmax(w)``, the paper's definition (see the module docstring)."""
-DEFAULT_DR_STD_GRAD = True
-"""DR's gradient reaches the primitives' stds too, as the KL's does (see the module docstring)."""
 
 
 def check_coefficients(alpha: float, beta: float, kl_max: float | None) -> None:
@@ -60,21 +58,15 @@ def check_coefficients(alpha: float, beta: float, kl_max: float | None) -> None:
         raise ConfigError(f"kl_max must be a number > 0 nats (or None for the unbounded KL), got {kl_max!r}")
 
 
-def check_settings(*, alpha: float, beta: float, kl_max: float | None, ur_mode: str, dr_std_grad: bool) -> None:
-    """:func:`check_coefficients`, and ``ur_mode`` and ``dr_std_grad``: a ConfigError that says what is allowed."""
+def check_settings(*, alpha: float, beta: float, kl_max: float | None, ur_mode: str) -> None:
+    """:func:`check_coefficients`, and ``ur_mode``: a ConfigError that says what is allowed."""
     check_coefficients(alpha, beta, kl_max)
     _check_ur_mode(ur_mode)
-    _check_std_grad(dr_std_grad)
 
 
 def _check_ur_mode(mode: object) -> None:
     if mode not in ("softmax", "normalized"):
         raise ConfigError(f"ur_mode must be 'softmax' or 'normalized', got {mode!r}")
-
-
-def _check_std_grad(std_grad: object) -> None:
-    if not isinstance(std_grad, bool):
-        raise ConfigError(f"dr_std_grad must be true or false, got {std_grad!r}")
 
 
 def _finite_number(v: object) -> bool:
@@ -185,28 +177,23 @@ class _BatchDR(torch.autograd.Function):
         c = g_dr / ctx.norm
         r = s * d
         g_m = (r * u.unsqueeze(0)).sum(1) - u * r.sum(0)
-        if not ctx.needs_input_grad[1]:  # DR through the means only (``std_grad=False``)
+        if not ctx.needs_input_grad[1]:  # log-stds that need no gradient (held constant by the caller)
             return g_m * c, None, None, None
         g_l = v * (s * u.unsqueeze(0)).sum(1) - s.sum(1) + s.sum(0) - 2.0 * (s * q).sum(0)
         return g_m * c, g_l * c, None, None
 
 
-def diversity_loss(mu: Tensor, log_std: Tensor, *, alpha: float, kl_max: float | None = DEFAULT_KL_MAX,
-                   std_grad: bool = DEFAULT_DR_STD_GRAD) -> tuple[Tensor, dict[str, Tensor]]:
+def diversity_loss(mu: Tensor, log_std: Tensor, *, alpha: float, kl_max: float | None = DEFAULT_KL_MAX
+                   ) -> tuple[Tensor, dict[str, Tensor]]:
     """``-alpha * DR_bounded`` (scalar) and detached metrics; see the module docstring for the bound.
 
     ``mu``, ``log_std``: ``[B, k, A]``. With ``alpha == 0`` the loss is a constant 0 (no graph is built) and
-    the metrics are still computed, so MCP pretraining logs the same diagnostics. ``std_grad=False``: DR's
-    gradient reaches the means only (the stds count in the KL's value as constants), so that diversity is
-    bought by distinct means and never by distinct stds (see the module docstring).
+    the metrics are still computed, so MCP pretraining logs the same diagnostics.
 
     Metrics: ``hat/pairwise_kl`` (unbounded mean pairwise KL), ``hat/dr`` (bounded), ``hat/dr_above_bound``
     (fraction of per-dimension terms past ``kl_max``), ``hat/dr_loss``.
     """
     check_coefficients(alpha, 0.0, kl_max)
-    _check_std_grad(std_grad)
-    if not std_grad:
-        log_std = log_std.detach()
     with torch.set_grad_enabled(torch.is_grad_enabled() and alpha > 0):
         dr, raw, above = _diversity(mu, log_std, kl_max, per_state=False, raw_grad=False)
     loss = -alpha * dr if alpha > 0 else mu.new_zeros(())
@@ -236,14 +223,13 @@ def utilization_loss(w: Tensor, *, beta: float, mode: URMode = DEFAULT_UR_MODE
 
 
 def hat_regularizer_loss(mu: Tensor, log_std: Tensor, w: Tensor, *, alpha: float, beta: float,
-                         kl_max: float | None = DEFAULT_KL_MAX, ur_mode: URMode = DEFAULT_UR_MODE,
-                         dr_std_grad: bool = DEFAULT_DR_STD_GRAD) -> tuple[Tensor, dict[str, Tensor]]:
+                         kl_max: float | None = DEFAULT_KL_MAX, ur_mode: URMode = DEFAULT_UR_MODE
+                         ) -> tuple[Tensor, dict[str, Tensor]]:
     """HAT's pretraining term ``-alpha * DR_bounded - beta * UR`` (scalar) and the metrics of both.
 
     ``mu``, ``log_std``: primitives ``[B, k, A]``; ``w``: gating weights ``[B, k]``. ``alpha = beta = 0``
-    (MCP's own pretraining) returns a constant zero loss with the same metrics. ``dr_std_grad``: see
-    :func:`diversity_loss`'s ``std_grad``.
+    (MCP's own pretraining) returns a constant zero loss with the same metrics.
     """
-    dr_loss, dr_metrics = diversity_loss(mu, log_std, alpha=alpha, kl_max=kl_max, std_grad=dr_std_grad)
+    dr_loss, dr_metrics = diversity_loss(mu, log_std, alpha=alpha, kl_max=kl_max)
     ur_loss, ur_metrics = utilization_loss(w, beta=beta, mode=ur_mode)
     return dr_loss + ur_loss, {**dr_metrics, **ur_metrics}

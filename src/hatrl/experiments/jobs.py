@@ -41,6 +41,7 @@ from hatrl.errors import ConfigError
 from hatrl.experiments.scales import Scale
 from hatrl.experiments.specs import EXPERIMENTS, Arm, Experiment, Rollout, fmt_steps, select_methods
 from hatrl.paper import VARIANT_METHODS, MethodSpec
+from hatrl.policies.composite_config import REMOVED_OPTIONS
 from hatrl.presets import policy_family
 
 
@@ -368,6 +369,27 @@ its default belongs here: tests/experiments/test_jobs.py checks the arms whose r
 fingerprints of every committed manifest."""
 
 
+REMOVED_FIELDS: dict[tuple[str, ...], tuple[str, Any]] = {
+    ("method_kwargs", name): (opt.method_kwarg_of, opt.kept) for name, opt in REMOVED_OPTIONS.items()
+    if opt.method_kwarg_of is not None}
+"""The counterpart of :data:`LATER_FIELDS`: run config fields removed since manifests began to record each arm's
+fingerprint, each with the method whose pretraining configs held it and the value every one of them held (what
+hatrl now always computes; :data:`~hatrl.policies.composite_config.REMOVED_OPTIONS`). :func:`seed_items` puts them
+back into those configs, so an arm whose runs did not change keeps the fingerprint it was recorded with."""
+
+
+def _as_fingerprinted(job: Job) -> dict[str, Any] | None:
+    """``job``'s config as arms' fingerprints have always hashed it: less the :data:`LATER_FIELDS` at their old
+    value, with the :data:`REMOVED_FIELDS` of its method's pretraining (not a transfer: its kwargs are others)."""
+    config = _without_later_fields(job.config)
+    if not isinstance(config, dict) or job.init_from is not None:
+        return config
+    for (section, name), (method, value) in REMOVED_FIELDS.items():
+        if config.get("method") == method and isinstance(config.get(section), dict):
+            config[section] = {**config[section], name: value}  # a copy: the job's own config stays as it is
+    return config
+
+
 def _without_later_fields(config: dict[str, Any] | None) -> dict[str, Any] | None:
     if not isinstance(config, dict):
         return config
@@ -386,11 +408,11 @@ def _without_later_fields(config: dict[str, Any] | None) -> dict[str, Any] | Non
 
 
 def seed_items(graph: JobGraph, ids: dict[str, Any]) -> list[list[Any]]:
-    """What one seed of an arm runs: every job id of it (run, pretraining, rollouts) with its config (less the
-    :data:`LATER_FIELDS` at their old value), source run and rollout parameters, not how it is obtained (a
-    pretraining imported or trained is the same run)."""
+    """What one seed of an arm runs: every job id of it (run, pretraining, rollouts) with its config (as
+    fingerprints hash it: less the :data:`LATER_FIELDS` at their old value, with the :data:`REMOVED_FIELDS`), source
+    run and rollout parameters, not how it is obtained (a pretraining imported or trained is the same run)."""
     jids = sorted({ids["run"], ids.get("pretrain"), *ids.get("rollouts", {}).values()} - {None})
-    return [[jid, _without_later_fields(j.config), j.init_from, j.extends, j.rollout]
+    return [[jid, _as_fingerprinted(j), j.init_from, j.extends, j.rollout]
             for jid in jids for j in (graph.jobs[jid],)]
 
 

@@ -192,7 +192,7 @@ class CompositeKernels(PolicyKernels):
         if k >= 2:
             dr, raw, above, g_m, g_l = diversity_grads(
                 np.ascontiguousarray(mu).reshape(k, -1), np.ascontiguousarray(ls_full).reshape(k, -1),
-                pol.kl_max, b, grad=alpha > 0, std_grad=pol.dr_std_grad)
+                pol.kl_max, b, grad=alpha > 0)
         else:
             dr = raw = above = 0.0
             g_m = g_l = None
@@ -224,10 +224,9 @@ class CompositeKernels(PolicyKernels):
         if train_prim:
             d_mu = p * d_mean
             d_ls = -2.0 * d_log_prec
-            if g_m is not None:
+            if g_m is not None and g_l is not None:  # DR's gradient (none without alpha)
                 d_mu = d_mu - np.float32(alpha) * g_m.reshape(mu.shape)
-                if g_l is not None:
-                    d_ls = d_ls - np.float32(alpha) * g_l.reshape(mu.shape)
+                d_ls = d_ls - np.float32(alpha) * g_l.reshape(mu.shape)
             d_pre = d_ls * (self._half * (1.0 - th * th))
             if pol.state_dependent_std:
                 d_out = np.concatenate([d_mu, d_pre], axis=-1)

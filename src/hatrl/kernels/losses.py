@@ -61,13 +61,12 @@ def ppo_loss_grads(new_log_prob: np.ndarray, old_log_prob: np.ndarray, advantage
 
 
 def diversity_grads(m: np.ndarray, l: np.ndarray, kl_max: float | None, B: int, *,  # noqa: E741
-                    grad: bool = True, std_grad: bool = True
-                    ) -> tuple[float, float, float, np.ndarray | None, np.ndarray | None]:
+                    grad: bool = True) -> tuple[float, float, float, np.ndarray | None, np.ndarray | None]:
     """The batch-mean bounded DR of :func:`hatrl.algos.regularizers.diversity_loss` and its gradient.
 
     ``m``, ``l``: primitive means and log-stds ``[k, N]`` (``N = A * B`` columns, any order); ``kl_max=None``: the
     unbounded KL; ``k >= 2``. Returns ``(dr, raw, above, d dr / d m [k, N], d dr / d l [k, N])``, the gradients None
-    without ``grad`` (and the second without ``std_grad``); see :class:`hatrl.algos.regularizers._BatchDR` for
+    without ``grad``; see :class:`hatrl.algos.regularizers._BatchDR` for
     the formulas (the same ones). The pairwise ``[k, k, N]`` tensors are the cost: ten passes over them."""
     k, n_cols = m.shape
     ii = np.arange(k)
@@ -98,9 +97,7 @@ def diversity_grads(m: np.ndarray, l: np.ndarray, kl_max: float | None, B: int, 
     c = np.float32(1.0 / norm)
     r = s * d
     g_m = (np.einsum("ijn,jn->in", r, u) - u * r.sum(0)) * c
-    g_l = None
-    if std_grad:
-        g_l = (v * np.einsum("ijn,jn->in", s, u) - s.sum(1) + s.sum(0) - 2.0 * np.einsum("ijn,ijn->jn", s, q)) * c
+    g_l = (v * np.einsum("ijn,jn->in", s, u) - s.sum(1) + s.sum(0) - 2.0 * np.einsum("ijn,ijn->jn", s, q)) * c
     return dr / norm, raw / norm, above, g_m, g_l
 
 

@@ -38,8 +38,8 @@ Defaults (the paper's supplementary, which would hold its values, is not public;
 ``docs/decisions/hat-regularizers.md`` for the pretraining, ``docs/decisions/hat-transfer.md`` for the transfer,
 ``docs/decisions/transfer-settings.md`` for the standard preset's transfer settings):
 
-* ``alpha = beta = 0.01`` (:data:`DEFAULT_ALPHA`, :data:`DEFAULT_BETA`); ``kl_max``, ``ur_mode``, ``dr_std_grad``:
-  the regularizers' own defaults (:mod:`hatrl.algos.regularizers`);
+* ``alpha = beta = 0.01`` (:data:`DEFAULT_ALPHA`, :data:`DEFAULT_BETA`); ``kl_max``, ``ur_mode``: the
+  regularizers' own defaults (:mod:`hatrl.algos.regularizers`);
 * ``period = 5`` PPO updates per phase (:data:`DEFAULT_PERIOD`); ``period_unit="step"`` counts minibatch gradient
   steps instead, the paper's wording (the phases then alternate inside each update, on one batch);
 * the gating is re-initialized on transfer (``keep_gating=False``: the paper's re-initialized phi;
@@ -56,7 +56,7 @@ from typing import Any
 
 import gymnasium as gym
 
-from hatrl.algos.regularizers import DEFAULT_DR_STD_GRAD, DEFAULT_KL_MAX, DEFAULT_UR_MODE, check_settings
+from hatrl.algos.regularizers import DEFAULT_KL_MAX, DEFAULT_UR_MODE, check_settings
 from hatrl.algos.schedules import Alternating, Fixed, Schedule
 from hatrl.errors import ConfigError
 from hatrl.methods.registry import Method, keep_state_stats, register_method
@@ -72,7 +72,7 @@ DEFAULT_PERIOD = 5
 """PPO updates per phase of HAT's transfer alternation (see the module docstring)."""
 
 HAT_PRETRAIN_KWARGS = {"alpha": DEFAULT_ALPHA, "beta": DEFAULT_BETA, "kl_max": DEFAULT_KL_MAX,
-                       "ur_mode": DEFAULT_UR_MODE, "dr_std_grad": DEFAULT_DR_STD_GRAD}
+                       "ur_mode": DEFAULT_UR_MODE}
 """``hatrl train --method hat --method-kwargs`` and their defaults."""
 HAT_LEGACY_KWARGS = {"kl_max": 2.0}
 """The pretraining defaults of HAT runs made before run directories recorded every resolved kwarg: DR's bound was
@@ -104,6 +104,15 @@ def _mcp_policy(obs_space: gym.Space, act_space: gym.spaces.Box, policy_kwargs: 
         raise ConfigError(f"bad --policy-kwargs for the MCP/HAT policy: {e}") from e
     except ValueError as e:
         raise ConfigError(f"bad MCP/HAT settings: {e}") from e
+
+
+def _check_removed_kwargs(method_kwargs: dict[str, Any]) -> None:
+    """HAT's regularizer settings that were removed (:data:`~hatrl.policies.composite_config.REMOVED_OPTIONS`):
+    one ConfigError that says so, instead of an unknown key."""
+    try:
+        check_removed_options(method_kwargs, method="hat")
+    except TypeError as e:
+        raise ConfigError(f"--method-kwargs of the HAT method: {e}") from None
 
 
 def _init_from_primitives(policy: Policy, source: dict[str, Any], kwargs: dict[str, Any]) -> None:
@@ -152,6 +161,7 @@ register_method(Method(
     transfer_obs_stats=_obs_stats,
     transfer_from=("hat", "mcp"),
     legacy_kwargs=HAT_LEGACY_KWARGS,
+    check_removed=_check_removed_kwargs,
 ))
 
 register_method(Method(

@@ -48,6 +48,8 @@ class Method:
         transfer_from: the methods whose runs this method can transfer from.
         from_scratch: False for transfer-only methods (``hatrl train`` refuses them; e.g. finetune, which is
             gaussian's transfer).
+        check_removed: ``given kwargs -> None``, a ConfigError for a kwarg the method once took and has removed
+            (what it computes instead, how to fix the config), before an unknown key is reported as such.
 
     :func:`hatrl.train.train` calls the transfer hooks (through :func:`hatrl.transfer.init_transfer`), so the
     Python API and ``hatrl transfer`` do the same.
@@ -64,6 +66,7 @@ class Method:
     transfer_obs_stats: TransferObsStats = keep_state_stats
     transfer_from: tuple[str, ...] = ()
     from_scratch: bool = True
+    check_removed: Callable[[dict[str, Any]], None] | None = None
     legacy_kwargs: dict[str, Any] = field(default_factory=dict)
     """Pretraining kwargs whose default has changed, with the value they had before run directories recorded
     every resolved kwarg (see :meth:`recorded_kwargs`): a run made before then was made with these."""
@@ -71,6 +74,8 @@ class Method:
     def resolve_kwargs(self, given: dict[str, Any], transfer: bool = False) -> dict[str, Any]:
         """``given`` over the defaults of the phase; unknown keys are a ConfigError naming the accepted ones."""
         defaults = self.transfer_kwargs if transfer else self.method_kwargs
+        if self.check_removed is not None:
+            self.check_removed(given)
         unknown = set(given) - set(defaults)
         if unknown:
             cmd = "transfer" if transfer else "train"

@@ -14,15 +14,10 @@ same files).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
-from hatrl.algos.regularizers import (
-    DEFAULT_DR_STD_GRAD,
-    DEFAULT_KL_MAX,
-    DEFAULT_UR_MODE,
-    URMode,
-    check_coefficients,
-)
+from hatrl.algos.regularizers import DEFAULT_KL_MAX, DEFAULT_UR_MODE, URMode, check_coefficients
 from hatrl.config import doc_field
 from hatrl.distributions import COMPOSITE_MAX_LOG_STD
 from hatrl.policies.networks import check_activation, check_hidden
@@ -39,21 +34,49 @@ DEFAULT_SIZES = PRESETS["default"]
 MCP_SIZES = PRESETS["mcp"]
 PRESET_SIZES = tuple(DEFAULT_SIZES)
 """The names of the sizes a preset sets."""
-REMOVED_OPTIONS = ("gating_std_grad", "log_std_mean_grad", "gating_temperature")
-"""Options the composite once had, removed after calibration measured them no better than the exact gradient and
-MCP's gating (what they did and what they measured: ``docs/decisions/composite-options.md``). A run's
-``policy_kwargs`` that name one are rejected with that pointer (:func:`check_removed_options`) rather than as an
-unknown key."""
 
 
-def check_removed_options(kwargs: dict[str, object]) -> None:
-    """Raise a TypeError (what :class:`CompositeConfig` raises for an unknown key) if ``kwargs``, a run's
-    ``policy_kwargs``, name one of :data:`REMOVED_OPTIONS`: that it was removed and where its measurements are."""
-    removed = [name for name in REMOVED_OPTIONS if name in kwargs]
+@dataclass(frozen=True)
+class RemovedOption:
+    """A setting the composite once had, removed after calibration measured its other values no better than what
+    the composite now always computes."""
+
+    kept: object
+    """The value that computed what the composite computes now (the option's default)."""
+    computes: str
+    """What the composite computes now."""
+    page: str
+    """The decision page with what the option did and what it measured."""
+    method_kwarg_of: str | None = None
+    """The method whose ``--method-kwargs`` took it (HAT's regularizer settings reach the composite from there),
+    which recorded it at :attr:`kept` in every pretraining's config; None: a ``policy_kwargs`` key only."""
+
+
+_OPTIONS_PAGE = "docs/decisions/composite-options.md"
+REMOVED_OPTIONS: dict[str, RemovedOption] = {
+    "gating_std_grad": RemovedOption(True, "the exact gradient", _OPTIONS_PAGE),
+    "log_std_mean_grad": RemovedOption(True, "the exact gradient", _OPTIONS_PAGE),
+    "gating_temperature": RemovedOption(1.0, "MCP's gating", _OPTIONS_PAGE),
+    "dr_std_grad": RemovedOption(True, "DR's gradient on the primitives' means and stds (the KL's own)",
+                                 "docs/decisions/hat-regularizers.md", method_kwarg_of="hat"),
+}
+"""Options the composite once had, by name. A run config that names one is rejected with what the composite
+computes instead and where the measurements are (:func:`check_removed_options`) rather than as an unknown key;
+``tools/restamp_removed_options.py`` drops one at its :attr:`~RemovedOption.kept` value from run directories made
+with it."""
+
+
+def check_removed_options(kwargs: dict[str, object], method: str | None = None) -> None:
+    """Raise a TypeError (what :class:`CompositeConfig` raises for an unknown key) if ``kwargs`` name one of
+    :data:`REMOVED_OPTIONS`: that it was removed, what is computed instead, where its measurements are, and how to
+    fix the config. ``kwargs``: a run's ``policy_kwargs`` (every removed option was a field of the composite), or
+    with ``method`` that method's ``method_kwargs`` (the options it took from them)."""
+    removed = [(n, o) for n, o in REMOVED_OPTIONS.items() if n in kwargs and method in (None, o.method_kwarg_of)]
     if removed:
-        raise TypeError(f"{', '.join(removed)}: removed from the composite policy (the exact gradient and MCP's "
-                        f"gating are what it computes; what the option did and what it measured: "
-                        f"docs/decisions/composite-options.md); drop it from the config")
+        raise TypeError("; ".join(f"{n}: removed (hatrl always computes {o.computes}, what {n}={json.dumps(o.kept)} "
+                                  f"did; its other values measured no better: {o.page})" for n, o in removed)
+                        + ". Delete it from the config; a run directory made with it: python "
+                          "tools/restamp_removed_options.py RUN_DIR")
 
 
 @dataclass(frozen=True)
@@ -106,8 +129,6 @@ class CompositeConfig:
         DEFAULT_KL_MAX, "DR's bound per action dimension (nats; ``None``: unbounded), defined in "
                         ":mod:`hatrl.algos.regularizers`")
     ur_mode: URMode = doc_field(DEFAULT_UR_MODE, "UR's measure, defined in :mod:`hatrl.algos.regularizers`")
-    dr_std_grad: bool = doc_field(
-        DEFAULT_DR_STD_GRAD, "whether DR's gradient reaches the stds, defined in :mod:`hatrl.algos.regularizers`")
     state_dependent_std: bool = doc_field(
         True, "whether each primitive's log-std is a function of the state (an output of its branch, as MCP's) or "
               "one parameter per primitive and action dimension (as the flat baseline's)")

@@ -64,7 +64,7 @@ class MCPPolicy(Policy):
             ``CompositeConfig(**policy_kwargs)``.
 
     The settings are kept as plain attributes too (``alpha``, ``n_primitives``, ...; :attr:`config` is what the
-    policy was built with): HAT's ``alpha``, ``beta``, ``kl_max``, ``ur_mode`` and ``dr_std_grad`` are what
+    policy was built with): HAT's ``alpha``, ``beta``, ``kl_max`` and ``ur_mode`` are what
     :meth:`auxiliary_loss` reads, and a schedule may change them between phases.
     """
 
@@ -92,7 +92,6 @@ class MCPPolicy(Policy):
         self.composite_log_std_max = c.composite_log_std_max
         self.activation_name = c.activation
         self.alpha, self.beta, self.kl_max, self.ur_mode = float(c.alpha), float(c.beta), c.kl_max, c.ur_mode
-        self.dr_std_grad = c.dr_std_grad
         self.state_dependent_std = c.state_dependent_std
         self.gating_init_gain = float(c.gating_init_gain)
         self.gating_init_weight = float(c.gating_init_weight)
@@ -247,8 +246,7 @@ class MCPPolicy(Policy):
             raise KeyError(f"auxiliary_loss needs MCPPolicy.evaluate's extras; missing {sorted(missing)}")
         mu, log_std = ev.extras["prim_mean"], ev.extras["prim_log_std"]
         loss, metrics = hat_regularizer_loss(mu, log_std, ev.extras["weights"], alpha=self.alpha, beta=self.beta,
-                                             kl_max=self.kl_max, ur_mode=self.ur_mode,
-                                             dr_std_grad=self.dr_std_grad)
+                                             kl_max=self.kl_max, ur_mode=self.ur_mode)
         with torch.no_grad():  # what a runaway DR would show first: stds at a bound, means leaving the box
             metrics["hat/log_std_min"] = log_std.min()
             metrics["hat/log_std_max"] = log_std.max()
