@@ -82,6 +82,22 @@ def tiny():
     return tiny_config
 
 
+@pytest.fixture
+def restamp_tool():
+    """``tools/restamp_removed_options.py`` as a module (its ``main(argv)`` is the command)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tools" / "restamp_removed_options.py"
+    spec = importlib.util.spec_from_file_location("restamp_under_test", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    yield mod
+    sys.modules.pop(spec.name, None)
+
+
 def train_interrupted(cfg: TrainConfig, out, monkeypatch, after: int) -> None:
     """Train ``cfg`` into ``out`` and stop it as a kill between checkpoints would, after ``after`` updates (a
     KeyboardInterrupt out of the next one); the engine is restored afterwards, so ``--resume`` runs normally."""

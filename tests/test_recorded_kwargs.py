@@ -1,9 +1,12 @@
 """A run records every resolved method kwarg, so a later change of a default does not change it: resumed, extended
-or evaluated, it keeps what it was made with; a run made before the record keeps the defaults of its time."""
+or evaluated, it keeps what it was made with. A kwarg a run's config does not record reads as today's default; a
+run made before the record, when DR's bound defaulted to 2, keeps its bound once tools/restamp_removed_options.py
+has written it in (and only then: that is why the tool is run over every tree of runs)."""
 
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import replace
 
 import pytest
@@ -13,7 +16,7 @@ from conftest import tiny_config
 from hatrl.algos.regularizers import DEFAULT_KL_MAX
 from hatrl.errors import RunDirError
 from hatrl.methods import get_method
-from hatrl.methods.hat import HAT_LEGACY_KWARGS, HAT_PRETRAIN_KWARGS
+from hatrl.methods.hat import HAT_PRETRAIN_KWARGS, HAT_TRANSFER_KWARGS
 from hatrl.runs import CHECKPOINT, read_config
 from hatrl.train import train
 
@@ -38,14 +41,24 @@ def _params(run):
     return torch.load(run / CHECKPOINT, weights_only=False)["engine"]["policy"]
 
 
-def test_the_default_bound_changed_and_old_runs_keep_theirs():
+def _copy(run, dest, method_kwargs):
+    """A copy of ``run`` whose config.json records ``method_kwargs`` (in hatrl's layout)."""
+    shutil.copytree(run, dest)
+    meta = json.loads((dest / "config.json").read_text())
+    meta["config"]["method_kwargs"] = method_kwargs
+    (dest / "config.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
+    return dest
+
+
+def test_a_kwarg_a_config_does_not_record_reads_as_todays_default():
     assert DEFAULT_KL_MAX == 10.0 and HAT_PRETRAIN_KWARGS["kl_max"] == DEFAULT_KL_MAX
-    assert HAT_LEGACY_KWARGS == {"kl_max": 2.0}
     hat = get_method("hat")
-    assert hat.recorded_kwargs({"alpha": 0.5})["kl_max"] == 2.0  # recorded before: the default of its time
-    assert hat.recorded_kwargs({"alpha": 0.5, "kl_max": 7.0})["kl_max"] == 7.0  # given: as given
+    assert hat.resolve_kwargs({"alpha": 0.5}) == {**HAT_PRETRAIN_KWARGS, "alpha": 0.5}
+    assert hat.resolve_kwargs({"alpha": 0.5, "kl_max": 7.0})["kl_max"] == 7.0  # recorded: as recorded
     full = hat.resolve_kwargs({"alpha": 0.5})
-    assert hat.recorded_kwargs(full) == full  # recorded since: exactly the record
+    assert hat.resolve_kwargs(full) == full
+    # a transfer recorded before period_unit existed: the unit every run had before it
+    assert hat.resolve_kwargs({"period": 5}, transfer=True) == {**HAT_TRANSFER_KWARGS, "period_unit": "update"}
 
 
 def test_a_new_run_records_every_resolved_kwarg(tmp_path):
@@ -62,39 +75,27 @@ def test_a_new_run_records_every_resolved_kwarg(tmp_path):
     assert json.loads(before)["config"]["method_kwargs"] == _saved(run)
 
 
-def test_a_run_made_before_the_record_resumes_with_the_defaults_of_its_time(tmp_path):
-    """Two runs made with DR's bound at 2: one says so in its record, the other is a copy whose config.json holds
-    only the kwargs given (as runs made before the record did). Extended alike, they stay bit-identical: the old run
-    kept bound 2, not today's default 10; a third run extended under bound 10 differs (the bound matters here)."""
+def test_a_run_made_before_the_record_resumes_as_it_was_made_once_restamped(tmp_path, restamp_tool):
+    """Three copies of a run made with DR's bound at 2: one says so in its record; one holds only the kwargs given,
+    as runs made before the record did, and is re-stamped; one likewise, not re-stamped. Extended alike, the first
+    two stay bit-identical (the re-stamped run kept bound 2); the third reads today's default 10 and differs (the
+    bound matters here)."""
     given = {"alpha": 0.5, "beta": 0.1}
-    old = train(_cfg(method_kwargs={**given, "kl_max": 2.0}), tmp_path / "explicit", progress=False)
-    legacy = tmp_path / "legacy"
-    legacy.mkdir()
-    for f in old.iterdir():
-        (legacy / f.name).write_bytes(f.read_bytes())
-    meta = json.loads((legacy / "config.json").read_text())
-    meta["config"]["method_kwargs"] = dict(given)
-    (legacy / "config.json").write_text(json.dumps(meta))
-    assert read_config(legacy).method_kwargs["kl_max"] == 2.0
-    ten = tmp_path / "ten"
-    ten.mkdir()
-    for f in old.iterdir():
-        (ten / f.name).write_bytes(f.read_bytes())
-    meta["config"]["method_kwargs"] = {**HAT_PRETRAIN_KWARGS, **given}
-    (ten / "config.json").write_text(json.dumps(meta))
-    for run in (old, legacy, ten):
+    explicit = train(_cfg(method_kwargs={**given, "kl_max": 2.0}), tmp_path / "explicit", progress=False)
+    restamped = _copy(explicit, tmp_path / "restamped", dict(given))
+    unstamped = _copy(explicit, tmp_path / "unstamped", dict(given))
+    assert restamp_tool.main([str(restamped)]) == 0
+    assert _saved(restamped) == {**given, "kl_max": 2.0} and read_config(restamped) == read_config(explicit)
+    assert read_config(unstamped).method_kwargs["kl_max"] == DEFAULT_KL_MAX
+    for run in (explicit, restamped, unstamped):
         train(_cfg(total_steps=64 * 6), run, resume=True, progress=False)
-    a, b, c = _params(old), _params(legacy), _params(ten)
+    a, b, c = _params(explicit), _params(restamped), _params(unstamped)
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert any(not torch.equal(a[k], c[k]) for k in a)
-    assert _saved(legacy) == given  # the record of an old run is not rewritten
 
 
-def test_an_evaluation_of_an_old_run_reads_the_defaults_of_its_time(tmp_path):
-    run = train(_cfg(), tmp_path / "r", progress=False)
-    meta = json.loads((run / "config.json").read_text())
-    meta["config"]["method_kwargs"] = {}
-    (run / "config.json").write_text(json.dumps(meta))
+def test_an_evaluation_reads_the_kwargs_a_config_does_not_record_at_todays_defaults(tmp_path):
+    run = _copy(train(_cfg(), tmp_path / "r", progress=False), tmp_path / "none", {})
     cfg = read_config(run)
-    assert cfg.method_kwargs == {**HAT_PRETRAIN_KWARGS, **HAT_LEGACY_KWARGS}
+    assert cfg.method_kwargs == HAT_PRETRAIN_KWARGS
     assert replace(cfg, method_kwargs={}).method_kwargs == {}  # read_config fills, the dataclass does not

@@ -3,24 +3,10 @@ in hatrl's own JSON layouts, and not at all when one file cannot be carried over
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture()
-def tool():
-    spec = importlib.util.spec_from_file_location("restamp_under_test", ROOT / "tools" / "restamp_removed_options.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    yield mod
-    sys.modules.pop(spec.name, None)
 
 
 def _config(method: str, method_kwargs: dict, init_from: str | None = None, **extra) -> dict:
@@ -64,10 +50,10 @@ def _snapshot(files: dict[str, Path]) -> dict[str, str]:
     return {k: p.read_text() for k, p in files.items()}
 
 
-def test_a_tree_is_restamped_once_in_hatrls_layouts(tool, tmp_path, capsys):
+def test_a_tree_is_restamped_once_in_hatrls_layouts(restamp_tool, tmp_path, capsys):
     files = _tree(tmp_path)
     before = _snapshot(files)
-    assert tool.main([str(tmp_path / "tree")]) == 0
+    assert restamp_tool.main([str(tmp_path / "tree")]) == 0
     out = capsys.readouterr().out
     after = _snapshot(files)
 
@@ -88,47 +74,47 @@ def test_a_tree_is_restamped_once_in_hatrls_layouts(tool, tmp_path, capsys):
     assert out.count("re-stamped ") == 5 and "5 files rewritten" in out
     assert not list((tmp_path / "tree").rglob("*.tmp"))
 
-    assert tool.main([str(tmp_path / "tree")]) == 0  # once only
+    assert restamp_tool.main([str(tmp_path / "tree")]) == 0  # once only
     assert "nothing to re-stamp" in capsys.readouterr().out
     assert _snapshot(files) == after
 
 
-def test_a_dry_run_writes_nothing(tool, tmp_path, capsys):
+def test_a_dry_run_writes_nothing(restamp_tool, tmp_path, capsys):
     files = _tree(tmp_path)
     before = _snapshot(files)
-    assert tool.main([str(tmp_path / "tree"), "--dry-run"]) == 0
+    assert restamp_tool.main([str(tmp_path / "tree"), "--dry-run"]) == 0
     assert capsys.readouterr().out.count("would re-stamp ") == 5
     assert _snapshot(files) == before
 
 
-def test_a_run_made_with_dr_through_the_means_only_is_refused_and_nothing_is_written(tool, tmp_path, capsys):
+def test_a_run_made_with_dr_through_the_means_only_is_refused_and_nothing_is_written(restamp_tool, tmp_path, capsys):
     files = _tree(tmp_path)
     bad = _write(tmp_path / "tree/runs/pretrain/hat-drmean/seed0/config.json",
                  _config("hat", {"dr_std_grad": False, "kl_max": 10.0}), indent=2, sort_keys=True)
     before = _snapshot({**files, "bad": bad})
-    assert tool.main([str(tmp_path / "tree")]) == 1
+    assert restamp_tool.main([str(tmp_path / "tree")]) == 1
     err = capsys.readouterr().err
     assert "nothing written" in err and str(bad) in err and "dr_std_grad is false" in err
     assert "docs/decisions/hat-regularizers.md" in err
     assert _snapshot({**files, "bad": bad}) == before
 
 
-def test_a_file_in_a_layout_hatrl_does_not_write_is_refused(tool, tmp_path, capsys):
+def test_a_file_in_a_layout_hatrl_does_not_write_is_refused(restamp_tool, tmp_path, capsys):
     files = _tree(tmp_path)
     files["hat"].write_text(files["hat"].read_text().replace("\n", "\n\t"))  # still JSON, not hatrl's layout
     before = _snapshot(files)
-    assert tool.main([str(tmp_path / "tree")]) == 1
+    assert restamp_tool.main([str(tmp_path / "tree")]) == 1
     assert "layout" in capsys.readouterr().err
     assert _snapshot(files) == before
 
 
-def test_a_run_that_a_training_holds_is_refused(tool, tmp_path, capsys):
+def test_a_run_that_a_training_holds_is_refused(restamp_tool, tmp_path, capsys):
     from hatrl.lock import run_lock
 
     files = _tree(tmp_path)
     before = _snapshot(files)
     with run_lock(files["hat"].parent, create=False):
-        assert tool.main([str(tmp_path / "tree")]) == 1
+        assert restamp_tool.main([str(tmp_path / "tree")]) == 1
     assert "running training" in capsys.readouterr().err
     assert _snapshot(files) == before
 
@@ -137,7 +123,7 @@ POLICY = {"n_primitives": 3, "primitive_trunk": [16], "primitive_branch": [16], 
           "gating_goal_hidden": [8], "gating_hidden": [16], "critic_hidden": [16]}
 
 
-def test_a_run_made_before_the_removal_is_refused_until_restamped_and_then_resumes_bit_identically(tool, tmp_path):
+def test_a_run_made_before_the_removal_is_refused_until_restamped_then_resumes_bit_identically(restamp_tool, tmp_path):
     """A HAT run whose config records ``dr_std_grad: true`` (as every HAT pretraining made before the removal does):
     reading, evaluating or resuming it is one error naming the re-stamp; re-stamped, it reads as a run made today
     and resumes bit-identically with one that never recorded it."""
@@ -168,7 +154,7 @@ def test_a_run_made_before_the_removal_is_refused_until_restamped_and_then_resum
             attempt()
     assert json.loads((old / "config.json").read_text()) == meta  # refused before anything was written
 
-    assert tool.main([str(old)]) == 0
+    assert restamp_tool.main([str(old)]) == 0
     assert read_config(old) == read_config(new)
     for run in (new, old):
         train(cfg(4), run, resume=True, progress=False)

@@ -408,10 +408,10 @@ def discard_unstarted(path: Path, remove_dir: bool = False) -> bool:
 
 
 def read_config(path: str | Path) -> TrainConfig:
-    """The TrainConfig saved in run directory ``path``, its method kwargs complete: as recorded, and for a run made
-    before runs recorded every resolved kwarg, filled with the defaults it was made with
-    (:meth:`hatrl.methods.registry.Method.recorded_kwargs`). A RunDirError for a config that names an option hatrl
-    has removed (:data:`hatrl.policies.composite_config.REMOVED_OPTIONS`): its message says how to re-stamp it."""
+    """The TrainConfig saved in run directory ``path``, its method kwargs complete: as recorded, a kwarg it does not
+    record at today's default (:meth:`hatrl.methods.registry.Method.resolve_kwargs` says why that is what the run
+    was made with). A RunDirError for a config that names an option hatrl has removed
+    (:data:`hatrl.policies.composite_config.REMOVED_OPTIONS`): its message says how to re-stamp it."""
     f = Path(path) / CONFIG
     if not f.exists():
         raise RunDirError(f"{path} is not a hatrl run directory (no {CONFIG})")
@@ -431,7 +431,7 @@ def read_config(path: str | Path) -> TrainConfig:
     if method is None:  # a method this hatrl does not have: as saved (building it names the problem)
         return cfg
     try:
-        kwargs = method.recorded_kwargs(cfg.method_kwargs, transfer=cfg.init_from is not None)
+        kwargs = method.resolve_kwargs(cfg.method_kwargs, transfer=cfg.init_from is not None)
     except HatrlError:  # a kwarg this hatrl does not know: as saved (building it names the problem)
         return cfg
     return dataclasses.replace(cfg, method_kwargs=kwargs)

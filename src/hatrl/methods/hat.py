@@ -74,9 +74,6 @@ DEFAULT_PERIOD = 5
 HAT_PRETRAIN_KWARGS = {"alpha": DEFAULT_ALPHA, "beta": DEFAULT_BETA, "kl_max": DEFAULT_KL_MAX,
                        "ur_mode": DEFAULT_UR_MODE}
 """``hatrl train --method hat --method-kwargs`` and their defaults."""
-HAT_LEGACY_KWARGS = {"kl_max": 2.0}
-"""The pretraining defaults of HAT runs made before run directories recorded every resolved kwarg: DR's bound was
-2 nats then (why it is 10 now: ``docs/decisions/hat-regularizers.md``)."""
 MCP_TRANSFER_KWARGS = {"keep_critic": False, "keep_goal_norm": False, "keep_gating": False}
 """``hatrl transfer --method mcp --method-kwargs`` and their defaults (see the module docstring)."""
 HAT_TRANSFER_KWARGS = {"period": DEFAULT_PERIOD, "period_unit": "update", **MCP_TRANSFER_KWARGS}
@@ -160,7 +157,6 @@ register_method(Method(
     transfer_init=_init_from_primitives,
     transfer_obs_stats=_obs_stats,
     transfer_from=("hat", "mcp"),
-    legacy_kwargs=HAT_LEGACY_KWARGS,
     check_removed=_check_removed_kwargs,
 ))
 

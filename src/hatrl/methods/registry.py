@@ -67,12 +67,16 @@ class Method:
     transfer_from: tuple[str, ...] = ()
     from_scratch: bool = True
     check_removed: Callable[[dict[str, Any]], None] | None = None
-    legacy_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Pretraining kwargs whose default has changed, with the value they had before run directories recorded
-    every resolved kwarg (see :meth:`recorded_kwargs`): a run made before then was made with these."""
 
     def resolve_kwargs(self, given: dict[str, Any], transfer: bool = False) -> dict[str, Any]:
-        """``given`` over the defaults of the phase; unknown keys are a ConfigError naming the accepted ones."""
+        """``given`` over the defaults of the phase; unknown keys are a ConfigError naming the accepted ones.
+
+        Also what a run's recorded kwargs read as (:func:`hatrl.runs.read_config`): a run records every resolved
+        kwarg when it is created (:func:`hatrl.train.train`), so a later change of a default does not change it
+        when resumed, extended or evaluated; a kwarg its config does not record (one added since) takes today's
+        default. Hence the rule for changing this registry: a new kwarg's default is the value that keeps what
+        runs without it did (``period_unit``), and a default that changes is first written into the run
+        directories that relied on it (DR's bound, 2 -> 10: ``tools/restamp_removed_options.py``)."""
         defaults = self.transfer_kwargs if transfer else self.method_kwargs
         if self.check_removed is not None:
             self.check_removed(given)
@@ -82,14 +86,6 @@ class Method:
             raise ConfigError(f"--method-kwargs of `hatrl {cmd} --method {self.name}` accepts "
                               f"{sorted(defaults) or 'nothing'}, got unknown {sorted(unknown)}")
         return {**defaults, **given}
-
-    def recorded_kwargs(self, saved: dict[str, Any], transfer: bool = False) -> dict[str, Any]:
-        """Every kwarg of a run whose ``config.json`` holds ``saved``: a run records all its resolved kwargs when it
-        is created (:func:`hatrl.train.train`), so a later change of a default does not change it when resumed,
-        extended or evaluated. A run created before that recorded only the kwargs given; its missing ones are
-        filled with the defaults it was made with: :attr:`legacy_kwargs`, then today's (unchanged since)."""
-        legacy = {} if transfer else {k: v for k, v in self.legacy_kwargs.items() if k not in saved}
-        return self.resolve_kwargs({**legacy, **saved}, transfer)
 
     def schedule(self, kwargs: dict[str, Any], transfer: bool) -> Schedule:
         if not transfer:
