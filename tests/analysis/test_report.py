@@ -358,26 +358,24 @@ def test_a_claim_naming_an_unknown_key_and_an_unknown_experiment_fail_loudly(tmp
     assert "no report section: comparision (section 'comparision')" in err and "Experiment(section=" in err, err
 
 
-def test_ablation_manifests_from_before_variant_keys_still_make_every_claim(tmp_path):
-    """results/quick's ablation manifest records every variant as method ``hat``; the labels give the keys."""
+def test_every_committed_manifest_names_its_arms_by_their_method_keys():
+    """The report finds series by method key, never by label: every arm of every committed manifest records its own
+    key (results/quick's ablation, written before its variants had keys, was re-stamped with them by
+    tools/restamp_removed_options.py), the key of the method its label names."""
     import json
+    from pathlib import Path
 
-    out = tmp_path / "res"
-    rw = {"samples": [{"w": [0.5] * 8, "xy": [[0, 0], [0.5 * k, k]]} for k in range(3)], "spread": 1.0}
-    write_experiment(out, "ablation", [
-        {"panel": "AntContinuousGoal (random w)", "label": lab, "target": None, "finals": [1.0, 1.0, 1.0],
-         "method": "hat", "rollouts": {"random-weights": [{**rw, "spread": s} for s in spreads]}}
-        for lab, spreads in (("HAT", [3.0, 3.2, 3.1]), ("HAT w/o DR", [0.5, 0.7, 0.6]),
-                             ("HAT w/o DR, UR", [0.4, 0.6, 0.5]))],
-        seeds=3)
-    assert {s["method"] for s in json.loads((out / "experiments" / "ablation.json").read_text())["series"]} \
-        == {"hat"}
-    exp = load_results(out)[0]
-    assert [s.method for s in exp.series] == ["hat", "hat-no-dr", "hat-no-dr-ur"]
-    assert main(["report", str(out)]) == 0
-    rep = (out / "report.md").read_text()
-    assert "holds | DR diversifies the primitives: random-w spread HAT > HAT w/o DR |" in rep
-    assert "holds | DR diversifies the primitives: random-w spread HAT > HAT w/o DR, UR |" in rep
+    from hatrl.paper import ABLATION_VARIANTS, PAPER_METHODS, VARIANT_METHODS
+
+    specs = {**PAPER_METHODS, **VARIANT_METHODS, **{v.key: v for v in ABLATION_VARIANTS}}
+    root = Path(__file__).resolve().parents[2]
+    manifests = sorted(root.glob("results/*/experiments/*.json"))
+    assert manifests
+    for f in manifests:
+        for s in json.loads(f.read_text())["series"]:
+            assert s["method"] in specs and s["label"].startswith(specs[s["method"]].label), (f, s["label"])
+    ablation = json.loads((root / "results/quick/experiments/ablation.json").read_text())["series"]
+    assert {s["method"] for s in ablation} == {v.key for v in ABLATION_VARIANTS}
 
 
 def test_budgets_are_shown_to_three_significant_digits():

@@ -32,11 +32,6 @@ PROGRESS_KEYS = (("goals_reached", "goals reached"), ("obstacles_passed", "obsta
 """A task's skill measure, the first of these its info reports at episode end (the ant's goals; the walker's
 slopes, the cheetah's walls or terrace steps passed; else the distance): the report tabulates it from the
 deterministic evaluations and claims on it, and ranks seeds by it for the clips."""
-LEGACY_ABLATION_KEYS = {"HAT": "hat", "HAT w/o DR": "hat-no-dr", "HAT w/o UR": "hat-no-ur",
-                        "HAT w/o DR, UR": "hat-no-dr-ur"}
-"""Manifests written before the ablation's variants had keys of their own (``results/quick``) record every variant
-as ``hat``; their labels, which were these, give the keys
-(:data:`hatrl.paper.ABLATION_VARIANTS`)."""
 
 
 @dataclass
@@ -182,11 +177,8 @@ def load_results(out: str | Path) -> list[ExperimentResults]:
         m = json.loads(f.read_text())
         series = []
         for s in m["series"]:
-            key = s["method"]
-            if m["experiment"] == "ablation" and key == "hat":
-                key = LEGACY_ABLATION_KEYS.get(s["label"], key)
             pre_ids = {ids.get("pretrain") for ids in s["seeds"].values()} - {None}
-            ser = Series(m["experiment"], s["panel"], s["label"], key, s.get("x"), s, planned=len(s["seeds"]),
+            ser = Series(m["experiment"], s["panel"], s["label"], s["method"], s.get("x"), s, planned=len(s["seeds"]),
                          pretrainings_planned=len(pre_ids))
             seen: set[str] = set()  # a rollout shared by seeds (of one pretraining) counts once
             for seed, ids in s["seeds"].items():
