@@ -66,9 +66,10 @@ class PPOConfig:
     clip_reward: float = _f(10.0, "clip scaled rewards to [-clip_reward, clip_reward]")
     kernels: str = _f("numpy", "the engine's fast path (hatrl.kernels): numpy (numpy rollout inference and "
                                "closed-form numpy gradients for the flat and the composite policy: fastest), "
-                               "numpy-flat (the same, the composite's gradient by autograd: the default of runs "
-                               "made before numpy was) or torch (torch and autograd only: the reference); the fast "
-                               "paths change float32 rounding, not the distribution")
+                               "numpy-flat (numpy rollout inference, the composite's gradient by autograd: for a "
+                               "composite loss changed or studied in torch, which the hand-derived closed form "
+                               "does not follow) or torch (torch and autograd only: the reference); the fast paths "
+                               "change float32 rounding, not the distribution")
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # an inf or NaN passes the range tests below and poisons the update

@@ -15,7 +15,7 @@ THROUGHPUT: dict[str, float] = {
     "rollout": 1500.0,
 }
 """Env steps per CPU second of one job (one worker, one torch thread) on the ant, by hatrl method (CPU time, so
-a shared machine's load does not enter), on the default path (``--kernels numpy-flat``, one env; other paths
+a shared machine's load does not enter), on the ``--kernels numpy-flat`` path (one env; other paths
 multiply them by :data:`FAST_PATH_SPEEDUP`, :func:`throughput`); where each figure was measured:
 ``benchmarks/results/experiment_costs.md``. Used for the job order (longest chains first), ``--dry-run``'s cost
 estimate and the ETA of methods not measured yet; the live view's ETA otherwise uses the rates measured during

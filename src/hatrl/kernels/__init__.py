@@ -5,12 +5,18 @@ interface the engine chooses explicitly (:func:`kernels_for`, by :attr:`hatrl.co
 
 * ``"torch"``: the plain path. Inference through :meth:`Policy.act`/:meth:`Policy.value` under ``no_grad``, every
   gradient from autograd. The reference every fast path is tested against (``tests/test_fast_paths.py``).
-* ``"numpy-flat"`` (the default): rollout inference through the policy's numpy kernels (:class:`PolicyKernels`:
-  the flat policy, :mod:`hatrl.kernels.flat`; the composite, :mod:`hatrl.kernels.composite`), and the closed-form
-  numpy gradient of the flat policy's loss; the composite's gradient from autograd. What hatrl 0.1 ran, so runs
-  written before this setting existed resume bit-exactly.
-* ``"numpy"``: the same and the composite's closed-form gradient too (the product-of-Gaussians log-density,
-  entropy, DR and UR, equal to autograd to float32 rounding): the fastest (``benchmarks/results/hat_cost.md``).
+* ``"numpy-flat"``: rollout inference through the policy's numpy kernels (:class:`PolicyKernels`: the flat
+  policy, :mod:`hatrl.kernels.flat`; the composite, :mod:`hatrl.kernels.composite`), and the closed-form numpy
+  gradient of the flat policy's loss; the composite's gradient from autograd. For work on the composite's training
+  loss: the closed form is derived by hand for the loss :class:`~hatrl.policies.mcp.MCPPolicy` computes today, so
+  a term changed or added in torch is followed by autograd here (at the numpy rollout's speed) and by the closed
+  form only once it is derived too; and for comparing the composite's updates with autograd's over a whole run.
+* ``"numpy"`` (the default): the same and the composite's closed-form gradient too (the product-of-Gaussians
+  log-density, entropy, DR and UR, equal to autograd to float32 rounding): the fastest
+  (``benchmarks/results/hat_cost.md``).
+
+A run records its path in its config (:attr:`hatrl.config.PPOConfig.kernels`) and resumes bit-exactly on it: the
+paths agree to float32 rounding, not bit for bit.
 
 Why numpy: at the rollout's batch of a few states and PPO's minibatch of 32-64, a torch op's dispatch (~4 us)
 and an autograd node's (~10 us) cost more than these small layers' arithmetic; a numpy op costs ~1 us. A fast path

@@ -25,7 +25,7 @@ class FlatKernels(PolicyKernels):
     """:class:`GaussianPolicy` in numpy: inference with the actor and critic as one side-by-side MLP
     (:class:`SideBySideNumpy`), and the closed-form gradient of the PPO loss through both MLPs."""
 
-    grad_modes = ("numpy", "numpy-flat")
+    grad_modes = ("numpy", "numpy-flat")  # the two numpy paths differ only in the composite's gradient
 
     def __init__(self, policy: GaussianPolicy) -> None:
         self.policy = policy
