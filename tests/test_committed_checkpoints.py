@@ -1,5 +1,8 @@
-"""Every checkpoint committed to the repository (``pretrained/``, ``results/``) loads, with ``strict=True``, into the
-policy its run's ``config.json`` builds today: the networks keep their parameters' names and shapes."""
+"""Every run committed to the repository (``pretrained/``, ``results/``, ``benchmarks/results/``) reads with today's
+hatrl: its ``config.json`` builds its policy, and where its checkpoint is committed (the packed pretrainings) that
+checkpoint loads, with ``strict=True``, into it, the run acts, and a transfer starts from it. The networks keep
+their parameters' names and shapes, and no committed config names a removed option (they were re-stamped:
+``tools/restamp_removed_options.py``)."""
 
 from __future__ import annotations
 
@@ -7,12 +10,19 @@ import json
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch
 
-from hatrl.errors import HatrlError
-from hatrl.methods import get_method
-from hatrl.runs import load_checkpoint, read_config
+from hatrl.agent import load_agent
+from hatrl.config import PPOConfig, TrainConfig
+from hatrl.evaluation import run_episodes
+from hatrl.experiments.jobs import task_id
+from hatrl.experiments.scales import SCALES
+from hatrl.methods import METHODS, get_method
+from hatrl.runs import CHECKPOINT, load_checkpoint, read_config
+from hatrl.train import train
+from hatrl.vec import make_vector_env
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = sorted(p.parent for top in ("pretrained", "results") for p in (ROOT / top).rglob("checkpoint.pt"))
@@ -39,14 +49,14 @@ def test_a_committed_checkpoint_loads_strictly_into_the_rebuilt_policy(run: Path
 
 
 def _run_configs() -> dict[str, Path]:
-    """One committed run directory per distinct (task, method, transfer, policy_kwargs, method_kwargs)."""
+    """One committed run directory per distinct (task, method, transfer, policy_kwargs, method_kwargs); every
+    committed run config reads (a config.json without a ``config`` is not a run's)."""
     out: dict[str, Path] = {}
     for top in ("pretrained", "results", "benchmarks/results"):
         for f in sorted((ROOT / top).rglob("config.json")):
-            try:
-                cfg = read_config(f.parent)
-            except HatrlError:  # a config.json of something else than a run
+            if "config" not in json.loads(f.read_text()):
                 continue
+            cfg = read_config(f.parent)
             key = json.dumps([cfg.task, cfg.env_kwargs, cfg.method, cfg.init_from is not None, cfg.policy_kwargs,
                               cfg.method_kwargs], sort_keys=True)
             out.setdefault(key, f.parent)
@@ -70,3 +80,33 @@ def test_a_committed_run_config_builds_its_policy(run: Path):
     finally:
         env.close()
     assert sum(p.numel() for p in policy.parameters()) > 0
+
+
+TARGETS = {task_id(src): task_id(dst) for scale in SCALES.values() for src, dst in scale.comparison_pairs}
+"""Where each source task transfers to in the experiments (the committed ant pretrainings: TransAntContinuousGoal)."""
+
+
+@pytest.mark.parametrize("run", RUNS, ids=[str(r.relative_to(ROOT)) for r in RUNS])
+def test_a_committed_checkpoint_acts_and_a_transfer_starts_from_it(run: Path, tmp_path: Path):
+    """``load_agent`` loads it and acts a few steps on its task; then one update of a transfer from it, by the
+    method that transfers from its own method (finetune from the flat policy), on the task its experiments transfer
+    it to: the primitives HAT and MCP keep are the committed ones after it (HAT's first phase trains the gating, MCP
+    never trains them)."""
+    cfg = read_config(run)
+    envs = make_vector_env(cfg.task, 1, "sync", cfg.env_kwargs)
+    try:
+        res = run_episodes(load_agent(run, envs), envs, episodes=1, seed=0, deterministic=True, max_steps=20)
+    finally:
+        envs.close()
+    assert res["length_mean"] == 20 and np.isfinite(res["return_mean"])
+
+    method = cfg.method if cfg.method in METHODS and METHODS[cfg.method].transfer_init else \
+        next(m.name for m in METHODS.values() if m.transfer_init and cfg.method in m.transfer_from)
+    tcfg = TrainConfig(task=TARGETS.get(cfg.task, cfg.task), method=method, init_from=str(run), total_steps=64,
+                       seed=0, tensorboard=False, ppo=PPOConfig(n_steps=64, n_epochs=1, minibatch_size=32))
+    out = train(tcfg, tmp_path / "transfer", progress=False)
+    moved = torch.load(out / CHECKPOINT, weights_only=False)
+    assert moved["engine"]["counters"]["update_idx"] == 1
+    source, target = load_checkpoint(run)["engine"]["policy"], moved["engine"]["policy"]
+    kept = [k for k in source if k.startswith("primitives.")] if method in ("hat", "mcp") else []
+    assert all(torch.equal(source[k], target[k]) for k in kept) and (kept or method not in ("hat", "mcp"))
