@@ -97,7 +97,7 @@ def measure_rollouts(policy: str, rounds: int, seed: int = 0) -> list[dict[str, 
             batch = engine.collect()
             total = time.thread_time() - t0
             n = int(batch.actions.shape[0])
-            us = lambda s: 1e6 * s / n  # noqa: E731
+            us = lambda s, n=n: 1e6 * s / n  # noqa: E731
             normalizers = sum(t.total for t in norm)
             out.append({"rollout": us(total), "task_step": us(step_timer.total), "act": us(act_timer.total),
                         "vec": us(vec_timer.total - step_timer.total), "normalizers": us(normalizers),
