@@ -177,16 +177,25 @@ def _updates_done(d: Path) -> int:
         return max(0, sum(1 for _ in f) - 1)
 
 
-def keep(d: Path, dest: Path) -> None:
-    """Copy what the project keeps of a finished run: config, evaluations, a thinned progress.csv."""
+KEPT_COLUMNS = ("update", "env_steps", "episode_return_mean", "approx_kl", "entropy", "explained_variance", "phase",
+                "sps")
+"""The progress.csv columns a kept run keeps (and every ``hat/weight_*``)."""
+
+
+def keep(d: Path, dest: Path, columns: tuple[str, ...] = KEPT_COLUMNS,
+         files: dict[Path, str] | None = None) -> None:
+    """Copy what the project keeps of a finished run: config, evaluations, a thinned progress.csv (``columns`` and
+    the gating's weights). ``files``: more files to copy, by their path and the name the copy gets."""
     dest.mkdir(parents=True, exist_ok=True)
     for name in ("config.json", "evals.jsonl"):
         if (d / name).exists():
             shutil.copy2(d / name, dest / name)
+    for src, name in (files or {}).items():
+        if src.exists():
+            shutil.copy2(src, dest / name)
     with (d / "progress.csv").open() as f:
         rows = list(csv.DictReader(f))
-    cols = [k for k in rows[0] if k in ("update", "env_steps", "episode_return_mean", "approx_kl", "entropy",
-                                        "explained_variance", "phase", "sps") or k.startswith("hat/weight_")]
+    cols = [k for k in rows[0] if k in columns or k.startswith("hat/weight_")]
     with (dest / "progress.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, cols, extrasaction="ignore")
         w.writeheader()
@@ -218,16 +227,18 @@ def run_one(c: Candidate, seed: int, steps: int, runs: Path) -> str:
 MARKS = (50_176, 100_352, 150_528, 200_704, 250_880, 501_760, 1_003_520)
 
 
+def read_run(d: Path) -> dict[str, Any]:
+    """A kept run's evaluations (``evals.jsonl``, in order) and progress rows."""
+    evals = [json.loads(line) for line in (d / "evals.jsonl").read_text().splitlines() if line.strip()] \
+        if (d / "evals.jsonl").exists() else []
+    with (d / "progress.csv").open() as f:
+        prog = list(csv.DictReader(f))
+    return {"evals": evals, "progress": prog}
+
+
 def read_kept() -> list[dict[str, Any]]:
     """One row per (candidate, seed) in ``KEPT``: its evaluations and training-return curve."""
-    out = []
-    for d in sorted(KEPT.glob("*/seed*")):
-        evals = [json.loads(line) for line in (d / "evals.jsonl").read_text().splitlines() if line.strip()] \
-            if (d / "evals.jsonl").exists() else []
-        with (d / "progress.csv").open() as f:
-            prog = list(csv.DictReader(f))
-        out.append({"cand": d.parent.name, "seed": int(d.name[4:]), "evals": evals, "progress": prog})
-    return out
+    return [{"cand": d.parent.name, "seed": int(d.name[4:]), **read_run(d)} for d in sorted(KEPT.glob("*/seed*"))]
 
 
 def _goals(ev: dict[str, Any]) -> float:
@@ -300,9 +311,7 @@ def summarize() -> str:
         lines.append("| " + " | ".join(cells) + " |")
     _plot(rows)
     md = RESULTS / f"{NAME}.md"
-    findings = ""
-    if md.exists() and FINDINGS in md.read_text():
-        findings = md.read_text()[md.read_text().index(FINDINGS):]
+    findings = kept_findings(md)
     text = (f"# Transfer study: TransAntContinuousGoal from the committed ant pretrainings\n\n"
             f"Written by `benchmarks/transfer_study.py` ({dt.date.today()}, {_cpu()}). Goals reached per "
             f"1000-step episode of the deterministic policy, {EVAL_EPISODES} fresh episodes per evaluation, every "
@@ -316,6 +325,12 @@ def summarize() -> str:
             + standard_table() + "\n\n" + findings)
     md.write_text(text)
     return text
+
+
+def kept_findings(md: Path) -> str:
+    """What ``md`` holds from its :data:`FINDINGS` heading on (written by hand: kept when a summary rewrites it)."""
+    text = md.read_text() if md.exists() else ""
+    return text[text.index(FINDINGS):] if FINDINGS in text else ""
 
 
 def _cpu() -> str:
