@@ -92,20 +92,30 @@ def test_numpy_batched_mlp_forward_and_backward_match_torch(hidden: tuple, activ
 
 @pytest.mark.parametrize("activation", ["tanh", "relu"])
 @pytest.mark.parametrize("out_dim", [3, None])
-def test_side_by_side_numpy_equals_each_mlp_and_follows_every_change(activation: str, out_dim: int | None) -> None:
+@pytest.mark.parametrize("wide", [False, True])  # True: equal blocks of STACK_MIN_WIDTH, one stacked product
+def test_side_by_side_numpy_equals_each_mlp_and_follows_every_change(activation: str, out_dim: int | None,
+                                                                     wide: bool) -> None:
+    from hatrl.kernels.nets import STACK_MIN_WIDTH
     from hatrl.kernels.optim import adam_step
 
     torch.manual_seed(0)
-    a, b = mlp(7, (32, 16), out_dim, activation), mlp(7, (8, 5), 1 if out_dim else None, activation)
+    if wide:
+        w = STACK_MIN_WIDTH
+        a, b = mlp(7, (w, w), out_dim, activation), mlp(7, (w, w), 1 if out_dim else None, activation)
+    else:
+        a, b = mlp(7, (32, 16), out_dim, activation), mlp(7, (8, 5), 1 if out_dim else None, activation)
     extra = torch.nn.Parameter(torch.randn(3))
     net = SideBySideNumpy([a, b], [extra], derive=lambda t: t[0] * 2)
+    net(np.zeros((1, 7), np.float32))
+    assert [stacked for stacked, _, _ in net._plan][1] == wide
     x = np.random.default_rng(0).standard_normal((4, 7)).astype(np.float32)
 
     def check() -> None:
         got = net(x)
         ref = np.concatenate([a(torch.from_numpy(x)).detach().numpy(), b(torch.from_numpy(x)).detach().numpy()], 1)
         assert got.dtype == np.float32 and got.shape == ref.shape
-        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
+        # float32 rounding of sums over 128 inputs, near-zero outputs: ~1e-6 absolute apart
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5 if wide else 1e-6)
         np.testing.assert_array_equal(net.derived, extra.detach().numpy() * 2)
 
     check()
@@ -115,7 +125,7 @@ def test_side_by_side_numpy_equals_each_mlp_and_follows_every_change(activation:
     check()
     a.load_state_dict({k: torch.randn_like(v) for k, v in a.state_dict().items()})
     check()
-    a.layers[0].weight = torch.nn.Parameter(torch.zeros(32, 7))  # a new Parameter
+    a.layers[0].weight = torch.nn.Parameter(torch.zeros(a.layers[0].out_features, 7))  # a new Parameter
     check()
     params = [*a.parameters(), *b.parameters()]  # the engine's optimizer step (fused Adam moves no version)
     opt = torch.optim.Adam(params, lr=0.1, fused=True)
