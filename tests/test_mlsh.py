@@ -102,6 +102,45 @@ def test_bootstrap_value_before_a_master_choice_is_the_expectation():
     torch.testing.assert_close(got, torch.stack([v0, v1]))
 
 
+@pytest.mark.parametrize("decisions", [0, 1, 5])
+def test_master_loss_on_its_decision_rows_equals_the_masked_loss_over_every_row(decisions: int):
+    """``evaluate`` computes the master's terms at its complete decisions only; the auxiliary loss and every
+    gradient equal the masked loss computed over all rows of the minibatch (0 when it holds no decision)."""
+    from hatrl.algos.option_losses import categorical_entropy, masked_mean, masked_ppo_surrogate, masked_value_loss
+
+    obs_space = gym.spaces.Dict({"state": gym.spaces.Box(-np.inf, np.inf, (3,)),
+                                 "goal": gym.spaces.Box(-np.inf, np.inf, (2,))})
+    torch.manual_seed(0)
+    pol = MLSHPolicy(obs_space, gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
+    B = 12
+    obs = {"state": torch.randn(B, 3), "goal": torch.randn(B, 2)}
+    mask = torch.zeros(B, dtype=torch.bool)
+    mask[torch.randperm(B)[:decisions]] = True
+    extras = {"sub": torch.randint(0, pol.k, (B,)), "state/counter": torch.randint(0, 30, (B,)),
+              "master_log_prob": torch.randn(B) - 1.4, "master_advantage": torch.randn(B),
+              "master_return": torch.randn(B), "master_mask": mask}
+    loss, _ = pol.auxiliary_loss(obs, pol.evaluate(obs, torch.randn(B, 2), extras))
+    pol.zero_grad()
+    loss.backward()
+    grads = {n: p.grad.clone() for n, p in pol.named_parameters() if p.grad is not None}
+
+    x = torch.cat([obs[k] for k in pol.obs_keys], -1)
+    logits = pol.master(x)
+    lp = torch.log_softmax(logits, -1).gather(1, extras["sub"][:, None]).squeeze(1)
+    pg, _ = masked_ppo_surrogate(lp, extras["master_log_prob"], extras["master_advantage"], mask,
+                                 clip_coef=pol.master_clip)
+    vf = masked_value_loss(pol.master_critic(x).squeeze(-1), extras["master_return"], mask)
+    ref = pg + pol.master_vf_coef * vf - pol.master_entropy * masked_mean(categorical_entropy(logits), mask)
+    pol.zero_grad()
+    ref.backward()
+    torch.testing.assert_close(loss, ref)
+    for n, p in pol.named_parameters():
+        torch.testing.assert_close(grads.get(n, torch.zeros_like(p)),
+                                   torch.zeros_like(p) if p.grad is None else p.grad, msg=n)
+    if decisions == 0:
+        assert loss.item() == 0.0
+
+
 def test_schedule_blocks():
     s = MLSHSchedule(warmup=2, joint=3)
     assert [s.phase(u) for u in range(6)] == ["warmup", "warmup", "joint", "joint", "joint", "warmup"]

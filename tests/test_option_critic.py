@@ -160,6 +160,31 @@ def test_batched_mlp_matches_separate_mlps(fused: bool):
         torch.testing.assert_close(out[i], h @ net.layer_weight(2, i) + net.biases[2][i])
 
 
+@pytest.mark.parametrize("fused", [False, True])
+@pytest.mark.parametrize("index", [[2], [1, 1, 1, 1, 1], [0, 3, 1, 3, 0, 2, 3], [3, 0, 0, 3, 3, 0]],
+                         ids=["one-row", "one-member", "all-members", "two-members"])
+def test_batched_mlp_rows_compute_the_gathered_forward_and_its_gradients(fused: bool, index: list[int]):
+    """``forward_rows`` (each row through its own member only) equals the full forward gathered at the rows'
+    members, and so do the gradients of every parameter (zero for the members no row uses)."""
+    torch.manual_seed(1)
+    nets = [BatchedMLP(4, 5, (7, 6), 3, "tanh", out_gain=0.5, fused_first_layer=fused) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    with torch.no_grad():
+        for b0, b1 in zip(nets[0].biases, nets[1].biases, strict=True):
+            b1.copy_(b0.normal_())
+    idx = torch.tensor(index)
+    x = torch.randn(len(index), 5)
+    w = torch.randn(len(index), 3)
+    full = nets[0](x)[idx, torch.arange(len(index))]
+    rows = nets[1].forward_rows(x, idx)
+    torch.testing.assert_close(rows, full, rtol=1e-6, atol=1e-6)
+    (full * w).sum().backward()
+    (rows * w).sum().backward()
+    for p0, p1 in zip(nets[0].parameters(), nets[1].parameters(), strict=True):
+        g1 = torch.zeros_like(p1) if p1.grad is None else p1.grad
+        torch.testing.assert_close(g1, p0.grad, rtol=1e-5, atol=1e-6)
+
+
 def test_batched_mlp_layouts_draw_the_same_initial_members():
     """Both first-layer layouts draw every member's weights in the same order: the same seed gives the same
     networks, and a re-initialization with a generator redoes them."""

@@ -170,6 +170,102 @@ class NumpyBatchedMLP:
         return g2 @ w0.reshape(d_in, k * d_out).T if input_grad else None
 
 
+class NumpyBatchedRows:
+    """:meth:`BatchedMLP.forward_rows <hatrl.policies.networks.BatchedMLP.forward_rows>` in numpy: row ``b`` through
+    member ``index[b]`` only, ``x [B, in] -> [B, out]`` (either first-layer layout), with :meth:`forward_keep` and
+    :meth:`backward` for a closed-form gradient. The rows are grouped by member; a member no row uses costs
+    nothing (its gradient is written as zeros)."""
+
+    def __init__(self, net: BatchedMLP) -> None:
+        self.net = net
+        self.act = ACTIVATIONS[net.act]
+        self.d_act = ACTIVATION_GRADS[net.act]
+
+    def _member(self, i: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Member ``i``'s ``[(w [in, out], b [1, out])]`` per layer: numpy views of the parameters."""
+        net = self.net
+        out = []
+        for layer, (w, b) in enumerate(zip(net.weights._parameters.values(), net.biases._parameters.values(),
+                                           strict=True)):
+            wn = w.detach().numpy()
+            out.append((wn[:, i] if (layer == 0 and net.fused_first_layer) else wn[i], b.detach().numpy()[i]))
+        return out
+
+    def _groups(self, index: np.ndarray) -> list[tuple[int, np.ndarray | None]]:
+        """``[(member, rows)]`` of the members present (rows None: every row)."""
+        if index.shape[0] == 1:
+            return [(int(index[0]), None)]
+        present = np.flatnonzero(np.bincount(index, minlength=self.net.k))
+        if present.shape[0] == 1:
+            return [(int(present[0]), None)]
+        return [(int(i), np.flatnonzero(index == i)) for i in present]
+
+    def _chain(self, x: np.ndarray, layers: list[tuple[np.ndarray, np.ndarray]],
+               keep: list[np.ndarray] | None) -> np.ndarray:
+        n = len(layers)
+        for j, (w, b) in enumerate(layers):
+            if keep is not None:
+                keep.append(x)
+            x = x @ w
+            x += b
+            if j < n - 1:
+                x = self.act(x)
+        return x
+
+    def forward(self, x: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """``[B, out]`` float32 (``index`` ``[B]`` integers in ``[0, k)``)."""
+        return self.forward_keep(x, index, keep=False)[0]
+
+    def forward_keep(self, x: np.ndarray, index: np.ndarray, keep: bool = True) -> tuple[np.ndarray, list]:
+        """``(out [B, out], groups)``: per member present, ``(member, rows, layer inputs)`` for :meth:`backward`."""
+        groups = self._groups(index)
+        if len(groups) == 1 and groups[0][1] is None:
+            inputs: list[np.ndarray] = []
+            out = self._chain(x, self._member(groups[0][0]), inputs if keep else None)
+            return out, [(groups[0][0], None, inputs)]
+        out = None
+        kept = []
+        for i, rows in groups:
+            inputs = []
+            y = self._chain(x[rows], self._member(i), inputs if keep else None)
+            if out is None:
+                out = np.empty((x.shape[0], y.shape[1]), np.float32)
+            out[rows] = y
+            kept.append((i, rows, inputs))
+        return out, kept
+
+    def backward(self, kept: list, out: np.ndarray, grad_out: np.ndarray,
+                 grads: dict[nn.Parameter, np.ndarray]) -> None:
+        """Backpropagate ``grad_out`` = d loss / d out ``[B, out]`` of the pass :meth:`forward_keep` returned
+        ``(out, kept)`` for, writing every weight's and bias's gradient into ``grads`` (overwritten; zero for the
+        members no row used). The input gets no gradient (the observation)."""
+        net = self.net
+        params = list(zip(net.weights._parameters.values(), net.biases._parameters.values(), strict=True))
+        fused = net.fused_first_layer
+        used = {i for i, _, _ in kept}
+        for layer, (wq, bq) in enumerate(params):
+            for i in range(net.k):
+                if i not in used:
+                    (grads[wq][:, i] if (layer == 0 and fused) else grads[wq][i])[...] = 0.0
+                    grads[bq][i] = 0.0
+        n = len(params)
+        for i, rows, inputs in kept:
+            layers = self._member(i)
+            g = grad_out if rows is None else grad_out[rows]
+            for layer in range(n - 1, -1, -1):
+                if layer < n - 1:
+                    g = g * self.d_act(inputs[layer + 1])
+                wq, bq = params[layer]
+                gw = grads[wq][:, i] if (layer == 0 and fused) else grads[wq][i]
+                if gw.flags.c_contiguous:
+                    np.matmul(inputs[layer].T, g, out=gw)
+                else:  # a fused first layer's member [in, out] is a strided view of [in, k, out]
+                    gw[...] = inputs[layer].T @ g
+                np.sum(g, axis=0, keepdims=True, out=grads[bq][i])
+                if layer > 0:
+                    g = g @ layers[layer][0].T
+
+
 STACK_MIN_WIDTH = 128
 """Deeper layers of :class:`SideBySideNumpy` whose blocks share one shape at least this wide run as one stacked
 ``[n, in, out]`` product, narrower ones as one block-diagonal GEMM. At batch 1 a product is memory-bound: the

@@ -65,7 +65,7 @@ from hatrl.algos.option_losses import (
 from hatrl.policies.base import Obs, Policy, PolicyEval, PolicyStep
 from hatrl.policies.gaussian import obs_dim_and_keys
 from hatrl.policies.networks import BatchedMLP, diag_gaussian_entropy, diag_gaussian_log_prob, flat_obs, mlp
-from hatrl.policies.option_critic import gather_rows, sample_categorical
+from hatrl.policies.option_critic import sample_categorical
 
 
 class MLSHPolicy(Policy):
@@ -150,7 +150,7 @@ class MLSHPolicy(Policy):
         return self.critic(z).squeeze(-1)
 
     def _sub(self, s: Tensor, sub: Tensor) -> tuple[Tensor, Tensor]:
-        return gather_rows(self.sub_means(s), sub), self.sub_log_std[sub]
+        return self.sub_means.forward_rows(s, sub), self.sub_log_std[sub]
 
     # ------------------------------------------------------------------ interface
 
@@ -200,13 +200,17 @@ class MLSHPolicy(Policy):
         sub = extras["sub"].long()
         counter = extras["state/counter"].long()
         mean, log_std = self._sub(s, sub)
-        logits = self.master(x)
+        # The master's terms count only at its complete decisions (~1 row in 10): computed at those rows alone,
+        # so the ``master_*`` extras are ``[D]`` for the minibatch's D decisions (their mask all set).
+        sel = extras["master_mask"].nonzero().squeeze(1)
+        x_m = x[sel]
+        logits = self.master(x_m)
         ev_extras = {
-            "master_log_prob": torch.log_softmax(logits, -1).gather(1, sub[:, None]).squeeze(1),
-            "master_log_prob_old": extras["master_log_prob"], "master_entropy": categorical_entropy(logits),
-            "master_value": self.master_critic(x).squeeze(-1),
-            "master_advantage": extras["master_advantage"], "master_return": extras["master_return"],
-            "master_mask": extras["master_mask"],
+            "master_log_prob": torch.log_softmax(logits, -1).gather(1, sub[sel, None]).squeeze(1),
+            "master_log_prob_old": extras["master_log_prob"][sel], "master_entropy": categorical_entropy(logits),
+            "master_value": self.master_critic(x_m).squeeze(-1),
+            "master_advantage": extras["master_advantage"][sel], "master_return": extras["master_return"][sel],
+            "master_mask": torch.ones(sel.shape[0], dtype=torch.bool),
         }
         return PolicyEval(diag_gaussian_log_prob(actions, mean, log_std), diag_gaussian_entropy(log_std),
                           self._critic(x, sub, counter), ev_extras)

@@ -157,6 +157,53 @@ class BatchedMLP(nn.Module):
             h = torch.baddbmm(self.biases[layer], self.act(h), self.weights[layer])
         return h
 
+    def _members(self) -> tuple[list[tuple[Tensor, ...]], list[tuple[Tensor, ...]]]:
+        """Every layer's weights and biases split into their k members (one ``unbind`` per parameter: its
+        backward stacks the members' gradients once, where a ``select`` per member would zero-fill a whole
+        parameter-sized gradient for each)."""
+        ws = list(self.weights._parameters.values())  # plain dict access (ParameterList indexing costs ~5 us)
+        bs = list(self.biases._parameters.values())
+        first = ws[0].unbind(1) if self.fused_first_layer else ws[0].unbind(0)
+        return [first, *(w.unbind(0) for w in ws[1:])], [b.unbind(0) for b in bs]
+
+    def _member_forward(self, x: Tensor, weights: list[Tensor], biases: list[Tensor]) -> Tensor:
+        h = torch.addmm(biases[0], x, weights[0])
+        for w, b in zip(weights[1:], biases[1:], strict=True):
+            h = torch.addmm(b, self.act(h), w)
+        return h
+
+    def forward_member(self, x: Tensor, i: int) -> Tensor:
+        """Member ``i`` alone: ``x [B, in] -> [B, out]``, ``self(x)[i]`` at ``1/k`` of its arithmetic."""
+        ws = list(self.weights._parameters.values())
+        bs = list(self.biases._parameters.values())
+        w0 = ws[0][:, i] if self.fused_first_layer else ws[0][i]
+        return self._member_forward(x, [w0, *(w[i] for w in ws[1:])], [b[i] for b in bs])
+
+    def forward_rows(self, x: Tensor, index: Tensor) -> Tensor:
+        """Member ``index[b]`` on row ``b``: ``x [B, in]``, ``index [B]`` (long, in ``[0, k)``) ``-> [B, out]``.
+
+        What ``self(x)[index, arange(B)]`` computes, without the other ``k - 1`` members' arithmetic: the rows are
+        grouped by member and each group goes through its member's layers (only the members present run). For the
+        option-critic and MLSH policies, which need one option's (sub-policy's) output per row: with k = 4 they
+        computed 4 networks where they use 1. Equal to the gathered full forward to float32 rounding (a
+        different GEMM shape rounds differently in the last bits), gradients included.
+        """
+        B = x.shape[0]
+        if B == 1 and not torch.is_grad_enabled():  # the rollout's batch of one
+            return self.forward_member(x, int(index[0]))
+        counts = torch.bincount(index, minlength=self.k).tolist()
+        present = [i for i, c in enumerate(counts) if c]
+        ws, bs = self._members()
+        if len(present) == 1:
+            i = present[0]
+            return self._member_forward(x, [w[i] for w in ws], [b[i] for b in bs])
+        order = torch.argsort(index, stable=True)
+        parts = torch.split(x[order], counts)
+        y = torch.cat([self._member_forward(parts[i], [w[i] for w in ws], [b[i] for b in bs]) for i in present])
+        inverse = torch.empty_like(order)
+        inverse[order] = torch.arange(B)
+        return y[inverse]
+
     def forward_feature_major(self, x: Tensor) -> Tensor:
         """``x [B, in] -> [k, out, B]`` (without ``fused_first_layer``, a view of :meth:`forward`).
 

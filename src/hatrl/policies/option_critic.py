@@ -148,9 +148,13 @@ class OptionCriticPolicy(Policy):
         """Termination probabilities of every option: ``[B, D] -> [B, k]``."""
         return torch.sigmoid(self.terminations(x).squeeze(-1).t())
 
+    def beta_of(self, x: Tensor, option: Tensor) -> Tensor:
+        """``beta(s_b, option_b)`` ``[B]``: each row's option's termination probability (only that network runs)."""
+        return torch.sigmoid(self.terminations.forward_rows(x, option).squeeze(-1))
+
     def _intra(self, x: Tensor, option: Tensor) -> tuple[Tensor, Tensor]:
-        """Mean and log-std ``[B, A]`` of each row's option."""
-        return gather_rows(self.option_means(x), option), self.option_log_std[option]
+        """Mean and log-std ``[B, A]`` of each row's option (only that option's network runs)."""
+        return self.option_means.forward_rows(x, option), self.option_log_std[option]
 
     # ------------------------------------------------------------------ interface
 
@@ -163,7 +167,7 @@ class OptionCriticPolicy(Policy):
         prev = state["option"]
         init = prev < 0
         prev_c = prev.clamp(min=0)
-        beta_prev = self.betas(x).gather(1, prev_c[:, None]).squeeze(1)
+        beta_prev = self.beta_of(x, prev_c)
         logits = self.policy_over_options(x)
         log_pi = torch.log_softmax(logits, dim=-1)
         q = self.critic(x)
@@ -201,7 +205,7 @@ class OptionCriticPolicy(Policy):
         prev_c = prev.clamp(min=0)[:, None]
         q = self.critic(x)
         v = (torch.softmax(self.policy_over_options(x), dim=-1) * q).sum(-1)
-        beta = self.betas(x).gather(1, prev_c).squeeze(1)
+        beta = self.beta_of(x, prev_c[:, 0])
         u = (1.0 - beta) * q.gather(1, prev_c).squeeze(1) + beta * v
         return torch.where(prev < 0, v, u)
 
@@ -212,7 +216,7 @@ class OptionCriticPolicy(Policy):
         mean, log_std = self._intra(x, option)
         q = self.critic(x)
         logits = self.policy_over_options(x)
-        beta_prev = self.betas(x).gather(1, prev.clamp(min=0)[:, None]).squeeze(1)
+        beta_prev = self.beta_of(x, prev.clamp(min=0))
         ev_extras = {
             "beta_prev": beta_prev, "not_init": prev >= 0,
             "termination_advantage": extras["termination_advantage"],

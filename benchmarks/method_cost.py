@@ -1,0 +1,238 @@
+"""Training cost per env step of every pretraining method at the standard scale, against the flat policy's,
+measured side by side in one run.
+
+Per method (``gaussian`` = the flat policy of Scratch and Finetune, ``hat``, ``mcp``, ``option-critic``, ``mlsh``),
+one engine is built as ``hatrl train --scale standard`` builds it (:func:`hatrl.train.build` over
+:func:`hatrl.presets.resolve`: the standard preset's PPO, networks and method kwargs; one torch and BLAS thread)
+on the ant's source task, and the engines alternate in one process: one PPO update each (rollout, then the
+update's epochs of minibatch steps), in a rotating order, ``--rounds`` times after a warm-up update. Cost per env
+step = (rollout + update) in this thread's CPU time (``time.thread_time``: the envs, the policy and the optimizer
+all run in it; another process on a shared machine does not count) / env steps. The figure of merit is each
+method's cost over the flat policy's, taken per round (the two ran back to back, under the same load) and
+reported as the median over rounds with its min-max.
+
+MLSH's pretraining alternates two phases (per task sample: ``warmup_updates`` with the sub-policies frozen, then
+``joint_updates`` training everything; 80 and 120 at the standard scale): each is measured (the update index is
+set to land in it) and ``mlsh (run)`` weighs them as a run does.
+
+``--baseline REV`` measures a git revision's code the same way in the same run (a throwaway ``git worktree``,
+workers alternating with this checkout's round by round), so a change is judged by a ratio measured side by side.
+
+    python benchmarks/method_cost.py --baseline HEAD~3     # ~4 min on a loaded 2-core machine
+    python benchmarks/method_cost.py --rounds 2 --no-write  # a quick look at this checkout
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "benchmarks" / "results" / "method_cost.md"
+FINDINGS = "## Findings"
+TASK = "hatrl/AntContinuousGoal-v0"
+SCALE = "standard"
+METHODS = ("gaussian", "hat", "mcp", "option-critic", "mlsh")
+FLAT = "gaussian"
+MLSH_PHASES = ("warmup", "joint")
+TARGET = 2.0
+"""Issue 39's target for the hierarchical baselines: at most 2x the flat policy's cost per env step."""
+
+
+def _mlsh_updates() -> tuple[int, int]:
+    from hatrl.presets import resolve
+
+    kw = resolve(SCALE, TASK, "mlsh")["method_kwargs"]
+    return int(kw.get("warmup_updates", 20)), int(kw.get("joint_updates", 30))
+
+
+def rows() -> list[str]:
+    """The measured rows: a method, or ``mlsh/<phase>``."""
+    return [m for m in METHODS if m != "mlsh"] + [f"mlsh/{p}" for p in MLSH_PHASES]
+
+
+def make_engine(method: str, seed: int):
+    from hatrl.config import PPOConfig, TrainConfig
+    from hatrl.presets import resolve
+    from hatrl.train import build
+
+    r = resolve(SCALE, TASK, method)
+    ppo = PPOConfig(**r["ppo"])
+    cfg = TrainConfig(task=TASK, method=method, env_kwargs=r["env_kwargs"], policy_kwargs=r["policy_kwargs"],
+                      method_kwargs=r["method_kwargs"], seed=seed, n_envs=1, total_steps=1000 * ppo.n_steps,
+                      ppo=ppo)
+    engine, envs = build(cfg, full_info=False)
+    engine.reset(seed)
+    return engine, envs
+
+
+def one_update(engine, update_idx: int | None = None) -> tuple[float, float, int]:
+    """(rollout, update) thread CPU seconds of one PPO update, and its env steps; ``update_idx`` places the
+    update in the schedule (MLSH's phases)."""
+    if update_idx is not None:
+        engine.update_idx = update_idx
+    t0 = time.thread_time()
+    batch = engine.collect()
+    t1 = time.thread_time()
+    engine.update(batch)
+    t2 = time.thread_time()
+    engine.update_idx += 1
+    return t1 - t0, t2 - t1, batch.size
+
+
+def worker(rounds: int, seed: int) -> None:
+    """This process's checkout: every row's per-round (rollout, update) µs per env step, one JSON line."""
+    from hatrl.threads import limit_threads
+
+    limit_threads(1)
+    warmup, _ = _mlsh_updates()
+    engines = {}
+    for row in rows():
+        method = row.split("/")[0]
+        engines[row] = make_engine(method, seed)
+    # MLSH's phases: one engine each, its update index kept inside the first block's phase (no master reset)
+    where = {"mlsh/warmup": lambda i: 1 + i % max(warmup - 1, 1), "mlsh/joint": lambda i: warmup + 1 + i}
+    for row, (e, _) in engines.items():  # warm-up update (allocator, first-call paths), not timed
+        one_update(e, where[row](0) if row in where else None)
+    out: dict[str, list[list[float]]] = {row: [] for row in engines}
+    keys = list(engines)
+    for r in range(rounds):
+        for row in keys[r % len(keys):] + keys[:r % len(keys)]:
+            ro, up, n = one_update(engines[row][0], where[row](r + 1) if row in where else None)
+            out[row].append([1e6 * ro / n, 1e6 * up / n])
+    for _, envs in engines.values():
+        envs.close()
+    print("RESULT " + json.dumps(out), flush=True)
+
+
+def _run_worker(src: Path, rounds: int, seed: int) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+           "OPENBLAS_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, __file__, "--worker", "--per-worker", str(rounds), "--seed", str(seed)],
+                          cwd=ROOT, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"worker at {src} failed:\n{proc.stderr[-3000:]}")
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
+    return json.loads(line[len("RESULT "):])
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
+
+
+def summarize(res: dict[str, list[list[float]]], mlsh_mix: tuple[int, int]) -> dict[str, dict[str, list[float]]]:
+    """Per row (and ``mlsh (run)``, the phases weighed as a run has them): per-round ``rollout``, ``update``,
+    ``total`` µs per env step and ``ratio`` to the flat policy's total in the same round."""
+    out: dict[str, dict[str, list[float]]] = {}
+    for row, vals in res.items():
+        out[row] = {"rollout": [v[0] for v in vals], "update": [v[1] for v in vals],
+                    "total": [v[0] + v[1] for v in vals]}
+    if all(f"mlsh/{p}" in out for p in MLSH_PHASES):
+        w, j = mlsh_mix
+        a, b = out["mlsh/warmup"], out["mlsh/joint"]
+        out["mlsh (run)"] = {k: [(w * x + j * y) / (w + j) for x, y in zip(a[k], b[k], strict=True)]
+                             for k in ("rollout", "update", "total")}
+    flat = out[FLAT]["total"]
+    for row in out.values():
+        row["ratio"] = [t / f for t, f in zip(row["total"], flat, strict=True)]
+    return out
+
+
+def _med(xs: list[float], fmt: str = ".0f") -> str:
+    return f"{statistics.median(xs):{fmt}}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rounds", type=int, default=2, help="alternations of the checkouts' workers")
+    ap.add_argument("--per-worker", type=int, default=3, help="updates of every engine per worker")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--baseline", metavar="REV", help="a git revision to measure side by side (a worktree)")
+    ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker:
+        worker(args.per_worker, args.seed)
+        return
+    if args.rounds < 1 or args.per_worker < 1:
+        ap.error("--rounds and --per-worker must be >= 1")
+    head = _git("rev-parse", "--short", "HEAD") + ("+changes" if _git("status", "--porcelain", "--", "src") else "")
+    checkouts = {f"this checkout ({head})": ROOT / "src"}
+    tmp = None
+    if args.baseline:
+        try:
+            rev = _git("rev-parse", "--short", args.baseline)
+        except subprocess.CalledProcessError:
+            ap.error(f"--baseline {args.baseline!r} is not a git revision of this repository")
+        tmp = Path(tempfile.mkdtemp(prefix="method-cost-baseline-"))
+        _git("worktree", "add", "--detach", str(tmp / "wt"), rev)
+        checkouts = {f"baseline ({rev})": tmp / "wt" / "src", **checkouts}
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    raw: dict[str, dict[str, list[list[float]]]] = {name: {} for name in checkouts}
+    try:
+        for r in range(args.rounds):
+            for name in (list(checkouts) if r % 2 == 0 else list(checkouts)[::-1]):
+                res = _run_worker(checkouts[name], args.per_worker, args.seed)
+                for row, vals in res.items():
+                    raw[name].setdefault(row, []).extend(vals)
+                print(f"round {r + 1}/{args.rounds} {name} done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    finally:
+        if tmp is not None:
+            _git("worktree", "remove", "--force", str(tmp / "wt"))
+    mix = _mlsh_updates()
+    per = {name: summarize(res, mix) for name, res in raw.items()}
+    text = _report(args, per, load0, time.perf_counter() - t0, mix)
+    print(text)
+    if args.no_write:
+        return
+    if RESULTS.exists() and FINDINGS in RESULTS.read_text():  # hand-written findings survive a rerun
+        text += "\n" + FINDINGS + RESULTS.read_text().split(FINDINGS, 1)[1]
+    RESULTS.write_text(text)
+    print(f"wrote {RESULTS}")
+
+
+def _report(args, per, load0: float, wall: float, mix: tuple[int, int]) -> str:
+    import mujoco
+    import numpy as np
+    import torch
+
+    from hatrl.runs import cpu_name
+
+    cmd = " ".join(["python", "benchmarks/method_cost.py", *sys.argv[1:]])
+    n = args.rounds * args.per_worker
+    lines = [
+        "# Training cost per env step of every method at the standard scale, against the flat policy's", "",
+        f"`{cmd}`", "",
+        f"Machine: {cpu_name()}, {os.cpu_count()} cores, shared (load average {load0:.1f} at the start); Python "
+        f"{platform.python_version()}, torch {torch.__version__} (1 thread), numpy {np.__version__}, mujoco "
+        f"{mujoco.__version__}; {time.strftime('%Y-%m-%d')}; {wall:.0f} s wall. This thread's CPU time, µs per env "
+        f"step, median over {n} updates of 512 steps per row and checkout ({args.rounds} worker(s) per checkout, "
+        f"alternated, {args.per_worker} rotating rounds each); the ratio to the flat policy (`gaussian`) is taken "
+        f"per round. `mlsh (run)`: its phases weighed {mix[0]}:{mix[1]} (warm-up : joint updates per task sample). "
+        f"Target for Option-Critic and MLSH: at most **{TARGET:.0f}x** the flat policy's cost.", "",
+        "| checkout | method | rollout | update | total | / flat (median) | min-max |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, rows_ in per.items():
+        for row, v in rows_.items():
+            lines.append(f"| {name} | {row} | {_med(v['rollout'])} | {_med(v['update'])} | {_med(v['total'])} | "
+                         f"**{statistics.median(v['ratio']):.2f}x** | {min(v['ratio']):.2f}-{max(v['ratio']):.2f} |")
+    if len(per) == 2:
+        (b_name, b), (c_name, c) = per.items()
+        lines += ["", f"Total cost, {c_name} / {b_name}, per row (medians): " + ", ".join(
+            f"{row} {statistics.median(c[row]['total']) / statistics.median(b[row]['total']):.2f}"
+            for row in c if row in b) + "."]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,182 @@
+"""The option-critic fast path (hatrl.kernels.option_critic) against the plain one: the numpy grouped-rows network
+against BatchedMLP.forward_rows and autograd, inference (the same draws, the same call-and-return step), the
+closed-form loss gradient against autograd of the policy's loss, and two engine updates on both paths."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from hatrl.algos.losses import ppo_loss
+from hatrl.kernels import kernels_for
+from hatrl.kernels.losses import ppo_loss_grads
+from hatrl.kernels.nets import NumpyBatchedRows
+from hatrl.kernels.option_critic import OptionCriticKernels
+from hatrl.policies.networks import BatchedMLP
+from hatrl.policies.option_critic import OptionCriticPolicy
+from tests.test_fast_paths import _assert_agree, _updated
+
+OBS = gym.spaces.Dict({"state": gym.spaces.Box(-np.inf, np.inf, (5,)), "goal": gym.spaces.Box(-np.inf, np.inf, (2,))})
+ACT = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+INDEX = {"one-row": [2], "one-member": [1, 1, 1, 1, 1], "all-members": [0, 3, 1, 3, 0, 2, 3, 1, 1],
+         "two-members": [3, 0, 0, 3, 3, 0]}
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.mark.parametrize("fused", [False, True])
+@pytest.mark.parametrize("activation", ["relu", "tanh", "elu"])
+@pytest.mark.parametrize("case", list(INDEX))
+def test_numpy_batched_rows_forward_and_backward_match_torch(fused: bool, activation: str, case: str) -> None:
+    torch.manual_seed(0)
+    net = BatchedMLP(4, 5, (7, 6), 3, activation, out_gain=0.5, fused_first_layer=fused)
+    with torch.no_grad():
+        for b in net.biases:
+            b.normal_()
+    idx = torch.tensor(INDEX[case])
+    x = torch.randn(len(idx), 5)
+    g_out = torch.randn(len(idx), 3)
+    ref = net.forward_rows(x, idx)
+    (ref * g_out).sum().backward()
+    rows = NumpyBatchedRows(net)
+    out, kept = rows.forward_keep(x.numpy(), idx.numpy())
+    np.testing.assert_allclose(out, ref.detach().numpy(), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(rows.forward(x.numpy(), idx.numpy()), out, rtol=0, atol=0)
+    grads = {q: np.full(q.shape, np.nan, np.float32) for q in net.parameters()}
+    rows.backward(kept, out, g_out.numpy(), grads)
+    for q in net.parameters():
+        np.testing.assert_allclose(grads[q], q.grad.numpy(), rtol=1e-4, atol=1e-6)
+
+
+def _policy(**kw) -> OptionCriticPolicy:
+    torch.manual_seed(0)
+    pol = OptionCriticPolicy(OBS, ACT, hidden=(16, 16), **kw)
+    with torch.no_grad():  # as after training: options apart, terminations and choices not uniform
+        for q in pol.parameters():
+            q.add_(0.3 * torch.randn_like(q))
+    return pol
+
+
+def _obs(n: int, seed: int = 1) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {k: torch.randn(n, *v.shape, generator=g) for k, v in OBS.spaces.items()}
+
+
+STATES = {"fresh": [-1, -1, -1, -1, -1, -1], "running": [0, 3, 2, 2, 1, 0], "mixed": [-1, 2, 0, -1, 3, 3],
+          "batch-of-one": [2], "batch-of-one-fresh": [-1]}
+
+
+@pytest.mark.parametrize("state", list(STATES))
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_act_and_value_kernels_equal_the_torch_path_with_the_same_draws(state: str, activation: str) -> None:
+    pol = _policy(activation=activation)
+    kern = kernels_for(pol, "numpy")
+    assert isinstance(kern, OptionCriticKernels) and kern.has_grads
+    prev = torch.tensor(STATES[state])
+    obs = _obs(len(prev))
+    np_obs = {k: v.numpy() for k, v in obs.items()}
+    for det in (False, True):
+        torch.manual_seed(9)
+        with torch.no_grad():
+            ref = pol.act(obs, {"option": prev}, deterministic=det)
+            ref_value = pol.value(obs, {"option": prev})
+        rng_after = torch.get_rng_state()
+        torch.manual_seed(9)
+        got = kern.act(np_obs, {"option": prev}, deterministic=det)
+        assert torch.equal(torch.get_rng_state(), rng_after), "the kernels drew other noise"
+        assert got.extras.keys() == ref.extras.keys() and got.state.keys() == ref.state.keys()
+        for k in ("option", "option_start", "terminate"):
+            assert got.extras[k].dtype == ref.extras[k].dtype and torch.equal(got.extras[k], ref.extras[k]), k
+        assert torch.equal(got.state["option"], ref.state["option"])
+        for a, b in [(got.actions, ref.actions), (got.log_prob, ref.log_prob), (got.value, ref.value),
+                     (torch.from_numpy(kern.value(np_obs, {"option": prev})), ref_value),
+                     *((got.extras[k], ref.extras[k]) for k in ("beta_prev", "omega_log_prob", "v_omega",
+                                                                 "termination_advantage"))]:
+            assert a.dtype == torch.float32 and a.shape == b.shape
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+def _extras(pol: OptionCriticPolicy, obs, n: int, seed: int = 3) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """A minibatch as the engine stores it: actions and extras from acting, an omega advantage, the states."""
+    g = torch.Generator().manual_seed(seed)
+    prev = torch.randint(-1, pol.k, (n,), generator=g)
+    with torch.no_grad():
+        step = pol.act(obs, {"option": prev})
+    ex = {k: v.clone() for k, v in step.extras.items()}
+    ex["state/option"] = prev
+    ex["omega_advantage"] = torch.randn(n, generator=g)
+    ex["omega_log_prob"] = ex["omega_log_prob"] + 0.2 * torch.randn(n, generator=g)  # ratios off 1: some clipped
+    return step.actions, ex
+
+
+@pytest.mark.parametrize("trainable", [("options", "terminations", "policy_over_options", "critic"),
+                                       ("options", "critic"), ("terminations",), ("policy_over_options",)])
+@pytest.mark.parametrize("clip_vloss", [False, True])
+def test_loss_grads_match_autograd(trainable: tuple, clip_vloss: bool) -> None:
+    pol = _policy(deliberation_cost=0.05, option_entropy=0.03, termination_coef=0.7)
+    kern = kernels_for(pol, "numpy")
+    n = 24
+    obs = _obs(n)
+    actions, ex = _extras(pol, obs, n)
+    g = torch.Generator().manual_seed(5)
+    with torch.no_grad():
+        ev0 = pol.evaluate(obs, actions, ex)
+    data = {"old_log_prob": ev0.log_prob + 0.3 * torch.randn(n, generator=g), "advantages": torch.randn(n, generator=g),
+            "old_value": ev0.value + 0.1 * torch.randn(n, generator=g), "returns": torch.randn(n, generator=g)}
+    kw = dict(clip_coef=0.2, clip_vloss=clip_vloss, vf_coef=0.5, ent_coef=0.01, norm_adv=True)
+    pol.zero_grad(set_to_none=True)
+    ev = pol.evaluate(obs, actions, ex)
+    loss, metrics = ppo_loss(ev.log_prob, data["old_log_prob"], data["advantages"], ev.value, data["old_value"],
+                             data["returns"], ev.entropy, **kw)
+    aux, aux_metrics = pol.auxiliary_loss(obs, ev)
+    (loss + aux).backward()
+    metrics = {**metrics, **aux_metrics}
+    d = {k: v.numpy() for k, v in data.items()}
+    grads = {q: np.full(q.shape, np.nan, np.float32) for q in pol.parameters()}
+    total, got = kern.loss_grads(
+        {k: v.numpy() for k, v in obs.items()}, actions.numpy(), {k: v.numpy() for k, v in ex.items()},
+        lambda lp, ent, v: ppo_loss_grads(lp, d["old_log_prob"], d["advantages"], v, d["old_value"], d["returns"],
+                                          ent, **kw), grads, trainable)
+    assert total == pytest.approx(float((loss + aux).detach()), rel=1e-5, abs=1e-6)
+    assert got.keys() == metrics.keys()
+    for k, v in metrics.items():
+        assert got[k] == pytest.approx(float(v), rel=1e-4, abs=1e-6), k
+    names = {id(q): name for name, q in pol.named_parameters()}
+    for group, ps in pol.parameter_groups().items():
+        for q in ps:
+            if group in trainable:
+                ref = np.zeros(q.shape, np.float32) if q.grad is None else q.grad.numpy()
+                np.testing.assert_allclose(grads[q], ref, rtol=2e-4, atol=2e-6, err_msg=names[id(q)])
+            else:
+                assert np.isnan(grads[q]).all(), f"frozen {names[id(q)]} was written"
+
+
+def test_a_subclass_that_changes_a_method_keeps_the_plain_path() -> None:
+    class Other(OptionCriticPolicy):
+        def auxiliary_loss(self, obs, ev):
+            return ev.value.mean(), {}
+
+    torch.manual_seed(0)
+    assert kernels_for(Other(OBS, ACT), "numpy") is None
+    assert kernels_for(_policy(), "torch") is None
+    assert not kernels_for(_policy(), "numpy-flat").has_grads  # numpy inference, autograd's gradient
+
+
+def test_engine_option_critic_kernels_and_torch_agree() -> None:
+    """Two updates on each path: parameters, Adam moments and logged metrics agree to float32 rounding (the same
+    shuffles and noise drawn, the same options run)."""
+    kw = dict(task="hatrl_test/DictCounter-v0", method="option-critic", policy_kwargs={"hidden": [16, 16]})
+    a, ma = _updated("numpy", **kw)
+    b, mb = _updated("torch", **kw)
+    _assert_agree(a, ma, b, mb)
+    for x, y in zip(ma, mb, strict=True):
+        for k in ("oc/termination_loss", "oc/omega_policy_loss", "oc/beta_mean"):
+            assert x[k] == pytest.approx(y[k], rel=1e-3, abs=1e-6), k
