@@ -1,6 +1,7 @@
-"""The option-critic fast path (hatrl.kernels.option_critic) against the plain one: the numpy grouped-rows network
-against BatchedMLP.forward_rows and autograd, inference (the same draws, the same call-and-return step), the
-closed-form loss gradient against autograd of the policy's loss, and two engine updates on both paths."""
+"""The option-critic and MLSH fast paths (hatrl.kernels.option_critic, hatrl.kernels.mlsh) against the plain one:
+the numpy grouped-rows network against BatchedMLP.forward_rows and autograd, inference (the same draws, the same
+option and master steps), the closed-form loss gradients against autograd of the policies' losses, and two engine
+updates on both paths."""
 
 from __future__ import annotations
 
@@ -12,8 +13,10 @@ import torch
 from hatrl.algos.losses import ppo_loss
 from hatrl.kernels import kernels_for
 from hatrl.kernels.losses import ppo_loss_grads
+from hatrl.kernels.mlsh import MLSHKernels
 from hatrl.kernels.nets import NumpyBatchedRows
 from hatrl.kernels.option_critic import OptionCriticKernels
+from hatrl.policies.mlsh import MLSHPolicy
 from hatrl.policies.networks import BatchedMLP
 from hatrl.policies.option_critic import OptionCriticPolicy
 from tests.test_fast_paths import _assert_agree, _updated
@@ -179,4 +182,113 @@ def test_engine_option_critic_kernels_and_torch_agree() -> None:
     _assert_agree(a, ma, b, mb)
     for x, y in zip(ma, mb, strict=True):
         for k in ("oc/termination_loss", "oc/omega_policy_loss", "oc/beta_mean"):
+            assert x[k] == pytest.approx(y[k], rel=1e-3, abs=1e-6), k
+
+
+# ------------------------------------------------------------------ MLSH
+
+
+def _mlsh(**kw) -> MLSHPolicy:
+    torch.manual_seed(0)
+    pol = MLSHPolicy(OBS, ACT, hidden=(16, 16), macro_duration=3, **kw)
+    with torch.no_grad():
+        for q in pol.parameters():
+            q.add_(0.3 * torch.randn_like(q))
+    return pol
+
+
+MLSH_STATES = {"master-acts": ([0, 3, 6, 0], [1, 2, 0, 3]), "none-acts": ([1, 2, 4, 5], [0, 3, 3, 1]),
+               "mixed": ([0, 1, 3, 5, 9], [2, 2, 0, 1, 3]), "batch-of-one": ([6], [1]), "batch-of-one-runs": ([7], [2])}
+
+
+@pytest.mark.parametrize("state", list(MLSH_STATES))
+def test_mlsh_act_and_value_kernels_equal_the_torch_path_with_the_same_draws(state: str) -> None:
+    pol = _mlsh()
+    kern = kernels_for(pol, "numpy")
+    assert isinstance(kern, MLSHKernels) and kern.has_grads
+    counter, sub = (torch.tensor(v) for v in MLSH_STATES[state])
+    st = {"sub": sub, "counter": counter}
+    obs = _obs(len(sub))
+    np_obs = {k: v.numpy() for k, v in obs.items()}
+    for det in (False, True):
+        torch.manual_seed(9)
+        with torch.no_grad():
+            ref = pol.act(obs, st, deterministic=det)
+            ref_value = pol.value(obs, st)
+        rng_after = torch.get_rng_state()
+        torch.manual_seed(9)
+        got = kern.act(np_obs, st, deterministic=det)
+        assert torch.equal(torch.get_rng_state(), rng_after), "the kernels drew other noise"
+        assert got.extras.keys() == ref.extras.keys() and got.state.keys() == ref.state.keys()
+        for k in ("sub", "master_acted"):
+            assert got.extras[k].dtype == ref.extras[k].dtype and torch.equal(got.extras[k], ref.extras[k]), k
+        for k in ("sub", "counter"):
+            assert torch.equal(got.state[k], ref.state[k]), k
+        for a, b in [(got.actions, ref.actions), (got.log_prob, ref.log_prob), (got.value, ref.value),
+                     (torch.from_numpy(kern.value(np_obs, st)), ref_value),
+                     (got.extras["master_log_prob"], ref.extras["master_log_prob"]),
+                     (got.extras["master_value"], ref.extras["master_value"])]:
+            assert a.dtype == torch.float32 and a.shape == b.shape
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("trainable", [("master", "subpolicies", "critic"), ("master", "critic"), ("subpolicies",)])
+@pytest.mark.parametrize("decisions", [0, 1, 7])
+def test_mlsh_loss_grads_match_autograd(trainable: tuple, decisions: int) -> None:
+    pol = _mlsh(master_entropy=0.05, master_vf_coef=0.7, master_clip=0.15)
+    kern = kernels_for(pol, "numpy")
+    n = 20
+    obs = _obs(n)
+    g = torch.Generator().manual_seed(3)
+    st = {"sub": torch.randint(0, pol.k, (n,), generator=g), "counter": torch.randint(0, 12, (n,), generator=g)}
+    with torch.no_grad():
+        step = pol.act(obs, st)
+    mask = torch.zeros(n, dtype=torch.bool)
+    mask[torch.randperm(n, generator=g)[:decisions]] = True
+    ex = {**{k: v.clone() for k, v in step.extras.items()}, "state/counter": st["counter"],
+          "master_log_prob": step.extras["master_log_prob"] - 1.0 + 0.3 * torch.randn(n, generator=g),
+          "master_advantage": torch.randn(n, generator=g), "master_return": torch.randn(n, generator=g),
+          "master_mask": mask}
+    actions = step.actions
+    with torch.no_grad():
+        ev0 = pol.evaluate(obs, actions, ex)
+    data = {"old_log_prob": ev0.log_prob + 0.3 * torch.randn(n, generator=g), "advantages": torch.randn(n, generator=g),
+            "old_value": ev0.value + 0.1 * torch.randn(n, generator=g), "returns": torch.randn(n, generator=g)}
+    kw = dict(clip_coef=0.2, clip_vloss=True, vf_coef=0.5, ent_coef=0.01, norm_adv=True)
+    pol.zero_grad(set_to_none=True)
+    ev = pol.evaluate(obs, actions, ex)
+    loss, metrics = ppo_loss(ev.log_prob, data["old_log_prob"], data["advantages"], ev.value, data["old_value"],
+                             data["returns"], ev.entropy, **kw)
+    aux, aux_metrics = pol.auxiliary_loss(obs, ev)
+    (loss + aux).backward()
+    metrics = {**metrics, **aux_metrics}
+    d = {k: v.numpy() for k, v in data.items()}
+    grads = {q: np.full(q.shape, np.nan, np.float32) for q in pol.parameters()}
+    total, got = kern.loss_grads(
+        {k: v.numpy() for k, v in obs.items()}, actions.numpy(), {k: v.numpy() for k, v in ex.items()},
+        lambda lp, ent, v: ppo_loss_grads(lp, d["old_log_prob"], d["advantages"], v, d["old_value"], d["returns"],
+                                          ent, **kw), grads, trainable)
+    assert total == pytest.approx(float((loss + aux).detach()), rel=1e-5, abs=1e-6)
+    assert got.keys() == metrics.keys()
+    for k, v in metrics.items():
+        assert got[k] == pytest.approx(float(v), rel=1e-4, abs=1e-6), k
+    names = {id(q): name for name, q in pol.named_parameters()}
+    for group, ps in pol.parameter_groups().items():
+        for q in ps:
+            if group in trainable:
+                ref = np.zeros(q.shape, np.float32) if q.grad is None else q.grad.numpy()
+                np.testing.assert_allclose(grads[q], ref, rtol=2e-4, atol=2e-6, err_msg=names[id(q)])
+            else:
+                assert np.isnan(grads[q]).all(), f"frozen {names[id(q)]} was written"
+
+
+def test_engine_mlsh_kernels_and_torch_agree() -> None:
+    kw = dict(task="hatrl_test/DictCounter-v0", method="mlsh",
+              policy_kwargs={"hidden": [16, 16], "macro_duration": 2},
+              method_kwargs={"warmup_updates": 1, "joint_updates": 1})
+    a, ma = _updated("numpy", **kw)
+    b, mb = _updated("torch", **kw)
+    _assert_agree(a, ma, b, mb)
+    for x, y in zip(ma, mb, strict=True):
+        for k in ("mlsh/master_policy_loss", "mlsh/master_value_loss", "mlsh/master_entropy"):
             assert x[k] == pytest.approx(y[k], rel=1e-3, abs=1e-6), k

@@ -6,15 +6,15 @@ interface the engine chooses explicitly (:func:`kernels_for`, by :attr:`hatrl.co
 * ``"torch"``: the plain path. Inference through :meth:`Policy.act`/:meth:`Policy.value` under ``no_grad``, every
   gradient from autograd. The reference every fast path is tested against (``tests/test_fast_paths.py``).
 * ``"numpy-flat"``: rollout inference through the policy's numpy kernels (:class:`PolicyKernels`: the flat
-  policy, :mod:`hatrl.kernels.flat`; the composite, :mod:`hatrl.kernels.composite`; option-critic,
-  :mod:`hatrl.kernels.option_critic`), and the closed-form numpy
-  gradient of the flat policy's loss; the composite's gradient from autograd. For work on the composite's training
-  loss: the closed form is derived by hand for the loss :class:`~hatrl.policies.mcp.MCPPolicy` computes today, so
-  a term changed or added in torch is followed by autograd here (at the numpy rollout's speed) and by the closed
-  form only once it is derived too; and for comparing the composite's updates with autograd's over a whole run.
-* ``"numpy"`` (the default): the same and the composite's and option-critic's closed-form gradients too (the product-of-Gaussians
-  log-density, entropy, DR and UR, equal to autograd to float32 rounding): the fastest
-  (``benchmarks/results/hat_cost.md``).
+  policy, :mod:`hatrl.kernels.flat`; the composite, :mod:`hatrl.kernels.composite`; option-critic and MLSH,
+  :mod:`hatrl.kernels.option_critic`, :mod:`hatrl.kernels.mlsh`), and the closed-form numpy gradient of the flat
+  policy's loss; the other policies' gradients from autograd. For work on a hierarchical policy's training loss:
+  its closed form is derived by hand for the loss its torch policy computes today, so a term changed or added in
+  torch is followed by autograd here (at the numpy rollout's speed) and by the closed form only once it is
+  derived too; and for comparing a policy's updates with autograd's over a whole run.
+* ``"numpy"`` (the default): the same and the closed-form gradients of the composite (the product-of-Gaussians
+  log-density, entropy, DR and UR), option-critic and MLSH too, equal to autograd to float32 rounding: the
+  fastest (``benchmarks/results/hat_cost.md``, ``benchmarks/results/method_cost.md``).
 
 A run records its path in its config (:attr:`hatrl.config.PPOConfig.kernels`) and resumes bit-exactly on it: the
 paths agree to float32 rounding, not bit for bit.
@@ -42,9 +42,10 @@ from hatrl.policies.base import Obs, Policy, PolicyStep
 def _registry() -> list[type[PolicyKernels]]:
     from hatrl.kernels.composite import CompositeKernels
     from hatrl.kernels.flat import FlatKernels
+    from hatrl.kernels.mlsh import MLSHKernels
     from hatrl.kernels.option_critic import OptionCriticKernels
 
-    return [FlatKernels, CompositeKernels, OptionCriticKernels]
+    return [FlatKernels, CompositeKernels, OptionCriticKernels, MLSHKernels]
 
 
 def kernels_for(policy: Policy, mode: str) -> PolicyKernels | None:

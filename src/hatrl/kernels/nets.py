@@ -180,16 +180,23 @@ class NumpyBatchedRows:
         self.net = net
         self.act = ACTIVATIONS[net.act]
         self.d_act = ACTIVATION_GRADS[net.act]
+        self._cache: tuple[list[Tensor], int, list[list[tuple[np.ndarray, np.ndarray]]]] | None = None
 
-    def _member(self, i: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Member ``i``'s ``[(w [in, out], b [1, out])]`` per layer: numpy views of the parameters."""
+    def _members(self) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+        """Per member, ``[(w [in, out], b [1, out])]`` per layer: numpy views of the parameters, kept while the
+        net holds the same parameters with the same storage (as :meth:`NumpyMLP.views`)."""
         net = self.net
-        out = []
-        for layer, (w, b) in enumerate(zip(net.weights._parameters.values(), net.biases._parameters.values(),
-                                           strict=True)):
-            wn = w.detach().numpy()
-            out.append((wn[:, i] if (layer == 0 and net.fused_first_layer) else wn[i], b.detach().numpy()[i]))
-        return out
+        params = [*net.weights._parameters.values(), *net.biases._parameters.values()]
+        cache = self._cache
+        if (cache is None or len(cache[0]) != len(params) or params[0].data_ptr() != cache[1]
+                or not all(a is b for a, b in zip(cache[0], params, strict=True))):
+            n = len(params) // 2
+            ws = [q.detach().numpy() for q in params[:n]]
+            bs = [q.detach().numpy() for q in params[n:]]
+            members = [[(w[:, j] if (layer == 0 and net.fused_first_layer) else w[j], b[j])
+                        for layer, (w, b) in enumerate(zip(ws, bs, strict=True))] for j in range(net.k)]
+            cache = self._cache = (params, params[0].data_ptr(), members)
+        return cache[2]
 
     def _groups(self, index: np.ndarray) -> list[tuple[int, np.ndarray | None]]:
         """``[(member, rows)]`` of the members present (rows None: every row)."""
@@ -219,15 +226,16 @@ class NumpyBatchedRows:
     def forward_keep(self, x: np.ndarray, index: np.ndarray, keep: bool = True) -> tuple[np.ndarray, list]:
         """``(out [B, out], groups)``: per member present, ``(member, rows, layer inputs)`` for :meth:`backward`."""
         groups = self._groups(index)
+        members = self._members()
         if len(groups) == 1 and groups[0][1] is None:
             inputs: list[np.ndarray] = []
-            out = self._chain(x, self._member(groups[0][0]), inputs if keep else None)
+            out = self._chain(x, members[groups[0][0]], inputs if keep else None)
             return out, [(groups[0][0], None, inputs)]
         out = None
         kept = []
         for i, rows in groups:
             inputs = []
-            y = self._chain(x[rows], self._member(i), inputs if keep else None)
+            y = self._chain(x[rows], members[i], inputs if keep else None)
             if out is None:
                 out = np.empty((x.shape[0], y.shape[1]), np.float32)
             out[rows] = y
@@ -249,8 +257,9 @@ class NumpyBatchedRows:
                     (grads[wq][:, i] if (layer == 0 and fused) else grads[wq][i])[...] = 0.0
                     grads[bq][i] = 0.0
         n = len(params)
+        members = self._members()
         for i, rows, inputs in kept:
-            layers = self._member(i)
+            layers = members[i]
             g = grad_out if rows is None else grad_out[rows]
             for layer in range(n - 1, -1, -1):
                 if layer < n - 1:

@@ -34,7 +34,7 @@ from hatrl.policies.networks import LOG_2PI
 from hatrl.policies.option_critic import OptionCriticPolicy
 
 
-def _log_softmax(z: np.ndarray) -> np.ndarray:
+def log_softmax(z: np.ndarray) -> np.ndarray:
     z = z - z.max(-1, keepdims=True)
     return z - np.log(np.exp(z).sum(-1, keepdims=True))
 
@@ -89,7 +89,7 @@ class OptionCriticKernels(PolicyKernels):
         prev_c = np.maximum(prev, 0)
         beta_prev = self._beta(x, prev_c)
         logits = self.omega.forward(x)
-        log_pi = _log_softmax(logits)
+        log_pi = log_softmax(logits)
         q = self.critic.forward(x)
         if deterministic:
             terminate = beta_prev >= 0.5
@@ -134,7 +134,7 @@ class OptionCriticKernels(PolicyKernels):
         prev_c = np.maximum(prev, 0)
         q = self.critic.forward(x)
         logits = self.omega.forward(x)
-        v = (np.exp(_log_softmax(logits)) * q).sum(-1)
+        v = (np.exp(log_softmax(logits)) * q).sum(-1)
         beta = self._beta(x, prev_c)
         u = (np.float32(1.0) - beta) * q[np.arange(x.shape[0]), prev_c] + beta * v
         return np.where(prev < 0, v, u).astype(np.float32, copy=False)
@@ -169,7 +169,7 @@ class OptionCriticKernels(PolicyKernels):
         adv_t = extras["termination_advantage"]
         term = float((beta * adv_t * not_init).sum() / n_ni)
         logits, o_in = self.omega.forward_keep(x)
-        log_pi = _log_softmax(logits)
+        log_pi = log_softmax(logits)
         pi = np.exp(log_pi)
         log_ratio = log_pi[rows, option] - extras["omega_log_prob"]
         ratio = np.exp(log_ratio)

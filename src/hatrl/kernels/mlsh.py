@@ -1,0 +1,180 @@
+"""The MLSH policy's fast path (:class:`~hatrl.policies.mlsh.MLSHPolicy`): inference and the closed-form gradient
+of its training loss.
+
+Each row runs its own sub-policy only (:class:`~hatrl.kernels.nets.NumpyBatchedRows`), the master only where it
+acts (inference) or decided (the loss: its complete decisions). The loss is the engine's PPO loss on the
+sub-policy's log-density, entropy and the low-level critic ``V(s, g, onehot(k), c / N)``, plus
+:meth:`MLSHPolicy.auxiliary_loss` at the decisions: PPO's clipped surrogate on ``log pi_M(k)`` (its gradient
+through the ratio where it is the larger term or the clamp passes it, as
+:func:`~hatrl.kernels.losses.ppo_loss_grads`; d logits = d log pi_M(k) (onehot(k) - pi_M)), ``master_vf_coef``
+times the master critic's squared error / 2 and ``-master_entropy`` times the entropy ``H`` (d H / d logits =
+-pi_M (log pi_M + H)), each a mean over the decisions. The sub-policy's Gaussian as the option-critic kernels'
+(:mod:`hatrl.kernels.option_critic`).
+
+Equal to autograd of the torch policy's loss to float32 rounding (``tests/test_option_kernels.py``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from hatrl.kernels.base import LossGrads, NumpyObs, PolicyKernels
+from hatrl.kernels.nets import ACTIVATION_GRADS, NumpyBatchedRows, NumpyMLP
+from hatrl.kernels.option_critic import log_softmax
+from hatrl.policies.base import Policy, PolicyStep
+from hatrl.policies.mlsh import MLSHPolicy
+from hatrl.policies.networks import LOG_2PI
+
+
+class MLSHKernels(PolicyKernels):
+    """:class:`MLSHPolicy` in numpy: :meth:`act`, :meth:`value` and :meth:`loss_grads` (module docstring)."""
+
+    grad_modes = ("numpy",)
+
+    def __init__(self, policy: MLSHPolicy) -> None:
+        self.policy = policy
+        self.subs = NumpyBatchedRows(policy.sub_means)
+        self.critic = NumpyMLP(policy.critic)
+        self.master = NumpyMLP(policy.master)
+        self.master_critic = NumpyMLP(policy.master_critic)
+        self._eps: Tensor | None = None
+
+    @staticmethod
+    def applies(policy: Policy) -> bool:
+        cls = type(policy)
+        return (isinstance(policy, MLSHPolicy)
+                and all(getattr(cls, m) is getattr(MLSHPolicy, m)
+                        for m in ("act", "value", "evaluate", "auxiliary_loss", "_inputs", "_critic", "_sub"))
+                and all(net.act in ACTIVATION_GRADS for net in (policy.sub_means, policy.critic, policy.master,
+                                                                policy.master_critic))
+                and all(q.dtype == torch.float32 and q.device.type == "cpu" for q in policy.parameters()))
+
+    def _inputs(self, obs: NumpyObs) -> tuple[np.ndarray, np.ndarray]:
+        pol = self.policy
+        x = np.concatenate([obs[k] for k in pol.obs_keys], axis=-1) if pol.obs_keys is not None else obs
+        return x, (obs[pol.state_key] if pol.state_key is not None else x)
+
+    def _critic_input(self, x: np.ndarray, sub: np.ndarray, counter: np.ndarray) -> np.ndarray:
+        pol = self.policy
+        onehot = (sub[:, None] == np.arange(pol.k)).astype(np.float32)
+        phase = (counter % pol.N).astype(np.float32) / np.float32(pol.N)
+        return np.concatenate([x, onehot, phase[:, None]], axis=-1)
+
+    def act(self, obs: NumpyObs, state: dict[str, Tensor], deterministic: bool = False) -> PolicyStep:
+        """The same step and the same draws from torch's generator, in the same order, as :meth:`MLSHPolicy.act`
+        (the master's uniform at its steps, the action's normal)."""
+        pol = self.policy
+        x, s = self._inputs(obs)
+        counter, sub = state["counter"].numpy(), state["sub"].numpy()
+        acts = counter % pol.N == 0
+        if acts.any():
+            logits = self.master.forward(x)
+            log_pi = log_softmax(logits)
+            if deterministic:
+                choice = logits.argmax(-1)
+            else:  # sample_categorical's inverse CDF, its uniform drawn alike
+                cdf = np.exp(log_pi).cumsum(-1)
+                choice = np.minimum((cdf <= torch.rand(x.shape[0], 1).numpy() * cdf[:, -1:]).sum(-1), pol.k - 1)
+            sub = np.where(acts, choice, sub).astype(np.int64)
+            master_log_prob = np.where(acts, log_pi[np.arange(x.shape[0]), sub], np.float32(0.0)).astype(np.float32)
+        else:
+            master_log_prob = np.zeros(x.shape[0], np.float32)
+        mean = self.subs.forward(s, sub)
+        log_std = pol.sub_log_std.detach().numpy()[sub]
+        const = log_std.sum(-1) + np.float32(0.5 * LOG_2PI * log_std.shape[-1])
+        if deterministic:
+            actions, log_prob = mean, -const
+        else:
+            buf = self._eps
+            if buf is None or buf.shape != mean.shape:
+                buf = self._eps = torch.empty(mean.shape)
+            eps = buf.normal_().numpy()  # the draws of torch.randn_like(mean)
+            actions = mean + eps * np.exp(log_std)
+            log_prob = np.float32(-0.5) * np.einsum("ij,ij->i", eps, eps) - const
+        sub_t = torch.from_numpy(sub)
+        extras = {"sub": sub_t, "master_acted": torch.from_numpy(acts),
+                  "master_log_prob": torch.from_numpy(master_log_prob),
+                  "master_value": torch.from_numpy(self.master_critic.forward(x)[:, 0])}
+        value = self.critic.forward(self._critic_input(x, sub, counter))[:, 0]
+        return PolicyStep(torch.from_numpy(actions), torch.from_numpy(log_prob.astype(np.float32, copy=False)),
+                          torch.from_numpy(value), extras, {"sub": sub_t, "counter": torch.from_numpy(counter + 1)})
+
+    def value(self, obs: NumpyObs, state: dict[str, Tensor]) -> np.ndarray:
+        pol = self.policy
+        x, _ = self._inputs(obs)
+        counter, sub = state["counter"].numpy(), state["sub"].numpy()
+        v = self.critic.forward(self._critic_input(x, sub, counter))[:, 0]
+        choose = counter % pol.N == 0
+        if choose.any():
+            B, k = x.shape[0], pol.k
+            probs = np.exp(log_softmax(self.master.forward(x)))
+            all_k = np.tile(np.arange(k), B)
+            v_k = self.critic.forward(self._critic_input(np.repeat(x, k, 0), all_k,
+                                                         np.zeros_like(all_k)))[:, 0].reshape(B, k)
+            v = np.where(choose, (probs * v_k).sum(-1), v)
+        return v.astype(np.float32, copy=False)
+
+    def loss_grads(self, obs: NumpyObs, actions: np.ndarray, extras: dict[str, np.ndarray], loss: LossGrads,
+                   grads: dict[nn.Parameter, np.ndarray], trainable: Collection[str]) -> tuple[float, dict[str, float]]:
+        """:meth:`MLSHPolicy.evaluate`, the PPO loss, :meth:`MLSHPolicy.auxiliary_loss` and the backward pass into
+        the groups in ``trainable`` (module docstring)."""
+        pol = self.policy
+        x, s = self._inputs(obs)
+        sub = extras["sub"].astype(np.int64, copy=False)
+        counter = extras["state/counter"].astype(np.int64, copy=False)
+        mean, m_kept = self.subs.forward_keep(s, sub)
+        log_std = pol.sub_log_std.detach().numpy()[sub]
+        inv_std = np.exp(-log_std)
+        z = (actions - mean) * inv_std
+        log_prob = -(0.5 * (z * z) + log_std).sum(-1) - np.float32(0.5 * LOG_2PI * log_std.shape[-1])
+        entropy = (log_std + np.float32(0.5 * (1.0 + LOG_2PI))).sum(-1)
+        value, c_in = self.critic.forward_keep(self._critic_input(x, sub, counter))
+        total, metrics, d_lp, d_ent, d_v = loss(log_prob, entropy, value[:, 0])
+
+        # the master, at its complete decisions only
+        sel = np.flatnonzero(extras["master_mask"])
+        D = sel.shape[0]
+        n = np.float32(max(D, 1))
+        x_m, sub_m = x[sel], sub[sel]
+        logits, l_in = self.master.forward_keep(x_m)
+        log_pi = log_softmax(logits)
+        pi = np.exp(log_pi)
+        rows = np.arange(D)
+        log_ratio = log_pi[rows, sub_m] - extras["master_log_prob"][sel]
+        ratio = np.exp(log_ratio)
+        adv = extras["master_advantage"][sel]
+        c = pol.master_clip
+        lo, hi = np.float32(1.0 - c), np.float32(1.0 + c)
+        pg1, pg2 = -adv * ratio, -adv * np.clip(ratio, lo, hi)
+        pg = float(np.maximum(pg1, pg2).sum() / n)
+        mv, v_in = self.master_critic.forward_keep(x_m)
+        err = mv[:, 0] - extras["master_return"][sel]
+        vf = float(0.5 * (err * err).sum() / n)
+        h = -(pi * log_pi).sum(-1)
+        ent = float(h.sum() / n)
+        total = total + pg + pol.master_vf_coef * vf - pol.master_entropy * ent
+        metrics = {**metrics, "mlsh/master_policy_loss": pg, "mlsh/master_value_loss": vf,
+                   "mlsh/master_entropy": ent, "mlsh/master_approx_kl": float(((ratio - 1.0) - log_ratio).sum() / n),
+                   "mlsh/master_clip_fraction": float((np.abs(ratio - 1.0) > c).sum() / n)}
+
+        if "subpolicies" in trainable:
+            self.subs.backward(m_kept, mean, ((d_lp[:, None] * z) * inv_std).astype(np.float32, copy=False), grads)
+            d_ls = d_lp[:, None] * (z * z - 1.0) + d_ent[:, None]
+            onehot = (sub[:, None] == np.arange(pol.k)).astype(np.float32)
+            np.matmul(onehot.T, d_ls.astype(np.float32, copy=False), out=grads[pol.sub_log_std])
+        if "critic" in trainable:
+            self.critic.backward(c_in, value, d_v[:, None], grads)
+        if "master" in trainable:
+            through = (pg1 > pg2) | ((ratio >= lo) & (ratio <= hi))
+            d_lpm = (-adv * through * ratio) / n
+            d_logits = -d_lpm[:, None] * pi
+            d_logits[rows, sub_m] += d_lpm
+            d_logits += np.float32(pol.master_entropy) / n * pi * (log_pi + h[:, None])
+            self.master.backward(l_in, logits, d_logits.astype(np.float32, copy=False), grads)
+            self.master_critic.backward(v_in, mv, (np.float32(pol.master_vf_coef) / n * err)[:, None]
+                                        .astype(np.float32, copy=False), grads)
+        return total, metrics
