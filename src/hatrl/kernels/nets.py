@@ -50,7 +50,7 @@ class NumpyMLP:
         self.net = net
         self.act = ACTIVATIONS[net.act]
         self.d_act = ACTIVATION_GRADS[net.act]
-        self._cache: tuple[list[Tensor], int, list[tuple[np.ndarray, np.ndarray]]] | None = None
+        self._cache: tuple[list[int], int, list[tuple[np.ndarray, np.ndarray]], list[Tensor]] | None = None
 
     def views(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """``[(weight^T [in, out], bias [out])]`` per layer, numpy views of the parameters."""
@@ -61,12 +61,12 @@ class NumpyMLP:
         if not layers:
             return []
         params = [q for lin in layers for q in (lin._parameters["weight"], lin._parameters["bias"])]
+        ids = list(map(id, params))  # compared as one list of ints: a generator of `is` costs ~10 us at batch 1
         cache = self._cache
-        if (cache is not None and len(cache[0]) == len(params)
-                and all(a is b for a, b in zip(cache[0], params, strict=True)) and params[0].data_ptr() == cache[1]):
+        if cache is not None and cache[0] == ids and params[0].data_ptr() == cache[1]:
             return cache[2]
         views = [(params[i].detach().numpy().T, params[i + 1].detach().numpy()) for i in range(0, len(params), 2)]
-        self._cache = (params, params[0].data_ptr(), views)
+        self._cache = (ids, params[0].data_ptr(), views, params)  # the parameters kept: their ids stay theirs
         return views
 
     def forward(self, x: np.ndarray) -> np.ndarray:
@@ -180,22 +180,22 @@ class NumpyBatchedRows:
         self.net = net
         self.act = ACTIVATIONS[net.act]
         self.d_act = ACTIVATION_GRADS[net.act]
-        self._cache: tuple[list[Tensor], int, list[list[tuple[np.ndarray, np.ndarray]]]] | None = None
+        self._cache: tuple[list[int], int, list[list[tuple[np.ndarray, np.ndarray]]], list[Tensor]] | None = None
 
     def _members(self) -> list[list[tuple[np.ndarray, np.ndarray]]]:
         """Per member, ``[(w [in, out], b [1, out])]`` per layer: numpy views of the parameters, kept while the
         net holds the same parameters with the same storage (as :meth:`NumpyMLP.views`)."""
         net = self.net
         params = [*net.weights._parameters.values(), *net.biases._parameters.values()]
+        ids = list(map(id, params))
         cache = self._cache
-        if (cache is None or len(cache[0]) != len(params) or params[0].data_ptr() != cache[1]
-                or not all(a is b for a, b in zip(cache[0], params, strict=True))):
+        if cache is None or cache[0] != ids or params[0].data_ptr() != cache[1]:
             n = len(params) // 2
             ws = [q.detach().numpy() for q in params[:n]]
             bs = [q.detach().numpy() for q in params[n:]]
             members = [[(w[:, j] if (layer == 0 and net.fused_first_layer) else w[j], b[j])
                         for layer, (w, b) in enumerate(zip(ws, bs, strict=True))] for j in range(net.k)]
-            cache = self._cache = (params, params[0].data_ptr(), members)
+            cache = self._cache = (ids, params[0].data_ptr(), members, params)  # kept: their ids stay theirs
         return cache[2]
 
     def _groups(self, index: np.ndarray) -> list[tuple[int, np.ndarray | None]]:

@@ -21,14 +21,14 @@ Equal to autograd of the torch policy's loss to float32 rounding (``tests/test_f
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
 from hatrl.kernels.base import LossGrads, NumpyObs, PolicyKernels
-from hatrl.kernels.nets import ACTIVATION_GRADS, NumpyBatchedRows, NumpyMLP
+from hatrl.kernels.nets import ACTIVATION_GRADS, NumpyBatchedRows, NumpyMLP, SideBySideNumpy
 from hatrl.policies.base import Policy, PolicyStep
 from hatrl.policies.networks import LOG_2PI
 from hatrl.policies.option_critic import OptionCriticPolicy
@@ -60,6 +60,8 @@ class OptionCriticKernels(PolicyKernels):
         self.omega = NumpyMLP(policy.policy_over_options)
         self.critic = NumpyMLP(policy.critic)
         self._eps: Tensor | None = None
+        self._u: tuple[Tensor, Tensor] | None = None
+        self._side: SideBySideNumpy | Callable[[np.ndarray], np.ndarray] | None = None
 
     @staticmethod
     def applies(policy: Policy) -> bool:
@@ -83,25 +85,28 @@ class OptionCriticKernels(PolicyKernels):
         :meth:`OptionCriticPolicy.act` (the termination's uniform, the choice's uniform, the action's normal)."""
         pol = self.policy
         x = self._x(obs)
-        B = x.shape[0]
+        B, k = x.shape[0], pol.k
         prev = state["option"].numpy()
         init = prev < 0
         prev_c = np.maximum(prev, 0)
         beta_prev = self._beta(x, prev_c)
-        logits = self.omega.forward(x)
-        log_pi = log_softmax(logits)
-        q = self.critic.forward(x)
+        out = self._omega_critic()(x)  # the policy over options and the critic side by side: [logits, Q]
+        logits, q = out[:, :k], out[:, k:]
+        shifted = logits - logits.max(-1, keepdims=True)
+        e = np.exp(shifted)
+        total = e.sum(-1, keepdims=True)
+        pi, log_pi = e / total, shifted - np.log(total)
         if deterministic:
             terminate = beta_prev >= 0.5
             choice = logits.argmax(-1)
         else:
-            terminate = torch.rand(B).numpy() < beta_prev
-            cdf = np.exp(log_pi).cumsum(-1)  # sample_categorical's inverse CDF, its uniform drawn alike
-            u = torch.rand(B, 1).numpy() * cdf[:, -1:]
-            choice = np.minimum((cdf <= u).sum(-1), pol.k - 1)
-        terminate = terminate & ~init
+            u = self._uniforms(B)  # the draws of torch.rand(B), then torch.rand(B, 1)
+            terminate = u[0] < beta_prev
+            cdf = pi.cumsum(-1)  # sample_categorical's inverse CDF
+            choice = np.minimum((cdf <= u[1][:, None] * cdf[:, -1:]).sum(-1), k - 1)
+        terminate &= ~init
         start = init | terminate
-        option = np.where(start, choice, prev_c).astype(np.int64)
+        option = np.where(start, choice, prev_c)
         mean = self.means.forward(x, option)
         log_std = pol.option_log_std.detach().numpy()[option]
         const = log_std.sum(-1) + np.float32(0.5 * LOG_2PI * log_std.shape[-1])
@@ -113,20 +118,40 @@ class OptionCriticKernels(PolicyKernels):
                 buf = self._eps = torch.empty(mean.shape)
             eps = buf.normal_().numpy()  # the draws of torch.randn_like(mean)
             actions = mean + eps * np.exp(log_std)
-            log_prob = np.float32(-0.5) * np.einsum("ij,ij->i", eps, eps) - const
+            log_prob = np.float32(-0.5) * (eps * eps).sum(-1) - const
         rows = np.arange(B)
-        v = (np.exp(log_pi) * q).sum(-1)
+        v = (pi * q).sum(-1)
+        option_t = torch.from_numpy(option)
         extras = {
-            "option": torch.from_numpy(option),
+            "option": option_t,
             "option_start": torch.from_numpy(start),
             "terminate": torch.from_numpy(terminate),
-            "beta_prev": torch.from_numpy(np.where(init, np.float32(0.0), beta_prev).astype(np.float32)),
+            "beta_prev": torch.from_numpy(np.where(init, np.float32(0.0), beta_prev)),
             "omega_log_prob": torch.from_numpy(log_pi[rows, option]),
             "v_omega": torch.from_numpy(v),
             "termination_advantage": torch.from_numpy(q[rows, prev_c] - v + np.float32(pol.deliberation_cost)),
         }
-        return PolicyStep(torch.from_numpy(actions), torch.from_numpy(log_prob.astype(np.float32, copy=False)),
-                          torch.from_numpy(q[rows, option]), extras, {"option": extras["option"]})
+        return PolicyStep(torch.from_numpy(actions), torch.from_numpy(log_prob),
+                          torch.from_numpy(q[rows, option]), extras, {"option": option_t})
+
+    def _omega_critic(self) -> SideBySideNumpy | Callable[[np.ndarray], np.ndarray]:
+        """The policy over options and the critic as one network (both read the whole observation), or one after
+        the other where their shapes differ."""
+        pol = self.policy
+        if self._side is None:
+            try:
+                self._side = SideBySideNumpy([pol.policy_over_options, pol.critic])
+            except ValueError:
+                self._side = lambda x: np.concatenate([self.omega.forward(x), self.critic.forward(x)], -1)
+        return self._side
+
+    def _uniforms(self, B: int) -> tuple[np.ndarray, np.ndarray]:
+        """Two ``[B]`` uniform draws from torch's generator, as ``torch.rand(B)`` then ``torch.rand(B, 1)`` draw
+        them (``rand`` is ``uniform_`` on a fresh tensor), into kept buffers."""
+        bufs = self._u
+        if bufs is None or bufs[0].shape[0] != B:
+            bufs = self._u = (torch.empty(B), torch.empty(B))
+        return bufs[0].uniform_().numpy(), bufs[1].uniform_().numpy()
 
     def value(self, obs: NumpyObs, state: dict[str, Tensor]) -> np.ndarray:
         x = self._x(obs)
