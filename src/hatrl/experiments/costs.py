@@ -36,7 +36,9 @@ rollout's segments, and at the calibrated settings they learn worse (``hat_cost.
 _FLAT_CALIBRATED = {"gaussian": 0.72, "finetune": 0.72, "option-critic": 0.46, "mlsh": 0.58}
 CALIBRATED_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
     ("numpy-flat", False): {**_FLAT_CALIBRATED, "hat": 0.75, "mcp": 0.69},
-    ("numpy", False): {**_FLAT_CALIBRATED, "hat": 1.03, "mcp": 0.96},
+    # Option-Critic's and MLSH's closed-form kernels: 2.26x and 1.73x the flat policy's CPU per env step
+    # (benchmarks/results/method_cost.md, 2026-12-25), so 0.72 x 2380 / 2.26 / 680 and 0.72 x 2380 / 1.73 / 740
+    ("numpy", False): {**_FLAT_CALIBRATED, "hat": 1.03, "mcp": 0.96, "option-critic": 1.11, "mlsh": 1.34},
     ("numpy-flat", True): {**_FLAT_CALIBRATED, "gaussian": 0.92, "finetune": 0.92, "hat": 0.92, "mcp": 0.83},
     ("numpy", True): {**_FLAT_CALIBRATED, "gaussian": 0.92, "finetune": 0.92, "hat": 1.39, "mcp": 1.33},
 }
@@ -44,8 +46,9 @@ CALIBRATED_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
 32 and :data:`~hatrl.experiments.scales.CALIBRATED_POLICIES`' 256x256 ReLU networks, the ``standard`` scale's), against
 :data:`THROUGHPUT`'s (the default settings on the default path), by ``(--kernels, at least 8 envs)`` and method:
 the composite's and the flat policy's measured side by side with the defaults in one run on one BLAS thread
-(``benchmarks/results/hat_cost.md``), Option-Critic's and MLSH's from the standard sweep relative to the flat
-policy's rate there. How each factor was derived, and on which machine: ``benchmarks/results/experiment_costs.md``."""
+(``benchmarks/results/hat_cost.md``), Option-Critic's and MLSH's relative to the flat policy's: on the closed-form
+path measured side by side (``benchmarks/results/method_cost.md``), on the others from the standard sweep (their
+autograd updates). How each factor was derived, and on which machine: ``benchmarks/results/experiment_costs.md``."""
 
 
 def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1, calibrated: bool = False) -> float:
