@@ -480,6 +480,45 @@ def test_a_graph_restricted_to_seeds_keeps_the_jobs_those_seeds_need_in_order():
     assert all(d in kept.jobs for j in kept.jobs.values() for d in j.deps)
 
 
+def test_a_graph_restricted_to_phases_keeps_their_jobs_their_rollouts_and_what_they_need():
+    graph, _ = plan([EXPERIMENTS["comparison"]], get_scale("quick", seeds=2), methods=("hat", "scratch"),
+                    tasks=("TransAntContinuousGoal",))
+    phases = {jid: graph.phase(jid) for jid in graph.jobs}
+    assert set(phases.values()) == {"pretrain", "transfer", "scratch"}
+    for jid, job in graph.jobs.items():  # a rollout goes with the run it rolls out
+        if job.kind == "rollout":
+            assert phases[jid] == phases[job.rollout["run"]]
+            assert ("evaluate-source" in jid) == (phases[jid] == "pretrain"), jid
+    pre = graph.restricted(phases=["pretrain"])
+    assert pre.jobs and {phases[j] for j in pre.jobs} == {"pretrain"}
+    assert any(j.startswith("rollouts/evaluate-source/") for j in pre.jobs)  # the source evaluations come along
+    assert [j for j in graph.jobs if phases[j] == "pretrain"] == list(pre.jobs)  # all of them, the graph's order
+    tr = graph.restricted(phases=["transfer"])  # the transfers pull in the pretrainings they start from
+    assert {phases[j] for j in tr.jobs} == {"transfer", "pretrain"}
+    assert not any(j.startswith("rollouts/evaluate-source/") for j in tr.jobs)
+    assert all(d in tr.jobs for j in tr.jobs.values() for d in j.deps)
+    both = graph.restricted([1], ["pretrain"])
+    assert both.jobs and all(j.seed == 1 and phases[jid] == "pretrain" for jid, j in both.jobs.items())
+    assert len(graph.restricted(phases=["pretrain", "transfer", "scratch"])) == len(graph)
+    assert len(graph.restricted()) == len(graph)
+
+
+def test_only_phases_runs_the_pretrainings_alone_and_refuses_an_unknown_phase(tmp_path, capsys):
+    for argv in (["experiment", "comparison", "--only-phases", "pretrain,eval", "--out", str(tmp_path / "r")],
+                 ["experiment", "comparison", "--only-phases", ",", "--out", str(tmp_path / "r")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err and "--only-phases" in err[-1] and "pretrain, transfer, scratch" in err[-1], err
+    assert not (tmp_path / "r").exists()  # refused before anything is written
+    assert main(["experiment", "comparison", "--scale", "quick", "--out", str(tmp_path / "r"), "--dry-run",
+                 "--methods", "hat,scratch", "--tasks", "TransAntContinuousGoal", "--only-phases", "pretrain",
+                 "--only-seeds", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "(seeds 1) (pretrain only)" in out
+    jobs = [ln.strip() for ln in out.splitlines() if ln.startswith("  runs/") or ln.startswith("  rollouts/")]
+    assert jobs and all("/pretrain/" in j and j.endswith("seed1") for j in jobs), jobs
+
+
 def test_only_seeds_out_of_range_or_not_numbers_is_one_clear_error(tmp_path, capsys):
     for argv in (["experiment", "comparison", "--seeds", "2", "--only-seeds", "2", "--out", str(tmp_path / "r")],
                  ["experiment", "comparison", "--only-seeds", ",", "--out", str(tmp_path / "r")],

@@ -26,12 +26,19 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
             only = ()
         if not only:
             raise ConfigError(f"--only-seeds {args.only_seeds!r}: give seed numbers, comma-separated, e.g. 3,4")
+    phases = None
+    if args.only_phases is not None:
+        phases = _csv(args.only_phases)
+        if not phases:
+            raise ConfigError(f"--only-phases {args.only_phases!r}: give phases (pretrain, transfer, scratch), "
+                              "comma-separated, e.g. pretrain")
     if args.retries < 0:
         raise ConfigError(f"--retries must be >= 0, got {args.retries}")
     res = run_experiments(args.name, args.scale, args.out, seeds=args.seeds, workers=args.workers,
                           backend=args.backend, address=args.address, retries=args.retries,
                           methods=args.methods, tasks=args.tasks, dry_run=args.dry_run, quiet=args.quiet,
-                          report=not args.no_report, pretrained=args.pretrained, only_seeds=only)
+                          report=not args.no_report, pretrained=args.pretrained, only_seeds=only,
+                          only_phases=phases)
     if res is None:
         return 0
     return 130 if res.interrupted else (0 if res.ok else 1)
@@ -85,6 +92,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="run only these seeds' jobs (and the jobs they need); the manifests and the report still "
                    "cover every seed: split one sweep's seeds across machines or sessions, then `hatrl export` "
                    "each into one directory")
+    e.add_argument("--only-phases", default=None, metavar="P[,P...]",
+                   help="run only these phases' jobs (pretrain, transfer, scratch; a rollout goes with the run it "
+                   "rolls out) and the jobs they need, e.g. `--only-phases pretrain` to train and pack the "
+                   "pretrainings before any transfer starts; the manifests and the report still cover everything")
     e.add_argument("--workers", type=int, default=None,
                    help="jobs at once (default: local: CPU count; ray: the cluster's CPUs)")
     e.add_argument("--backend", default="local", help="local (worker processes, default) or ray")

@@ -136,6 +136,10 @@ def kwargs_tag(method: str, given: dict[str, Any], transfer: bool) -> tuple[str,
     return policy_tag(diff), resolved
 
 
+PHASES = ("pretrain", "transfer", "scratch")
+"""The phases of a sweep's jobs (:meth:`JobGraph.phase`): what ``hatrl experiment --only-phases`` selects."""
+
+
 class JobGraph:
     """Jobs by id, in insertion order, deduplicated: adding an equal job again returns its id; adding a different
     job under a taken id is a bug in the specs and raises."""
@@ -160,13 +164,25 @@ class JobGraph:
         self.jobs[job.id] = job
         return job.id
 
-    def restricted(self, seeds: Iterable[int]) -> JobGraph:
-        """The jobs of ``seeds`` and every job they (transitively) need, in this graph's order: a transfer of
-        seed 3 from seed 0's pretraining (:attr:`~hatrl.experiments.scales.Scale.pretrain_seed`) keeps that
-        pretraining. ``importable`` and ``pretrained_used`` are the whole graph's (what the plan was made with)."""
-        want = set(seeds)
+    def phase(self, job_id: str) -> str:
+        """The phase a job belongs to, one of :data:`PHASES`: a run's is its kind of training (``pretrain``, also
+        for an imported or staged pretraining; ``transfer``; ``scratch``), a rollout's that of the run it rolls
+        out (a pretraining's source evaluation is ``pretrain``)."""
+        job = self.jobs[job_id]
+        if job.kind == "rollout" and job.rollout is not None:
+            return self.phase(job.rollout["run"])
+        return job.id.split("/")[1]
+
+    def restricted(self, seeds: Iterable[int] | None = None, phases: Iterable[str] | None = None) -> JobGraph:
+        """The jobs of ``seeds`` (None: every seed) in ``phases`` (None: every phase, :meth:`phase`) and every job
+        they (transitively) need, in this graph's order: a transfer of seed 3 from seed 0's pretraining
+        (:attr:`~hatrl.experiments.scales.Scale.pretrain_seed`) keeps that pretraining. ``importable`` and
+        ``pretrained_used`` are the whole graph's (what the plan was made with)."""
+        want = None if seeds is None else set(seeds)
+        in_phases = None if phases is None else set(phases)
         keep: set[str] = set()
-        stack = [jid for jid, j in self.jobs.items() if j.seed in want]
+        stack = [jid for jid, j in self.jobs.items()
+                 if (want is None or j.seed in want) and (in_phases is None or self.phase(jid) in in_phases)]
         while stack:
             jid = stack.pop()
             if jid not in keep:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from hatrl.errors import ConfigError
 from hatrl.experiments.backends import make_backend
-from hatrl.experiments.jobs import JobGraph, est_seconds, fingerprint_of, plan, seed_items, short_task
+from hatrl.experiments.jobs import PHASES, JobGraph, est_seconds, fingerprint_of, plan, seed_items, short_task
 from hatrl.experiments.runner import LiveView, Sweep, SweepResult
 from hatrl.experiments.scales import Scale, get_scale
 from hatrl.experiments.specs import Experiment, get_experiments
@@ -250,12 +250,15 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
                     retries: int = 1, methods: tuple[str, ...] | None = None, tasks: tuple[str, ...] | None = None,
                     dry_run: bool = False, quiet: bool = False, report: bool = True,
                     pretrained: Sequence[str | Path] = (),
-                    only_seeds: Sequence[int] | None = None) -> SweepResult | None:
+                    only_seeds: Sequence[int] | None = None,
+                    only_phases: Sequence[str] | None = None) -> SweepResult | None:
     """Plan experiment ``name`` (or ``all``, or a list of :class:`Experiment`) at ``scale`` into ``out`` and run it;
     returns ``None`` for a dry run. ``pretrained``: finished pretrainings to copy in instead of training them
     (:func:`with_pretrained`). ``only_seeds``: run only these seeds' jobs and the jobs they need
     (:meth:`JobGraph.restricted`); the manifests still hold every seed, so the report covers whatever of them is
-    finished in ``out``: one sweep's seeds split across machines or sessions, merged with ``hatrl export``."""
+    finished in ``out``: one sweep's seeds split across machines or sessions, merged with ``hatrl export``.
+    ``only_phases`` (of :data:`~hatrl.experiments.jobs.PHASES`): likewise only these phases' jobs, e.g. the
+    pretrainings (and their source evaluations) alone, to pack them before any transfer starts."""
     exps = get_experiments(name) if isinstance(name, str) else list(name)
     if not isinstance(name, str):
         name = "+".join(e.name for e in exps)
@@ -271,10 +274,18 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
         if bad or not only_seeds:  # (the CLI refuses an empty list itself)
             raise ConfigError(f"--only-seeds {','.join(map(str, only_seeds))}: give seeds from 0 to {sc.seeds - 1} "
                               f"(the scale's {sc.seeds} seeds; --seeds changes how many)")
-        graph = graph.restricted(only_seeds)
+    if only_phases is not None:
+        bad_phases = sorted(set(only_phases) - set(PHASES))
+        if bad_phases or not only_phases:
+            raise ConfigError(f"--only-phases {','.join(only_phases)}: give phases of {', '.join(PHASES)}, "
+                              "comma-separated, e.g. pretrain")
+    if only_seeds is not None or only_phases is not None:
+        graph = graph.restricted(only_seeds, only_phases)
     label = f"{name}/{sc.name}"
     if only_seeds is not None:
         label += f" (seeds {','.join(map(str, sorted(set(only_seeds))))})"
+    if only_phases is not None:
+        label += f" ({'+'.join(p for p in PHASES if p in set(only_phases))} only)"
     check_no_results_only(graph, out)
     if dry_run:
         print(f"{label}: {sc.seeds} seeds, pretraining {sc.pretrain_steps:,} and transfer {sc.transfer_steps:,} "
