@@ -7,8 +7,10 @@ noise, the alternation period, the critic kept or fresh. Every run evaluates its
 episodes every ``EVAL_EVERY`` updates (``evals.jsonl``: the skill curve, ~50k env steps apart); the skill is goals
 reached per 1000-step episode, never the return.
 
-Fairness: every arm (HAT, MCP, Finetune, Scratch) gets the same grid over its own learning rate(s), and every run
-uses **tuning seeds** (100+) that the comparison's seeds (0-4) never use.
+Fairness: every arm (HAT, MCP, Finetune, Scratch, Option-Critic, MLSH) gets the same grid over its own learning
+rate(s), and every run uses **tuning seeds** (100+) that the comparison's seeds (0-4) never use. Option-Critic's and
+MLSH's candidates wait for their seed-0 pretrainings to be packed (``PRETRAIN_HOW``); the default run skips them
+until then, naming one of them is refused with the command that makes it.
 
 Runs are resumable: a run directory that holds a run is continued with ``--resume`` (a finished one is skipped),
 so stopping this script and starting it again loses at most the updates since each run's last checkpoint. The run
@@ -58,10 +60,15 @@ STANDARD_PPO = {"n_steps": 512, "minibatch_size": 32, "lr": 2e-5, "gamma": 0.98,
 base. Kept here as data so the study's results stay readable if the scale's settings change."""
 SOURCES = {"hat": ("pretrained/ant/hat", "pretrained/ant/seed3/hat"),
            "mcp": ("pretrained/ant/mcp", "pretrained/ant/seed3/mcp"),
-           "finetune": ("pretrained/ant/flat", "pretrained/ant/seed3/flat")}
+           "finetune": ("pretrained/ant/flat", "pretrained/ant/seed3/flat"),
+           "option-critic": ("pretrained/ant/option-critic",), "mlsh": ("pretrained/ant/mlsh",)}
 """Each arm's committed pretrainings: seed 0's and seed 3's. Tuning seed 100 + i transfers from the
 (i mod 2)-th: seeds 100 and 102 from seed 0's, 101 and 103 from seed 3's (transfers of one pretraining differ in
-their transfer seed)."""
+their transfer seed). Option-Critic and MLSH: seed 0's, once it is pretrained and packed (:data:`PRETRAIN_HOW`)."""
+PRETRAIN_HOW = ("hatrl experiment comparison --scale standard --tasks TransAntContinuousGoal --methods {method} "
+                "--only-phases pretrain --only-seeds 0 --out runs/standard, then hatrl pack "
+                "runs/standard/runs/pretrain/AntContinuousGoal/{method}-.../2M/seed0 {source}")
+"""How a missing source is made: the standard sweep's own seed-0 pretraining, packed where :data:`SOURCES` says."""
 SCRATCH_POLICY = {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0}
 TUNING_SEEDS = (100, 101, 102, 103)
 
@@ -69,7 +76,7 @@ TUNING_SEEDS = (100, 101, 102, 103)
 @dataclass(frozen=True)
 class Candidate:
     name: str
-    arm: str  # hat, mcp, finetune, scratch
+    arm: str  # hat, mcp, finetune, scratch, option-critic, mlsh
     ppo: dict[str, Any] = field(default_factory=dict)
     method_kwargs: dict[str, Any] = field(default_factory=dict)
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -131,6 +138,14 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
     _c("hat-glr2e-4-ent", "hat", "an entropy bonus of 0.01 (exploration)",
        ppo={"group_lr": {"gating": 2e-4}, "ent_coef": 0.01}),
     _c("hat-lr2e-4", "hat", "every group at 10x (the earlier probe's setting)", ppo={"lr": 2e-4}),
+    # Option-Critic (its transfer trains every parameter, as Finetune's) and MLSH (its transfer trains the master
+    # alone): each gets the grid the others got over its own learning rate, 3 values.
+    _c("option-critic-base", "option-critic", "the standard scale's transfer (every weight at 2e-5)"),
+    _c("option-critic-lr6e-5", "option-critic", "every weight at 3x", ppo={"lr": 6e-5}),
+    _c("option-critic-lr2e-4", "option-critic", "every weight at 10x", ppo={"lr": 2e-4}),
+    _c("mlsh-base", "mlsh", "the standard scale's transfer (the fresh master at 2e-5)"),
+    _c("mlsh-lr2e-4", "mlsh", "the fresh master at 10x", ppo={"lr": 2e-4}),
+    _c("mlsh-lr1e-3", "mlsh", "the fresh master at 50x", ppo={"lr": 1e-3}),
     # Whose primitives: HAT's transfer from MCP's pretraining (no DR, no UR), whose primitives walk under any fixed
     # blend where HAT's barely move (benchmarks/results/primitive_walks.md).
     _c("hat-from-mcp", "hat", "HAT's transfer from MCP's primitives (the ablation's HAT w/o DR, UR)",
@@ -143,8 +158,17 @@ def run_dir(runs: Path, cand: str, seed: int) -> Path:
 
 
 def _source(c: Candidate, seed: int) -> Path | None:
+    if c.arm == "scratch":
+        return None
     sources = SOURCES[c.source or c.arm]
-    return None if c.arm == "scratch" else ROOT / sources[(seed - TUNING_SEEDS[0]) % len(sources)]
+    return ROOT / sources[(seed - TUNING_SEEDS[0]) % len(sources)]
+
+
+def _missing_source(c: Candidate) -> str | None:
+    """The first of the candidate's source pretrainings that is not a run directory, or None."""
+    if c.arm == "scratch":
+        return None
+    return next((src for src in SOURCES[c.source or c.arm] if not (ROOT / src / "config.json").exists()), None)
 
 
 def train_cmd(c: Candidate, seed: int, steps: int, out: Path) -> list[str]:
@@ -350,6 +374,8 @@ def _plot(rows: list[dict[str, Any]]) -> None:
     import matplotlib.pyplot as plt
 
     arms = ["hat", "mcp", "finetune", "scratch"]
+    arms += [a for a in ("option-critic", "mlsh") if any(CANDIDATES.get(r["cand"], None) is not None
+                                                          and CANDIDATES[r["cand"]].arm == a for r in rows)]
     fig, axes = plt.subplots(1, len(arms), figsize=(4.2 * len(arms), 3.4), sharey=True)
     for ax, arm in zip(axes, arms, strict=True):
         for r in rows:
@@ -384,6 +410,15 @@ def main(argv: list[str] | None = None) -> None:
     if bad or not set(seeds) <= set(TUNING_SEEDS) or a.jobs < 1 or a.steps < 512:
         sys.exit(f"transfer_study: unknown candidates {bad} (see --list), seeds outside {TUNING_SEEDS}, --jobs < 1 "
                  f"or --steps < 512")
+    missing = {n: src for n in names if (src := _missing_source(CANDIDATES[n]))}
+    if missing and a.candidates != ap.get_default("candidates"):
+        sys.exit("transfer_study: " + "; ".join(
+            f"{n} transfers from {src}, which is not there: make it with "
+            + PRETRAIN_HOW.format(method=CANDIDATES[n].source or CANDIDATES[n].arm, source=src)
+            for n, src in missing.items()))
+    for n in missing:  # the default (every candidate): those whose pretraining is not packed yet wait for it
+        print(f"transfer_study: {n} skipped: {missing[n]} is not there yet", file=sys.stderr)
+    names = [n for n in names if n not in missing]
     if a.list:
         for n in names:
             for s in seeds:

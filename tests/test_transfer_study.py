@@ -1,0 +1,71 @@
+"""benchmarks/transfer_study.py: every arm's candidates build a ``hatrl`` command from their arm's source (Scratch
+none), Option-Critic and MLSH wait for their packed pretrainings, and naming one whose source is missing is
+refused with the command that makes it."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture()
+def ts(tmp_path, monkeypatch):
+    spec = importlib.util.spec_from_file_location("transfer_study_under_test", ROOT / "benchmarks" / "transfer_study.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up
+    spec.loader.exec_module(mod)
+    monkeypatch.setattr(mod, "ROOT", tmp_path)  # sources are looked up under the repository root
+    yield mod
+    del sys.modules[spec.name]
+
+
+def _pack(root: Path, rel: str) -> None:
+    (root / rel).mkdir(parents=True)
+    (root / rel / "config.json").write_text(json.dumps({"config": {"policy_kwargs": {"hidden": [8]}}}))
+
+
+def test_every_arm_has_sources_and_the_same_size_of_learning_rate_grid(ts):
+    arms = {c.arm for c in ts.CANDIDATES.values()}
+    assert arms == {"hat", "mcp", "finetune", "scratch", "option-critic", "mlsh"}
+    assert arms - {"scratch"} <= set(ts.SOURCES)
+    for arm in ("option-critic", "mlsh", "finetune", "scratch"):
+        assert len([c for c in ts.CANDIDATES.values() if c.arm == arm and set(c.ppo) <= {"lr"}
+                    and not c.method_kwargs and not c.policy_kwargs]) == 3, arm
+
+
+@pytest.mark.parametrize("name, method, lr", [("option-critic-lr6e-5", "option-critic", "6e-05"),
+                                              ("mlsh-lr2e-4", "mlsh", "0.0002")])
+def test_the_hierarchical_baselines_transfer_from_their_packed_pretraining(ts, tmp_path, name, method, lr):
+    _pack(tmp_path, ts.SOURCES[method][0])
+    cmd = ts.train_cmd(ts.CANDIDATES[name], 100, 1024, tmp_path / "out")
+    i = cmd.index("transfer")
+    assert cmd[i:i + 5] == ["transfer", "--from", str(tmp_path / ts.SOURCES[method][0]), "--method", method]
+    assert cmd[cmd.index("--lr") + 1] == lr and cmd[cmd.index("--seed") + 1] == "100"
+    assert "--policy-kwargs" not in cmd  # the networks are the source's
+
+
+def test_scratch_trains_a_flat_policy_without_a_source(ts, tmp_path):
+    cmd = ts.train_cmd(ts.CANDIDATES["scratch-lr6e-5"], 101, 1024, tmp_path / "out")
+    assert "train" in cmd and "--from" not in cmd and cmd[cmd.index("--method") + 1] == "gaussian"
+
+
+def test_a_named_candidate_without_its_pretraining_is_refused_with_the_command_that_makes_it(ts, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        ts.main(["--candidates", "mlsh-base", "--list", "--runs", str(tmp_path / "runs")])
+    msg = str(e.value.code)
+    assert "pretrained/ant/mlsh" in msg and "--methods mlsh --only-phases pretrain --only-seeds 0" in msg
+    assert "hatrl pack" in msg and not (tmp_path / "runs").exists()
+    # the default (every candidate) skips them, saying so, and lists the others
+    for arm in ("hat", "mcp", "finetune"):
+        for src in ts.SOURCES[arm]:
+            _pack(tmp_path, src)
+    ts.main(["--list", "--runs", str(tmp_path / "runs")])
+    out, err = capsys.readouterr()
+    assert "option-critic-base skipped" in err and "mlsh-lr1e-3 skipped" in err
+    assert "hat-base seed 100" in out and "option-critic-base seed" not in out
