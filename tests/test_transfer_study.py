@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture()
 def ts(tmp_path, monkeypatch):
-    spec = importlib.util.spec_from_file_location("transfer_study_under_test", ROOT / "benchmarks" / "transfer_study.py")
+    spec = importlib.util.spec_from_file_location("transfer_study_under_test",
+                                                  ROOT / "benchmarks" / "transfer_study.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
