@@ -9,7 +9,7 @@ reached per 1000-step episode, never the return.
 
 Fairness: every arm (HAT, MCP, Finetune, Scratch, Option-Critic, MLSH) gets the same grid over its own learning
 rate(s), and every run uses **tuning seeds** (100+) that the comparison's seeds (0-4) never use. Option-Critic's and
-MLSH's candidates wait for their seed-0 pretrainings to be packed (``PRETRAIN_HOW``); the default run skips them
+MLSH's candidates wait for their seed-1 pretrainings to be packed (``PRETRAIN_HOW``); the default run skips them
 until then, naming one of them is refused with the command that makes it.
 
 Runs are resumable: a run directory that holds a run is continued with ``--resume`` (a finished one is skipped),
@@ -61,14 +61,15 @@ base. Kept here as data so the study's results stay readable if the scale's sett
 SOURCES = {"hat": ("pretrained/ant/hat", "pretrained/ant/seed3/hat"),
            "mcp": ("pretrained/ant/mcp", "pretrained/ant/seed3/mcp"),
            "finetune": ("pretrained/ant/flat", "pretrained/ant/seed3/flat"),
-           "option-critic": ("pretrained/ant/option-critic",), "mlsh": ("pretrained/ant/mlsh",)}
+           "option-critic": ("pretrained/ant/seed1/option-critic",), "mlsh": ("pretrained/ant/seed1/mlsh",)}
 """Each arm's committed pretrainings: seed 0's and seed 3's. Tuning seed 100 + i transfers from the
 (i mod 2)-th: seeds 100 and 102 from seed 0's, 101 and 103 from seed 3's (transfers of one pretraining differ in
-their transfer seed). Option-Critic and MLSH: seed 0's, once it is pretrained and packed (:data:`PRETRAIN_HOW`)."""
+their transfer seed). Option-Critic and MLSH: seed 1's, once it is pretrained and packed (:data:`PRETRAIN_HOW`; their
+seed-0 runs of 2026-12-19 were kept as results only, Option-Critic's, or lost unfinished, MLSH's)."""
 PRETRAIN_HOW = ("hatrl experiment comparison --scale standard --tasks TransAntContinuousGoal --methods {method} "
-                "--only-phases pretrain --only-seeds 0 --out runs/standard, then hatrl pack "
-                "runs/standard/runs/pretrain/AntContinuousGoal/{method}-.../2M/seed0 {source}")
-"""How a missing source is made: the standard sweep's own seed-0 pretraining, packed where :data:`SOURCES` says."""
+                "--only-phases pretrain --only-seeds 1 --out runs/standard, then hatrl pack "
+                "runs/standard/runs/pretrain/AntContinuousGoal/{method}-.../2M/seed1 {source}")
+"""How a missing source is made: the standard sweep's own seed-1 pretraining, packed where :data:`SOURCES` says."""
 SCRATCH_POLICY = {"hidden": [256, 256], "activation": "relu", "log_std_init": -2.0}
 TUNING_SEEDS = (100, 101, 102, 103)
 

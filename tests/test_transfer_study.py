@@ -60,7 +60,7 @@ def test_a_named_candidate_without_its_pretraining_is_refused_with_the_command_t
     with pytest.raises(SystemExit) as e:
         ts.main(["--candidates", "mlsh-base", "--list", "--runs", str(tmp_path / "runs")])
     msg = str(e.value.code)
-    assert "pretrained/ant/mlsh" in msg and "--methods mlsh --only-phases pretrain --only-seeds 0" in msg
+    assert "pretrained/ant/seed1/mlsh" in msg and "--methods mlsh --only-phases pretrain --only-seeds 1" in msg
     assert "hatrl pack" in msg and not (tmp_path / "runs").exists()
     # the default (every candidate) skips them, saying so, and lists the others
     for arm in ("hat", "mcp", "finetune"):
