@@ -524,7 +524,8 @@ def test_the_cost_model_counts_the_fast_paths() -> None:
     slow, fast = est_seconds(job("hat", "numpy-flat", 1)), est_seconds(job("hat", "numpy", 8))
     assert slow == pytest.approx(10_000 / THROUGHPUT["hat"])
     assert slow / fast == pytest.approx(FAST_PATH_SPEEDUP[("numpy", True)]["hat"]) and fast < slow
-    assert throughput("option-critic", "numpy", 8) == THROUGHPUT["option-critic"]  # no kernels: no speed-up
+    # measured at the calibrated settings only (CALIBRATED_SPEEDUP): at the defaults no speed-up is counted
+    assert throughput("option-critic", "numpy", 8) == THROUGHPUT["option-critic"]
     assert throughput("hat", "numpy", 4) == throughput("hat", "numpy", 1)  # fewer than 8 envs: not counted
     assert est_seconds(Job(id="r", kind="rollout", seed=0, steps=300)) == pytest.approx(300 / THROUGHPUT["rollout"])
 

@@ -54,7 +54,7 @@ def test_numpy_batched_rows_forward_and_backward_match_torch(fused: bool, activa
     np.testing.assert_allclose(out, ref.detach().numpy(), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(rows.forward(x.numpy(), idx.numpy()), out, rtol=0, atol=0)
     grads = {q: np.full(q.shape, np.nan, np.float32) for q in net.parameters()}
-    rows.backward(kept, out, g_out.numpy(), grads)
+    rows.backward(kept, g_out.numpy(), grads)
     for q in net.parameters():
         np.testing.assert_allclose(grads[q], q.grad.numpy(), rtol=1e-4, atol=1e-6)
 
@@ -107,10 +107,11 @@ def test_act_and_value_kernels_equal_the_torch_path_with_the_same_draws(state: s
             torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
 
 
-def _extras(pol: OptionCriticPolicy, obs, n: int, seed: int = 3) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def _extras(pol: OptionCriticPolicy, obs, n: int, seed: int = 3, prev: torch.Tensor | None = None
+            ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """A minibatch as the engine stores it: actions and extras from acting, an omega advantage, the states."""
     g = torch.Generator().manual_seed(seed)
-    prev = torch.randint(-1, pol.k, (n,), generator=g)
+    prev = torch.randint(-1, pol.k, (n,), generator=g) if prev is None else prev
     with torch.no_grad():
         step = pol.act(obs, {"option": prev})
     ex = {k: v.clone() for k, v in step.extras.items()}
@@ -120,15 +121,25 @@ def _extras(pol: OptionCriticPolicy, obs, n: int, seed: int = 3) -> tuple[torch.
     return step.actions, ex
 
 
-@pytest.mark.parametrize("trainable", [("options", "terminations", "policy_over_options", "critic"),
-                                       ("options", "critic"), ("terminations",), ("policy_over_options",)])
-@pytest.mark.parametrize("clip_vloss", [False, True])
-def test_loss_grads_match_autograd(trainable: tuple, clip_vloss: bool) -> None:
+ALL_GROUPS = ("options", "terminations", "policy_over_options", "critic")
+BATCHES = {  # (minibatch size, the options running before each row: None random, -1 an episode start)
+    "mixed": (24, None), "no-option-start": (12, [0, 1, 2, 3] * 3), "all-episode-starts": (9, [-1] * 9),
+    "batch-of-one": (1, [2]), "batch-of-one-start": (1, [-1]), "one-option": (8, [3] * 8)}
+
+
+LOSS_CASES = [(t, c, "mixed") for t in (ALL_GROUPS, ("options", "critic"), ("terminations",), ("policy_over_options",))
+              for c in (False, True)] + [(ALL_GROUPS, False, b) for b in BATCHES if b != "mixed"]
+
+
+@pytest.mark.parametrize("trainable, clip_vloss, batch", LOSS_CASES)
+def test_loss_grads_match_autograd(trainable: tuple, clip_vloss: bool, batch: str) -> None:
     pol = _policy(deliberation_cost=0.05, option_entropy=0.03, termination_coef=0.7)
     kern = kernels_for(pol, "numpy")
-    n = 24
+    n, prev = BATCHES[batch]
     obs = _obs(n)
-    actions, ex = _extras(pol, obs, n)
+    actions, ex = _extras(pol, obs, n, prev=None if prev is None else torch.tensor(prev))
+    if batch == "no-option-start":  # every row keeps its running option (no termination fired)
+        ex["option"], ex["option_start"] = ex["state/option"].clone(), torch.zeros(n, dtype=torch.bool)
     g = torch.Generator().manual_seed(5)
     with torch.no_grad():
         ev0 = pol.evaluate(obs, actions, ex)
@@ -160,6 +171,44 @@ def test_loss_grads_match_autograd(trainable: tuple, clip_vloss: bool) -> None:
                 np.testing.assert_allclose(grads[q], ref, rtol=2e-4, atol=2e-6, err_msg=names[id(q)])
             else:
                 assert np.isnan(grads[q]).all(), f"frozen {names[id(q)]} was written"
+
+
+@pytest.mark.parametrize("change", ["add_", "load_state_dict", "assign", "reset_group", "double-float"])
+def test_the_kernels_follow_every_change_of_the_parameters(change: str) -> None:
+    """Acting after an in-place update, a load (in place or by assignment), a re-initialized group or a round trip
+    through another dtype computes with the new parameters, as the torch path does."""
+    for make in (_policy, _mlsh):
+        pol = make()
+        kern = kernels_for(pol, "numpy")
+        state = ({"option": torch.tensor([1, -1, 3])} if isinstance(pol, OptionCriticPolicy)
+                 else {"sub": torch.tensor([1, 0, 2]), "counter": torch.tensor([0, 4, 9])})
+        obs = _obs(3)
+        np_obs = {k: v.numpy() for k, v in obs.items()}
+        kern.act(np_obs, state, deterministic=True)  # the caches built
+        other = make()
+        with torch.no_grad():
+            for q in other.parameters():
+                q.add_(torch.randn_like(q))
+        if change == "add_":
+            with torch.no_grad():
+                for q in pol.parameters():
+                    q.add_(torch.randn_like(q))
+        elif change == "load_state_dict":
+            pol.load_state_dict(other.state_dict())
+        elif change == "assign":
+            pol.load_state_dict(other.state_dict(), assign=True)
+        elif change == "reset_group":
+            for group in pol.parameter_groups():
+                pol.reset_group(group)
+        else:
+            pol.double().float()
+        with torch.no_grad():
+            ref = pol.act(obs, state, deterministic=True)
+        got = kern.act(np_obs, state, deterministic=True)
+        torch.testing.assert_close(got.actions, ref.actions, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(got.value, ref.value, rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(torch.from_numpy(kern.value(np_obs, state)), pol.value(obs, state).detach(),
+                                   rtol=1e-5, atol=1e-5)
 
 
 def test_a_subclass_that_changes_a_method_keeps_the_plain_path() -> None:

@@ -17,7 +17,8 @@ interface the engine chooses explicitly (:func:`kernels_for`, by :attr:`hatrl.co
   fastest (``benchmarks/results/hat_cost.md``, ``benchmarks/results/method_cost.md``).
 
 A run records its path in its config (:attr:`hatrl.config.PPOConfig.kernels`) and resumes bit-exactly on it: the
-paths agree to float32 rounding, not bit for bit.
+paths agree to float32 rounding, not bit for bit. (Option-Critic and MLSH ran the torch path under every mode
+until their kernels were added: a run of theirs made before resumes on the kernels, to float32 rounding.)
 
 Why numpy: at the rollout's batch of a few states and PPO's minibatch of 32-64, a torch op's dispatch (~4 us)
 and an autograd node's (~10 us) cost more than these small layers' arithmetic; a numpy op costs ~1 us. A fast path

@@ -162,7 +162,7 @@ class MLSHKernels(PolicyKernels):
                    "mlsh/master_clip_fraction": float((np.abs(ratio - 1.0) > c).sum() / n)}
 
         if "subpolicies" in trainable:
-            self.subs.backward(m_kept, mean, ((d_lp[:, None] * z) * inv_std).astype(np.float32, copy=False), grads)
+            self.subs.backward(m_kept, ((d_lp[:, None] * z) * inv_std).astype(np.float32, copy=False), grads)
             d_ls = d_lp[:, None] * (z * z - 1.0) + d_ent[:, None]
             onehot = (sub[:, None] == np.arange(pol.k)).astype(np.float32)
             np.matmul(onehot.T, d_ls.astype(np.float32, copy=False), out=grads[pol.sub_log_std])

@@ -174,7 +174,9 @@ class NumpyBatchedRows:
     """:meth:`BatchedMLP.forward_rows <hatrl.policies.networks.BatchedMLP.forward_rows>` in numpy: row ``b`` through
     member ``index[b]`` only, ``x [B, in] -> [B, out]`` (either first-layer layout), with :meth:`forward_keep` and
     :meth:`backward` for a closed-form gradient. The rows are grouped by member; a member no row uses costs
-    nothing (its gradient is written as zeros)."""
+    nothing (its gradient is written as zeros). Its numpy views follow in-place updates and are rebuilt when a
+    parameter is replaced or the first one gets new storage (``Module.to``, ``float``), as :meth:`NumpyMLP.views`;
+    a later parameter's ``.data`` re-assigned alone is not seen (nothing in hatrl does that)."""
 
     def __init__(self, net: BatchedMLP) -> None:
         self.net = net
@@ -242,10 +244,9 @@ class NumpyBatchedRows:
             kept.append((i, rows, inputs))
         return out, kept
 
-    def backward(self, kept: list, out: np.ndarray, grad_out: np.ndarray,
-                 grads: dict[nn.Parameter, np.ndarray]) -> None:
+    def backward(self, kept: list, grad_out: np.ndarray, grads: dict[nn.Parameter, np.ndarray]) -> None:
         """Backpropagate ``grad_out`` = d loss / d out ``[B, out]`` of the pass :meth:`forward_keep` returned
-        ``(out, kept)`` for, writing every weight's and bias's gradient into ``grads`` (overwritten; zero for the
+        ``kept`` for, writing every weight's and bias's gradient into ``grads`` (overwritten; zero for the
         members no row used). The input gets no gradient (the observation)."""
         net = self.net
         params = list(zip(net.weights._parameters.values(), net.biases._parameters.values(), strict=True))

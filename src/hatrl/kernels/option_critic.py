@@ -16,7 +16,7 @@ intra-option log-density, entropy and ``Q(s, o)``, plus :meth:`OptionCriticPolic
   :func:`~hatrl.kernels.losses.ppo_loss_grads`), d logits = d log pi(o) (onehot(o) - pi); the entropy
   ``H = -sum pi log pi`` has d H / d logits = -pi (log pi + H).
 
-Equal to autograd of the torch policy's loss to float32 rounding (``tests/test_fast_paths.py``).
+Equal to autograd of the torch policy's loss to float32 rounding (``tests/test_option_kernels.py``).
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def log_softmax(z: np.ndarray) -> np.ndarray:
 
 
 def _sigmoid(z: np.ndarray) -> np.ndarray:
-    return np.float32(1.0) / (np.float32(1.0) + np.exp(-z))
+    """``1 / (1 + exp(-z))`` through ``logaddexp``: no overflow (and no warning) at large negative logits."""
+    return np.exp(-np.logaddexp(np.float32(0.0), -z))
 
 
 def _masked_mean(x: np.ndarray, mask: np.ndarray) -> float:
@@ -102,7 +103,7 @@ class OptionCriticKernels(PolicyKernels):
         else:
             u = self._uniforms(B)  # the draws of torch.rand(B), then torch.rand(B, 1)
             terminate = u[0] < beta_prev
-            cdf = pi.cumsum(-1)  # sample_categorical's inverse CDF
+            cdf = np.exp(log_pi).cumsum(-1)  # sample_categorical's inverse CDF, from the same exp(log pi)
             choice = np.minimum((cdf <= u[1][:, None] * cdf[:, -1:]).sum(-1), k - 1)
         terminate &= ~init
         start = init | terminate
@@ -217,7 +218,7 @@ class OptionCriticKernels(PolicyKernels):
 
         if "options" in trainable:
             d_mean = (d_lp[:, None] * z) * inv_std
-            self.means.backward(m_kept, mean, d_mean.astype(np.float32, copy=False), grads)
+            self.means.backward(m_kept, d_mean.astype(np.float32, copy=False), grads)
             d_ls = d_lp[:, None] * (z * z - 1.0) + d_ent[:, None]
             onehot = (option[:, None] == np.arange(pol.k)).astype(np.float32)
             np.matmul(onehot.T, d_ls.astype(np.float32, copy=False), out=grads[pol.option_log_std])
@@ -228,7 +229,7 @@ class OptionCriticKernels(PolicyKernels):
         if "terminations" in trainable:
             d_beta = np.float32(pol.termination_coef) * adv_t * not_init / n_ni
             d_l = (d_beta * beta * (np.float32(1.0) - beta)).astype(np.float32)[:, None]
-            self.terminations.backward(t_kept, t_out, d_l, grads)
+            self.terminations.backward(t_kept, d_l, grads)
         if "policy_over_options" in trainable:
             through = (pg1 > pg2) | ((ratio >= lo) & (ratio <= hi))
             d_lpo = (-adv_o * through * ratio) * starts / n_s
