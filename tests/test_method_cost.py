@@ -1,0 +1,60 @@
+"""benchmarks/method_cost.py: every method's engine builds at the standard scale's settings, one update is measured
+in this thread's CPU time, and the summary takes each ratio to the flat policy per round and weighs MLSH's phases as
+its pretraining schedule does."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def mc():
+    spec = importlib.util.spec_from_file_location("method_cost_under_test", ROOT / "benchmarks" / "method_cost.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    yield mod
+    del sys.modules[spec.name]
+
+
+def test_the_summary_takes_ratios_per_round_and_weighs_mlsh_phases(mc):
+    res = {"gaussian": [[600.0, 400.0], [300.0, 200.0]],  # a slower, then a faster round: ratios stay per round
+           "option-critic": [[1000.0, 1000.0], [500.0, 500.0]],
+           "mlsh/warmup": [[800.0, 200.0], [400.0, 100.0]], "mlsh/joint": [[800.0, 1200.0], [400.0, 600.0]]}
+    out = mc.summarize(res, (80, 120))
+    assert out["option-critic"]["ratio"] == [2.0, 2.0]
+    assert out["gaussian"]["ratio"] == [1.0, 1.0]
+    run = out["mlsh (run)"]
+    assert run["total"] == pytest.approx([(80 * 1000 + 120 * 2000) / 200, (80 * 500 + 120 * 1000) / 200])
+    assert run["ratio"] == pytest.approx([1.6, 1.6])  # 1600 / 1000 and 800 / 500
+    assert run["rollout"] == pytest.approx([800.0, 400.0])
+
+
+def test_every_row_is_a_method_at_the_standard_settings_and_mlsh_is_measured_in_both_phases(mc):
+    assert set(mc.rows()) == {"gaussian", "hat", "mcp", "option-critic", "mlsh/warmup", "mlsh/joint"}
+    warmup, joint = mc._mlsh_updates()
+    assert (warmup, joint) == (80, 120)  # the standard preset's MLSH schedule
+
+
+@pytest.mark.parametrize("method", ["option-critic", "mlsh"])
+def test_one_measured_update_runs_on_the_kernels_and_counts_its_env_steps(mc, method):
+    from hatrl.threads import limit_threads
+
+    limit_threads(1)
+    engine, envs = mc.make_engine(method, seed=0)
+    try:
+        assert engine.kernels is not None and engine.kernels.has_grads  # the standard scale's numpy path
+        idx = mc._mlsh_updates()[0] + 1 if method == "mlsh" else None  # MLSH: inside its joint phase
+        if idx is not None:
+            assert engine.schedule.phase(idx) == "joint"
+        ro, up, n = mc.one_update(engine, update_idx=idx)
+        assert n == 512 and ro > 0 and up > 0  # the standard scale's 512-step update, timed in CPU seconds
+        assert engine.update_idx == (idx or 0) + 1
+    finally:
+        envs.close()
