@@ -132,6 +132,7 @@ def test_report_tabulates_task_reward_of_the_deterministic_evaluations_and_claim
     r = row(rep, "| TransAntContinuousGoal |", "| HAT |", "goals reached")
     # task reward = progress + reach (survive, ctrl and contact left out) = the given progress values; mean 12
     assert "| 12.0 [" in r and "goals reached: 0.07 [" in r and "| 3/3 |" in r
+    assert "| s0 0.0, s1 0.2, s2 0.0 |" in r  # each seed's skill beside the mean
     assert "| 959.0 [" in r  # the deterministic return: 12 + 950 - 3
     assert "holds | HAT > Finetune on TransAntContinuousGoal" in rep  # by return
     assert "reversed | HAT > Finetune on TransAntContinuousGoal in task reward" in rep
@@ -158,7 +159,8 @@ def test_the_planar_tasks_claim_on_obstacles_passed(tmp_path):
     assert main(["report", str(out)]) == 0
     rep = (out / "report.md").read_text()
     assert "holds | HAT > MCP on HalfCheetahTerrace in obstacles passed (deterministic evaluation)" in rep
-    assert "obstacles passed: 11.00 [" in row(rep, "| HalfCheetahTerrace |", "| HAT |", "obstacles passed")
+    r = row(rep, "| HalfCheetahTerrace |", "| HAT |", "obstacles passed")
+    assert "obstacles passed: 11.00 [" in r and "| s0 10.0, s1 11.0, s2 12.0 |" in r
     assert "x at the end" not in rep
 
 

@@ -96,10 +96,12 @@ def eval_table(series: list[Series], x_name: str | None = None, kind: str = "eva
     source = kind == "evaluate-source"
     xcol = f" {x_name} |" if x_name else ""
     rows = [f"| {'source task' if source else 'task'} |{xcol} {'pretraining' if source else 'method'} "
-            "| return (deterministic) | task reward | progress | seeds |",
-            "|---|" + ("---|" if x_name else "") + "---|---|---|---|---:|"]
+            "| return (deterministic) | task reward | progress | progress per seed | seeds |",
+            "|---|" + ("---|" if x_name else "") + "---|---|---|---|---|---:|"]
     for s in series:
         e = eval_summaries(s, kind)
+        by_seed = next((v for k, v in eval_values(s, kind).items() if k not in ("return", "task reward")), {})
+        per_seed = ", ".join(f"s{seed} {by_seed[seed]:.1f}" for seed in sorted(by_seed)) or "–"
         panel, label = (s.spec.get("source"), f"{s.spec.get('pretrain_method')} ({s.label})") if source else \
             (s.panel, s.label)
         xv = (f" {s.x:g} |" if s.x is not None else " – |") if x_name else ""
@@ -107,15 +109,15 @@ def eval_table(series: list[Series], x_name: str | None = None, kind: str = "eva
         ptxt = f"{prog[0]}: {prog[1].fmt(2)}" if prog else "–"
         n, planned = e["return"].n, (s.pretrainings_planned if source else s.planned)
         if n == 0:
-            rows.append(f"| {panel} |{xv} {label} | – | – | – | 0/{planned} |")
+            rows.append(f"| {panel} |{xv} {label} | – | – | – | – | 0/{planned} |")
         else:
             rows.append(f"| {panel} |{xv} {label} | {e['return'].fmt()} | {e['task reward'].fmt()} | {ptxt} "
-                        f"| {n}/{planned} |")
+                        f"| {per_seed} | {n}/{planned} |")
     one = next(e for s in series for e in s.rollouts.get(kind, {}).values())
     what = ("each pretrained policy on its source task, what the transfers start from" if source
             else "each final policy")
     return (f"Deterministic evaluation of {what} (mean action, "
             f"{one.get('episodes', '?')} episodes per seed; mean [95% bootstrap CI] across "
-            "seeds). **Task reward** is the return without the survival bonus and the control and contact costs "
+            "seeds, and the progress measure of each seed, `s<seed>`). **Task reward** is the return without the survival bonus and the control and contact costs "
             # the reports cite the name by the module that writes them (it re-exports it)
             "(`hatrl.analysis.report.SHAPING_TERMS`): what the policy does about the task.\n\n" + "\n".join(rows))
