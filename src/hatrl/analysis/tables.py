@@ -118,6 +118,7 @@ def eval_table(series: list[Series], x_name: str | None = None, kind: str = "eva
             else "each final policy")
     return (f"Deterministic evaluation of {what} (mean action, "
             f"{one.get('episodes', '?')} episodes per seed; mean [95% bootstrap CI] across "
-            "seeds, and the progress measure of each seed, `s<seed>`). **Task reward** is the return without the survival bonus and the control and contact costs "
+            "seeds, and the progress measure of each seed, `s<seed>`). **Task reward** is the return without the "
+            "survival bonus and the control and contact costs "
             # the reports cite the name by the module that writes them (it re-exports it)
             "(`hatrl.analysis.report.SHAPING_TERMS`): what the policy does about the task.\n\n" + "\n".join(rows))
