@@ -29,15 +29,17 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+HERE = Path(__file__).resolve().parent
+if str(HERE) not in sys.path:  # run as a script, benchmarks/ is on the path already; imported by a test, not
+    sys.path.insert(0, str(HERE))
+from rollout_cost import checkouts, run_worker, write_keeping_findings  # noqa: E402  (side-by-side checkouts)
+
+ROOT = HERE.parent
 RESULTS = ROOT / "benchmarks" / "results" / "method_cost.md"
-FINDINGS = "## Findings"
 TASK = "hatrl/AntContinuousGoal-v0"
 SCALE = "standard"
 METHODS = ("gaussian", "hat", "mcp", "option-critic", "mlsh")
@@ -113,21 +115,6 @@ def worker(rounds: int, seed: int) -> None:
     print("RESULT " + json.dumps(out), flush=True)
 
 
-def _run_worker(src: Path, rounds: int, seed: int) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-           "OPENBLAS_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, __file__, "--worker", "--per-worker", str(rounds), "--seed", str(seed)],
-                          cwd=ROOT, env=env, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise SystemExit(f"worker at {src} failed:\n{proc.stderr[-3000:]}")
-    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
-    return json.loads(line[len("RESULT "):])
-
-
-def _git(*args: str) -> str:
-    return subprocess.run(["git", *args], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
-
-
 def summarize(res: dict[str, list[list[float]]], mlsh_mix: tuple[int, int]) -> dict[str, dict[str, list[float]]]:
     """Per row (and ``mlsh (run)``, the phases weighed as a run has them): per-round ``rollout``, ``update``,
     ``total`` µs per env step and ``ratio`` to the flat policy's total in the same round."""
@@ -164,40 +151,23 @@ def main() -> None:
         return
     if args.rounds < 1 or args.per_worker < 1:
         ap.error("--rounds and --per-worker must be >= 1")
-    head = _git("rev-parse", "--short", "HEAD") + ("+changes" if _git("status", "--porcelain", "--", "src") else "")
-    checkouts = {f"this checkout ({head})": ROOT / "src"}
-    tmp = None
-    if args.baseline:
-        try:
-            rev = _git("rev-parse", "--short", args.baseline)
-        except subprocess.CalledProcessError:
-            ap.error(f"--baseline {args.baseline!r} is not a git revision of this repository")
-        tmp = Path(tempfile.mkdtemp(prefix="method-cost-baseline-"))
-        _git("worktree", "add", "--detach", str(tmp / "wt"), rev)
-        checkouts = {f"baseline ({rev})": tmp / "wt" / "src", **checkouts}
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    raw: dict[str, dict[str, list[list[float]]]] = {name: {} for name in checkouts}
-    try:
+    with checkouts(args.baseline, ap.error) as srcs:
+        raw: dict[str, dict[str, list[list[float]]]] = {name: {} for name in srcs}
         for r in range(args.rounds):
-            for name in (list(checkouts) if r % 2 == 0 else list(checkouts)[::-1]):
-                res = _run_worker(checkouts[name], args.per_worker, args.seed)
+            for name in (list(srcs) if r % 2 == 0 else list(srcs)[::-1]):
+                res = run_worker(__file__, srcs[name], ["--per-worker", str(args.per_worker), "--seed", str(args.seed)])
                 for row, vals in res.items():
                     raw[name].setdefault(row, []).extend(vals)
                 print(f"round {r + 1}/{args.rounds} {name} done ({time.perf_counter() - t0:.0f} s)", flush=True)
-    finally:
-        if tmp is not None:
-            _git("worktree", "remove", "--force", str(tmp / "wt"))
     mix = _mlsh_updates()
     per = {name: summarize(res, mix) for name, res in raw.items()}
     text = _report(args, per, load0, time.perf_counter() - t0, mix)
     print(text)
     if args.no_write:
         return
-    if RESULTS.exists() and FINDINGS in RESULTS.read_text():  # hand-written findings survive a rerun
-        text += "\n" + FINDINGS + RESULTS.read_text().split(FINDINGS, 1)[1]
-    RESULTS.write_text(text)
-    print(f"wrote {RESULTS}")
+    write_keeping_findings(RESULTS, text)
 
 
 def _report(args, per, load0: float, wall: float, mix: tuple[int, int]) -> str:

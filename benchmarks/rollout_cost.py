@@ -35,7 +35,10 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results" / "rollout_cost.md"
@@ -147,18 +150,51 @@ def worker(rollouts: int) -> None:
     print("RESULT " + json.dumps(res), flush=True)
 
 
-def _run_worker(src: Path, rollouts: int) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, __file__, "--worker", "--per-worker", str(rollouts)], cwd=ROOT, env=env,
-                          capture_output=True, text=True)
+def run_worker(script: str, src: Path, args: list[str]) -> dict:
+    """Run ``script --worker ARGS`` on the checkout whose package is under ``src`` (one thread for torch and BLAS)
+    and return the JSON of its last ``RESULT`` line."""
+    env = {**os.environ, "PYTHONPATH": str(src), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+           "OPENBLAS_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, script, "--worker", *args], cwd=ROOT, env=env, capture_output=True,
+                          text=True)
     if proc.returncode != 0:
         raise SystemExit(f"worker at {src} failed:\n{proc.stderr[-3000:]}")
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
     return json.loads(line[len("RESULT "):])
 
 
-def _git(*args: str) -> str:
+def write_keeping_findings(path: Path, text: str) -> None:
+    """Write a results page, keeping what it holds from its :data:`FINDINGS` heading on (written by hand)."""
+    if path.exists() and FINDINGS in path.read_text():
+        text += "\n" + FINDINGS + path.read_text().split(FINDINGS, 1)[1]
+    path.write_text(text)
+    print(f"wrote {path}")
+
+
+def git(*args: str) -> str:
     return subprocess.run(["git", *args], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
+
+
+@contextmanager
+def checkouts(baseline: str | None, error: Callable[[str], Any]) -> Iterator[dict[str, Path]]:
+    """``{name: src}`` of this checkout and, with ``baseline`` (a git revision), of a throwaway worktree of it,
+    removed afterwards; ``error`` (``ArgumentParser.error``) gets a revision that is none."""
+    head = git("rev-parse", "--short", "HEAD") + ("+changes" if git("status", "--porcelain", "--", "src") else "")
+    out = {f"this checkout ({head})": ROOT / "src"}
+    if not baseline:
+        yield out
+        return
+    try:
+        rev = git("rev-parse", "--short", baseline)
+    except subprocess.CalledProcessError:
+        error(f"--baseline {baseline!r} is not a git revision of this repository")
+        raise
+    tmp = Path(tempfile.mkdtemp(prefix="benchmark-baseline-"))
+    git("worktree", "add", "--detach", str(tmp / "wt"), rev)
+    try:
+        yield {f"baseline ({rev})": tmp / "wt" / "src", **out}
+    finally:
+        git("worktree", "remove", "--force", str(tmp / "wt"))
 
 
 def _med(xs: list[float]) -> str:
@@ -179,41 +215,23 @@ def main() -> None:
         return
     if args.rounds < 1 or args.per_worker < 1:
         ap.error("--rounds and --per-worker must be >= 1")
-    head = _git("rev-parse", "--short", "HEAD") + ("+changes" if _git("status", "--porcelain", "--", "src") else "")
-    checkouts = {f"this checkout ({head})": ROOT / "src"}
-    tmp = None
-    if args.baseline:
-        try:
-            rev = _git("rev-parse", "--short", args.baseline)
-        except subprocess.CalledProcessError:
-            ap.error(f"--baseline {args.baseline!r} is not a git revision of this repository")
-        tmp = Path(tempfile.mkdtemp(prefix="rollout-baseline-"))
-        _git("worktree", "add", "--detach", str(tmp / "wt"), rev)
-        checkouts = {f"baseline ({rev})": tmp / "wt" / "src", **checkouts}
     load0 = os.getloadavg()[0]
-    per: dict[str, dict[str, list[dict]]] = {name: {p: [] for p in POLICIES} for name in checkouts}
-    try:
+    with checkouts(args.baseline, ap.error) as srcs:
+        per: dict[str, dict[str, list[dict]]] = {name: {p: [] for p in POLICIES} for name in srcs}
         for r in range(args.rounds):
-            order = list(checkouts) if r % 2 == 0 else list(checkouts)[::-1]
-            for name in order:
-                res = _run_worker(checkouts[name], args.per_worker)
+            for name in (list(srcs) if r % 2 == 0 else list(srcs)[::-1]):
+                res = run_worker(__file__, srcs[name], ["--per-worker", str(args.per_worker)])
                 for p in POLICIES:
                     per[name][p] += res[p]
                 print(f"round {r + 1}/{args.rounds} {name}: " + ", ".join(
                     f"{p} {statistics.median(x['rollout'] / x['task_step'] for x in res[p]):.2f}x" for p in POLICIES),
                     flush=True)
-    finally:
-        if tmp is not None:
-            _git("worktree", "remove", "--force", str(tmp / "wt"))
     ant = [] if args.no_ant_v5 else measure_ant_v5(blocks=8)
     text = _report(args, per, ant, load0)
     print(text)
     if args.no_write:
         return
-    if RESULTS.exists() and FINDINGS in RESULTS.read_text():  # hand-written findings survive a rerun
-        text += "\n" + FINDINGS + RESULTS.read_text().split(FINDINGS, 1)[1]
-    RESULTS.write_text(text)
-    print(f"wrote {RESULTS}")
+    write_keeping_findings(RESULTS, text)
 
 
 def _report(args, per, ant, load0) -> str:

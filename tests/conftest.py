@@ -78,6 +78,18 @@ def tiny_config(task: str = "InvertedPendulum-v5", **kw) -> TrainConfig:
 
 
 @pytest.fixture
+def one_torch_thread():
+    """Tiny tensors: torch's thread pool only adds overhead, ~30x on a busy 2-core machine (as train() does).
+    A module uses it with ``pytestmark = pytest.mark.usefixtures("one_torch_thread")``."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture
 def tiny():
     return tiny_config
 

@@ -343,14 +343,17 @@ def _loss_data(ev, n: int) -> dict[str, torch.Tensor]:
             "old_value": ev.value.detach() + 0.1 * torch.randn(n, generator=g), "returns": torch.randn(n, generator=g)}
 
 
-def _compare_grads(pol, kern, obs, actions, trainable, kw) -> None:
-    """The kernels' loss and gradient of the trainable groups against autograd of the policy's loss."""
+def _compare_grads(pol, kern, obs, actions, trainable, kw, extras=None) -> None:
+    """The kernels' loss and gradient of the trainable groups against autograd of the policy's loss (``extras``:
+    the minibatch's stored extras, for a policy whose loss reads them; a parameter autograd gives no gradient,
+    e.g. an option no row ran, must get zeros)."""
+    extras = extras or {}
     with torch.no_grad():
-        ev0 = pol.evaluate(obs, actions, {})
+        ev0 = pol.evaluate(obs, actions, extras)
     n = actions.shape[0]
     data = _loss_data(ev0, n)
     pol.zero_grad(set_to_none=True)
-    ev = pol.evaluate(obs, actions, {})
+    ev = pol.evaluate(obs, actions, extras)
     loss, metrics = ppo_loss(ev.log_prob, data["old_log_prob"], data["advantages"], ev.value, data["old_value"],
                              data["returns"], ev.entropy, **kw)
     aux, aux_metrics = pol.auxiliary_loss(obs, ev)
@@ -359,7 +362,7 @@ def _compare_grads(pol, kern, obs, actions, trainable, kw) -> None:
     d = {k: v.numpy() for k, v in data.items()}
     grads = {q: np.full(q.shape, np.nan, np.float32) for q in pol.parameters()}
     total, got = kern.loss_grads(
-        _np(obs), actions.numpy(), {},
+        _np(obs), actions.numpy(), {k: v.numpy() for k, v in extras.items()},
         lambda lp, ent, v: ppo_loss_grads(lp, d["old_log_prob"], d["advantages"], v, d["old_value"], d["returns"],
                                           ent, **kw), grads, trainable)
     assert total == pytest.approx(float((loss + aux).detach()), rel=1e-5, abs=1e-6)
@@ -371,7 +374,8 @@ def _compare_grads(pol, kern, obs, actions, trainable, kw) -> None:
     for g, ps in groups.items():
         for q in ps:
             if g in trainable:
-                np.testing.assert_allclose(grads[q], q.grad.numpy(), rtol=2e-4, atol=2e-6, err_msg=names[id(q)])
+                ref = np.zeros(q.shape, np.float32) if q.grad is None else q.grad.numpy()
+                np.testing.assert_allclose(grads[q], ref, rtol=2e-4, atol=2e-6, err_msg=names[id(q)])
             else:
                 assert np.isnan(grads[q]).all(), f"frozen {names[id(q)]} was written"
 

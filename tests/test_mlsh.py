@@ -24,13 +24,7 @@ TINY = ["--n-steps", "64", "--n-epochs", "2", "--minibatch-size", "32", "--check
 GROUPS = ["master", "subpolicies", "critic"]
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Tiny tensors: torch's thread pool only adds overhead, ~30x on a busy 2-core machine (as train() does)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _collect(n: int, **kw):

@@ -22,13 +22,7 @@ OBS = gym.spaces.Dict({"state": gym.spaces.Box(-np.inf, np.inf, (3,)), "goal": g
 ACT = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """Tiny tensors: torch's thread pool only adds overhead, ~30x on a busy 2-core machine (as train() does)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 TINY = ["--n-steps", "64", "--n-epochs", "2", "--minibatch-size", "32", "--checkpoint-every", "1", "--quiet",
         "--tensorboard", "false"]
 

@@ -10,16 +10,14 @@ import numpy as np
 import pytest
 import torch
 
-from hatrl.algos.losses import ppo_loss
 from hatrl.kernels import kernels_for
-from hatrl.kernels.losses import ppo_loss_grads
 from hatrl.kernels.mlsh import MLSHKernels
 from hatrl.kernels.nets import NumpyBatchedRows
 from hatrl.kernels.option_critic import OptionCriticKernels
 from hatrl.policies.mlsh import MLSHPolicy
 from hatrl.policies.networks import BatchedMLP
 from hatrl.policies.option_critic import OptionCriticPolicy
-from tests.test_fast_paths import _assert_agree, _updated
+from tests.test_fast_paths import _assert_agree, _compare_grads, _updated
 
 OBS = gym.spaces.Dict({"state": gym.spaces.Box(-np.inf, np.inf, (5,)), "goal": gym.spaces.Box(-np.inf, np.inf, (2,))})
 ACT = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
@@ -27,12 +25,7 @@ INDEX = {"one-row": [2], "one-member": [1, 1, 1, 1, 1], "all-members": [0, 3, 1,
          "two-members": [3, 0, 0, 3, 3, 0]}
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.mark.parametrize("fused", [False, True])
@@ -140,37 +133,8 @@ def test_loss_grads_match_autograd(trainable: tuple, clip_vloss: bool, batch: st
     actions, ex = _extras(pol, obs, n, prev=None if prev is None else torch.tensor(prev))
     if batch == "no-option-start":  # every row keeps its running option (no termination fired)
         ex["option"], ex["option_start"] = ex["state/option"].clone(), torch.zeros(n, dtype=torch.bool)
-    g = torch.Generator().manual_seed(5)
-    with torch.no_grad():
-        ev0 = pol.evaluate(obs, actions, ex)
-    data = {"old_log_prob": ev0.log_prob + 0.3 * torch.randn(n, generator=g), "advantages": torch.randn(n, generator=g),
-            "old_value": ev0.value + 0.1 * torch.randn(n, generator=g), "returns": torch.randn(n, generator=g)}
     kw = dict(clip_coef=0.2, clip_vloss=clip_vloss, vf_coef=0.5, ent_coef=0.01, norm_adv=True)
-    pol.zero_grad(set_to_none=True)
-    ev = pol.evaluate(obs, actions, ex)
-    loss, metrics = ppo_loss(ev.log_prob, data["old_log_prob"], data["advantages"], ev.value, data["old_value"],
-                             data["returns"], ev.entropy, **kw)
-    aux, aux_metrics = pol.auxiliary_loss(obs, ev)
-    (loss + aux).backward()
-    metrics = {**metrics, **aux_metrics}
-    d = {k: v.numpy() for k, v in data.items()}
-    grads = {q: np.full(q.shape, np.nan, np.float32) for q in pol.parameters()}
-    total, got = kern.loss_grads(
-        {k: v.numpy() for k, v in obs.items()}, actions.numpy(), {k: v.numpy() for k, v in ex.items()},
-        lambda lp, ent, v: ppo_loss_grads(lp, d["old_log_prob"], d["advantages"], v, d["old_value"], d["returns"],
-                                          ent, **kw), grads, trainable)
-    assert total == pytest.approx(float((loss + aux).detach()), rel=1e-5, abs=1e-6)
-    assert got.keys() == metrics.keys()
-    for k, v in metrics.items():
-        assert got[k] == pytest.approx(float(v), rel=1e-4, abs=1e-6), k
-    names = {id(q): name for name, q in pol.named_parameters()}
-    for group, ps in pol.parameter_groups().items():
-        for q in ps:
-            if group in trainable:
-                ref = np.zeros(q.shape, np.float32) if q.grad is None else q.grad.numpy()
-                np.testing.assert_allclose(grads[q], ref, rtol=2e-4, atol=2e-6, err_msg=names[id(q)])
-            else:
-                assert np.isnan(grads[q]).all(), f"frozen {names[id(q)]} was written"
+    _compare_grads(pol, kern, obs, actions, trainable, kw, extras=ex)
 
 
 @pytest.mark.parametrize("change", ["add_", "load_state_dict", "assign", "reset_group", "double-float"])
@@ -298,37 +262,8 @@ def test_mlsh_loss_grads_match_autograd(trainable: tuple, decisions: int) -> Non
           "master_log_prob": step.extras["master_log_prob"] - 1.0 + 0.3 * torch.randn(n, generator=g),
           "master_advantage": torch.randn(n, generator=g), "master_return": torch.randn(n, generator=g),
           "master_mask": mask}
-    actions = step.actions
-    with torch.no_grad():
-        ev0 = pol.evaluate(obs, actions, ex)
-    data = {"old_log_prob": ev0.log_prob + 0.3 * torch.randn(n, generator=g), "advantages": torch.randn(n, generator=g),
-            "old_value": ev0.value + 0.1 * torch.randn(n, generator=g), "returns": torch.randn(n, generator=g)}
     kw = dict(clip_coef=0.2, clip_vloss=True, vf_coef=0.5, ent_coef=0.01, norm_adv=True)
-    pol.zero_grad(set_to_none=True)
-    ev = pol.evaluate(obs, actions, ex)
-    loss, metrics = ppo_loss(ev.log_prob, data["old_log_prob"], data["advantages"], ev.value, data["old_value"],
-                             data["returns"], ev.entropy, **kw)
-    aux, aux_metrics = pol.auxiliary_loss(obs, ev)
-    (loss + aux).backward()
-    metrics = {**metrics, **aux_metrics}
-    d = {k: v.numpy() for k, v in data.items()}
-    grads = {q: np.full(q.shape, np.nan, np.float32) for q in pol.parameters()}
-    total, got = kern.loss_grads(
-        {k: v.numpy() for k, v in obs.items()}, actions.numpy(), {k: v.numpy() for k, v in ex.items()},
-        lambda lp, ent, v: ppo_loss_grads(lp, d["old_log_prob"], d["advantages"], v, d["old_value"], d["returns"],
-                                          ent, **kw), grads, trainable)
-    assert total == pytest.approx(float((loss + aux).detach()), rel=1e-5, abs=1e-6)
-    assert got.keys() == metrics.keys()
-    for k, v in metrics.items():
-        assert got[k] == pytest.approx(float(v), rel=1e-4, abs=1e-6), k
-    names = {id(q): name for name, q in pol.named_parameters()}
-    for group, ps in pol.parameter_groups().items():
-        for q in ps:
-            if group in trainable:
-                ref = np.zeros(q.shape, np.float32) if q.grad is None else q.grad.numpy()
-                np.testing.assert_allclose(grads[q], ref, rtol=2e-4, atol=2e-6, err_msg=names[id(q)])
-            else:
-                assert np.isnan(grads[q]).all(), f"frozen {names[id(q)]} was written"
+    _compare_grads(pol, kern, obs, step.actions, trainable, kw, extras=ex)
 
 
 def test_engine_mlsh_kernels_and_torch_agree() -> None:

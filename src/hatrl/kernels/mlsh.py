@@ -23,11 +23,18 @@ import torch
 from torch import Tensor, nn
 
 from hatrl.kernels.base import LossGrads, NumpyObs, PolicyKernels
+from hatrl.kernels.choices import (
+    Draws,
+    categorical_grads,
+    choose,
+    clipped_surrogate,
+    gaussian_grads,
+    gaussian_terms,
+    log_softmax,
+)
 from hatrl.kernels.nets import ACTIVATION_GRADS, NumpyBatchedRows, NumpyMLP
-from hatrl.kernels.option_critic import log_softmax
 from hatrl.policies.base import Policy, PolicyStep
 from hatrl.policies.mlsh import MLSHPolicy
-from hatrl.policies.networks import LOG_2PI
 
 
 class MLSHKernels(PolicyKernels):
@@ -41,7 +48,7 @@ class MLSHKernels(PolicyKernels):
         self.critic = NumpyMLP(policy.critic)
         self.master = NumpyMLP(policy.master)
         self.master_critic = NumpyMLP(policy.master_critic)
-        self._eps: Tensor | None = None
+        self.draws = Draws()
 
     @staticmethod
     def applies(policy: Policy) -> bool:
@@ -76,25 +83,14 @@ class MLSHKernels(PolicyKernels):
             log_pi = log_softmax(logits)
             if deterministic:
                 choice = logits.argmax(-1)
-            else:  # sample_categorical's inverse CDF, its uniform drawn alike
-                cdf = np.exp(log_pi).cumsum(-1)
-                choice = np.minimum((cdf <= torch.rand(x.shape[0], 1).numpy() * cdf[:, -1:]).sum(-1), pol.k - 1)
+            else:  # the draws of sample_categorical's torch.rand(B, 1)
+                choice = choose(log_pi, self.draws.uniform(x.shape[0]))
             sub = np.where(acts, choice, sub).astype(np.int64)
             master_log_prob = np.where(acts, log_pi[np.arange(x.shape[0]), sub], np.float32(0.0)).astype(np.float32)
         else:
             master_log_prob = np.zeros(x.shape[0], np.float32)
         mean = self.subs.forward(s, sub)
-        log_std = pol.sub_log_std.detach().numpy()[sub]
-        const = log_std.sum(-1) + np.float32(0.5 * LOG_2PI * log_std.shape[-1])
-        if deterministic:
-            actions, log_prob = mean, -const
-        else:
-            buf = self._eps
-            if buf is None or buf.shape != mean.shape:
-                buf = self._eps = torch.empty(mean.shape)
-            eps = buf.normal_().numpy()  # the draws of torch.randn_like(mean)
-            actions = mean + eps * np.exp(log_std)
-            log_prob = np.float32(-0.5) * np.einsum("ij,ij->i", eps, eps) - const
+        actions, log_prob = self.draws.gaussian(mean, pol.sub_log_std.detach().numpy()[sub], deterministic)
         sub_t = torch.from_numpy(sub)
         extras = {"sub": sub_t, "master_acted": torch.from_numpy(acts),
                   "master_log_prob": torch.from_numpy(master_log_prob),
@@ -127,11 +123,7 @@ class MLSHKernels(PolicyKernels):
         sub = extras["sub"].astype(np.int64, copy=False)
         counter = extras["state/counter"].astype(np.int64, copy=False)
         mean, m_kept = self.subs.forward_keep(s, sub)
-        log_std = pol.sub_log_std.detach().numpy()[sub]
-        inv_std = np.exp(-log_std)
-        z = (actions - mean) * inv_std
-        log_prob = -(0.5 * (z * z) + log_std).sum(-1) - np.float32(0.5 * LOG_2PI * log_std.shape[-1])
-        entropy = (log_std + np.float32(0.5 * (1.0 + LOG_2PI))).sum(-1)
+        log_prob, entropy, z, inv_std = gaussian_terms(actions, mean, pol.sub_log_std.detach().numpy()[sub])
         value, c_in = self.critic.forward_keep(self._critic_input(x, sub, counter))
         total, metrics, d_lp, d_ent, d_v = loss(log_prob, entropy, value[:, 0])
 
@@ -142,39 +134,25 @@ class MLSHKernels(PolicyKernels):
         x_m, sub_m = x[sel], sub[sel]
         logits, l_in = self.master.forward_keep(x_m)
         log_pi = log_softmax(logits)
-        pi = np.exp(log_pi)
-        rows = np.arange(D)
-        log_ratio = log_pi[rows, sub_m] - extras["master_log_prob"][sel]
-        ratio = np.exp(log_ratio)
-        adv = extras["master_advantage"][sel]
-        c = pol.master_clip
-        lo, hi = np.float32(1.0 - c), np.float32(1.0 + c)
-        pg1, pg2 = -adv * ratio, -adv * np.clip(ratio, lo, hi)
-        pg = float(np.maximum(pg1, pg2).sum() / n)
+        pg, d_lpm, m = clipped_surrogate(log_pi[np.arange(D), sub_m], extras["master_log_prob"][sel],
+                                         extras["master_advantage"][sel], np.ones(D, np.float32), pol.master_clip)
         mv, v_in = self.master_critic.forward_keep(x_m)
         err = mv[:, 0] - extras["master_return"][sel]
         vf = float(0.5 * (err * err).sum() / n)
-        h = -(pi * log_pi).sum(-1)
-        ent = float(h.sum() / n)
+        ent = float(-(np.exp(log_pi) * log_pi).sum() / n)
         total = total + pg + pol.master_vf_coef * vf - pol.master_entropy * ent
         metrics = {**metrics, "mlsh/master_policy_loss": pg, "mlsh/master_value_loss": vf,
-                   "mlsh/master_entropy": ent, "mlsh/master_approx_kl": float(((ratio - 1.0) - log_ratio).sum() / n),
-                   "mlsh/master_clip_fraction": float((np.abs(ratio - 1.0) > c).sum() / n)}
+                   "mlsh/master_entropy": ent, "mlsh/master_approx_kl": m["approx_kl"],
+                   "mlsh/master_clip_fraction": m["clip_fraction"]}
 
         if "subpolicies" in trainable:
-            self.subs.backward(m_kept, ((d_lp[:, None] * z) * inv_std).astype(np.float32, copy=False), grads)
-            d_ls = d_lp[:, None] * (z * z - 1.0) + d_ent[:, None]
-            onehot = (sub[:, None] == np.arange(pol.k)).astype(np.float32)
-            np.matmul(onehot.T, d_ls.astype(np.float32, copy=False), out=grads[pol.sub_log_std])
+            d_mean, grads[pol.sub_log_std][...] = gaussian_grads(d_lp, d_ent, z, inv_std, sub, pol.k)
+            self.subs.backward(m_kept, d_mean, grads)
         if "critic" in trainable:
             self.critic.backward(c_in, value, d_v[:, None], grads)
         if "master" in trainable:
-            through = (pg1 > pg2) | ((ratio >= lo) & (ratio <= hi))
-            d_lpm = (-adv * through * ratio) / n
-            d_logits = -d_lpm[:, None] * pi
-            d_logits[rows, sub_m] += d_lpm
-            d_logits += np.float32(pol.master_entropy) / n * pi * (log_pi + h[:, None])
-            self.master.backward(l_in, logits, d_logits.astype(np.float32, copy=False), grads)
+            self.master.backward(l_in, logits, categorical_grads(d_lpm, log_pi, sub_m, -pol.master_entropy / n),
+                                 grads)
             self.master_critic.backward(v_in, mv, (np.float32(pol.master_vf_coef) / n * err)[:, None]
                                         .astype(np.float32, copy=False), grads)
         return total, metrics

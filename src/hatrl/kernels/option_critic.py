@@ -28,15 +28,18 @@ import torch
 from torch import Tensor, nn
 
 from hatrl.kernels.base import LossGrads, NumpyObs, PolicyKernels
+from hatrl.kernels.choices import (
+    Draws,
+    categorical_grads,
+    choose,
+    clipped_surrogate,
+    gaussian_grads,
+    gaussian_terms,
+    log_softmax,
+)
 from hatrl.kernels.nets import ACTIVATION_GRADS, NumpyBatchedRows, NumpyMLP, SideBySideNumpy
 from hatrl.policies.base import Policy, PolicyStep
-from hatrl.policies.networks import LOG_2PI
 from hatrl.policies.option_critic import OptionCriticPolicy
-
-
-def log_softmax(z: np.ndarray) -> np.ndarray:
-    z = z - z.max(-1, keepdims=True)
-    return z - np.log(np.exp(z).sum(-1, keepdims=True))
 
 
 def _sigmoid(z: np.ndarray) -> np.ndarray:
@@ -60,8 +63,7 @@ class OptionCriticKernels(PolicyKernels):
         self.terminations = NumpyBatchedRows(policy.terminations)
         self.omega = NumpyMLP(policy.policy_over_options)
         self.critic = NumpyMLP(policy.critic)
-        self._eps: Tensor | None = None
-        self._u: tuple[Tensor, Tensor] | None = None
+        self.draws = Draws()
         self._side: SideBySideNumpy | Callable[[np.ndarray], np.ndarray] | None = None
 
     @staticmethod
@@ -100,26 +102,14 @@ class OptionCriticKernels(PolicyKernels):
         if deterministic:
             terminate = beta_prev >= 0.5
             choice = logits.argmax(-1)
-        else:
-            u = self._uniforms(B)  # the draws of torch.rand(B), then torch.rand(B, 1)
-            terminate = u[0] < beta_prev
-            cdf = np.exp(log_pi).cumsum(-1)  # sample_categorical's inverse CDF, from the same exp(log pi)
-            choice = np.minimum((cdf <= u[1][:, None] * cdf[:, -1:]).sum(-1), k - 1)
+        else:  # the draws of torch.rand(B), then of sample_categorical's torch.rand(B, 1)
+            terminate = self.draws.uniform(B, 0) < beta_prev
+            choice = choose(log_pi, self.draws.uniform(B, 1))
         terminate &= ~init
         start = init | terminate
         option = np.where(start, choice, prev_c)
         mean = self.means.forward(x, option)
-        log_std = pol.option_log_std.detach().numpy()[option]
-        const = log_std.sum(-1) + np.float32(0.5 * LOG_2PI * log_std.shape[-1])
-        if deterministic:
-            actions, log_prob = mean, -const
-        else:
-            buf = self._eps
-            if buf is None or buf.shape != mean.shape:
-                buf = self._eps = torch.empty(mean.shape)
-            eps = buf.normal_().numpy()  # the draws of torch.randn_like(mean)
-            actions = mean + eps * np.exp(log_std)
-            log_prob = np.float32(-0.5) * (eps * eps).sum(-1) - const
+        actions, log_prob = self.draws.gaussian(mean, pol.option_log_std.detach().numpy()[option], deterministic)
         rows = np.arange(B)
         v = (pi * q).sum(-1)
         option_t = torch.from_numpy(option)
@@ -146,14 +136,6 @@ class OptionCriticKernels(PolicyKernels):
                 self._side = lambda x: np.concatenate([self.omega.forward(x), self.critic.forward(x)], -1)
         return self._side
 
-    def _uniforms(self, B: int) -> tuple[np.ndarray, np.ndarray]:
-        """Two ``[B]`` uniform draws from torch's generator, as ``torch.rand(B)`` then ``torch.rand(B, 1)`` draw
-        them (``rand`` is ``uniform_`` on a fresh tensor), into kept buffers."""
-        bufs = self._u
-        if bufs is None or bufs[0].shape[0] != B:
-            bufs = self._u = (torch.empty(B), torch.empty(B))
-        return bufs[0].uniform_().numpy(), bufs[1].uniform_().numpy()
-
     def value(self, obs: NumpyObs, state: dict[str, Tensor]) -> np.ndarray:
         x = self._x(obs)
         prev = state["option"].numpy()
@@ -179,11 +161,7 @@ class OptionCriticKernels(PolicyKernels):
 
         # the engine's PPO loss on the intra-option policy and Q(s, o)
         mean, m_kept = self.means.forward_keep(x, option)
-        log_std = pol.option_log_std.detach().numpy()[option]
-        inv_std = np.exp(-log_std)
-        z = (actions - mean) * inv_std
-        log_prob = -(0.5 * (z * z) + log_std).sum(-1) - np.float32(0.5 * LOG_2PI * log_std.shape[-1])
-        entropy = (log_std + np.float32(0.5 * (1.0 + LOG_2PI))).sum(-1)
+        log_prob, entropy, z, inv_std = gaussian_terms(actions, mean, pol.option_log_std.detach().numpy()[option])
         q, c_in = self.critic.forward_keep(x)
         total, metrics, d_lp, d_ent, d_v = loss(log_prob, entropy, q[rows, option])
 
@@ -196,32 +174,19 @@ class OptionCriticKernels(PolicyKernels):
         term = float((beta * adv_t * not_init).sum() / n_ni)
         logits, o_in = self.omega.forward_keep(x)
         log_pi = log_softmax(logits)
-        pi = np.exp(log_pi)
-        log_ratio = log_pi[rows, option] - extras["omega_log_prob"]
-        ratio = np.exp(log_ratio)
-        adv_o = extras["omega_advantage"]
-        starts = extras["option_start"].astype(np.float32)
-        n_s = np.float32(max(float(starts.sum()), 1.0))
-        c = pol.clip_coef
-        lo, hi = np.float32(1.0 - c), np.float32(1.0 + c)
-        pg1, pg2 = -adv_o * ratio, -adv_o * np.clip(ratio, lo, hi)
-        omega = float((np.maximum(pg1, pg2) * starts).sum() / n_s)
-        h = -(pi * log_pi).sum(-1)
-        ent = float(h.mean())
+        omega, d_lpo, m = clipped_surrogate(log_pi[rows, option], extras["omega_log_prob"], extras["omega_advantage"],
+                                            extras["option_start"].astype(np.float32), pol.clip_coef)
+        ent = float(-(np.exp(log_pi) * log_pi).sum(-1).mean())
         total = total + pol.termination_coef * term + omega - pol.option_entropy * ent
         metrics = {**metrics,
                    "oc/termination_loss": term, "oc/termination_advantage": _masked_mean(adv_t, not_init),
                    "oc/omega_policy_loss": omega, "oc/omega_entropy": ent,
-                   "oc/omega_approx_kl": _masked_mean((ratio - 1.0) - log_ratio, starts),
-                   "oc/omega_clip_fraction": _masked_mean((np.abs(ratio - 1.0) > c).astype(np.float32), starts),
+                   "oc/omega_approx_kl": m["approx_kl"], "oc/omega_clip_fraction": m["clip_fraction"],
                    "oc/beta_mean": _masked_mean(beta, not_init)}
 
         if "options" in trainable:
-            d_mean = (d_lp[:, None] * z) * inv_std
-            self.means.backward(m_kept, d_mean.astype(np.float32, copy=False), grads)
-            d_ls = d_lp[:, None] * (z * z - 1.0) + d_ent[:, None]
-            onehot = (option[:, None] == np.arange(pol.k)).astype(np.float32)
-            np.matmul(onehot.T, d_ls.astype(np.float32, copy=False), out=grads[pol.option_log_std])
+            d_mean, grads[pol.option_log_std][...] = gaussian_grads(d_lp, d_ent, z, inv_std, option, pol.k)
+            self.means.backward(m_kept, d_mean, grads)
         if "critic" in trainable:
             d_q = np.zeros_like(q)
             d_q[rows, option] = d_v
@@ -231,10 +196,6 @@ class OptionCriticKernels(PolicyKernels):
             d_l = (d_beta * beta * (np.float32(1.0) - beta)).astype(np.float32)[:, None]
             self.terminations.backward(t_kept, d_l, grads)
         if "policy_over_options" in trainable:
-            through = (pg1 > pg2) | ((ratio >= lo) & (ratio <= hi))
-            d_lpo = (-adv_o * through * ratio) * starts / n_s
-            d_logits = -d_lpo[:, None] * pi
-            d_logits[rows, option] += d_lpo
-            d_logits += np.float32(pol.option_entropy / B) * pi * (log_pi + h[:, None])
-            self.omega.backward(o_in, logits, d_logits.astype(np.float32, copy=False), grads)
+            d_logits = categorical_grads(d_lpo, log_pi, option, -pol.option_entropy / B)
+            self.omega.backward(o_in, logits, d_logits, grads)
         return total, metrics
