@@ -585,6 +585,32 @@ def test_a_transfer_arm_evaluates_its_final_and_its_pretrained_policy(tmp_path):
     assert "Deterministic evaluation of each pretrained policy on its source task" in rep
 
 
+def test_a_finished_runs_evaluation_runs_before_the_seeds_next_training_job(tmp_path):
+    """Within a seed, a ready rollout (seconds) goes before the training jobs still pending (hours): an arm's seed
+    is complete, evaluation included, as soon as its run ends, and a sweep's finished arms can be exported whole
+    while it runs (before, the evaluations waited for every longer job of their seed)."""
+    from hatrl.experiments.specs import Experiment, transfer_arm
+    from hatrl.paper import PAPER_METHODS
+
+    counter = "hatrl_test/Counter-v0"
+    scale = dataclasses.replace(TOY_SCALE, seeds=1)
+    longer = dataclasses.replace(scale, transfer_steps=scale.transfer_steps + 128)
+    exp = Experiment("comparison", "Fig. T", "toy", "toy comparison", lambda s, _m: [
+        transfer_arm(PAPER_METHODS["finetune"], counter, counter, longer, panel="A"),
+        transfer_arm(PAPER_METHODS["finetune"], counter, counter, s, panel="B")], ("finetune",))
+    out = tmp_path / "res"
+    res = run_experiments([exp], scale, out, workers=1, quiet=True, report=False)
+    assert res is not None and res.ok
+    started = [e["job"] for e in events(out) if e["event"] == "running"]
+    transfers = [j for j in started if j.startswith("runs/transfer/")]
+    assert len(transfers) == 2
+    first, second = transfers
+    evaluation = next(j for j in started if j.startswith("rollouts/evaluate/") and first.split("runs/", 1)[1] in j)
+    assert started.index(evaluation) < started.index(second), started
+    source_eval = next(j for j in started if j.startswith("rollouts/evaluate-source/"))
+    assert started.index(source_eval) < started.index(first), started  # the pretraining's, before any transfer
+
+
 def test_two_sweeps_into_one_directory_at_once_both_finish_and_run_every_job_once(tmp_path):
     out = tmp_path / "res"
     code = SWEEP_SCRIPT.format(here=str(HERE), out=str(out)).replace("workers=2", "workers=1")

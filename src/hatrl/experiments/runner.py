@@ -108,7 +108,11 @@ class Sweep:
             (self.dir / sub).mkdir(parents=True, exist_ok=True)
         order = {j: i for i, j in enumerate(graph.jobs)}
         crit = graph.critical_path()
-        self._priority = {j: (job.seed, -round(crit[j], 3), order[j]) for j, job in graph.jobs.items()}
+        # Seed by seed; within a seed a rollout (an evaluation: seconds) before any training job (hours), so a
+        # finished run's evaluation does not wait for the seed's other runs and every finished arm can be exported
+        # whole; then the longest chain first.
+        self._priority = {j: (job.seed, job.kind != "rollout", -round(crit[j], 3), order[j])
+                          for j, job in graph.jobs.items()}
         self._started: dict[str, tuple[float, int]] = {}  # job -> (time, updates already done at start)
         self._progress: dict[str, int] = {}  # job -> updates done (last poll)
         self._steps_done = 0  # env steps finished in this sweep by ended jobs
