@@ -18,9 +18,10 @@
   :data:`LOST_RETRIES` times; the new attempt resumes from the run's checkpoint on a live node (its ``done``
   event says from which update: ``resumed_from``). So is a local worker stopped from outside with SIGTERM or
   SIGHUP (:data:`~hatrl.experiments.backends.STOP_SIGNALS`).
-* **Order.** Seed by seed, and within a seed the job heading the longest chain of work first (a HAT pretraining
-  before a flat one, a pretraining before the Scratch runs): an interrupted sweep leaves complete seeds across
-  methods, and the slowest chains do not start last.
+* **Order.** Seed by seed, and within a seed a ready rollout (an evaluation: seconds) first, then the job heading
+  the longest chain of work (a HAT pretraining before a flat one, a pretraining before the Scratch runs): an
+  interrupted sweep leaves complete seeds across methods, a finished run is evaluated at once (its arm's seed
+  complete, to export while the sweep runs), and the slowest chains do not start last.
 * **Live view** (:mod:`hatrl.experiments.status`). Jobs done / running / failed / pending, throughput measured
   from the runs' progress.csv files and the ETA it implies (per method: a HAT update costs ~4x a flat one); also
   written to ``sweep/status.json`` for ``watch cat``, with the sweep's ``state`` (``running``, then ``finished``
@@ -108,9 +109,7 @@ class Sweep:
             (self.dir / sub).mkdir(parents=True, exist_ok=True)
         order = {j: i for i, j in enumerate(graph.jobs)}
         crit = graph.critical_path()
-        # Seed by seed; within a seed a rollout (an evaluation: seconds) before any training job (hours), so a
-        # finished run's evaluation does not wait for the seed's other runs and every finished arm can be exported
-        # whole; then the longest chain first.
+        # the module docstring's order: seed, a rollout before training jobs, the longest chain, the plan's order
         self._priority = {j: (job.seed, job.kind != "rollout", -round(crit[j], 3), order[j])
                           for j, job in graph.jobs.items()}
         self._started: dict[str, tuple[float, int]] = {}  # job -> (time, updates already done at start)
