@@ -36,8 +36,8 @@ rollout's segments, and at the calibrated settings they learn worse (``hat_cost.
 _FLAT_CALIBRATED = {"gaussian": 0.72, "finetune": 0.72, "option-critic": 0.46, "mlsh": 0.58}
 CALIBRATED_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
     ("numpy-flat", False): {**_FLAT_CALIBRATED, "hat": 0.75, "mcp": 0.69},
-    # Option-Critic's and MLSH's closed-form kernels: 2.26x and 1.73x the flat policy's CPU per env step
-    # (benchmarks/results/method_cost.md, 2026-12-25), so 0.72 x 2380 / 2.26 / 680 and 0.72 x 2380 / 1.73 / 740
+    # Option-Critic's and MLSH's closed-form kernels: their measured ratio to the flat policy's CPU per env step
+    # (benchmarks/results/experiment_costs.md says how each factor follows from benchmarks/results/method_cost.md)
     ("numpy", False): {**_FLAT_CALIBRATED, "hat": 1.03, "mcp": 0.96, "option-critic": 1.11, "mlsh": 1.34},
     ("numpy-flat", True): {**_FLAT_CALIBRATED, "gaussian": 0.92, "finetune": 0.92, "hat": 0.92, "mcp": 0.83},
     ("numpy", True): {**_FLAT_CALIBRATED, "gaussian": 0.92, "finetune": 0.92, "hat": 1.39, "mcp": 1.33},

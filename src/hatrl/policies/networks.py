@@ -172,13 +172,6 @@ class BatchedMLP(nn.Module):
             h = torch.addmm(b, self.act(h), w)
         return h
 
-    def forward_member(self, x: Tensor, i: int) -> Tensor:
-        """Member ``i`` alone: ``x [B, in] -> [B, out]``, ``self(x)[i]`` at ``1/k`` of its arithmetic."""
-        ws = list(self.weights._parameters.values())
-        bs = list(self.biases._parameters.values())
-        w0 = ws[0][:, i] if self.fused_first_layer else ws[0][i]
-        return self._member_forward(x, [w0, *(w[i] for w in ws[1:])], [b[i] for b in bs])
-
     def forward_rows(self, x: Tensor, index: Tensor) -> Tensor:
         """Member ``index[b]`` on row ``b``: ``x [B, in]``, ``index [B]`` (long, in ``[0, k)``) ``-> [B, out]``.
 
@@ -189,8 +182,6 @@ class BatchedMLP(nn.Module):
         different GEMM shape rounds differently in the last bits), gradients included.
         """
         B = x.shape[0]
-        if B == 1 and not torch.is_grad_enabled():  # the rollout's batch of one
-            return self.forward_member(x, int(index[0]))
         counts = torch.bincount(index, minlength=self.k).tolist()
         present = [i for i, c in enumerate(counts) if c]
         ws, bs = self._members()

@@ -73,11 +73,6 @@ def sample_categorical(log_probs: Tensor) -> Tensor:
     return (cdf <= u).sum(-1).clamp(max=log_probs.shape[-1] - 1)
 
 
-def gather_rows(x: Tensor, index: Tensor) -> Tensor:
-    """``x`` ``[k, B, ...]`` (one entry per option) at option ``index[b]`` for each row: ``[B, ...]``."""
-    return x[index, torch.arange(index.shape[0])]
-
-
 class OptionCriticPolicy(Policy):
     """k options, each a Gaussian intra-option policy and a sigmoid termination, a softmax policy over options
     and an option-value critic ``Q(s, o)``. Every network reads the whole observation (state and goal
