@@ -1,0 +1,81 @@
+"""benchmarks/candidate_cost.py: it measures the cost study's candidates from the configs their study runs train
+with, each against its own phase's base, refuses what it cannot measure, and writes its page keeping the findings."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def cc():
+    spec = importlib.util.spec_from_file_location("candidate_cost_under_test", ROOT / "benchmarks" / "candidate_cost.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    yield mod
+    del sys.modules[spec.name]
+
+
+def test_every_phase_starts_with_its_base_and_only_keeps_it(cc):
+    every = cc.candidates(list(cc.cs.PHASES), None)
+    assert len(every) == len(cc.cs.CANDIDATES)
+    picked = cc.candidates(["flat", "hat-pretrain"], ["mb64", "k4"])
+    assert [(c.phase, c.name) for c in picked] == [
+        ("flat", "base"), ("flat", "mb64"), ("hat-pretrain", "base"), ("hat-pretrain", "mb64"), ("hat-pretrain", "k4")]
+
+
+def test_each_ratio_is_against_its_own_phases_base_in_the_same_round(cc):
+    res = {"flat/base": [[100.0, 100.0], [200.0, 200.0]], "flat/mb64": [[100.0, 50.0], [150.0, 50.0]],
+           "hat-transfer/base": [[300.0, 100.0], [300.0, 100.0]], "hat-transfer/mb64": [[100.0, 100.0], [300.0, 100.0]]}
+    out = cc.summarize(res)
+    assert out["flat/base"]["ratio"] == [1.0, 1.0]
+    assert out["flat/mb64"]["total"] == [150.0, 200.0]
+    assert out["flat/mb64"]["ratio"] == [0.75, 0.5]
+    assert out["hat-transfer/mb64"]["ratio"] == [0.5, 1.0]
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--phases", "flat,walker"], r"--phases 'flat,walker': unknown \['walker'\]"),
+    (["--phases", ","], r"none given"),
+    (["--only", "mb65"], r"unknown candidate\(s\) mb65; .*cost_study.py --list"),
+    (["--rounds", "0"], r"--rounds must be >= 1"),
+])
+def test_bad_arguments_fail_with_what_to_change(cc, capsys, argv, match):
+    with pytest.raises(SystemExit) as e:
+        cc.main(argv)
+    assert e.value.code == 2
+    assert re.search(match, capsys.readouterr().err)
+
+
+def test_a_measurement_from_the_study_runs_configs(cc, tmp_path, monkeypatch):
+    page = tmp_path / "candidate_cost.md"
+    page.write_text("old table\n\n## Findings\n\nwritten by hand\n")
+    monkeypatch.setattr(cc, "RESULTS", page)
+    cc.main(["--phases", "flat,hat-pretrain", "--only", "env4-mb64,k4", "--rounds", "1"])
+    text = page.read_text()
+    assert "old table" not in text and text.endswith("## Findings\n\nwritten by hand\n")
+    rows = {tuple(cell.strip() for cell in line.split("|")[1:4]) for line in text.splitlines()
+            if line.startswith("| flat") or line.startswith("| hat-pretrain")}
+    # the pretrainings load the committed runs' parameters; k4's four primitives have other shapes
+    assert rows == {("flat", "base", "trained"), ("flat", "env4-mb64", "trained"),
+                    ("hat-pretrain", "base", "trained"), ("hat-pretrain", "env4-mb64", "trained"),
+                    ("hat-pretrain", "k4", "initial")}
+    assert "| flat | base | trained |" in text and "**1.00x** | 1.00-1.00 |" in text
+
+
+def test_the_engine_is_the_study_runs_own(cc):
+    c = cc.cs.CANDIDATES["hat-transfer", "env8-mb64"]
+    engine, envs, start = cc.make_engine(c, 200)
+    try:
+        cfg = cc.cs.resolved(c, 200)
+        assert start == "source" and engine.n_envs == 8 == cfg.n_envs
+        assert engine.p == cfg.ppo
+    finally:
+        envs.close()
