@@ -38,7 +38,11 @@ checkpoint); the run directories are git-ignored under ``runs/cost_study/<phase>
 project keeps (config, evaluations, a thinned progress.csv, the CPU records) is copied under
 ``benchmarks/results/cost_study/`` as each run finishes.
 
-    nohup nice -n 19 .venv/bin/python benchmarks/cost_study.py --phase flat --jobs 1 > runs/cost_study.log 2>&1 &
+    # the candidates that can pay for themselves first (benchmarks/results/candidate_cost.md: only
+    # env8-mb128-e5-lr2 reaches half of HAT's cost per env step), the base on its three seeds:
+    nohup nice -n 19 .venv/bin/python benchmarks/cost_study.py --phase flat \
+        --only base,env8-mb128-e5-lr2,e5-lr1.5,env8-mb64 --jobs 1 > runs/cost_study.log 2>&1 &
+    # the whole table: the same command without --only
     # then the finalists (e.g. mb64-lr1.4, env8-mb64) on 3 seeds, in each phase (the base's runs are shared):
     python benchmarks/cost_study.py --phase flat --only base,mb64-lr1.4,env8-mb64 --seeds 200,201,202 --jobs 2
     python benchmarks/cost_study.py --phase hat-pretrain --only base,mb64-lr1.4,env8-mb64 --seeds 200,201,202
@@ -503,7 +507,8 @@ def candidates_table() -> str:
     return "\n".join(lines)
 
 
-LAUNCH = "nohup nice -n 19 .venv/bin/python benchmarks/cost_study.py --phase flat --jobs 1 > runs/cost_study.log 2>&1 &"
+LAUNCH = ("nohup nice -n 19 .venv/bin/python benchmarks/cost_study.py --phase flat --only "
+          "base,env8-mb128-e5-lr2,e5-lr1.5,env8-mb64 --jobs 1 > runs/cost_study.log 2>&1 &")
 
 
 def summarize(paths: Paths) -> str:
@@ -647,6 +652,8 @@ def main(argv: list[str] | None = None) -> None:
     seeds, base_seeds = _seeds(a.seeds), _seeds(a.base_seeds)
     work = [(c, s) for (p, n), c in CANDIDATES.items() if p in phases and (names is None or n in names)
             for s in (base_seeds if n == "base" else seeds)]
+    # seed by seed (the screen's pairs of base and candidate first), in --only's order where it is given
+    work.sort(key=lambda w: (TUNING_SEEDS.index(w[1]), names.index(w[0].name) if names else 0))
     paths = Paths(a.runs, HERE / "results")
     if a.list:
         for c, s in work:

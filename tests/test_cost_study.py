@@ -140,3 +140,10 @@ def test_the_screening_rule_passes_equal_arms_as_stated_and_fails_worse_ones(cs,
     if rho == 0.0:
         assert statistics.fmean(bool(cs.screen(curves(0.0), curves(-3.0)).passed) for _ in range(300)) <= 0.05
     assert cs.screen(curves(0.0)[:1], curves(0.0)).passed is None  # one base seed: no spread to judge with
+
+
+def test_runs_go_seed_by_seed_in_the_order_given(cs, capsys, tmp_path):
+    cs.main(["--phase", "flat", "--only", "mb64,base", "--seeds", "200,201", "--runs", str(tmp_path), "--list"])
+    runs = [line.split(":")[0] for line in capsys.readouterr().out.splitlines() if line.startswith("flat/")]
+    assert runs == ["flat/mb64 seed 200", "flat/base seed 200", "flat/mb64 seed 201", "flat/base seed 201",
+                    "flat/base seed 202"]
