@@ -16,7 +16,7 @@ from hatrl.algos.schedules import Alternating, Fixed, Schedule
 from hatrl.errors import NonFiniteError
 from hatrl.runs import load_checkpoint
 from hatrl.train import build, train
-from hatrl.vec import make_vector_env, restore_envs, snapshot_envs
+from hatrl.vec import final_skills, make_vector_env, restore_envs, skill_key, snapshot_envs
 from tests.conftest import tiny_config, train_interrupted
 
 
@@ -231,11 +231,20 @@ def test_training_vector_env_equals_gymnasiums_sync_env_except_for_the_info(n_en
         np.testing.assert_array_equal(tr1, tr2)
         end = te1 | tr1
         ends += int(end.sum())
-        assert set(i2) <= {"final_obs", "_final_obs"}
+        assert set(i2) <= {"final_obs", "_final_obs", "final_info", "_final_info"}
         for i in np.flatnonzero(end):
             for k in keys:
                 np.testing.assert_array_equal(pick(i1["final_obs"][i], k), pick(i2["final_obs"][i], k))
+        # the task's skill at each ended episode's last step, as the full info has it (a task without: nothing)
+        assert final_skills(i2, skill_key(lean)) == final_skills(i1, skill_key(full))
+        if end.any() and skill_key(lean) is not None:
+            assert set(i2["final_info"]) == {"goals_reached", "_goals_reached"}
     assert ends >= n_envs * 4  # the comparison went through several autoresets
+    expected = "goals_reached" if task.startswith("hatrl/") else None
+    assert skill_key(lean) == skill_key(full) == expected
+    a = make_vector_env(task, 2, vector="async", env_kwargs=kw)
+    assert skill_key(a) == expected
+    a.close()
     full.close()
     lean.close()
 
@@ -399,3 +408,34 @@ def test_a_run_computes_on_its_torch_threads_in_torch_and_in_numpys_blas(tmp_pat
     finally:
         before.restore_original_limits()
         torch.set_num_threads(threads)
+
+
+@pytest.mark.parametrize("full_info", [True, False])
+def test_progress_logs_the_tasks_skill_at_the_last_ten_episode_ends(full_info):
+    """``episode_skill_mean``: the mean of the task's skill entry (the ant's goals reached) at the last 10 episodes'
+    last steps, as the full info reports them; the same through the lean training env; none for a task without."""
+    kw = {"max_episode_steps": 12, "goal_radius": 1.0, "reach_radius": 0.99}  # goals within reach: counts vary
+    cfg = tiny_config("hatrl/AntContinuousGoal-v0", n_envs=2, env_kwargs=kw)
+    engine, envs = build(cfg, full_info=full_info)
+    seen: list[float] = []
+    step = envs.step
+
+    def recording(actions):
+        out = step(actions)
+        if full_info:
+            assert final_skills(out[4], "goals_reached") or not (out[2] | out[3]).any()
+        ends = np.flatnonzero(out[2] | out[3])
+        seen.extend(float(out[4]["final_info"]["goals_reached"][i]) for i in ends)
+        return out
+
+    envs.step = recording
+    engine.reset(0)
+    rows = [engine.iterate() for _ in range(2)]
+    envs.close()
+    assert len(seen) >= 10 and len(set(seen)) > 1
+    assert rows[-1]["rollout/episode_skill_mean"] == pytest.approx(np.mean(seen[-10:]))
+    assert engine.state_dict()["episode_stats"]["recent_skills"] == seen[-10:]
+    pend, penvs = build(tiny_config())  # InvertedPendulum-v5 names no skill: no column
+    pend.reset(0)
+    assert pend.skill_key is None and "rollout/episode_skill_mean" not in pend.iterate()
+    penvs.close()

@@ -164,9 +164,10 @@ def _loop(cfg: TrainConfig, engine: PPO, run: RunDir, total: int, progress: bool
                 raise NonFiniteError(f"{e}; training stopped, {kept()}") from None
             run.log(row)
             if bar is not None:
-                ret = row["rollout/episode_return_mean"]
+                ret, skill = row["rollout/episode_return_mean"], row.get("rollout/episode_skill_mean")
+                shown = {engine.skill_key: f"{skill:.1f}"} if skill is not None and not math.isnan(skill) else {}
                 bar.set_postfix(sps=f"{row['time/sps']:.0f}", ret="n/a" if math.isnan(ret) else f"{ret:.1f}",
-                                refresh=False)
+                                **shown, refresh=False)
                 bar.update(cfg.batch_size)
             if engine.update_idx % cfg.checkpoint_every == 0 or engine.update_idx == total:
                 try:

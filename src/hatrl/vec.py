@@ -172,8 +172,29 @@ def probe_env(env: gym.Env, task: str, env_kwargs: dict[str, Any]) -> None:
         raise _env_kwargs_error(task, env_kwargs, e, " (its first reset and step)") from e
 
 
+def skill_key(envs: VectorEnv) -> str | None:
+    """The info entry that measures the task's skill at an episode's last step (a hatrl task's ``skill_key``:
+    the ant's ``goals_reached``, the planar tasks' ``obstacles_passed``), or None for a task that names none."""
+    if isinstance(envs, SyncVectorEnv):
+        key = getattr(envs.envs[0].unwrapped, "skill_key", None)
+    else:  # an AsyncVectorEnv's envs live in its workers (asking one for a missing attribute breaks it)
+        key = getattr(envs, "hatrl_skill_key", None)
+    return key if isinstance(key, str) else None
+
+
+def final_skills(info: dict[str, Any], key: str | None) -> dict[int, float]:
+    """``{env index: the skill at its episode's last step}`` for the envs whose episode ended at this step, from a
+    SAME_STEP vector env's info (``final_info``; every vector env of :func:`make_vector_env` provides ``key``)."""
+    final = info.get("final_info") if key is not None else None
+    if not final or key not in final:
+        return {}
+    values, mask = final[key], final.get("_" + key)
+    return {int(i): float(values[i]) for i in (np.flatnonzero(mask) if mask is not None else range(len(values)))}
+
+
 class FinalObsSyncVectorEnv(SyncVectorEnv):
-    """Gymnasium's SyncVectorEnv with SAME_STEP autoreset whose ``step`` gathers only ``final_obs`` into its info.
+    """Gymnasium's SyncVectorEnv with SAME_STEP autoreset whose ``step`` gathers only ``final_obs`` into its info
+    (and, under ``final_info``, the task's :func:`skill_key` entry: what training logs of an ended episode).
 
     The training loop reads nothing else from the vector info, and merging every env's info dict into arrays
     (``_add_info``, per key and step) costs ~20 us per step on Ant-v5 (~9 keys), ~3% of an env step of PPO
@@ -192,6 +213,7 @@ class FinalObsSyncVectorEnv(SyncVectorEnv):
         missing = [a for a in self.INTERNALS if not hasattr(self, a)]
         if missing:
             raise NotImplementedError(f"this Gymnasium's SyncVectorEnv has no {missing}")
+        self._skill_key = skill_key(self)
         space = self.single_observation_space
         self._one_box_env = self.num_envs == 1 and isinstance(self._observations, dict | np.ndarray) and (
             isinstance(space, gym.spaces.Box) or (isinstance(space, gym.spaces.Dict)
@@ -203,9 +225,9 @@ class FinalObsSyncVectorEnv(SyncVectorEnv):
         infos: dict[str, Any] = {}
         for i, action in enumerate(iterate(self.action_space, actions)):
             env = self.envs[i]
-            obs, self._rewards[i], self._terminations[i], self._truncations[i], _ = env.step(action)
+            obs, self._rewards[i], self._terminations[i], self._truncations[i], info = env.step(action)
             if self._terminations[i] or self._truncations[i]:
-                infos = self._add_info(infos, {"final_obs": obs}, i)
+                infos = self._add_info(infos, self._final(obs, info), i)
                 obs, _ = env.reset()
             self._env_obs[i] = obs
         self._observations = concatenate(self.single_observation_space, self._env_obs, self._observations)
@@ -213,15 +235,20 @@ class FinalObsSyncVectorEnv(SyncVectorEnv):
         return (copy.deepcopy(self._observations) if self.copy else self._observations, np.copy(self._rewards),
                 np.copy(self._terminations), np.copy(self._truncations), infos)
 
+    def _final(self, obs: Any, info: dict[str, Any]) -> dict[str, Any]:
+        key = self._skill_key
+        return {"final_obs": obs, "final_info": {key: info[key]}} if key is not None and key in info else \
+            {"final_obs": obs}
+
     def _step_one(self, actions: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """:meth:`step` of one env whose observations are a Box or a Dict of Boxes: the same, its observation
         written into the batch's arrays directly (Gymnasium's generic ``iterate`` and ``concatenate`` cost ~20 us
         per step at batch 1)."""
         infos: dict[str, Any] = {}
         env = self.envs[0]
-        obs, self._rewards[0], self._terminations[0], self._truncations[0], _ = env.step(actions[0])
+        obs, self._rewards[0], self._terminations[0], self._truncations[0], info = env.step(actions[0])
         if self._terminations[0] or self._truncations[0]:
-            infos = self._add_info(infos, {"final_obs": obs}, 0)
+            infos = self._add_info(infos, self._final(obs, info), 0)
             obs, _ = env.reset()
         self._env_obs[0] = obs
         out = self._observations
@@ -245,6 +272,7 @@ def make_vector_env(task: str, n_envs: int, vector: str = "sync",
     probe = fns[0]()  # fail fast, in this process, on bad kwargs
     try:
         probe_env(probe, task, dict(env_kwargs or {}))
+        key = getattr(probe.unwrapped, "skill_key", None)
     finally:
         probe.close()
     cls = AsyncVectorEnv if vector == "async" else (SyncVectorEnv if full_info else FinalObsSyncVectorEnv)
@@ -253,6 +281,7 @@ def make_vector_env(task: str, n_envs: int, vector: str = "sync",
         envs = cls(fns, autoreset_mode=AutoresetMode.SAME_STEP, copy=False)
     except NotImplementedError:  # FinalObsSyncVectorEnv on a Gymnasium without its internals
         envs = SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP, copy=False)
+    envs.hatrl_skill_key = key  # (read by skill_key() for an AsyncVectorEnv)
     if not isinstance(envs.single_action_space, gym.spaces.Box):
         envs.close()
         raise ConfigError(f"{task} has action space {envs.single_action_space}; hatrl methods need a Box "

@@ -37,7 +37,7 @@ from hatrl.kernels.losses import ppo_loss_grads
 from hatrl.kernels.optim import adam_step, clip_grad_norm, clip_grad_norm_numpy, fast_adam_ok, gradient_buffer
 from hatrl.normalization import ObsNormalizer, RewardScaler
 from hatrl.policies.base import Policy, PolicyStep
-from hatrl.vec import obs_shapes, restore_envs, snapshot_envs
+from hatrl.vec import final_skills, obs_shapes, restore_envs, skill_key, snapshot_envs
 
 
 def _mean(values: list[Any]) -> float:
@@ -109,6 +109,10 @@ class PPO:
         self.episodes = 0
         self.recent_returns: deque[float] = deque(maxlen=10)
         self.recent_lengths: deque[int] = deque(maxlen=10)
+        self.skill_key = skill_key(envs)
+        """The task's skill measure at an episode's end (its info entry, e.g. the ant's ``goals_reached``), whose
+        mean over the last 10 episodes each progress row logs as ``episode_skill_mean``; None: no such column."""
+        self.recent_skills: deque[float] = deque(maxlen=10)
         self._ep_return = np.zeros(self.n_envs, np.float64)
         self._ep_length = np.zeros(self.n_envs, np.int64)
         self.obs: Any = None  # normalized current observation, [N, ...]
@@ -216,7 +220,7 @@ class PPO:
                 raise NonFiniteError(f"the environment returned a non-finite observation or reward at env step "
                                      f"{self.env_steps + (t + 1) * N}; check the task or its --env-kwargs")
             end = term | trunc
-            self._track_episodes(r, end)
+            self._track_episodes(r, end, info)
             rewards[t] = self.rew_scaler(r, end)
             terminated[t], episode_end[t] = term, end
             self.obs_norm.update(raw_obs, frozen)
@@ -249,11 +253,12 @@ class PPO:
             extras={k: v.reshape(T * N, *v.shape[2:]) for k, v in roll["extras"].items()},
             states={k: v.reshape(T * N, *v.shape[2:]) for k, v in states.items()}, extras_tn=roll["extras"])
 
-    def _track_episodes(self, r: np.ndarray, end: np.ndarray) -> None:
+    def _track_episodes(self, r: np.ndarray, end: np.ndarray, info: dict[str, Any]) -> None:
         self._ep_return += r
         self._ep_length += 1
         if not end.any():
             return
+        self.recent_skills.extend(final_skills(info, self.skill_key).values())  # (in env order, as the returns)
         for i in np.flatnonzero(end):
             self.recent_returns.append(float(self._ep_return[i]))
             self.recent_lengths.append(int(self._ep_length[i]))
@@ -410,6 +415,8 @@ class PPO:
             "update": self.update_idx, "env_steps": self.env_steps, "episodes": self.episodes,
             "rollout/episode_return_mean": float(np.mean(self.recent_returns)) if self.recent_returns else math.nan,
             "rollout/episode_length_mean": float(np.mean(self.recent_lengths)) if self.recent_lengths else math.nan,
+            **({"rollout/episode_skill_mean": float(np.mean(self.recent_skills)) if self.recent_skills else math.nan}
+               if self.skill_key is not None else {}),
             **metrics,
             "train/phase": phase,
             "time/sps": batch.size / (t2 - t0),
@@ -429,7 +436,7 @@ class PPO:
             "envs": snapshot_envs(self.envs),
             "counters": {"update_idx": self.update_idx, "env_steps": self.env_steps, "episodes": self.episodes},
             "episode_stats": {"recent_returns": list(self.recent_returns),
-                              "recent_lengths": list(self.recent_lengths),
+                              "recent_lengths": list(self.recent_lengths), "recent_skills": list(self.recent_skills),
                               "ep_return": self._ep_return.copy(), "ep_length": self._ep_length.copy()},
             "obs": self.obs, "state": self.state,
         }
@@ -455,6 +462,8 @@ class PPO:
         self.recent_returns.extend(es["recent_returns"])
         self.recent_lengths.clear()
         self.recent_lengths.extend(es["recent_lengths"])
+        self.recent_skills.clear()
+        self.recent_skills.extend(es.get("recent_skills", ()))  # (a checkpoint written before they were logged)
         self._ep_return, self._ep_length = es["ep_return"].copy(), es["ep_length"].copy()
         self.obs, self.state = d["obs"], d["state"]
 

@@ -85,6 +85,9 @@ class AntGoalEnv(MujocoEnv, utils.EzPickle):
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
+    skill_key = "goals_reached"
+    """The info entry that measures the task's skill at an episode's last step (training logs its mean as
+    ``episode_skill_mean``)."""
 
     def __init__(
         self,

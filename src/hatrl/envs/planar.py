@@ -43,6 +43,9 @@ class PlanarTerrainEnv(MujocoEnv):
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
+    skill_key = "obstacles_passed"
+    """The info entry that measures the task's skill at an episode's last step (slopes, cliffs, walls or terrace
+    steps passed; training logs its mean as ``episode_skill_mean``)."""
     xml_file = ""
     total_mass: float | None = None
     ground_plane = False
