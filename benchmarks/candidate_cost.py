@@ -28,7 +28,6 @@ the median over rounds with its min-max. A HAT transfer alternates gating-only a
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics

@@ -17,11 +17,15 @@ costs ~1 us per call, counted in what it wraps.
 REV, workers alternating with this checkout's round by round), so a change is judged by a ratio measured side by
 side under the same load, never by absolute times from another day's machine.
 
+``--n-envs 1,8`` measures each policy at batch 1 and with 8 envs per policy call (64 steps of 8 envs: the same
+512 env steps, the inference batched by 8, as the cost study's ``env8`` candidates run).
+
 ``--ant-v5`` (on by default) also steps the task and Gymnasium's Ant-v5 (``frame_skip`` 5 both) with the same
 uniform random actions, alternating blocks of steps, each env reset when its episode ends.
 
     python benchmarks/rollout_cost.py --baseline 465e2b1          # ~3 min on a loaded 2-core machine
     python benchmarks/rollout_cost.py --rounds 3 --no-write        # a quick look at this checkout
+    python benchmarks/rollout_cost.py --n-envs 1,8                 # batch 1 and 8 envs per policy call
 """
 
 from __future__ import annotations
@@ -44,6 +48,8 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results" / "rollout_cost.md"
 FINDINGS = "## Findings"
 POLICIES = {"flat": "pretrained/ant/flat", "hat": "pretrained/ant/hat"}
+BATCH = 512
+"""Env steps per rollout (the standard scale's 512 x 1; with --n-envs N, 512 / N steps of N envs)."""
 """Policy -> the committed run whose config and parameters it is measured with."""
 
 
@@ -62,8 +68,11 @@ class _Timer:
             self.calls += 1
 
 
-def measure_rollouts(policy: str, rounds: int, seed: int = 0) -> list[dict[str, float]]:
-    """Per round, microseconds per env step: ``rollout``, ``task_step``, ``act``, ``other`` (the rest)."""
+def measure_rollouts(policy: str, rounds: int, seed: int = 0, n_envs: int = 1) -> list[dict[str, float]]:
+    """Per round, microseconds per env step: ``rollout``, ``task_step``, ``act``, ``other`` (the rest). ``n_envs``
+    > 1: that many envs per policy call, the rollout ``512 / n_envs`` steps long (the same 512 env steps)."""
+    import dataclasses
+
     import torch
 
     from hatrl.runs import load_checkpoint, read_config
@@ -73,14 +82,18 @@ def measure_rollouts(policy: str, rounds: int, seed: int = 0) -> list[dict[str, 
     limit_threads(1)
     run = ROOT / POLICIES[policy]
     cfg = read_config(run)
+    if n_envs != 1:
+        cfg = dataclasses.replace(cfg, n_envs=n_envs, ppo=dataclasses.replace(cfg.ppo, n_steps=BATCH // n_envs))
     engine, envs = build(cfg, full_info=False)
     engine.reset(seed)
     st = load_checkpoint(run)["engine"]
     engine.policy.load_state_dict(st["policy"])
     engine.obs_norm.load_state_dict(st["obs_norm"])
-    base = envs.envs[0].unwrapped
-    step_timer = _Timer(base.step)
-    base.step = step_timer
+    step_timers = []
+    for env in envs.envs:  # every env's own step, summed
+        base = env.unwrapped
+        step_timers.append(_Timer(base.step))
+        base.step = step_timers[-1]
     if engine.kernels is None:
         raise SystemExit(f"{policy}: the engine has no fast path (kernels {cfg.ppo.kernels}); nothing to measure")
     act_timer = _Timer(engine.kernels.act)
@@ -89,7 +102,7 @@ def measure_rollouts(policy: str, rounds: int, seed: int = 0) -> list[dict[str, 
     envs.step = vec_timer
     norm = [_Timer(engine.obs_norm.update), _Timer(engine.obs_norm.normalize), _Timer(engine.rew_scaler)]
     engine.obs_norm.update, engine.obs_norm.normalize, engine.rew_scaler = norm
-    timers = [step_timer, act_timer, vec_timer, *norm]
+    timers = [*step_timers, act_timer, vec_timer, *norm]
     engine.collect()  # warm-up: caches, the side-by-side weights, first episodes
     out = []
     with torch.no_grad():
@@ -102,8 +115,9 @@ def measure_rollouts(policy: str, rounds: int, seed: int = 0) -> list[dict[str, 
             n = int(batch.actions.shape[0])
             us = lambda s, n=n: 1e6 * s / n  # noqa: E731
             normalizers = sum(t.total for t in norm)
-            out.append({"rollout": us(total), "task_step": us(step_timer.total), "act": us(act_timer.total),
-                        "vec": us(vec_timer.total - step_timer.total), "normalizers": us(normalizers),
+            task = sum(t.total for t in step_timers)
+            out.append({"rollout": us(total), "task_step": us(task), "act": us(act_timer.total),
+                        "vec": us(vec_timer.total - task), "normalizers": us(normalizers),
                         "loop": us(total - vec_timer.total - act_timer.total - normalizers)})
     envs.close()
     return out
@@ -144,9 +158,13 @@ def measure_ant_v5(blocks: int, steps: int = 500) -> list[dict[str, float]]:
     return out
 
 
-def worker(rollouts: int) -> None:
-    """This process's checkout: one JSON line of every measurement."""
-    res = {p: measure_rollouts(p, rollouts) for p in POLICIES}
+def row_name(policy: str, n_envs: int) -> str:
+    return policy if n_envs == 1 else f"{policy}, {n_envs} envs"
+
+
+def worker(rollouts: int, n_envs: list[int]) -> None:
+    """This process's checkout: one JSON line of every measurement (per policy and number of envs)."""
+    res = {row_name(p, n): measure_rollouts(p, rollouts, n_envs=n) for p in POLICIES for n in n_envs}
     print("RESULT " + json.dumps(res), flush=True)
 
 
@@ -207,24 +225,34 @@ def main() -> None:
     ap.add_argument("--per-worker", type=int, default=2, help="rollouts of 512 steps per policy per worker")
     ap.add_argument("--baseline", metavar="REV", help="a git revision to measure side by side (a worktree)")
     ap.add_argument("--no-ant-v5", action="store_true", help="skip the task against Ant-v5")
+    ap.add_argument("--n-envs", default="1", help="comma-separated numbers of envs per policy call, each a "
+                    "divisor of 512 (e.g. 1,8: batch 1 and the 8-env rollout of the cost study's candidates)")
     ap.add_argument("--no-write", action="store_true", help="print only")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    try:
+        n_envs = [int(n) for n in args.n_envs.split(",") if n.strip()]
+    except ValueError:
+        n_envs = []
+    if not n_envs or any(n < 1 or BATCH % n for n in n_envs):
+        ap.error(f"--n-envs {args.n_envs!r}: give comma-separated divisors of {BATCH}, e.g. 1,8")
     if args.worker:
-        worker(args.per_worker)
+        worker(args.per_worker, n_envs)
         return
     if args.rounds < 1 or args.per_worker < 1:
         ap.error("--rounds and --per-worker must be >= 1")
+    rows = [row_name(p, n) for p in POLICIES for n in n_envs]
     load0 = os.getloadavg()[0]
     with checkouts(args.baseline, ap.error) as srcs:
-        per: dict[str, dict[str, list[dict]]] = {name: {p: [] for p in POLICIES} for name in srcs}
+        per: dict[str, dict[str, list[dict]]] = {name: {p: [] for p in rows} for name in srcs}
         for r in range(args.rounds):
             for name in (list(srcs) if r % 2 == 0 else list(srcs)[::-1]):
-                res = run_worker(__file__, srcs[name], ["--per-worker", str(args.per_worker)])
-                for p in POLICIES:
+                more = ["--n-envs", args.n_envs] if n_envs != [1] else []  # (a baseline before --n-envs)
+                res = run_worker(__file__, srcs[name], ["--per-worker", str(args.per_worker), *more])
+                for p in rows:
                     per[name][p] += res[p]
                 print(f"round {r + 1}/{args.rounds} {name}: " + ", ".join(
-                    f"{p} {statistics.median(x['rollout'] / x['task_step'] for x in res[p]):.2f}x" for p in POLICIES),
+                    f"{p} {statistics.median(x['rollout'] / x['task_step'] for x in res[p]):.2f}x" for p in rows),
                     flush=True)
     ant = [] if args.no_ant_v5 else measure_ant_v5(blocks=8)
     text = _report(args, per, ant, load0)
@@ -247,7 +275,8 @@ def _report(args, per, ant, load0) -> str:
         f"Machine: {cpu_name()}, {os.cpu_count()} cores, shared (load average {load0:.1f} at the start); Python "
         f"{platform.python_version()}, torch {torch.__version__} (1 thread), numpy {np.__version__}, mujoco "
         f"{mujoco.__version__}. CPU time of the measuring thread (`time.thread_time`), microseconds per env step, "
-        f"median (min-max) over {args.rounds} x {args.per_worker} rollouts of 512 steps per checkout; the "
+        f"median (min-max) over {args.rounds} x {args.per_worker} rollouts of 512 env steps (N envs: 512 / N "
+        "steps each) per checkout; the "
         "checkouts' workers alternated round by round.", "",
         "| checkout | policy | rollout | task's step | policy inference | vector env and wrappers | normalizers "
         "| the engine's loop | rollout / task's step |",
@@ -264,7 +293,7 @@ def _report(args, per, ant, load0) -> str:
         (base, b), (new, n) = per.items()
         lines += ["", f"Rollout time, {new} / {base}, per policy (medians): " + ", ".join(
             f"{p} {statistics.median(x['rollout'] for x in n[p]) / statistics.median(x['rollout'] for x in b[p]):.2f}"
-            for p in POLICIES) + "."]
+            for p in n if p in b) + "."]
     if ant:
         task = [x["task"] for x in ant]
         v5 = [x["ant_v5"] for x in ant]

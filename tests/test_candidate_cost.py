@@ -15,7 +15,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def cc():
-    spec = importlib.util.spec_from_file_location("candidate_cost_under_test", ROOT / "benchmarks" / "candidate_cost.py")
+    path = ROOT / "benchmarks" / "candidate_cost.py"
+    spec = importlib.util.spec_from_file_location("candidate_cost_under_test", path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
