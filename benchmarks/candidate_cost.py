@@ -11,7 +11,8 @@ Per phase (``flat``, ``hat-pretrain``, ``hat-transfer``: :data:`cost_study.PHASE
 built from the very config its study run trains with (:func:`cost_study.resolved`, then
 :func:`hatrl.train.build`, one torch and BLAS thread); a pretraining loads the phase's committed run's trained
 parameters and normalizer where the candidate's networks have their shapes (so the ant walks and its episodes end
-as in training; ``k4``'s four primitives start from their initialization, said in the table), a transfer starts
+as in training; ``k4``'s networks, of other shapes, start from their initialization with a fresh normalizer, said
+in the table), a transfer starts
 from its committed source as ``hatrl transfer`` does (:func:`hatrl.transfer.init_transfer`). The engines
 alternate in one process: one PPO update each (rollout, then the update's epochs of minibatch steps; every
 candidate keeps the 512-sample batch), in a rotating order, ``--rounds`` times after a warm-up update. Cost per env
@@ -72,11 +73,13 @@ def make_engine(c: cs.Candidate, seed: int):
     engine.reset(seed)
     if cfg.init_from is None:
         st = load_checkpoint(ROOT / cs.PHASES[c.phase].base_run)["engine"]
-        try:
+        mine = engine.policy.state_dict()
+        # all or nothing: torch copies the matching tensors before it refuses the others
+        if set(mine) == set(st["policy"]) and all(v.shape == st["policy"][k].shape for k, v in mine.items()):
             engine.policy.load_state_dict(st["policy"])
             engine.obs_norm.load_state_dict(st["obs_norm"])
             start = "trained"
-        except (RuntimeError, KeyError, ValueError):  # other shapes (k4): the initialization
+        else:  # other networks (k4): the initialization, and a fresh normalizer
             start = "initial"
     return engine, envs, start
 
@@ -167,15 +170,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=cs.TUNING_SEEDS[0])
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args(argv)
-    phases = [p for p in args.phases.split(",") if p]
+    phases = list(dict.fromkeys(p for p in args.phases.split(",") if p))
     bad = [p for p in phases if p not in cs.PHASES]
     if bad or not phases:
         ap.error(f"--phases {args.phases!r}: unknown {bad or 'none given'}; choose from {', '.join(cs.PHASES)}")
     only = [n for n in args.only.split(",") if n] if args.only else None
-    known = {c.name for c in cs.CANDIDATES.values()}
+    known = {c.name for (p, _), c in cs.CANDIDATES.items() if p in phases}
     if only is not None and (unknown := sorted(set(only) - known)):
-        ap.error(f"--only: unknown candidate(s) {', '.join(unknown)}; `python benchmarks/cost_study.py --list` "
-                 f"lists them")
+        ap.error(f"--only: unknown candidate(s) {', '.join(unknown)} of the phases {', '.join(phases)}; "
+                 f"`python benchmarks/cost_study.py --list` lists them")
     if args.rounds < 1:
         ap.error("--rounds must be >= 1")
     cands = candidates(phases, only)

@@ -38,8 +38,9 @@ checkpoint); the run directories are git-ignored under ``runs/cost_study/<phase>
 project keeps (config, evaluations, a thinned progress.csv, the CPU records) is copied under
 ``benchmarks/results/cost_study/`` as each run finishes.
 
-    # the candidates that can pay for themselves first (benchmarks/results/candidate_cost.md: only
-    # env8-mb128-e5-lr2 reaches half of HAT's cost per env step), the base on its three seeds:
+    # the cheapest first (benchmarks/results/candidate_cost.md: env8-mb128-e5-lr2 and env16-mb128-e5-lr2 reach
+    # half of HAT's cost per env step, ~0.52x of the flat policy's), then two partial savers that compose with it;
+    # the base on its three seeds (env16-mb128-e5-lr2 joined the table after this screen started: the next run):
     nohup nice -n 19 .venv/bin/python benchmarks/cost_study.py --phase flat \
         --only base,env8-mb128-e5-lr2,e5-lr1.5,env8-mb64 --jobs 1 > runs/cost_study.log 2>&1 &
     # the whole table: the same command without --only
@@ -167,6 +168,9 @@ _VARIANTS: tuple[tuple[tuple[str, ...], str, str, dict[str, Any]], ...] = (
     (ALL, "env8-mb128-e5-lr2", "every lever at once (8 x 64 steps, minibatch 128, 5 epochs, lr x2): the one most "
      "likely to reach half the cost", {"train": {"n_envs": 8}, "ppo": {"n_steps": 64, "minibatch_size": 128,
                                                                         "n_epochs": 5}, "lr_scale": 2.0}),
+    (ALL, "env16-mb128-e5-lr2", "16 envs x 32 steps, minibatch 128, 5 epochs, lr x2: the flat policy's rollout "
+     "is most of its cost, and 8 envs leave it above half (candidate_cost.md)",
+     {"train": {"n_envs": 16}, "ppo": {"n_steps": 32, "minibatch_size": 128, "n_epochs": 5}, "lr_scale": 2.0}),
     (("hat-pretrain",), "k4", "4 primitives instead of 8 (the composite's initial std kept); pretraining only, "
      "a transfer keeps its source's 8",
      {"policy_kwargs": {"n_primitives": 4, "log_std_init": _K4_LOG_STD}}),

@@ -48,9 +48,9 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results" / "rollout_cost.md"
 FINDINGS = "## Findings"
 POLICIES = {"flat": "pretrained/ant/flat", "hat": "pretrained/ant/hat"}
+"""Policy -> the committed run whose config and parameters it is measured with."""
 BATCH = 512
 """Env steps per rollout (the standard scale's 512 x 1; with --n-envs N, 512 / N steps of N envs)."""
-"""Policy -> the committed run whose config and parameters it is measured with."""
 
 
 class _Timer:
@@ -69,7 +69,8 @@ class _Timer:
 
 
 def measure_rollouts(policy: str, rounds: int, seed: int = 0, n_envs: int = 1) -> list[dict[str, float]]:
-    """Per round, microseconds per env step: ``rollout``, ``task_step``, ``act``, ``other`` (the rest). ``n_envs``
+    """Per round, microseconds per env step: ``rollout``, ``task_step`` (every env's own step), ``act`` (the
+    policy's inference), ``vec`` (the vector env and wrappers), ``normalizers``, ``loop`` (the rest). ``n_envs``
     > 1: that many envs per policy call, the rollout ``512 / n_envs`` steps long (the same 512 env steps)."""
     import dataclasses
 
@@ -231,7 +232,7 @@ def main() -> None:
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     try:
-        n_envs = [int(n) for n in args.n_envs.split(",") if n.strip()]
+        n_envs = list(dict.fromkeys(int(n) for n in args.n_envs.split(",") if n.strip()))
     except ValueError:
         n_envs = []
     if not n_envs or any(n < 1 or BATCH % n for n in n_envs):
@@ -247,8 +248,8 @@ def main() -> None:
         per: dict[str, dict[str, list[dict]]] = {name: {p: [] for p in rows} for name in srcs}
         for r in range(args.rounds):
             for name in (list(srcs) if r % 2 == 0 else list(srcs)[::-1]):
-                more = ["--n-envs", args.n_envs] if n_envs != [1] else []  # (a baseline before --n-envs)
-                res = run_worker(__file__, srcs[name], ["--per-worker", str(args.per_worker), *more])
+                res = run_worker(__file__, srcs[name], ["--per-worker", str(args.per_worker), "--n-envs",
+                                                        ",".join(map(str, n_envs))])
                 for p in rows:
                     per[name][p] += res[p]
                 print(f"round {r + 1}/{args.rounds} {name}: " + ", ".join(
@@ -293,7 +294,7 @@ def _report(args, per, ant, load0) -> str:
         (base, b), (new, n) = per.items()
         lines += ["", f"Rollout time, {new} / {base}, per policy (medians): " + ", ".join(
             f"{p} {statistics.median(x['rollout'] for x in n[p]) / statistics.median(x['rollout'] for x in b[p]):.2f}"
-            for p in n if p in b) + "."]
+            for p in n) + "."]
     if ant:
         task = [x["task"] for x in ant]
         v5 = [x["ant_v5"] for x in ant]

@@ -45,7 +45,8 @@ def test_each_ratio_is_against_its_own_phases_base_in_the_same_round(cc):
 @pytest.mark.parametrize("argv, match", [
     (["--phases", "flat,walker"], r"--phases 'flat,walker': unknown \['walker'\]"),
     (["--phases", ","], r"none given"),
-    (["--only", "mb65"], r"unknown candidate\(s\) mb65; .*cost_study.py --list"),
+    (["--only", "mb65"], r"unknown candidate\(s\) mb65 of the phases .*cost_study.py --list"),
+    (["--phases", "flat", "--only", "k4"], r"unknown candidate\(s\) k4 of the phases flat;"),
     (["--rounds", "0"], r"--rounds must be >= 1"),
 ])
 def test_bad_arguments_fail_with_what_to_change(cc, capsys, argv, match):
@@ -69,6 +70,25 @@ def test_a_measurement_from_the_study_runs_configs(cc, tmp_path, monkeypatch):
                     ("hat-pretrain", "base", "trained"), ("hat-pretrain", "env4-mb64", "trained"),
                     ("hat-pretrain", "k4", "initial")}
     assert "| flat | base | trained |" in text and "**1.00x** | 1.00-1.00 |" in text
+
+
+def test_a_candidate_of_other_shapes_starts_wholly_from_its_initialization(cc):
+    import torch
+
+    from hatrl.train import build
+
+    c = cc.cs.CANDIDATES["hat-pretrain", "k4"]
+    engine, envs, start = cc.make_engine(c, 200)
+    try:
+        ref, ref_envs = build(cc.cs.resolved(c, 200), full_info=False)
+        ref.reset(200)
+        ref_envs.close()
+        assert start == "initial"
+        for (k, a), b in zip(engine.policy.state_dict().items(), ref.policy.state_dict().values(), strict=True):
+            assert torch.equal(a, b), k  # not one trained tensor copied in
+        assert engine.obs_norm.state_dict()["state"]["count"] == ref.obs_norm.state_dict()["state"]["count"]
+    finally:
+        envs.close()
 
 
 def test_the_engine_is_the_study_runs_own(cc):

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from hatrl.algos.ppo import PPO
+from hatrl.analysis.curves import read_progress
 from hatrl.algos.schedules import Alternating, Fixed, Schedule
 from hatrl.errors import NonFiniteError
 from hatrl.runs import load_checkpoint
@@ -40,10 +41,17 @@ def test_same_seed_same_parameters(tmp_path):
         not torch.equal(a[k], c["engine"]["policy"][k]) for k in a)
 
 
-@pytest.mark.parametrize("task,n_envs", [("InvertedPendulum-v5", 2), ("hatrl_test/DictCounter-v0", 2)])
+SKILL_ANT = {"max_episode_steps": 12, "goal_radius": 1.0, "reach_radius": 0.99}
+"""Short ant episodes with goals within reach: many episode ends, goal counts that vary (``episode_skill_mean``)."""
+
+
+@pytest.mark.parametrize("task,n_envs", [("InvertedPendulum-v5", 2), ("hatrl_test/DictCounter-v0", 2),
+                                         ("hatrl/AntContinuousGoal-v0", 2)])
 def test_resume_equals_uninterrupted(tmp_path, monkeypatch, task, n_envs):
-    """Stop a run after 3 of 6 updates (checkpoint every 2, so update 3 is recomputed), resume: identical."""
-    cfg = tiny_config(task, total_steps=64 * n_envs * 6, n_envs=n_envs, checkpoint_every=2)
+    """Stop a run after 3 of 6 updates (checkpoint every 2, so update 3 is recomputed), resume: identical (the
+    progress rows too: the ant's logs its skill, ``episode_skill_mean``, from the episodes the checkpoint kept)."""
+    cfg = tiny_config(task, total_steps=64 * n_envs * 6, n_envs=n_envs, checkpoint_every=2,
+                      env_kwargs=SKILL_ANT if task.startswith("hatrl/Ant") else {})
     full = train(cfg, tmp_path / "full", progress=False)
 
     train_interrupted(cfg, tmp_path / "cut", monkeypatch, after=3)
@@ -60,6 +68,10 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch, task, n_envs):
     assert len(rows_a) == len(rows_b) == 7  # header + 6 updates, no duplicated rows after the resume
     strip = lambda rows: [",".join(r.split(",")[:-3]) for r in rows]  # noqa: E731 (drop time columns)
     assert strip(rows_a) == strip(rows_b)
+    if task.startswith("hatrl/Ant"):
+        skill = read_progress(full)["episode_skill_mean"]
+        assert np.isfinite(skill[1:]).all() and len(set(skill[1:])) > 1
+        np.testing.assert_array_equal(skill, read_progress(tmp_path / "cut")["episode_skill_mean"])
 
 
 def _one_update(schedule, warm_updates=0, kernels="numpy"):
@@ -242,9 +254,19 @@ def test_training_vector_env_equals_gymnasiums_sync_env_except_for_the_info(n_en
     assert ends >= n_envs * 4  # the comparison went through several autoresets
     expected = "goals_reached" if task.startswith("hatrl/") else None
     assert skill_key(lean) == skill_key(full) == expected
-    a = make_vector_env(task, 2, vector="async", env_kwargs=kw)
+    a, s = make_vector_env(task, 2, vector="async", env_kwargs=kw), make_vector_env(task, 2, env_kwargs=kw)
     assert skill_key(a) == expected
+    a.reset(seed=5)
+    s.reset(seed=5)
+    seen = 0
+    for _ in range(40):  # the async env's skill at each episode end, as the sync env's
+        act = rng.uniform(-1, 1, (2, a.single_action_space.shape[0])).astype(np.float32)
+        ia, is_ = a.step(act)[4], s.step(act)[4]
+        assert final_skills(ia, skill_key(a)) == final_skills(is_, skill_key(s))
+        seen += len(final_skills(ia, skill_key(a)))
+    assert seen >= 4 or expected is None
     a.close()
+    s.close()
     full.close()
     lean.close()
 
@@ -439,3 +461,28 @@ def test_progress_logs_the_tasks_skill_at_the_last_ten_episode_ends(full_info):
     pend.reset(0)
     assert pend.skill_key is None and "rollout/episode_skill_mean" not in pend.iterate()
     penvs.close()
+
+
+def test_a_run_resumed_by_a_hatrl_that_logs_more_columns_keeps_them(tmp_path, monkeypatch):
+    """A run started before ``episode_skill_mean`` existed (its progress.csv without the column) and resumed now:
+    progress.csv is widened once, the earlier rows' new cells empty (NaN), every later row has the skill; nothing
+    of the earlier rows is lost."""
+    cfg = tiny_config("hatrl/AntContinuousGoal-v0", total_steps=64 * 2 * 6, n_envs=2, checkpoint_every=2,
+                      env_kwargs=SKILL_ANT)
+    orig = PPO.iterate
+
+    def older(self):  # the row an older hatrl logged
+        row = orig(self)
+        row.pop("rollout/episode_skill_mean")
+        return row
+
+    monkeypatch.setattr(PPO, "iterate", older)
+    train_interrupted(cfg, tmp_path / "run", monkeypatch, after=3)
+    monkeypatch.setattr(PPO, "iterate", orig)
+    before = read_progress(tmp_path / "run")
+    assert "episode_skill_mean" not in before and len(before["update"]) == 3
+    train(cfg, tmp_path / "run", resume=True, progress=False)
+    after = read_progress(tmp_path / "run")
+    assert list(after["update"]) == [1, 2, 3, 4, 5, 6]  # update 3 recomputed from the checkpoint at 2
+    np.testing.assert_array_equal(after["episode_return_mean"][:2], before["episode_return_mean"][:2])
+    assert np.isnan(after["episode_skill_mean"][:2]).all() and np.isfinite(after["episode_skill_mean"][2:]).all()

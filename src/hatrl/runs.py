@@ -197,6 +197,25 @@ class RunDir:
 
             self._tb = SummaryWriter(str(self.path), purge_step=keep_updates + 1 if keep_updates else None)
 
+    def _widen(self, new: list[str]) -> None:
+        """Add columns ``new`` to progress.csv (a run resumed by a hatrl that logs more than the one that started
+        it): the file is rewritten once with the wider header, the earlier rows' new cells empty (NaN to
+        :func:`hatrl.analysis.curves.read_progress`)."""
+        assert self._csv_file is not None and self._columns is not None
+        f = self.path / PROGRESS
+        self._csv_file.close()
+        with open(f, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        self._columns = [*self._columns, *new]
+        tmp = f.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=self._columns, restval="")
+            w.writeheader()
+            w.writerows(rows)
+        os.replace(tmp, f)
+        self._csv_file = open(f, "a", newline="")  # noqa: SIM115 (kept open for the run)
+        self._writer = csv.DictWriter(self._csv_file, fieldnames=self._columns, extrasaction="ignore")
+
     def log(self, row: dict[str, Any]) -> None:
         """Append one update's row to progress.csv (flushed) and TensorBoard."""
         flat = {csv_key(k): v for k, v in row.items()}
@@ -205,6 +224,8 @@ class RunDir:
             self._columns = list(flat)
             self._writer = csv.DictWriter(self._csv_file, fieldnames=self._columns, extrasaction="ignore")
             self._writer.writeheader()
+        elif self._columns is not None and (new := [k for k in flat if k not in self._columns]):
+            self._widen(new)
         try:
             self._writer.writerow(flat)
             self._csv_file.flush()
