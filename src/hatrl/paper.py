@@ -108,3 +108,50 @@ ABLATION_VARIANTS: tuple[MethodSpec, ...] = (
 )
 """The ablation's pretraining variants, each with a key of its own (the report's claims name them by it); every
 variant transfers with HAT."""
+
+
+@dataclass(frozen=True)
+class PaperExperiment:
+    """One of the paper's five experiments (and its trajectories figure) as the experiments plan it and the report
+    titles it: ``hatrl experiment NAME``."""
+
+    name: str
+    figure: str
+    title: str
+    description: str
+    """What runs, then ``Paper: `` and what the paper claims of it (:attr:`claim`)."""
+    targets: tuple[str, ...] = ()
+    """The target tasks (the report's panels) whose results the claim needs, where it names them ("on every target
+    task"); empty: the experiment's own panels, whatever they are."""
+
+    @property
+    def claim(self) -> str:
+        """The paper's claim, as the description words it after ``Paper:`` (no final period)."""
+        return self.description.split("Paper: ", 1)[-1].rstrip(".")
+
+
+PAPER_EXPERIMENTS: dict[str, PaperExperiment] = {e.name: e for e in (
+    PaperExperiment("comparison", "Fig. 4", "Transfer on the three task pairs",
+                    "Every method pretrained on the source task and transferred to the target (Scratch trains on "
+                    "the target only). Paper: HAT learns fastest and ends highest on every target task.",
+                    targets=("TransAntContinuousGoal", "WalkerHalfSlope", "HalfCheetahTerrace")),
+    PaperExperiment("transfer-range", "Fig. 3b,c", "Transfer range: arcs 1-4 from the arc [-π/4, π/4]",
+                    "Pretraining on goals in [-π/4, π/4], transfer to arcs ever farther from it. Paper: MCP is "
+                    "good on near arcs and falls below Finetune on arc 4; HAT stays on top across the range."),
+    PaperExperiment("period", "Fig. 5", "HAT's alternation period P",
+                    "HAT transferred with several periods P; return normalized by the best P per task. Paper: "
+                    "performance is insensitive to P."),
+    PaperExperiment("ablation", "Fig. 7", "Ablation of DR and UR",
+                    "HAT pretrained with and without the diversity (DR, alpha) and utilization (UR, beta) "
+                    "regularizers, transferred with HAT on the walker; on the ant, torso trajectories of the "
+                    "pretrained primitives under random gating weights. Paper: both regularizers help; DR makes the "
+                    "primitives' behaviours diverse."),
+    PaperExperiment("primitive-quality", "Fig. 6", "Transfer from primitives of increasing quality",
+                    "Transfers from checkpoints along one pretraining run (run in stages). Paper: HAT improves "
+                    "weak primitives during transfer, while MCP is bounded by them."),
+    PaperExperiment("trajectories", "Fig. 3d", "Ant trajectories toward a fixed goal of arc 3",
+                    "Torso xy toward one fixed goal of transfer arc 3 at several points of the transfer. Paper: HAT "
+                    "reaches the goal behind the ant, MCP's frozen primitives do not."),
+)}
+"""The paper's experiments by name: their figure, title and claim (data; :mod:`hatrl.experiments.specs` plans
+them, the report lists the claims of those a results directory lacks as not run)."""

@@ -429,3 +429,31 @@ def test_seeds_that_share_a_pretraining_get_no_verdict_and_the_report_says_why(t
     assert main(["report", str(out)]) == 0
     r = row((out / "report.md").read_text(), "| HAT > MCP on TransAntContinuousGoal |")
     assert "insufficient data" in r and "HAT: 3 seeds from one pretraining, the spread of its transfer alone" in r
+
+
+def test_the_checklist_lists_every_claim_of_the_paper_the_results_lack_as_not_run(tmp_path):
+    """Only the ant pair's comparison here: the comparison's two other target tasks and the five other
+    experiments are in the checklist as not run, each with its figure and the command that runs it; an experiment
+    with results is not listed again."""
+    from hatrl.paper import PAPER_EXPERIMENTS
+
+    out = tmp_path / "res"
+    write_experiment(out, "comparison", [
+        {"panel": "TransAntContinuousGoal", "label": "HAT", "method": "hat", "finals": HAT},
+        {"panel": "TransAntContinuousGoal", "label": "Finetune", "method": "finetune", "finals": FT},
+    ], seeds=3)
+    write_experiment(out, "period", [
+        {"panel": "TransAntContinuousGoal", "label": f"HAT P={p}", "method": "hat", "x": float(p),
+         "finals": [100.0, 101.0, 99.0]} for p in (1, 5)], seeds=3)
+    assert main(["report", str(out)]) == 0
+    rep = (out / "report.md").read_text()
+    not_run = [line for line in rep.splitlines() if line.startswith("| ➖ not run |")]
+    for task in ("WalkerHalfSlope", "HalfCheetahTerrace"):
+        assert any(f"ends highest on every target task: {task} (Fig. 4, `comparison`)" in line
+                   and f"--tasks {task}` runs it" in line for line in not_run)
+    for name in ("transfer-range", "ablation", "primitive-quality", "trajectories"):
+        pe = PAPER_EXPERIMENTS[name]
+        assert any(line.startswith(f"| ➖ not run | {pe.claim} ({pe.figure}, `{name}`) |")
+                   and f"`hatrl experiment {name} --scale" in line for line in not_run), name
+    assert not any("`period`)" in line for line in not_run)  # it has results: its own claims are judged
+    assert len(not_run) == 6 and "6 not run" in rep

@@ -26,7 +26,7 @@ from hatrl.analysis.stats import Summary
 from hatrl.analysis.tables import SHAPING_TERMS as SHAPING_TERMS  # the name the reports' tables cite
 from hatrl.analysis.tables import eval_table, eval_values, final_table, skill_panels, steps_text
 from hatrl.errors import ConfigError
-from hatrl.paper import ABLATION_VARIANTS, PAPER_METHODS, VARIANT_METHODS
+from hatrl.paper import ABLATION_VARIANTS, PAPER_EXPERIMENTS, PAPER_METHODS, VARIANT_METHODS
 
 KNOWN_METHODS = {m.key: m for m in (*PAPER_METHODS.values(), *ABLATION_VARIANTS, *VARIANT_METHODS.values())}
 """Every key a claim may name."""
@@ -379,11 +379,31 @@ VERDICT_RULE = (
     "observed spreads; up to the paper's 10).")
 
 
+def _absent_experiments(exps: list[ExperimentResults]) -> list[Claim]:
+    """The claim of each of the paper's experiments (:data:`~hatrl.paper.PAPER_EXPERIMENTS`) this directory holds no
+    results of, and of each target task an experiment's claim names that its results lack, as not run, with the
+    command that runs it at the directory's scale: the checklist lists every claim of the paper."""
+    have = {e.name: e for e in exps}
+    scale = next((e.scale.get("name") for e in exps if e.scale.get("name")), "standard")
+    out = []
+    for pe in PAPER_EXPERIMENTS.values():
+        run = f"`hatrl experiment {pe.name} --scale {scale} --out DIR`"
+        if pe.name not in have:
+            out.append(Claim(pe.name, f"{pe.claim} ({pe.figure}, `{pe.name}`)",
+                             Verdict(NOT_RUN, f"no `{pe.name}` results in this directory: {run} runs it")))
+            continue
+        panels = {s.panel for s in have[pe.name].series}
+        out += [Claim(pe.name, f"{pe.claim}: {task} ({pe.figure}, `{pe.name}`)",
+                      Verdict(NOT_RUN, f"no {task} arm in these results: {run[:-1]} --tasks {task}` runs it"))
+                for task in pe.targets if task not in panels]
+    return out
+
+
 def _markdown(out: Path, stamp: str, sections: list[tuple[ExperimentResults, Section]],
               clips: dict[str, str] | None = None) -> str:
     """The report's text; ``clips``: each experiment's clips subsection, by name (none: no clips)."""
     exps = [e for e, _ in sections]
-    claims = [c for _, s in sections for c in s.claims]
+    claims = [c for _, s in sections for c in s.claims] + _absent_experiments(exps)
     lines = [f"# hatrl results: `{out.name}`", "",
              f"Written by `hatrl report` on {stamp} from the result files in this "
              "directory. Final return = mean episode return over the last 10% of a run's env steps; statistics "

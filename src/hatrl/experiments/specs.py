@@ -17,7 +17,14 @@ from typing import Any
 from hatrl.envs import ANT_GOAL_ARCS
 from hatrl.errors import ConfigError
 from hatrl.experiments.scales import ANT_PAIR, WALKER_PAIR, Scale
-from hatrl.paper import ABLATION_VARIANTS, PAPER_METHODS, VARIANT_METHODS, MethodSpec, method_spec
+from hatrl.paper import (
+    ABLATION_VARIANTS,
+    PAPER_EXPERIMENTS,
+    PAPER_METHODS,
+    VARIANT_METHODS,
+    MethodSpec,
+    method_spec,
+)
 
 ARC_SOURCE = "AntArcPretrain"
 ARCS = ("AntArc1", "AntArc2", "AntArc3", "AntArc4")
@@ -171,31 +178,18 @@ def _trajectories(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
 
 
 ALL_METHODS = tuple(PAPER_METHODS)
-EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
-    Experiment("comparison", "Fig. 4", "Transfer on the three task pairs",
-               "Every method pretrained on the source task and transferred to the target (Scratch trains on the "
-               "target only). Paper: HAT learns fastest and ends highest on every target task.",
-               _comparison, ALL_METHODS, variants=tuple(VARIANT_METHODS)),
-    Experiment("transfer-range", "Fig. 3b,c", "Transfer range: arcs 1-4 from the arc [-π/4, π/4]",
-               "Pretraining on goals in [-π/4, π/4], transfer to arcs ever farther from it. Paper: MCP is good on "
-               "near arcs and falls below Finetune on arc 4; HAT stays on top across the range.",
-               _transfer_range, ALL_METHODS),
-    Experiment("period", "Fig. 5", "HAT's alternation period P",
-               "HAT transferred with several periods P; return normalized by the best P per task. Paper: "
-               "performance is insensitive to P.", _period, ("hat",)),
-    Experiment("ablation", "Fig. 7", "Ablation of DR and UR",
-               "HAT pretrained with and without the diversity (DR, alpha) and utilization (UR, beta) "
-               "regularizers, transferred with HAT on the walker; on the ant, torso trajectories of the "
-               "pretrained primitives under random gating weights. Paper: both regularizers help; DR makes the "
-               "primitives' behaviours diverse.", _ablation, ("hat",)),
-    Experiment("primitive-quality", "Fig. 6", "Transfer from primitives of increasing quality",
-               "Transfers from checkpoints along one pretraining run (run in stages). Paper: HAT improves "
-               "weak primitives during transfer, while MCP is bounded by them.", _primitive_quality,
-               ("hat", "mcp")),
-    Experiment("trajectories", "Fig. 3d", "Ant trajectories toward a fixed goal of arc 3",
-               "Torso xy toward one fixed goal of transfer arc 3 at several points of the transfer. Paper: HAT "
-               "reaches the goal behind the ant, MCP's frozen primitives do not.", _trajectories, ("hat", "mcp")),
-)}
+_PLANS: dict[str, tuple[Callable[[Scale, tuple[str, ...]], list[Arm]], tuple[str, ...], tuple[str, ...]]] = {
+    "comparison": (_comparison, ALL_METHODS, tuple(VARIANT_METHODS)),
+    "transfer-range": (_transfer_range, ALL_METHODS, ()),
+    "period": (_period, ("hat",), ()),
+    "ablation": (_ablation, ("hat",), ()),
+    "primitive-quality": (_primitive_quality, ("hat", "mcp"), ()),
+    "trajectories": (_trajectories, ("hat", "mcp"), ()),
+}
+"""Each experiment's arms, default method keys and variants; its figure, title and claim: :data:`PAPER_EXPERIMENTS`."""
+EXPERIMENTS: dict[str, Experiment] = {
+    name: Experiment(pe.name, pe.figure, pe.title, pe.description, arms, methods, variants=variants)
+    for name, pe in PAPER_EXPERIMENTS.items() for arms, methods, variants in (_PLANS[name],)}
 """The paper's experiments, by name (``hatrl experiment NAME``)."""
 
 
