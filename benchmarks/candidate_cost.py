@@ -40,6 +40,7 @@ HERE = Path(__file__).resolve().parent
 if str(HERE) not in sys.path:  # run as a script, benchmarks/ is on the path already; imported by a test, not
     sys.path.insert(0, str(HERE))
 import cost_study as cs  # noqa: E402  (the candidates and the configs their runs train with)
+from method_cost import one_update  # noqa: E402  (one timed PPO update)
 from rollout_cost import write_keeping_findings  # noqa: E402
 
 ROOT = HERE.parent
@@ -82,17 +83,6 @@ def make_engine(c: cs.Candidate, seed: int):
         else:  # other networks (k4): the initialization, and a fresh normalizer
             start = "initial"
     return engine, envs, start
-
-
-def one_update(engine) -> tuple[float, float, int]:
-    """(rollout, update) thread CPU seconds of one PPO update, and its env steps."""
-    t0 = time.thread_time()
-    batch = engine.collect()
-    t1 = time.thread_time()
-    engine.update(batch)
-    t2 = time.thread_time()
-    engine.update_idx += 1
-    return t1 - t0, t2 - t1, batch.size
 
 
 def measure(cands: list[cs.Candidate], rounds: int, seed: int) -> tuple[dict[str, list[list[float]]], dict[str, str]]:

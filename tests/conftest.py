@@ -94,20 +94,29 @@ def tiny():
     return tiny_config
 
 
-@pytest.fixture
-def restamp_tool():
-    """``tools/restamp_removed_options.py`` as a module (its ``main(argv)`` is the command)."""
+def script_module(relpath: str):
+    """Generator for a fixture: the repository's script ``relpath`` (e.g. ``benchmarks/method_cost.py``) imported
+    as a module under a name of its own (in ``sys.modules`` while the test runs: its dataclasses look their module
+    up), removed afterwards. ``yield from script_module(...)`` in a fixture."""
     import importlib.util
     import sys
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "tools" / "restamp_removed_options.py"
-    spec = importlib.util.spec_from_file_location("restamp_under_test", path)
+    path = Path(__file__).resolve().parents[1] / relpath
+    spec = importlib.util.spec_from_file_location(f"{path.stem}_under_test", path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    yield mod
-    sys.modules.pop(spec.name, None)
+    try:
+        spec.loader.exec_module(mod)
+        yield mod
+    finally:
+        sys.modules.pop(spec.name, None)
+
+
+@pytest.fixture
+def restamp_tool():
+    """``tools/restamp_removed_options.py`` as a module (its ``main(argv)`` is the command)."""
+    yield from script_module("tools/restamp_removed_options.py")
 
 
 def train_interrupted(cfg: TrainConfig, out, monkeypatch, after: int) -> None:

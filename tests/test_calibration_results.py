@@ -3,26 +3,19 @@ a git-ignored folder of one machine, the results files are what the project keep
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.conftest import script_module
 
 
 @pytest.fixture()
 def calibration(tmp_path, monkeypatch):
-    spec = importlib.util.spec_from_file_location("calibration_under_test", ROOT / "benchmarks" / "calibration.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    monkeypatch.setattr(mod, "RESULTS", tmp_path / "results")
-    (tmp_path / "results").mkdir()
-    yield mod
-    sys.modules.pop(spec.name, None)
+    for mod in script_module("benchmarks/calibration.py"):
+        monkeypatch.setattr(mod, "RESULTS", tmp_path / "results")
+        (tmp_path / "results").mkdir()
+        yield mod
 
 
 def test_a_measure_rewrites_its_results_file_keeping_the_rows_of_runs_it_did_not_measure(calibration, tmp_path,

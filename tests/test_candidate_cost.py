@@ -3,25 +3,16 @@ with, each against its own phase's base, refuses what it cannot measure, and wri
 
 from __future__ import annotations
 
-import importlib.util
 import re
-import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.conftest import script_module
 
 
 @pytest.fixture(scope="module")
 def cc():
-    path = ROOT / "benchmarks" / "candidate_cost.py"
-    spec = importlib.util.spec_from_file_location("candidate_cost_under_test", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    yield mod
-    del sys.modules[spec.name]
+    yield from script_module("benchmarks/candidate_cost.py")
 
 
 def test_every_phase_starts_with_its_base_and_only_keeps_it(cc):

@@ -5,26 +5,21 @@ error rate checked by simulation)."""
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import random
 import statistics
-import sys
 from pathlib import Path
 
 import pytest
+
+from tests.conftest import script_module
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def cs():
-    spec = importlib.util.spec_from_file_location("cost_study_under_test", ROOT / "benchmarks" / "cost_study.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclasses look their module up
-    spec.loader.exec_module(mod)
-    yield mod
-    del sys.modules[spec.name]
+    yield from script_module("benchmarks/cost_study.py")
 
 
 def test_every_candidate_is_a_valid_hatrl_train_config(cs):

@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from hatrl.algos.ppo import PPO
-from hatrl.analysis.curves import read_progress
 from hatrl.algos.schedules import Alternating, Fixed, Schedule
+from hatrl.analysis.curves import read_progress
 from hatrl.errors import NonFiniteError
 from hatrl.runs import load_checkpoint
 from hatrl.train import build, train

@@ -4,23 +4,14 @@ its pretraining schedule does."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.conftest import script_module
 
 
 @pytest.fixture(scope="module")
 def mc():
-    spec = importlib.util.spec_from_file_location("method_cost_under_test", ROOT / "benchmarks" / "method_cost.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    yield mod
-    del sys.modules[spec.name]
+    yield from script_module("benchmarks/method_cost.py")
 
 
 def test_the_summary_takes_ratios_per_round_and_weighs_mlsh_phases(mc):

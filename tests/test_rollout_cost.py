@@ -3,23 +3,16 @@ included), the same 512 env steps whatever the number of envs, and a bad --n-env
 
 from __future__ import annotations
 
-import importlib.util
 import sys
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.conftest import script_module
 
 
 @pytest.fixture(scope="module")
 def rc():
-    spec = importlib.util.spec_from_file_location("rollout_cost_under_test", ROOT / "benchmarks" / "rollout_cost.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    yield mod
-    del sys.modules[spec.name]
+    yield from script_module("benchmarks/rollout_cost.py")
 
 
 @pytest.mark.parametrize("n_envs", [1, 8])

@@ -4,26 +4,21 @@ refused with the command that makes it."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
+
+from tests.conftest import script_module
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture()
 def ts(tmp_path, monkeypatch):
-    spec = importlib.util.spec_from_file_location("transfer_study_under_test",
-                                                  ROOT / "benchmarks" / "transfer_study.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclasses look their module up
-    spec.loader.exec_module(mod)
-    monkeypatch.setattr(mod, "ROOT", tmp_path)  # sources are looked up under the repository root
-    yield mod
-    del sys.modules[spec.name]
+    for mod in script_module("benchmarks/transfer_study.py"):
+        monkeypatch.setattr(mod, "ROOT", tmp_path)  # sources are looked up under the repository root
+        yield mod
 
 
 def _pack(root: Path, rel: str) -> None:
