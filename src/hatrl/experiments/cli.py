@@ -38,7 +38,7 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
                           backend=args.backend, address=args.address, retries=args.retries,
                           methods=args.methods, tasks=args.tasks, dry_run=args.dry_run, quiet=args.quiet,
                           report=not args.no_report, pretrained=args.pretrained, only_seeds=only,
-                          only_phases=phases)
+                          only_phases=phases, pack_pretrainings=args.pack_pretrainings)
     if res is None:
         return 0
     return 130 if res.interrupted else (0 if res.ok else 1)
@@ -113,6 +113,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    help="finished pretrainings to copy in instead of training them, comma-separated run "
                    "directories (e.g. the committed pretrained/ant/hat,pretrained/ant/mcp,pretrained/ant/flat): "
                    "each stands for the pretraining of its own task, method and seed, whose settings it must have")
+    e.add_argument("--pack-pretrainings", default=None, metavar="TEMPLATE",
+                   help="pack every pretraining the sweep trains (`hatrl pack`) the moment it finishes, and those "
+                   "already finished at the start, into TEMPLATE with {task} (the source task, e.g. "
+                   "AntContinuousGoal), {method} (hat, mcp, gaussian, ...) and {seed}, e.g. "
+                   "'pretrained/{task}/{method}/seed{seed}': keep that directory (commit it) and a lost machine "
+                   "costs no finished pretraining; an existing destination is never overwritten")
     e.add_argument("--no-report", action="store_true", help="do not write DIR/report.md at the end")
     e.add_argument("--quiet", action="store_true", help="no live view")
     e.set_defaults(func=_cmd_experiment)

@@ -37,6 +37,7 @@ import json
 import os
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -99,11 +100,16 @@ class Sweep:
     """Run ``graph`` under results directory ``out`` on ``backend``."""
 
     def __init__(self, graph: JobGraph, out: Path, backend: Backend, retries: int = 1,
-                 view: LiveView | None = None, name: str = "sweep", poll_s: float = 0.5) -> None:
+                 view: LiveView | None = None, name: str = "sweep", poll_s: float = 0.5,
+                 on_done: Callable[[Job], str | None] | None = None) -> None:
         if retries < 0:
             raise ValueError(f"retries must be >= 0, got {retries}")
         self.graph, self.out, self.backend = graph, Path(out), backend
         self.retries, self.view, self.name, self.poll_s = retries, view or LiveView(quiet=True), name, poll_s
+        self.on_done = on_done
+        """Called with every job that is finished, at the start (those already were) and as each finishes (e.g.
+        packing the pretrainings: :func:`hatrl.experiments.suite.pretraining_packer`); what it returns is shown
+        as an event. It runs in the sweep's process, between jobs; an exception is shown and the sweep goes on."""
         self.dir = sweep_dir(self.out)
         for sub in ("jobs", "logs"):
             (self.dir / sub).mkdir(parents=True, exist_ok=True)
@@ -290,6 +296,8 @@ class Sweep:
                 self._progress[jid] = last_update(self.out / jid)
         if res.skipped:
             self.view.event(f"{self.name}: {len(res.skipped)}/{len(jobs)} jobs already finished, skipped")
+        for jid in res.skipped:
+            self._after_done(jobs[jid])
         st.pending = sorted((j for j in jobs if j not in st.done), key=lambda j: self._priority[j])
         return st
 
@@ -340,6 +348,7 @@ class Sweep:
             self._record(job, "done", attempt, outcome)
             resumed = f", resumed from update {outcome['resumed_from']}" if outcome.get("resumed_from") else ""
             self.view.event(f"done    {jid} ({fmt_duration(outcome.get('wall_s') or 0.0)}{resumed})")
+            self._after_done(job)
         elif outcome.get("status") == BUSY:  # locked between our check and the worker's start (the job's record
             # says "running": it is, in the other sweep, which records its end)
             st.attempts[jid] -= 1
@@ -372,6 +381,16 @@ class Sweep:
                         self._record(self.graph.jobs[b], "blocked")
                 self.view.event(f"FAILED  {jid} (attempt {attempt}, giving up; "
                                 f"{len(down)} dependent jobs blocked): {err}")
+
+    def _after_done(self, job: Job) -> None:
+        if self.on_done is None:
+            return
+        try:
+            msg = self.on_done(job)
+        except Exception as e:  # (a full disk, a destination taken meanwhile): said, and the sweep goes on
+            msg = f"{job.id}: after it finished: {type(e).__name__}: {e}"
+        if msg:
+            self.view.event(msg)
 
     def _close_attempt(self, job: Job) -> None:
         """Count an ended attempt's work: its last progress, its env steps, its method's measured rate."""

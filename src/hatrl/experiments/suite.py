@@ -7,13 +7,13 @@ import json
 import signal
 import sys
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 
 from hatrl.errors import ConfigError
 from hatrl.experiments.backends import make_backend
-from hatrl.experiments.jobs import PHASES, JobGraph, est_seconds, fingerprint_of, plan, seed_items, short_task
+from hatrl.experiments.jobs import PHASES, Job, JobGraph, est_seconds, fingerprint_of, plan, seed_items, short_task
 from hatrl.experiments.runner import LiveView, Sweep, SweepResult
 from hatrl.experiments.scales import Scale, get_scale
 from hatrl.experiments.specs import Experiment, get_experiments
@@ -202,6 +202,57 @@ def check_pretrained_runs(graph: JobGraph, out: Path, scale: Scale, added: dict[
                               "that run with --pretrained")
 
 
+PACK_FIELDS = ("task", "method", "seed")
+"""The fields of ``--pack-pretrainings``'s destination template."""
+
+
+def check_pack_template(template: str) -> None:
+    """A ConfigError unless ``template`` formats with :data:`PACK_FIELDS` alone and names the method and the seed
+    (two pretrainings of a sweep must not share a destination)."""
+    fields = ", ".join("{" + f + "}" for f in PACK_FIELDS)
+    try:
+        template.format(task="T", method="M", seed=0)
+    except (KeyError, IndexError, ValueError) as e:
+        raise ConfigError(f"--pack-pretrainings {template!r}: {type(e).__name__} {e}; the template takes {fields}, "
+                          "e.g. 'pretrained/{task}/{method}/seed{seed}'") from None
+    if "{method}" not in template or "{seed}" not in template:
+        raise ConfigError(f"--pack-pretrainings {template!r} must contain {{method}} and {{seed}} (each pretraining "
+                          "its own destination), e.g. 'pretrained/{task}/{method}/seed{seed}'")
+
+
+def pretraining_packer(template: str, out: Path) -> Callable[[Job], str | None]:
+    """The sweep's ``on_done`` for ``--pack-pretrainings``: each finished pretraining trained by the plan (not
+    an import, not a staged one) packed by ``hatrl pack`` into ``template`` formatted with its source task's short
+    name, hatrl method and seed, so that a lost machine costs no finished pretraining once that directory is kept
+    (committed, copied off). A destination that exists is never overwritten: one holding this run's pack is
+    taken as done, anything else is left as it is and said."""
+    from hatrl.pack import PACKED, pack_run
+
+    def pack(job: Job) -> str | None:
+        if job.kind != "train" or not job.id.startswith("runs/pretrain/") or "/staged/" in job.id:
+            return None
+        cfg = job.config or {}
+        dest = Path(template.format(task=short_task(cfg.get("task", "")), method=cfg.get("method", ""),
+                                    seed=job.seed))
+        run = out / job.id
+        if dest.exists():
+            try:
+                source = Path(json.loads((dest / PACKED).read_text())["source"])
+            except (OSError, ValueError, KeyError, TypeError):
+                source = None
+            if source is not None and source.resolve() == run.resolve():
+                return None  # packed by an earlier sweep
+            return f"not packed: {dest} exists and is no pack of {job.id}; left as it is (give another template)"
+        try:  # the source as the user would name it (PACKED.json records it): relative where it can be
+            src = run.relative_to(Path.cwd())
+        except ValueError:
+            src = run
+        info = pack_run(src, dest)
+        return f"packed  {job.id} -> {dest}" + ("" if info.get("finished") else " (unfinished)")
+
+    return pack
+
+
 def check_no_results_only(graph: JobGraph, out: Path) -> None:
     """Refuse, before anything runs, a sweep with a job that needs the checkpoint of a run ``out`` holds as finished
     results without one (:func:`hatrl.runs.results_only`: e.g. ``hatrl export``'s copy used as ``--out``): a
@@ -251,20 +302,25 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
                     dry_run: bool = False, quiet: bool = False, report: bool = True,
                     pretrained: Sequence[str | Path] = (),
                     only_seeds: Sequence[int] | None = None,
-                    only_phases: Sequence[str] | None = None) -> SweepResult | None:
+                    only_phases: Sequence[str] | None = None,
+                    pack_pretrainings: str | None = None) -> SweepResult | None:
     """Plan experiment ``name`` (or ``all``, or a list of :class:`Experiment`) at ``scale`` into ``out`` and run it;
     returns ``None`` for a dry run. ``pretrained``: finished pretrainings to copy in instead of training them
     (:func:`with_pretrained`). ``only_seeds``: run only these seeds' jobs and the jobs they need
     (:meth:`JobGraph.restricted`); the manifests still hold every seed, so the report covers whatever of them is
     finished in ``out``: one sweep's seeds split across machines or sessions, merged with ``hatrl export``.
     ``only_phases`` (of :data:`~hatrl.experiments.jobs.PHASES`): likewise only these phases' jobs, e.g. the
-    pretrainings (and their source evaluations) alone, to pack them before any transfer starts."""
+    pretrainings (and their source evaluations) alone, to pack them before any transfer starts.
+    ``pack_pretrainings``: a destination template (:func:`pretraining_packer`): every pretraining the sweep trains
+    is packed there the moment it finishes (and those already finished, at the start)."""
     exps = get_experiments(name) if isinstance(name, str) else list(name)
     if not isinstance(name, str):
         name = "+".join(e.name for e in exps)
     sc = scale if isinstance(scale, Scale) else get_scale(scale, seeds)
     if isinstance(scale, Scale) and seeds is not None:
         raise ConfigError("give the seeds in the Scale")
+    if pack_pretrainings is not None:
+        check_pack_template(pack_pretrainings)
     sc, added = with_pretrained(sc, pretrained)
     out = Path(out).resolve()
     graph, manifests = plan(exps, sc, methods=methods, tasks=tasks)
@@ -305,7 +361,8 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
     view.event(f"{label}: {len(graph)} jobs on {backend} ({be.slots} at once) -> {out}")
     try:
         with _sigterm_interrupts():
-            res = Sweep(graph, out, be, retries=retries, view=view, name=label).run()
+            on_done = pretraining_packer(pack_pretrainings, out) if pack_pretrainings is not None else None
+            res = Sweep(graph, out, be, retries=retries, view=view, name=label, on_done=on_done).run()
     finally:
         be.shutdown()
     if res.failed:

@@ -1,0 +1,68 @@
+"""``hatrl experiment --pack-pretrainings TEMPLATE``: every pretraining a sweep trains is packed the moment it
+finishes (and those finished before, when the sweep starts), never over an existing destination."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from toy import TOY_SCALE, toy_experiment
+
+from hatrl.cli import main
+from hatrl.errors import ConfigError
+from hatrl.experiments.suite import run_experiments
+
+PRE = "runs/pretrain/Counter/gaussian/256/seed{seed}"
+
+
+def test_each_pretraining_is_packed_as_it_finishes_and_a_rerun_keeps_the_packs(tmp_path):
+    out, packs = tmp_path / "res", tmp_path / "packed"
+    template = str(packs / "{task}" / "{method}" / "seed{seed}")
+    res = run_experiments([toy_experiment()], TOY_SCALE, out, workers=2, quiet=True, report=False,
+                          pack_pretrainings=template)
+    assert res is not None and res.ok
+    for seed in range(TOY_SCALE.seeds):
+        info = json.loads((packs / "Counter" / "gaussian" / f"seed{seed}" / "PACKED.json").read_text())
+        assert info["finished"] and info["seed"] == seed
+        assert Path(info["source"]).resolve() == (out / PRE.format(seed=seed)).resolve()  # (relative under cwd)
+    stamp = (packs / "Counter" / "gaussian" / "seed0" / "PACKED.json").read_text()
+    res = run_experiments([toy_experiment()], TOY_SCALE, out, workers=2, quiet=True, report=False,
+                          pack_pretrainings=template)  # everything finished: the packs are taken as done
+    assert res is not None and res.ok and sorted(res.skipped) == sorted(res.done)
+    assert (packs / "Counter" / "gaussian" / "seed0" / "PACKED.json").read_text() == stamp
+
+
+def test_finished_pretrainings_are_packed_at_the_start_and_a_taken_destination_is_left_as_it_is(tmp_path, capsys):
+    out, packs = tmp_path / "res", tmp_path / "packed"
+    one = replace(TOY_SCALE, seeds=2)
+    assert run_experiments([toy_experiment()], one, out, workers=2, quiet=True, report=False).ok
+    taken = packs / "gaussian" / "seed1"
+    taken.mkdir(parents=True)
+    (taken / "mine.txt").write_text("not a pack")
+    res = run_experiments([toy_experiment()], one, out, workers=2, quiet=False, report=False,
+                          pack_pretrainings=str(packs / "{method}" / "seed{seed}"))
+    assert res is not None and res.ok
+    assert json.loads((packs / "gaussian" / "seed0" / "PACKED.json").read_text())["finished"]
+    assert sorted(p.name for p in taken.iterdir()) == ["mine.txt"]  # nothing overwritten
+    assert f"not packed: {taken} exists and is no pack of {PRE.format(seed=1)}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("template, match", [
+    ("packed/{method}", r"must contain \{method\} and \{seed\}"),
+    ("packed/{method}/seed{seed}/{stage}", r"KeyError 'stage'; the template takes \{task\}, \{method\}, \{seed\}"),
+    ("packed/{method}/seed{seed", r"ValueError"),
+])
+def test_a_bad_template_is_refused_before_anything_runs(tmp_path, template, match):
+    with pytest.raises(ConfigError, match=match):
+        run_experiments([toy_experiment()], TOY_SCALE, tmp_path / "res", quiet=True, pack_pretrainings=template)
+    assert not (tmp_path / "res").exists()
+
+
+def test_the_command_line_takes_the_template(tmp_path, capsys):
+    argv = ["experiment", "comparison", "--scale", "standard", "--seeds", "1", "--tasks", "TransAntContinuousGoal",
+            "--out", str(tmp_path / "res"), "--dry-run"]
+    assert main([*argv, "--pack-pretrainings", str(tmp_path / "p" / "{method}" / "seed{seed}")]) == 0
+    assert main([*argv, "--pack-pretrainings", str(tmp_path / "p")]) == 2
+    assert "must contain {method} and {seed}" in capsys.readouterr().err
