@@ -17,8 +17,9 @@ KEYS = {"HAT": "hat", "MCP": "mcp", "Finetune": "finetune", "Scratch": "scratch"
 
 
 def write_run(out: Path, run_id: str, returns: list[float] | np.ndarray, task: str = "hatrl/Toy-v0",
-              method: str = "gaussian") -> None:
-    """A finished run of ``len(returns)`` updates of N_STEPS env steps with these episode returns."""
+              method: str = "gaussian", skills: list[float] | None = None) -> None:
+    """A finished run of ``len(returns)`` updates of N_STEPS env steps with these episode returns (and, given,
+    these ``episode_skill_mean`` values)."""
     d = out / run_id
     d.mkdir(parents=True, exist_ok=True)
     cfg = {"task": task, "method": method, "total_steps": N_STEPS * len(returns), "seed": 0, "n_envs": 1,
@@ -26,9 +27,11 @@ def write_run(out: Path, run_id: str, returns: list[float] | np.ndarray, task: s
     (d / "config.json").write_text(json.dumps({"config": cfg}))
     with open(d / "progress.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["update", "env_steps", "episodes", "episode_return_mean"])
+        w.writerow(["update", "env_steps", "episodes", "episode_return_mean"]
+                   + (["episode_skill_mean"] if skills is not None else []))
         for i, r in enumerate(returns, start=1):
-            w.writerow([i, i * N_STEPS, i, "" if r is None else r])
+            w.writerow([i, i * N_STEPS, i, "" if r is None else r]
+                       + ([skills[i - 1]] if skills is not None else []))
 
 
 def flat_then(final: float, n: int = UPDATES) -> list[float]:
@@ -38,7 +41,8 @@ def flat_then(final: float, n: int = UPDATES) -> list[float]:
 
 
 def write_experiment(out: Path, name: str, arms: list[dict], seeds: int) -> None:
-    """Manifest + runs. Each arm: {"panel", "label", "finals": [per seed], "x"?, "rollouts"?: {kind: [per seed]},
+    """Manifest + runs. Each arm: {"panel", "label", "finals": [per seed], "skills"?: [per seed: the final
+    ``episode_skill_mean``], "x"?, "rollouts"?: {kind: [per seed]},
     "source"?, "pretrain_finals"?: [per seed] (a pretraining run per seed on ``source``), "pretrain_method"?,
     "shared_pretrain"? (every seed starts from seed 0's pretraining), "method"? (the key; default from the label,
     :data:`KEYS`)}."""
@@ -48,7 +52,8 @@ def write_experiment(out: Path, name: str, arms: list[dict], seeds: int) -> None
         for s in range(seeds):
             rid = f"runs/{name}/{a['panel']}/{a['label'].replace(' ', '_')}/{a.get('x', '')}/seed{s}"
             if s < len(a["finals"]):
-                write_run(out, rid, flat_then(a["finals"][s]))
+                write_run(out, rid, flat_then(a["finals"][s]),
+                          skills=flat_then(a["skills"][s]) if "skills" in a else None)
             ro = {}
             for kind, per_seed in a.get("rollouts", {}).items():
                 jid = f"rollouts/{kind}/{rid}"

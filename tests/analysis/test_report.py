@@ -457,3 +457,25 @@ def test_the_checklist_lists_every_claim_of_the_paper_the_results_lack_as_not_ru
                    and f"`hatrl experiment {name} --scale" in line for line in not_run), name
     assert not any("`period`)" in line for line in not_run)  # it has results: its own claims are judged
     assert len(not_run) == 6 and "6 not run" in rep
+
+
+def test_the_comparison_draws_the_skill_during_training_where_the_runs_logged_it(tmp_path):
+    """Runs that log ``episode_skill_mean`` (every run since hatrl logs it) get a skill-curve figure beside the
+    return curves; results made before have none, and the report is as it was."""
+    from hatrl.analysis.results import load_results
+
+    out = tmp_path / "res"
+    write_experiment(out, "comparison", [
+        {"panel": "TransAntContinuousGoal", "label": "HAT", "method": "hat", "finals": HAT, "skills": [12, 14, 10]},
+        {"panel": "TransAntContinuousGoal", "label": "Finetune", "method": "finetune", "finals": FT},
+    ], seeds=3)
+    runs = {s.label: list(s.runs.values()) for s in load_results(out)[0].series}
+    assert runs["HAT"][0].skills[-1] == 12 and runs["Finetune"][0].skills is None
+    assert main(["report", str(out)]) == 0
+    rep = (out / "report.md").read_text()
+    assert "![The skill during training" in rep and (out / "figures" / "comparison_skill_curves.png").exists()
+    old = tmp_path / "old"
+    write_experiment(old, "comparison", [
+        {"panel": "TransAntContinuousGoal", "label": "HAT", "method": "hat", "finals": HAT}], seeds=3)
+    assert main(["report", str(old)]) == 0
+    assert "The skill during training" not in (old / "report.md").read_text()

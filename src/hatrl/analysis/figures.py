@@ -63,19 +63,29 @@ def _grid(n: int, width: float = 5.0, height: float = 3.8) -> tuple[plt.Figure, 
 
 
 def plot_curves(panels: Sequence[tuple[str, Sequence[Series]]], out_base: Path, band: str = "minmax",
-                smoothing: float = 0.1, runs: str = "runs") -> list[Path]:
+                smoothing: float = 0.1, runs: str = "runs", measure: str = "return") -> list[Path]:
     """One axes per panel, one line per series: mean over seeds of the EMA-smoothed return, with the min-max
     band (``band="minmax"``) or the 95% bootstrap CI of the mean (``band="ci"``). ``runs="pretrain"`` plots the
-    series' pretraining runs instead. Panels without a finished run are left out (the tables list them as 0/n);
-    with none anywhere, the first panel is drawn empty."""
-    panels = [(t, ss) for t, ss in panels if any(getattr(s, runs) for s in ss)] or list(panels[:1])
+    series' pretraining runs instead. ``measure="skill"``: the training policy's skill at its episodes' ends
+    (:attr:`~hatrl.analysis.results.Run.skills`) instead of the return, from the runs that logged it. Panels
+    without a finished run are left out (the tables list them as 0/n); with none anywhere, the first panel is
+    drawn empty."""
+    if measure not in ("return", "skill"):
+        raise ValueError(f"measure must be 'return' or 'skill', got {measure!r}")
+
+    def curves(s: Series) -> list:
+        rs = list(getattr(s, runs).values())
+        return [(r.env_steps, r.returns) for r in rs] if measure == "return" else \
+            [(r.env_steps, r.skills) for r in rs if r.skills is not None]
+
+    panels = [(t, ss) for t, ss in panels if any(curves(s) for s in ss)] or list(panels[:1])
     fig, axes = _grid(len(panels))
     for ax, (title, series) in zip(axes.flat, panels, strict=False):
         for i, s in enumerate(series):
-            rs = list(getattr(s, runs).values())
+            rs = curves(s)
             if not rs:
                 continue
-            grid, y = aligned_curves([(r.env_steps, r.returns) for r in rs], smoothing)
+            grid, y = aligned_curves(rs, smoothing)
             if grid.size == 0:
                 continue
             c = color(s.label, i)
@@ -85,11 +95,11 @@ def plot_curves(panels: Sequence[tuple[str, Sequence[Series]]], out_base: Path, 
         ax.set_title(title)
         ax.set_xlabel("environment steps")
         ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(steps_label))
-        ax.set_ylabel("episode return")
+        ax.set_ylabel("episode return" if measure == "return" else "skill at episode end (training policy)")
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
-    fig.suptitle("EMA-smoothed return: mean over seeds, " +
+    fig.suptitle(f"EMA-smoothed {'return' if measure == 'return' else 'skill'}: mean over seeds, " +
                  ("min-max band" if band == "minmax" else "95% bootstrap CI of the mean"), fontsize=10)
     return save(fig, out_base)
 

@@ -142,6 +142,9 @@ def comparison(exp: ExperimentResults, fig_dir: Path) -> Section:
          fg.plot_curves(panels, fig_dir / "comparison_curves", band="minmax"))
     _fig(sec, "The same curves with the 95% bootstrap CI of the mean",
          fg.plot_curves(panels, fig_dir / "comparison_curves_ci", band="ci"))
+    if any(r.skills is not None for _, ss in panels for s in ss for r in s.runs.values()):
+        _fig(sec, "The skill during training (the training policy's, at its episodes' ends; min-max band over the "
+             "seeds that logged it)", fg.plot_curves(panels, fig_dir / "comparison_skill_curves", measure="skill"))
     pre = _pretraining_panels(exp)
     if pre:
         _fig(sec, "Pretraining on the source tasks (what each transfer starts from)",

@@ -46,6 +46,10 @@ class Run:
     versions: tuple[tuple[tuple[str, str], ...], ...] = ()
     """Every set of package versions the run was made with (created, then each resume under other versions),
     as sorted ``(package, version)`` pairs; empty for a run made before hatrl recorded them."""
+    skills: np.ndarray | None = None
+    """``episode_skill_mean`` per update (the training policy's skill at its last episodes' ends: the ant's goals
+    reached, the planar tasks' obstacles passed); None for a run that did not log it (made before hatrl did, or
+    on a task that names no skill)."""
 
     @property
     def budget(self) -> int:
@@ -80,8 +84,9 @@ def load_run(out: Path, run_id: str) -> Run | None:
     except (OSError, ValueError, KeyError, json.JSONDecodeError):
         return None
     sets = [meta.get("versions")] + [r.get("versions") for r in meta.get("resumed_with", [])]
+    skills = p["episode_skill_mean"].astype(float) if "episode_skill_mean" in p else None
     return Run(run_id, cfg, p["env_steps"].astype(float), p["episode_return_mean"].astype(float),
-               tuple(tuple(sorted(v.items())) for v in sets if v))
+               tuple(tuple(sorted(v.items())) for v in sets if v), skills)
 
 
 def load_rollout(out: Path, job_id: str) -> dict[str, Any] | None:
