@@ -273,7 +273,8 @@ def test_a_scales_transfer_settings_reach_its_transfers_alone_and_name_them():
     jobs = {j.id: j for j in graph.jobs.values() if j.config and j.id.endswith("/seed0")}
     tr = {i: j for i, j in jobs.items() if i.startswith("runs/transfer/")}
     hat = [j for j in tr.values() if j.config["method"] == "hat"]
-    assert len(hat) == 4  # HAT (the period's P = 5 too: one job), hat-keep, P = 1 and 20
+    assert len(hat) == 7  # HAT (the period's P = 5 updates too: one job), hat-keep, P = 1 and 20; 1, 5, 20 steps
+    assert sum(j.config["method_kwargs"].get("period_unit") == "step" for j in hat) == 3
     for j in hat:
         assert j.config["ppo"]["group_lr"] == {"gating": 2e-4} and j.config["ppo"]["lr"] == CALIBRATED_PPO["lr"]
         assert j.config["method_kwargs"]["keep_critic"] is True, j.id
@@ -590,3 +591,26 @@ def test_finetune_base_runs_finetune_with_the_pretrainings_ppo_as_the_runs_made_
     for seed in ("0", "1", "2", "3"):
         job = graph.jobs[arms["finetune-base"]["seeds"][seed]["run"]]
         assert job.id.startswith("runs/transfer/TransAntContinuousGoal/finetune/1M/") and _same_config(job, results)
+
+
+def test_the_period_experiment_counts_p_in_updates_and_in_the_papers_gradient_steps():
+    """The standard scale's period sweep: P = 1, 5, 20 in PPO updates (the jobs as before the units: P = 5 is the
+    comparison's HAT transfer itself) and in minibatch gradient steps, each unit its own panel."""
+    from dataclasses import replace
+
+    sc = get_scale("standard", seeds=1)
+    assert sc.period_units == ("update", "step")
+    graph, manifests = plan([EXPERIMENTS["period"]], sc)
+    series = manifests[0]["series"]
+    panels = {s["panel"] for s in series}
+    assert panels == {"TransAntContinuousGoal", "TransAntContinuousGoal, P in gradient steps"}
+    steps = {s["x"]: s for s in series if "gradient steps" in s["panel"]}
+    assert sorted(steps) == [1.0, 5.0, 20.0]
+    tr = {j.id: j for j in graph.jobs.values() if j.id.startswith("runs/transfer/")}
+    units = sorted((j.config["method_kwargs"].get("period_unit", "update"), j.config["method_kwargs"]["period"])
+                   for j in tr.values())
+    assert units == [("step", 1), ("step", 5), ("step", 20), ("update", 1), ("update", 5), ("update", 20)]
+    updates_only, _ = plan([EXPERIMENTS["period"]], replace(sc, period_units=("update",)))
+    assert {j for j in updates_only.jobs if j.startswith("runs/transfer/")} < set(tr)  # the update arms unchanged
+    comparison, _ = plan([EXPERIMENTS["comparison"]], sc, methods=("hat",), tasks=("TransAntContinuousGoal",))
+    assert {j for j in comparison.jobs if j.startswith("runs/transfer/")} < set(tr)  # P = 5: the comparison's run

@@ -17,7 +17,7 @@ Budgets (see :data:`SCALES`), and why. What each scale costs (``hatrl experiment
   goals per episode on the ant at 1M steps under them, and HAT with DR and UR on reaches its skill by 1.5M;
   ``benchmarks/results/calibration.md``), **2M pretraining** (the composite's 1.5M plus a margin, the flat policy's
   curve still rising there), **1M transfer** as the paper, **5 seeds**. The period sweep on the ant pair only (P = 1,
-  5, 20); primitive quality at 0.5M, 1M, 2M. The quick and paper scales keep hatrl's default PPO and networks,
+  5, 20, in PPO updates and in gradient steps, the paper's unit); primitive quality at 0.5M, 1M, 2M. The quick and paper scales keep hatrl's default PPO and networks,
   under which their results were made (``results/quick``).
 * ``quick``: what a 2-core machine does. **3 seeds** (the fewest for which a bootstrap CI means anything),
   **300k pretraining, 200k transfer** env steps (97 PPO updates; HAT's P = 5 alternation gets ~10 cycles): the
@@ -58,6 +58,10 @@ class Scale:
     """Transfer budgets along one transfer run at which trajectories are recorded (trajectories experiment)."""
     trajectory_episodes: int = 3
     """Episodes rolled out toward the fixed goal per recorded policy."""
+    period_units: tuple[str, ...] = ("update",)
+    """The units the period experiment counts P in, each its own panel: ``"update"`` (PPO updates per phase,
+    hatrl's default) and/or ``"step"`` (minibatch gradient steps, the paper's wording: "the number of the gradient
+    steps before switching"); the same P values in each (the paper's figure's values are not public)."""
     eval_episodes: int = 5
     """Deterministic evaluation episodes of every final policy of the comparison, transfer-range, period and
     primitive-quality experiments, and of every pretrained policy they start from on its source task (``hatrl
@@ -219,7 +223,7 @@ SCALES: dict[str, Scale] = {
     "standard": Scale(
         name="standard", seeds=5, pretrain_steps=2_000_000, transfer_steps=1_000_000,
         comparison_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
-        periods=(1, 5, 20), period_pairs=(ANT_PAIR,),
+        periods=(1, 5, 20), period_pairs=(ANT_PAIR,), period_units=("update", "step"),
         quality_stages=(500_000, 1_000_000, 2_000_000),
         trajectory_stages=(100_000, 300_000, 1_000_000),
         trajectory_episodes=3, eval_episodes=10,
@@ -233,6 +237,7 @@ SCALES: dict[str, Scale] = {
         name="paper", seeds=10, pretrain_steps=5_000_000, transfer_steps=1_000_000,
         comparison_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
         periods=(1, 2, 5, 10, 25, 50), period_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
+        period_units=("update", "step"),
         quality_stages=(500_000, 1_000_000, 2_000_000, 5_000_000),
         trajectory_stages=(100_000, 300_000, 1_000_000),
         trajectory_episodes=5, eval_episodes=10,

@@ -134,9 +134,14 @@ def _period(s: Scale, methods: tuple[str, ...]) -> list[Arm]:
     hat = PAPER_METHODS["hat"]
     arms = []
     for src, tgt in s.period_pairs:
-        for p in s.periods:
-            m = replace(hat, transfer_kwargs={"period": p})
-            arms.append(transfer_arm(m, src, tgt, s, panel=tgt, x=float(p), label=f"HAT P={p}"))
+        for unit in s.period_units:
+            for p in s.periods:
+                if unit == "update":  # (the default unit: its job ids as before the units)
+                    m, panel, label = replace(hat, transfer_kwargs={"period": p}), tgt, f"HAT P={p}"
+                else:
+                    m = replace(hat, transfer_kwargs={"period": p, "period_unit": unit})
+                    panel, label = f"{tgt}, P in gradient steps", f"HAT P={p} steps"
+                arms.append(transfer_arm(m, src, tgt, s, panel=panel, x=float(p), label=label))
     return arms
 
 
