@@ -17,8 +17,8 @@ Budgets (see :data:`SCALES`), and why. What each scale costs (``hatrl experiment
   goals per episode on the ant at 1M steps under them, and HAT with DR and UR on reaches its skill by 1.5M;
   ``benchmarks/results/calibration.md``), **2M pretraining** (the composite's 1.5M plus a margin, the flat policy's
   curve still rising there), **1M transfer** as the paper, **5 seeds**. The period sweep on the ant pair only (P = 1,
-  5, 20, in PPO updates and in gradient steps, the paper's unit); primitive quality at 0.5M, 1M, 2M. The quick and paper scales keep hatrl's default PPO and networks,
-  under which their results were made (``results/quick``).
+  5, 20, in PPO updates and in gradient steps, the paper's unit); primitive quality at 0.5M, 1M, 2M. The quick and
+  paper scales keep hatrl's default PPO and networks, under which their results were made (``results/quick``).
 * ``quick``: what a 2-core machine does. **3 seeds** (the fewest for which a bootstrap CI means anything),
   **300k pretraining, 200k transfer** env steps (97 PPO updates; HAT's P = 5 alternation gets ~10 cycles): the
   comparison on the ant pair fits in about an hour on 2 workers, every experiment together (shared pretrainings
