@@ -66,3 +66,14 @@ def test_the_command_line_takes_the_template(tmp_path, capsys):
     assert main([*argv, "--pack-pretrainings", str(tmp_path / "p" / "{method}" / "seed{seed}")]) == 0
     assert main([*argv, "--pack-pretrainings", str(tmp_path / "p")]) == 2
     assert "must contain {method} and {seed}" in capsys.readouterr().err
+
+
+def test_a_dry_run_needs_no_out_and_a_sweep_does(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["experiment", "period", "--scale", "standard", "--seeds", "1", "--dry-run"]) == 0
+    printed = capsys.readouterr().out
+    assert "period/standard: 1 seeds" in printed and "already finished" not in printed
+    assert main(["experiment", "period", "--scale", "standard", "--seeds", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "--out DIR is required" in err and "only --dry-run goes without one" in err
+    assert list(tmp_path.iterdir()) == []  # nothing written anywhere

@@ -34,6 +34,9 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
                               "comma-separated, e.g. pretrain")
     if args.retries < 0:
         raise ConfigError(f"--retries must be >= 0, got {args.retries}")
+    if args.out is None and not args.dry_run:
+        raise ConfigError("--out DIR is required: the results directory the sweep writes (shared by experiments: "
+                          "equal jobs run once); only --dry-run goes without one")
     res = run_experiments(args.name, args.scale, args.out, seeds=args.seeds, workers=args.workers,
                           backend=args.backend, address=args.address, retries=args.retries,
                           methods=args.methods, tasks=args.tasks, dry_run=args.dry_run, quiet=args.quiet,
@@ -86,7 +89,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         f"when every job finished, 1 otherwise. Experiments: {names}.")
     e.add_argument("name", metavar="NAME", help=f"the experiment: {names}")
     e.add_argument("--scale", default="quick", help=f"{' or '.join(SCALES)} (default: quick)")
-    e.add_argument("--out", required=True, help="results directory (shared by experiments: equal jobs run once)")
+    e.add_argument("--out", default=None, help="results directory (shared by experiments: equal jobs run once); "
+                   "required but for --dry-run")
     e.add_argument("--seeds", type=int, default=None, help="number of seeds (default: the scale's)")
     e.add_argument("--only-seeds", default=None, metavar="S[,S...]",
                    help="run only these seeds' jobs (and the jobs they need); the manifests and the report still "

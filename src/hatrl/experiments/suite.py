@@ -6,6 +6,7 @@ import contextlib
 import json
 import signal
 import sys
+import tempfile
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
@@ -296,7 +297,8 @@ def _sigterm_interrupts() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
-def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: str | Path, seeds: int | None = None,
+def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: str | Path | None,
+                    seeds: int | None = None,
                     workers: int | None = None, backend: str = "local", address: str | None = None,
                     retries: int = 1, methods: tuple[str, ...] | None = None, tasks: tuple[str, ...] | None = None,
                     dry_run: bool = False, quiet: bool = False, report: bool = True,
@@ -313,6 +315,13 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
     pretrainings (and their source evaluations) alone, to pack them before any transfer starts.
     ``pack_pretrainings``: a destination template (:func:`pretraining_packer`): every pretraining the sweep trains
     is packed there the moment it finishes (and those already finished, at the start)."""
+    if out is None:
+        if not dry_run:
+            raise ConfigError("give the results directory (--out) of the sweep; only a dry run goes without one")
+        with tempfile.TemporaryDirectory() as tmp:  # a directory that holds nothing: every job is left to run
+            return run_experiments(name, scale, Path(tmp) / "none", seeds=seeds, methods=methods, tasks=tasks,
+                                   dry_run=True, pretrained=pretrained, only_seeds=only_seeds,
+                                   only_phases=only_phases, pack_pretrainings=pack_pretrainings)
     exps = get_experiments(name) if isinstance(name, str) else list(name)
     if not isinstance(name, str):
         name = "+".join(e.name for e in exps)
