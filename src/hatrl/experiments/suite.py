@@ -228,6 +228,7 @@ def pretraining_packer(template: str, out: Path) -> Callable[[Job], str | None]:
     (committed, copied off). A destination that exists is never overwritten: one holding this run's pack is
     taken as done, anything else is left as it is and said."""
     from hatrl.pack import PACKED, pack_run
+    from hatrl.runs import results_only
 
     def pack(job: Job) -> str | None:
         if job.kind != "train" or not job.id.startswith("runs/pretrain/") or "/staged/" in job.id:
@@ -236,6 +237,8 @@ def pretraining_packer(template: str, out: Path) -> Callable[[Job], str | None]:
         dest = Path(template.format(task=short_task(cfg.get("task", "")), method=cfg.get("method", ""),
                                     seed=job.seed))
         run = out / job.id
+        if results_only(run):  # an exported run (no checkpoint): nothing to pack, and already kept where it was
+            return None
         if dest.exists():
             try:
                 source = Path(json.loads((dest / PACKED).read_text())["source"])
