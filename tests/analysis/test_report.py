@@ -479,3 +479,16 @@ def test_the_comparison_draws_the_skill_during_training_where_the_runs_logged_it
         {"panel": "TransAntContinuousGoal", "label": "HAT", "method": "hat", "finals": HAT}], seeds=3)
     assert main(["report", str(old)]) == 0
     assert "The skill during training" not in (old / "report.md").read_text()
+
+
+def test_a_directory_of_other_experiments_lists_no_claim_of_the_paper_as_not_run(tmp_path):
+    """The demo's results (its own experiment, rendered as the comparison at its own scale): no paper experiment
+    is missing from a directory that is no reproduction of them, and no command names a scale that is none."""
+    import shutil
+    from pathlib import Path
+
+    demo = tmp_path / "demo"
+    shutil.copytree(Path(__file__).resolve().parents[2] / "results" / "demo", demo)
+    assert main(["report", str(demo)]) == 0
+    rep = (demo / "report.md").read_text()
+    assert "➖ not run" not in rep and ", 0 not run" in rep

@@ -17,21 +17,28 @@ from hatrl.experiments.suite import run_experiments
 PRE = "runs/pretrain/Counter/gaussian/256/seed{seed}"
 
 
-def test_each_pretraining_is_packed_as_it_finishes_and_a_rerun_keeps_the_packs(tmp_path):
+def test_each_pretraining_is_packed_as_it_finishes_and_a_rerun_keeps_the_packs(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
     out, packs = tmp_path / "res", tmp_path / "packed"
     template = str(packs / "{task}" / "{method}" / "seed{seed}")
     res = run_experiments([toy_experiment()], TOY_SCALE, out, workers=2, quiet=True, report=False,
                           pack_pretrainings=template)
     assert res is not None and res.ok
+    assert capsys.readouterr().err.count("packed  runs/pretrain/") == TOY_SCALE.seeds  # said, though quiet
     for seed in range(TOY_SCALE.seeds):
         info = json.loads((packs / "Counter" / "gaussian" / f"seed{seed}" / "PACKED.json").read_text())
         assert info["finished"] and info["seed"] == seed
         assert Path(info["source"]).resolve() == (out / PRE.format(seed=seed)).resolve()  # (relative under cwd)
     stamp = (packs / "Counter" / "gaussian" / "seed0" / "PACKED.json").read_text()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # the packs' sources recorded relative to where they were made: still theirs
     res = run_experiments([toy_experiment()], TOY_SCALE, out, workers=2, quiet=True, report=False,
                           pack_pretrainings=template)  # everything finished: the packs are taken as done
     assert res is not None and res.ok and sorted(res.skipped) == sorted(res.done)
     assert (packs / "Counter" / "gaussian" / "seed0" / "PACKED.json").read_text() == stamp
+    err = capsys.readouterr().err
+    assert "not packed" not in err and "packed  " not in err  # (a quiet sweep says what it packs on stderr)
 
 
 def test_finished_pretrainings_are_packed_at_the_start_and_a_taken_destination_is_left_as_it_is(tmp_path, capsys):
@@ -50,9 +57,11 @@ def test_finished_pretrainings_are_packed_at_the_start_and_a_taken_destination_i
 
 
 @pytest.mark.parametrize("template, match", [
-    ("packed/{method}", r"must contain \{method\} and \{seed\}"),
-    ("packed/{method}/seed{seed}/{stage}", r"KeyError 'stage'; the template takes \{task\}, \{method\}, \{seed\}"),
+    ("packed/{method}", r"must contain \{seed\} and \{method\} or \{tag\}"),
+    ("packed/{{method}}/seed{seed}", r"must contain \{seed\} and \{method\} or \{tag\}"),
+    ("packed/{method}/seed{seed}/{stage}", r"KeyError 'stage'; the template takes \{task\}, \{method\}, \{tag\}, "),
     ("packed/{method}/seed{seed", r"ValueError"),
+    ("packed/{task.x}/{method}/seed{seed}", r"AttributeError"),
 ])
 def test_a_bad_template_is_refused_before_anything_runs(tmp_path, template, match):
     with pytest.raises(ConfigError, match=match):
@@ -60,12 +69,21 @@ def test_a_bad_template_is_refused_before_anything_runs(tmp_path, template, matc
     assert not (tmp_path / "res").exists()
 
 
+def test_a_template_that_would_pack_two_pretrainings_into_one_place_is_refused_naming_them(tmp_path, capsys):
+    """The ablation's variants are all hatrl method hat: {method} alone does not tell them apart, {tag} does."""
+    argv = ["experiment", "ablation", "--scale", "standard", "--seeds", "1", "--dry-run", "--pack-pretrainings"]
+    assert main([*argv, str(tmp_path / "{task}" / "{method}" / "seed{seed}")]) == 2
+    err = capsys.readouterr().err
+    assert "packs two pretrainings into" in err and "runs/pretrain/" in err and "add {tag}" in err
+    assert main([*argv, str(tmp_path / "{task}" / "{tag}" / "seed{seed:02d}")]) == 0  # a format spec is fine
+
+
 def test_the_command_line_takes_the_template(tmp_path, capsys):
     argv = ["experiment", "comparison", "--scale", "standard", "--seeds", "1", "--tasks", "TransAntContinuousGoal",
             "--out", str(tmp_path / "res"), "--dry-run"]
     assert main([*argv, "--pack-pretrainings", str(tmp_path / "p" / "{method}" / "seed{seed}")]) == 0
     assert main([*argv, "--pack-pretrainings", str(tmp_path / "p")]) == 2
-    assert "must contain {method} and {seed}" in capsys.readouterr().err
+    assert "must contain {seed} and {method} or {tag}" in capsys.readouterr().err
 
 
 def test_a_dry_run_needs_no_out_and_a_sweep_does(tmp_path, capsys, monkeypatch):

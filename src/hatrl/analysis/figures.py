@@ -200,9 +200,11 @@ def plot_period(panels: Sequence[tuple[str, Sequence[Series]]], out_base: Path) 
         sums = [Summary.of(norm[x]) for x in xs]
         m = np.array([s.mean for s in sums])
         err = np.array([[s.mean - s.ci_lo for s in sums], [s.ci_hi - s.mean for s in sums]])
-        ax.errorbar(xs, m, yerr=err, marker="o", capsize=4, color=f"C{i}", label=task)
+        unit = "gradient steps" if "gradient steps" in task else "PPO updates"
+        label = task if unit in task else f"{task}, P in {unit}"
+        ax.errorbar(xs, m, yerr=err, marker="o", capsize=4, color=f"C{i}", label=label)
     ax.set_xscale("log")
-    ax.set_xlabel("alternation period P (PPO updates per phase)")
+    ax.set_xlabel("alternation period P (per phase; its unit in the legend)")
     ax.set_ylabel("final return / best P's (mean, 95% CI)")
     ax.set_title("HAT: sensitivity to the period P")
     ax.axhline(1.0, color="k", linewidth=0.8, alpha=0.5)

@@ -385,8 +385,11 @@ VERDICT_RULE = (
 def _absent_experiments(exps: list[ExperimentResults]) -> list[Claim]:
     """The claim of each of the paper's experiments (:data:`~hatrl.paper.PAPER_EXPERIMENTS`) this directory holds no
     results of, and of each target task an experiment's claim names that its results lack, as not run, with the
-    command that runs it at the directory's scale: the checklist lists every claim of the paper."""
+    command that runs it at the directory's scale: the checklist lists every claim of the paper. Only for a
+    directory of the paper's experiments (the demo's, an experiment of its own name, gets none)."""
     have = {e.name: e for e in exps}
+    if not exps or any(name not in PAPER_EXPERIMENTS for name in have):
+        return []  # (a directory of other experiments, as the demo's: no paper reproduction to check off)
     scale = next((e.scale.get("name") for e in exps if e.scale.get("name")), "standard")
     out = []
     for pe in PAPER_EXPERIMENTS.values():

@@ -120,7 +120,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--pack-pretrainings", default=None, metavar="TEMPLATE",
                    help="pack every pretraining the sweep trains (`hatrl pack`) the moment it finishes, and those "
                    "already finished at the start, into TEMPLATE with {task} (the source task, e.g. "
-                   "AntContinuousGoal), {method} (hat, mcp, gaussian, ...) and {seed}, e.g. "
+                   "AntContinuousGoal), {method} (hat, mcp, gaussian, ...), {tag} (the run's settings: what tells "
+                   "the ablation's variants apart) and {seed}, e.g. "
                    "'pretrained/{task}/{method}/seed{seed}': keep that directory (commit it) and a lost machine "
                    "costs no finished pretraining; an existing destination is never overwritten")
     e.add_argument("--no-report", action="store_true", help="do not write DIR/report.md at the end")

@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -109,7 +110,8 @@ class Sweep:
         self.on_done = on_done
         """Called with every job that is finished, at the start (those already were) and as each finishes (e.g.
         packing the pretrainings: :func:`hatrl.experiments.suite.pretraining_packer`); what it returns is shown
-        as an event. It runs in the sweep's process, between jobs; an exception is shown and the sweep goes on."""
+        as an event (on stderr too under a quiet view). It runs in the sweep's process, between jobs; an exception
+        is said the same way and the sweep goes on."""
         self.dir = sweep_dir(self.out)
         for sub in ("jobs", "logs"):
             (self.dir / sub).mkdir(parents=True, exist_ok=True)
@@ -391,6 +393,8 @@ class Sweep:
             msg = f"{job.id}: after it finished: {type(e).__name__}: {e}"
         if msg:
             self.view.event(msg)
+            if self.view.quiet:  # (a background sweep's packs, and what was not packed, are said all the same)
+                print(msg, file=sys.stderr, flush=True)
 
     def _close_attempt(self, job: Job) -> None:
         """Count an ended attempt's work: its last progress, its env steps, its method's measured rate."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import signal
+import string
 import sys
 import tempfile
 import threading
@@ -203,48 +204,75 @@ def check_pretrained_runs(graph: JobGraph, out: Path, scale: Scale, added: dict[
                               "that run with --pretrained")
 
 
-PACK_FIELDS = ("task", "method", "seed")
-"""The fields of ``--pack-pretrainings``'s destination template."""
+PACK_FIELDS = ("task", "method", "tag", "seed")
+"""The fields of ``--pack-pretrainings``'s destination template: the source task's short name, the hatrl method,
+the run's settings tag (the job id's directory after the task, e.g. ``hat-alpha0-...``: what tells the ablation's
+variants of one method apart) and the seed."""
 
 
 def check_pack_template(template: str) -> None:
-    """A ConfigError unless ``template`` formats with :data:`PACK_FIELDS` alone and names the method and the seed
-    (two pretrainings of a sweep must not share a destination)."""
+    """A ConfigError unless ``template`` formats with :data:`PACK_FIELDS` alone and names the seed and the method or
+    the tag (a sweep's pretrainings need destinations of their own; :func:`pack_destinations` checks the plan)."""
     fields = ", ".join("{" + f + "}" for f in PACK_FIELDS)
     try:
-        template.format(task="T", method="M", seed=0)
-    except (KeyError, IndexError, ValueError) as e:
+        used = {f.split(".")[0].split("[")[0] for _, f, _, _ in string.Formatter().parse(template) if f}
+        template.format(task="T", method="M", tag="G", seed=0)
+    except (KeyError, IndexError, ValueError, AttributeError) as e:
         raise ConfigError(f"--pack-pretrainings {template!r}: {type(e).__name__} {e}; the template takes {fields}, "
                           "e.g. 'pretrained/{task}/{method}/seed{seed}'") from None
-    if "{method}" not in template or "{seed}" not in template:
-        raise ConfigError(f"--pack-pretrainings {template!r} must contain {{method}} and {{seed}} (each pretraining "
-                          "its own destination), e.g. 'pretrained/{task}/{method}/seed{seed}'")
+    if "seed" not in used or not used & {"method", "tag"}:
+        raise ConfigError(f"--pack-pretrainings {template!r} must contain {{seed}} and {{method}} or {{tag}} (each "
+                          "pretraining its own destination), e.g. 'pretrained/{task}/{method}/seed{seed}'")
+
+
+def _packable(job: Job) -> bool:
+    return job.kind == "train" and job.id.startswith("runs/pretrain/") and "/staged/" not in job.id
+
+
+def pack_destination(template: str, job: Job) -> Path:
+    """Where :func:`pretraining_packer` packs pretraining ``job``."""
+    cfg = job.config or {}
+    tag = job.id.split("/")[3]  # runs/pretrain/<task>/<tag>/<budget>/seed<N>
+    return Path(template.format(task=short_task(cfg.get("task", "")), method=cfg.get("method", ""), tag=tag,
+                                seed=job.seed))
+
+
+def check_pack_destinations(template: str, graph: JobGraph) -> None:
+    """A ConfigError naming them when two pretrainings of the plan would be packed to one destination (e.g. the
+    ablation's variants, all of method ``hat``, under a template without ``{tag}``)."""
+    seen: dict[Path, str] = {}
+    for job in graph.jobs.values():
+        if _packable(job):
+            dest = pack_destination(template, job)
+            if dest in seen:
+                raise ConfigError(f"--pack-pretrainings {template!r} packs two pretrainings into {dest}: "
+                                  f"{seen[dest]} and {job.id}; add {{tag}} (their settings) or {{task}} to it, e.g. "
+                                  "'pretrained/{task}/{tag}/seed{seed}'")
+            seen[dest] = job.id
 
 
 def pretraining_packer(template: str, out: Path) -> Callable[[Job], str | None]:
     """The sweep's ``on_done`` for ``--pack-pretrainings``: each finished pretraining trained by the plan (not
-    an import, not a staged one) packed by ``hatrl pack`` into ``template`` formatted with its source task's short
-    name, hatrl method and seed, so that a lost machine costs no finished pretraining once that directory is kept
-    (committed, copied off). A destination that exists is never overwritten: one holding this run's pack is
-    taken as done, anything else is left as it is and said."""
+    an import, not a staged one, not an exported copy) packed by ``hatrl pack`` into ``template`` formatted with
+    its source task's short name, hatrl method, settings tag and seed, so that a lost machine costs no finished
+    pretraining once that directory is kept (committed, copied off). A destination that exists is never
+    overwritten: one holding a pack of this job (its recorded source ends in the job's id: the same job of any
+    results directory, wherever it lies) is taken as done, anything else is left as it is and said."""
     from hatrl.pack import PACKED, pack_run
     from hatrl.runs import results_only
 
     def pack(job: Job) -> str | None:
-        if job.kind != "train" or not job.id.startswith("runs/pretrain/") or "/staged/" in job.id:
+        if not _packable(job):
             return None
-        cfg = job.config or {}
-        dest = Path(template.format(task=short_task(cfg.get("task", "")), method=cfg.get("method", ""),
-                                    seed=job.seed))
-        run = out / job.id
+        dest, run = pack_destination(template, job), out / job.id
         if results_only(run):  # an exported run (no checkpoint): nothing to pack, and already kept where it was
             return None
         if dest.exists():
             try:
-                source = Path(json.loads((dest / PACKED).read_text())["source"])
+                source = str(json.loads((dest / PACKED).read_text())["source"])
             except (OSError, ValueError, KeyError, TypeError):
                 source = None
-            if source is not None and source.resolve() == run.resolve():
+            if source is not None and source.rstrip("/").endswith("/" + job.id):
                 return None  # packed by an earlier sweep
             return f"not packed: {dest} exists and is no pack of {job.id}; left as it is (give another template)"
         try:  # the source as the user would name it (PACKED.json records it): relative where it can be
@@ -337,6 +365,8 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
     out = Path(out).resolve()
     graph, manifests = plan(exps, sc, methods=methods, tasks=tasks)
     check_pretrained_runs(graph, out, sc, added)
+    if pack_pretrainings is not None:
+        check_pack_destinations(pack_pretrainings, graph)
     if only_seeds is not None:
         bad = sorted({s for s in only_seeds if not 0 <= s < sc.seeds})
         if bad or not only_seeds:  # (the CLI refuses an empty list itself)
