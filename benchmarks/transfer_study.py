@@ -85,6 +85,9 @@ class Candidate:
     why: str = ""
     source: str | None = None
     """Whose pretraining the arm transfers from (a key of :data:`SOURCES`; None: the arm's own)."""
+    source_mean_gates: bool = False
+    """Start the fresh gating at the source gating's average blend (``gating_init_weights`` from
+    :func:`source_mean_weights`) instead of every gate at ``gating_init_weight``."""
 
 
 def _c(name: str, arm: str, why: str, **kw: Any) -> Candidate:
@@ -139,6 +142,15 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
     _c("hat-glr2e-4-ent", "hat", "an entropy bonus of 0.01 (exploration)",
        ppo={"group_lr": {"gating": 2e-4}, "ent_coef": 0.01}),
     _c("hat-lr2e-4", "hat", "every group at 10x (the earlier probe's setting)", ppo={"lr": 2e-4}),
+    # The adopted transfer (the critic kept, the gating at 10x) with one more lever each: where the fresh gating
+    # starts (the source gating's average blend; near one-hot gates that vary with (s, g)) and the exploration.
+    _c("hat-glr2e-4-keepcritic-meangates", "hat", "adopted + the fresh gating starts at the source's average blend",
+       ppo={"group_lr": {"gating": 2e-4}}, method_kwargs={"keep_critic": True}, source_mean_gates=True),
+    _c("hat-glr2e-4-keepcritic-gain4", "hat", "adopted + near one-hot fresh gates (output gain 4)",
+       ppo={"group_lr": {"gating": 2e-4}}, method_kwargs={"keep_critic": True},
+       policy_kwargs={"gating_init_gain": 4.0}),
+    _c("hat-glr2e-4-keepcritic-ent", "hat", "adopted + an entropy bonus of 0.01 (exploration)",
+       ppo={"group_lr": {"gating": 2e-4}, "ent_coef": 0.01}, method_kwargs={"keep_critic": True}),
     # Option-Critic (its transfer trains every parameter, as Finetune's) and MLSH (its transfer trains the master
     # alone): each gets the grid the others got over its own learning rate, 3 values.
     _c("option-critic-base", "option-critic", "the standard scale's transfer (every weight at 2e-5)"),
@@ -165,11 +177,29 @@ def _source(c: Candidate, seed: int) -> Path | None:
     return ROOT / sources[(seed - TUNING_SEEDS[0]) % len(sources)]
 
 
+MEAN_GATE_ROWS = 20
+"""The source's last progress rows (updates) whose logged gate weights :func:`source_mean_weights` averages:
+~10k env steps of the finished pretraining's rollouts."""
+
+
+def source_mean_weights(src: Path, rows: int = MEAN_GATE_ROWS) -> list[float]:
+    """The source gating's average weight per primitive (``hat/weight_i``, each the mean gate over one update's
+    rollout, averaged over the last ``rows`` updates of the source's ``progress.csv``)."""
+    with (src / "progress.csv").open() as f:
+        prog = [r for r in csv.DictReader(f) if r.get("hat/weight_0") not in (None, "", "nan")][-rows:]
+    if not prog:
+        raise ValueError(f"{src}/progress.csv logs no gate weights (hat/weight_i): not a composite's pretraining")
+    k = sum(1 for key in prog[0] if key.startswith("hat/weight_") and key[11:].isdigit())
+    return [round(sum(float(r[f"hat/weight_{i}"]) for r in prog) / len(prog), 6) for i in range(k)]
+
+
 def _missing_source(c: Candidate) -> str | None:
     """The first of the candidate's source pretrainings that is not a run directory, or None."""
     if c.arm == "scratch":
         return None
-    return next((src for src in SOURCES[c.source or c.arm] if not (ROOT / src / "config.json").exists()), None)
+    need = ("config.json", "progress.csv") if c.source_mean_gates else ("config.json",)
+    return next((src for src in SOURCES[c.source or c.arm] if not all((ROOT / src / f).exists() for f in need)),
+                None)
 
 
 def train_cmd(c: Candidate, seed: int, steps: int, out: Path) -> list[str]:
@@ -188,8 +218,9 @@ def train_cmd(c: Candidate, seed: int, steps: int, out: Path) -> list[str]:
     src = _source(c, seed)
     if src is None:
         return [*exe, "train", "--method", "gaussian", "--policy-kwargs", json.dumps(SCRATCH_POLICY), *common]
-    if c.policy_kwargs:
-        pk = {**json.loads((src / "config.json").read_text())["config"]["policy_kwargs"], **c.policy_kwargs}
+    extra = {**c.policy_kwargs, **({"gating_init_weights": source_mean_weights(src)} if c.source_mean_gates else {})}
+    if extra:
+        pk = {**json.loads((src / "config.json").read_text())["config"]["policy_kwargs"], **extra}
         common += ["--policy-kwargs", json.dumps(pk)]
     return [*exe, "transfer", "--from", str(src), "--method", c.arm, *common]
 

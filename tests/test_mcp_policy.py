@@ -240,6 +240,25 @@ def test_gates_start_at_gating_init_weight_and_a_reset_restores_it() -> None:
             make(gating_init_weight=bad)
 
 
+def test_gating_init_weights_start_each_gate_at_its_own_weight_and_a_reset_restores_them() -> None:
+    given = (0.05, 0.1, 0.2, 0.4)
+    p = make(gating_init_weights=list(given), gating_normalized=True)  # JSON gives a list
+    assert p.config.gating_init_weights == given
+    obs = batch()
+    w = p.act(obs, {}).extras["weights"]
+    torch.testing.assert_close(w, torch.tensor(given).expand_as(w), atol=0.01, rtol=0)
+    # The normalized composite reads the blend in the given proportions, at the sum k * gating_init_weight.
+    log_w = p.composite_log_weights(torch.log(torch.tensor([given])))
+    torch.testing.assert_close(log_w.exp(), torch.tensor([given]) / sum(given) * (K * 0.5))
+    with torch.no_grad():
+        p.gating["head"].layers[-1].bias.fill_(5.0)
+    p.reset_gating(generator_seed=0)  # a transfer's re-initialization starts it there again
+    torch.testing.assert_close(p.act(obs, {}).extras["weights"], w, atol=0.01, rtol=0)
+    for bad in ([0.5] * (K - 1), [0.5, 0.5, 0.5, 1.0], [0.5, 0.5, 0.5, True], "0.5", 0.5):
+        with pytest.raises(ValueError, match="gating_init_weights"):
+            make(gating_init_weights=bad)
+
+
 def test_gating_init_gain_starts_the_gates_varying_with_the_goal_and_a_reset_keeps_it() -> None:
     obs = batch(n=256)
     moved = {**obs, "goal": obs["goal"].flip(0)}  # the same states, other goals

@@ -65,3 +65,21 @@ def test_a_named_candidate_without_its_pretraining_is_refused_with_the_command_t
     out, err = capsys.readouterr()
     assert "option-critic-base skipped" in err and "mlsh-lr1e-3 skipped" in err
     assert "hat-base seed 100" in out and "option-critic-base seed" not in out
+
+
+def test_a_mean_gates_candidate_starts_the_fresh_gating_at_its_own_sources_average_blend(ts, tmp_path):
+    for seed, src, w in ((100, ts.SOURCES["hat"][0], (0.1, 0.3)), (101, ts.SOURCES["hat"][1], (0.2, 0.4))):
+        _pack(tmp_path, src)
+        rows = ["update,hat/weight_0,hat/weight_1,hat/weight_entropy", "1,0.9,0.9,0.5"]  # older: averaged out
+        rows += [f"{u},{w[0] + d},{w[1] - d},0.5" for u, d in zip(range(2, 2 + ts.MEAN_GATE_ROWS), (0.01, -0.01) * 10,
+                                                                 strict=True)]
+        (tmp_path / src / "progress.csv").write_text("\n".join(rows) + "\n")
+        cmd = ts.train_cmd(ts.CANDIDATES["hat-glr2e-4-keepcritic-meangates"], seed, 1024, tmp_path / "out")
+        pk = json.loads(cmd[cmd.index("--policy-kwargs") + 1])
+        assert pk["hidden"] == [8]  # the source's networks, with the gates' start added
+        assert pk["gating_init_weights"] == pytest.approx(list(w))
+        assert json.loads(cmd[cmd.index("--method-kwargs") + 1]) == {"keep_critic": True}
+    (tmp_path / "flat").mkdir()
+    (tmp_path / "flat" / "progress.csv").write_text("update,episode_return_mean\n1,5\n")
+    with pytest.raises(ValueError, match="no gate weights"):
+        ts.source_mean_weights(tmp_path / "flat")

@@ -137,6 +137,13 @@ class CompositeConfig:
              "composite's precision is ``sum_i w_i / sigma_i^2``, so gates that start below 1 can shrink the "
              "composite's noise by opening, much faster than a log-std parameter moves; gates that start near 1 "
              "leave the noise to the primitives' log-stds")
+    gating_init_weights: tuple[float, ...] | None = doc_field(
+        None, "each gate's initial weight, one per primitive (``None``: every gate at ``gating_init_weight``): "
+              "the head's output bias starts at their logits, at construction and when a transfer re-initializes "
+              "the gating. For a transfer that starts its fresh gating at the source gating's average blend "
+              "(the mean of its logged ``hat/weight_i``) instead of a uniform one, every other weight of the "
+              "gating still fresh. ``gating_init_weight`` keeps its other role, the normalized gates' sum "
+              "``k * gating_init_weight``")
     gating_normalized: bool = doc_field(
         False, "whether the composite reads the gates rescaled to a fixed sum, ``k * gating_init_weight`` "
                "(``True``), instead of as they are (``False``, MCP's rule). Rescaled, the gates set only how the "
@@ -178,6 +185,15 @@ class CompositeConfig:
         if not (isinstance(self.gating_init_weight, int | float) and 0.0 < self.gating_init_weight < 1.0):
             raise ValueError(f"gating_init_weight must lie in (0, 1) (every gate's initial sigmoid output), got "
                              f"{self.gating_init_weight!r}")
+        if self.gating_init_weights is not None:
+            w = self.gating_init_weights
+            if (isinstance(w, str | bytes) or not hasattr(w, "__len__") or len(w) != self.n_primitives
+                    or not all(isinstance(x, int | float) and not isinstance(x, bool) and 0.0 < x < 1.0
+                               for x in w)):
+                raise ValueError(f"gating_init_weights must be a list of {self.n_primitives} weights (one per "
+                                 f"primitive, n_primitives), each in (0, 1), got {w!r}; leave it out (null) to "
+                                 "start every gate at gating_init_weight")
+            object.__setattr__(self, "gating_init_weights", tuple(float(x) for x in w))
         check_activation(self.activation)
         check_activation(self.critic_activation)
         for name in (*PRESET_SIZES, "critic_hidden"):

@@ -132,10 +132,15 @@ class MCPPolicy(Policy):
 
     def _init_gating_bias(self) -> None:
         """The gating head's output bias at ``logit(gating_init_weight)`` (0 for the default 1/2), so that every
-        gate starts at ``gating_init_weight``."""
-        w0 = self.gating_init_weight
+        gate starts at ``gating_init_weight``; with ``gating_init_weights``, gate i at its own."""
+        w0 = self.config.gating_init_weights
         with torch.no_grad():
-            self.gating["head"].layers[-1].bias.fill_(math.log(w0 / (1.0 - w0)))
+            bias = self.gating["head"].layers[-1].bias
+            if w0 is None:
+                bias.fill_(math.log(self.gating_init_weight / (1.0 - self.gating_init_weight)))
+            else:
+                w = torch.tensor(w0, dtype=torch.float64)
+                bias.copy_(torch.log(w / (1.0 - w)).to(bias.dtype))
 
     def _init_log_std_bias(self) -> None:
         with torch.no_grad():
