@@ -56,19 +56,26 @@ def _mlsh_updates() -> tuple[int, int]:
     return int(kw.get("warmup_updates", 20)), int(kw.get("joint_updates", 30))
 
 
-def rows() -> list[str]:
-    """The measured rows: a method, or ``mlsh/<phase>``."""
-    return [m for m in METHODS if m != "mlsh"] + [f"mlsh/{p}" for p in MLSH_PHASES]
+VARIANTS = {"option-critic/term64x64": {"termination_hidden": [64, 64]}}
+"""``--variants``: rows of a method with policy kwargs over the standard preset's (a design not adopted, measured
+for what it would cost): Option-Critic with DeepRL's 64x64 termination networks."""
 
 
-def make_engine(method: str, seed: int):
+def rows(variants: bool = False) -> list[str]:
+    """The measured rows: a method, ``mlsh/<phase>``, or with ``variants`` a :data:`VARIANTS` key."""
+    out = [m for m in METHODS if m != "mlsh"] + [f"mlsh/{p}" for p in MLSH_PHASES]
+    return out + list(VARIANTS) if variants else out
+
+
+def make_engine(method: str, seed: int, policy_kwargs: dict | None = None):
     from hatrl.config import PPOConfig, TrainConfig
     from hatrl.presets import resolve
     from hatrl.train import build
 
     r = resolve(SCALE, TASK, method)
     ppo = PPOConfig(**r["ppo"])
-    cfg = TrainConfig(task=TASK, method=method, env_kwargs=r["env_kwargs"], policy_kwargs=r["policy_kwargs"],
+    cfg = TrainConfig(task=TASK, method=method, env_kwargs=r["env_kwargs"],
+                      policy_kwargs={**r["policy_kwargs"], **(policy_kwargs or {})},
                       method_kwargs=r["method_kwargs"], seed=seed, n_envs=1, total_steps=1000 * ppo.n_steps,
                       ppo=ppo)
     engine, envs = build(cfg, full_info=False)
@@ -90,16 +97,16 @@ def one_update(engine, update_idx: int | None = None) -> tuple[float, float, int
     return t1 - t0, t2 - t1, batch.size
 
 
-def worker(rounds: int, seed: int) -> None:
+def worker(rounds: int, seed: int, variants: bool = False) -> None:
     """This process's checkout: every row's per-round (rollout, update) µs per env step, one JSON line."""
     from hatrl.threads import limit_threads
 
     limit_threads(1)
     warmup, _ = _mlsh_updates()
     engines = {}
-    for row in rows():
+    for row in rows(variants):
         method = row.split("/")[0]
-        engines[row] = make_engine(method, seed)
+        engines[row] = make_engine(method, seed, VARIANTS.get(row))
     # MLSH's phases: one engine each, its update index kept inside the first block's phase (no master reset)
     where = {"mlsh/warmup": lambda i: 1 + i % max(warmup - 1, 1), "mlsh/joint": lambda i: warmup + 1 + i}
     for row, (e, _) in engines.items():  # warm-up update (allocator, first-call paths), not timed
@@ -144,20 +151,25 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--baseline", metavar="REV", help="a git revision to measure side by side (a worktree)")
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--variants", action="store_true",
+                    help=f"also the designs not adopted ({', '.join(VARIANTS)}); not with --baseline")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
-        worker(args.per_worker, args.seed)
+        worker(args.per_worker, args.seed, args.variants)
         return
     if args.rounds < 1 or args.per_worker < 1:
         ap.error("--rounds and --per-worker must be >= 1")
+    if args.variants and args.baseline:
+        ap.error("--variants measures options a baseline's code may not have: run it without --baseline")
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     with checkouts(args.baseline, ap.error) as srcs:
         raw: dict[str, dict[str, list[list[float]]]] = {name: {} for name in srcs}
         for r in range(args.rounds):
             for name in (list(srcs) if r % 2 == 0 else list(srcs)[::-1]):
-                res = run_worker(__file__, srcs[name], ["--per-worker", str(args.per_worker), "--seed", str(args.seed)])
+                res = run_worker(__file__, srcs[name], ["--per-worker", str(args.per_worker), "--seed", str(args.seed),
+                                                        *(["--variants"] if args.variants else [])])
                 for row, vals in res.items():
                     raw[name].setdefault(row, []).extend(vals)
                 print(f"round {r + 1}/{args.rounds} {name} done ({time.perf_counter() - t0:.0f} s)", flush=True)

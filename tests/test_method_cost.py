@@ -49,3 +49,15 @@ def test_one_measured_update_runs_on_the_kernels_and_counts_its_env_steps(mc, me
         assert engine.update_idx == (idx or 0) + 1
     finally:
         envs.close()
+
+
+def test_a_variant_row_builds_its_method_with_its_policy_kwargs_over_the_presets(mc):
+    assert set(mc.rows(variants=True)) - set(mc.rows()) == set(mc.VARIANTS)
+    engine, envs = mc.make_engine("option-critic", seed=0, policy_kwargs=mc.VARIANTS["option-critic/term64x64"])
+    try:
+        pol = engine.policy
+        assert [w.shape[-1] for w in pol.terminations.weights] == [64, 64, 1]
+        assert pol.option_means.weights[0].shape[-1] == 256  # the preset's own sizes for the rest
+        assert engine.kernels is not None and engine.kernels.has_grads
+    finally:
+        envs.close()

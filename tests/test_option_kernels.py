@@ -198,6 +198,31 @@ def test_engine_option_critic_kernels_and_torch_agree() -> None:
             assert x[k] == pytest.approx(y[k], rel=1e-3, abs=1e-6), k
 
 
+def test_smaller_termination_networks_keep_the_kernels_equal_to_the_torch_path() -> None:
+    """``termination_hidden`` (the terminations' own sizes): acting and the loss's gradients as autograd's."""
+    pol = _policy(termination_hidden=(8,))
+    assert [lin.shape[-1] for lin in pol.terminations.weights] == [8, 1]
+    assert pol.option_means.weights[0].shape[-1] == 16
+    kern = kernels_for(pol, "numpy")
+    prev = torch.tensor(STATES["mixed"])
+    obs = _obs(len(prev))
+    torch.manual_seed(9)
+    with torch.no_grad():
+        ref = pol.act(obs, {"option": prev})
+    torch.manual_seed(9)
+    got = kern.act({k: v.numpy() for k, v in obs.items()}, {"option": prev})
+    assert torch.equal(got.extras["option"], ref.extras["option"])
+    torch.testing.assert_close(got.extras["beta_prev"], ref.extras["beta_prev"], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(got.actions, ref.actions, rtol=1e-5, atol=1e-5)
+    obs = _obs(24)
+    actions, ex = _extras(pol, obs, 24)
+    _compare_grads(pol, kern, obs, actions, ALL_GROUPS,
+                   dict(clip_coef=0.2, clip_vloss=False, vf_coef=0.5, ent_coef=0.01, norm_adv=True), extras=ex)
+    for bad in ((), (0,), (8.5,), "64"):
+        with pytest.raises(ValueError, match="termination_hidden"):
+            OptionCriticPolicy(OBS, ACT, hidden=(16, 16), termination_hidden=bad)
+
+
 # ------------------------------------------------------------------ MLSH
 
 

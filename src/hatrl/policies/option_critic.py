@@ -104,12 +104,16 @@ class OptionCriticPolicy(Policy):
         termination_coef: weight of the termination loss (1: DeepRL adds the three losses unweighted).
         clip_coef: PPO clip range of the policy-over-options surrogate (the engine's default 0.2).
         hidden, activation, log_std_init: network sizes, nonlinearity, initial log-std.
+        termination_hidden: the termination networks' sizes (``None``: ``hidden``, every network of one size).
+            DeepRL's are 64x64 as all its networks; a termination outputs one probability, so it needs less than
+            an intra-option policy does, and at the flat policy's 256x256 the k termination networks are ~40% of
+            the parameters every minibatch step updates (``benchmarks/results/method_cost.md``).
     """
 
     def __init__(self, observation_space: gym.Space, action_space: gym.spaces.Box, *, n_options: int = 4,
                  deliberation_cost: float = 0.01, option_entropy: float = 0.01, termination_coef: float = 1.0,
                  clip_coef: float = 0.2, hidden: Sequence[int] = (64, 64), activation: str = "tanh",
-                 log_std_init: float = 0.0) -> None:
+                 log_std_init: float = 0.0, termination_hidden: Sequence[int] | None = None) -> None:
         super().__init__()
         if not isinstance(action_space, gym.spaces.Box):
             raise TypeError(f"OptionCriticPolicy needs a Box action space, got {action_space}")
@@ -133,7 +137,11 @@ class OptionCriticPolicy(Policy):
         hidden = tuple(hidden)
         self.option_means = BatchedMLP(n_options, in_dim, hidden, act_dim, activation, out_gain=0.01)
         self.option_log_std = nn.Parameter(torch.full((n_options, act_dim), self.log_std_init))
-        self.terminations = BatchedMLP(n_options, in_dim, hidden, 1, activation, out_gain=0.01)
+        term_hidden = hidden if termination_hidden is None else tuple(termination_hidden)
+        if not term_hidden or not all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in term_hidden):
+            raise ValueError(f"termination_hidden must be a list of positive layer sizes (or null: hidden's), got "
+                             f"{termination_hidden!r}")
+        self.terminations = BatchedMLP(n_options, in_dim, term_hidden, 1, activation, out_gain=0.01)
         self.policy_over_options = mlp(in_dim, hidden, n_options, activation, out_gain=0.01)
         self.critic = mlp(in_dim, hidden, n_options, activation, out_gain=1.0)
 
