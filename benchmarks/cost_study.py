@@ -173,6 +173,10 @@ _VARIANTS: tuple[tuple[tuple[str, ...], str, str, dict[str, Any]], ...] = (
      {"train": {"n_envs": 8}, "ppo": {"n_steps": 64, "minibatch_size": 128, "n_epochs": 5}, "lr_scale": 4.0}),
     (ALL, "env8-mb128-e5-lr8", "every lever at once, lr x8: the base's lr x gradient steps per update",
      {"train": {"n_envs": 8}, "ppo": {"n_steps": 64, "minibatch_size": 128, "n_epochs": 5}, "lr_scale": 8.0}),
+    (ALL, "env8-mb64-e5-lr2", "8 x 64 steps, minibatch 64, 5 epochs, lr x2: twice the gradient steps of "
+     "minibatch 128 (40 per update against the base's 160) at about the same cost (candidate_cost.md: the rollout "
+     "is most of what is left)",
+     {"train": {"n_envs": 8}, "ppo": {"n_steps": 64, "minibatch_size": 64, "n_epochs": 5}, "lr_scale": 2.0}),
     (ALL, "env16-mb128-e5-lr2", "16 envs x 32 steps, minibatch 128, 5 epochs, lr x2: the flat policy's rollout "
      "is most of its cost, and 8 envs leave it above half (candidate_cost.md)",
      {"train": {"n_envs": 16}, "ppo": {"n_steps": 32, "minibatch_size": 128, "n_epochs": 5}, "lr_scale": 2.0}),
@@ -517,7 +521,7 @@ def candidates_table() -> str:
 
 
 LAUNCH = ("nohup nice -n 19 .venv/bin/python benchmarks/cost_study.py --phase flat --only "
-          "base,env8-mb128-e5-lr2,env8-mb128-e5-lr4,env8-mb128-e5-lr8,e5-lr1.5,env8-mb64 --jobs 1 "
+          "base,env8-mb128-e5-lr2,env8-mb128-e5-lr4,env8-mb128-e5-lr8,env8-mb64-e5-lr2,e5-lr1.5,env8-mb64 --jobs 1 "
           "> runs/cost_study.log 2>&1 &")
 
 
