@@ -456,7 +456,10 @@ def main(argv: list[str] | None = None) -> None:
             for s in seeds:
                 d = run_dir(a.runs, n, s)
                 cmd = " ".join(train_cmd(CANDIDATES[n], s, a.steps, d))
-                print(f"{n} seed {s}: {_updates_done(d)} updates done; {cmd}")
+                kept = _updates_done(KEPT / n / f"seed{s}")
+                done = (f"{_updates_done(d)} updates done" if _updates_done(d) or not kept
+                        else f"kept ({kept} updates; the run directory is gone)")
+                print(f"{n} seed {s}: {done}; {cmd}")
         return
     if not a.summarize_only:
         work = [(CANDIDATES[n], s) for n in names for s in seeds]

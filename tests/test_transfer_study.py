@@ -83,3 +83,15 @@ def test_a_mean_gates_candidate_starts_the_fresh_gating_at_its_own_sources_avera
     (tmp_path / "flat" / "progress.csv").write_text("update,episode_return_mean\n1,5\n")
     with pytest.raises(ValueError, match="no gate weights"):
         ts.source_mean_weights(tmp_path / "flat")
+
+
+def test_the_list_says_a_kept_run_is_done_where_its_run_directory_is_gone(ts, tmp_path, monkeypatch, capsys):
+    for src in ts.SOURCES["finetune"]:
+        _pack(tmp_path, src)
+    monkeypatch.setattr(ts, "KEPT", tmp_path / "kept")
+    (tmp_path / "kept" / "finetune-base" / "seed100").mkdir(parents=True)
+    (tmp_path / "kept" / "finetune-base" / "seed100" / "progress.csv").write_text("update\n1\n2\n")
+    ts.main(["--list", "--candidates", "finetune-base,finetune-lr6e-5", "--runs", str(tmp_path / "runs")])
+    out = capsys.readouterr().out
+    assert "finetune-base seed 100: kept (2 updates; the run directory is gone)" in out
+    assert "finetune-lr6e-5 seed 100: 0 updates done" in out
