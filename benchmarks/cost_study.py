@@ -39,10 +39,12 @@ project keeps (config, evaluations, a thinned progress.csv, the CPU records) is 
 ``benchmarks/results/cost_study/`` as each run finishes.
 
     # the cheapest first (benchmarks/results/candidate_cost.md: env8-mb128-e5-lr2 and env16-mb128-e5-lr2 reach
-    # half of HAT's cost per env step, ~0.52x of the flat policy's), then two partial savers that compose with it;
-    # the base on its three seeds (env16-mb128-e5-lr2 joined the table after this screen started: the next run):
-    nohup nice -n 19 .venv/bin/python benchmarks/cost_study.py --phase flat \
-        --only base,env8-mb128-e5-lr2,e5-lr1.5,env8-mb64 --jobs 1 > runs/cost_study.log 2>&1 &
+    # half of HAT's cost per env step, ~0.52x of the flat policy's), at lr x2, x4, x8 (at x2 the flat policy moved
+    # less per update than the base), 8 envs at minibatch 64 and 5 epochs, then two partial savers that compose
+    # with them; the base on its three seeds:
+    nohup nice -n 19 .venv/bin/python benchmarks/cost_study.py --phase flat --only \
+        base,env8-mb128-e5-lr2,env8-mb128-e5-lr4,env8-mb128-e5-lr8,env8-mb64-e5-lr2,e5-lr1.5,env8-mb64 \
+        --jobs 1 > runs/cost_study.log 2>&1 &
     # the whole table: the same command without --only
     # then the finalists (e.g. mb64-lr1.4, env8-mb64) on 3 seeds, in each phase (the base's runs are shared):
     python benchmarks/cost_study.py --phase flat --only base,mb64-lr1.4,env8-mb64 --seeds 200,201,202 --jobs 2
