@@ -151,6 +151,14 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
        policy_kwargs={"gating_init_gain": 4.0}),
     _c("hat-glr2e-4-keepcritic-ent", "hat", "adopted + an entropy bonus of 0.01 (exploration)",
        ppo={"group_lr": {"gating": 2e-4}, "ent_coef": 0.01}, method_kwargs={"keep_critic": True}),
+    # MCP's adopted transfer (the critic kept) with the same levers: whatever is adopted for HAT's gating is tried
+    # on MCP's, the other arm with a fresh gating.
+    _c("mcp-keepcritic-meangates", "mcp", "adopted + the fresh gating starts at the source's average blend",
+       method_kwargs={"keep_critic": True}, source_mean_gates=True),
+    _c("mcp-keepcritic-gain4", "mcp", "adopted + near one-hot fresh gates (output gain 4)",
+       method_kwargs={"keep_critic": True}, policy_kwargs={"gating_init_gain": 4.0}),
+    _c("mcp-keepcritic-ent", "mcp", "adopted + an entropy bonus of 0.01 (exploration)",
+       ppo={"ent_coef": 0.01}, method_kwargs={"keep_critic": True}),
     # Option-Critic (its transfer trains every parameter, as Finetune's) and MLSH (its transfer trains the master
     # alone): each gets the grid the others got over its own learning rate, 3 values.
     _c("option-critic-base", "option-critic", "the standard scale's transfer (every weight at 2e-5)"),
