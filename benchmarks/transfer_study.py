@@ -146,6 +146,12 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
     # starts (the source gating's average blend; near one-hot gates that vary with (s, g)) and the exploration.
     _c("hat-glr2e-4-keepcritic-meangates", "hat", "adopted + the fresh gating starts at the source's average blend",
        ppo={"group_lr": {"gating": 2e-4}}, method_kwargs={"keep_critic": True}, source_mean_gates=True),
+    # The control of the one above: every gate at the source's mean level (0.08, the mean of both sources' logged
+    # weights), in equal proportions. The mean blend starts the gates low as well, where sigmoid is near exp and
+    # d log w / d logit = 1 - w is ~0.9 instead of 0.5: this tells the blend from the level.
+    _c("hat-glr2e-4-keepcritic-lowgates", "hat", "adopted + every fresh gate at 0.08 (the average blend's level, "
+       "equal proportions)", ppo={"group_lr": {"gating": 2e-4}}, method_kwargs={"keep_critic": True},
+       policy_kwargs={"gating_init_weights": [0.08] * 8}),
     _c("hat-glr2e-4-keepcritic-gain4", "hat", "adopted + near one-hot fresh gates (output gain 4)",
        ppo={"group_lr": {"gating": 2e-4}}, method_kwargs={"keep_critic": True},
        policy_kwargs={"gating_init_gain": 4.0}),
