@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import csv
+import re
+import shutil
+
 import pytest
 import torch
 
@@ -126,7 +130,8 @@ def test_transfer_errors(hat_source, tmp_path, capsys):
     assert code == 0, err
     code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
                     "--method-kwargs", '{"alpha": 0.1}', "--out", tmp_path / "c", *common)
-    assert code == 2 and "accepts ['keep_critic', 'keep_gating', 'keep_goal_norm', 'period', 'period_unit']" in err, err
+    accepted = "['gating_start', 'keep_critic', 'keep_gating', 'keep_goal_norm', 'period', 'period_unit']"
+    assert code == 2 and f"accepts {accepted}" in err, err
     code, err = run("transfer", "--from", hat_source, "--task", "hatrl_test/DictCounter-v0", "--method", "hat",
                     "--policy-kwargs", '{"n_primitives": 3}', "--out", tmp_path / "d", *common)
     assert code == 2 and "primitives" in err, err
@@ -159,6 +164,51 @@ def test_keep_gating_loads_the_gating_and_the_default_reinitializes_it(hat_sourc
     assert all(torch.equal(kept[k], src[k]) for k in gating)
     assert not all(torch.equal(fresh[k], src[k]) for k in gating)
     assert read_config(tmp_path / "f").method_kwargs["keep_gating"] is False  # recorded, as every kwarg
+
+
+@pytest.mark.parametrize("method", ["hat", "mcp"])
+def test_gating_start_source_blend_starts_the_fresh_gates_at_the_sources_logged_average(
+        hat_source, tmp_path, monkeypatch, method):
+    from hatrl.methods.hat import source_gate_blend
+
+    blend = source_gate_blend(hat_source)
+    rows = [r for r in csv.DictReader((hat_source / "progress.csv").open())][-20:]
+    assert blend == pytest.approx([sum(float(r[f"hat/weight_{i}"]) for r in rows) / len(rows) for i in range(4)])
+    snaps = _watch(monkeypatch)
+    train(_transfer(hat_source, tmp_path / "b", method=method, updates=1, gating_start="source-blend"),
+          tmp_path / "b", progress=False)
+    train(_transfer(hat_source, tmp_path / "u", method=method, updates=1), tmp_path / "u", progress=False)
+    key = max((k for k in snaps[0][1] if re.fullmatch(r"gating\.head\.layers\.\d+\.bias", k)),
+              key=lambda k: int(k.split(".")[3]))
+    w = torch.tensor(blend, dtype=torch.float64)
+    torch.testing.assert_close(snaps[0][1][key], torch.log(w / (1 - w)).float())  # before the first update
+    assert torch.count_nonzero(snaps[1][1][key]) == 0  # uniform: every gate at sigmoid(0) = 1/2
+    others = [k for k in snaps[0][1] if k.startswith("gating.") and k != key]
+    assert all(torch.equal(snaps[0][1][k], snaps[1][1][k]) for k in others)  # the same fresh phi otherwise
+    assert read_config(tmp_path / "b").method_kwargs["gating_start"] == "source-blend"
+
+
+def test_gating_start_errors(hat_source, tmp_path, capsys):
+    def run(*args):
+        code = main([str(a) for a in args])
+        return code, capsys.readouterr().err
+
+    common = ["--task", "hatrl_test/DictCounter-v0", "--method", "hat", "--steps", 64, "--n-steps", 64,
+              "--minibatch-size", 32, "--n-epochs", 1, "--quiet"]
+    code, err = run("transfer", "--from", hat_source, "--method-kwargs", '{"gating_start": "mean"}',
+                    "--out", tmp_path / "a", *common)
+    assert code == 2 and "gating_start must be one of 'uniform', 'source-blend', got 'mean'" in err, err
+    code, err = run("transfer", "--from", hat_source, "--method-kwargs",
+                    '{"gating_start": "source-blend", "keep_gating": true, "keep_goal_norm": true}',
+                    "--out", tmp_path / "b", *common)
+    assert code == 2 and "keep_gating keeps the source's: give one of them" in err, err
+    bare = tmp_path / "bare"  # a source run whose progress.csv logs no gate weights
+    shutil.copytree(hat_source, bare)
+    (bare / "progress.csv").write_text("update,env_steps\n1,64\n")
+    code, err = run("transfer", "--from", bare, "--method-kwargs", '{"gating_start": "source-blend"}',
+                    "--out", tmp_path / "c", *common)
+    assert code == 2 and "logs none (hat/weight_i)" in err and "gating_start='uniform'" in err, err
+    assert not any((tmp_path / d).exists() for d in ("a", "b", "c"))
 
 
 def test_the_api_and_the_cli_set_up_a_transfer_alike(hat_source, tmp_path, capsys):

@@ -142,6 +142,8 @@ def init_transfer(cfg: TrainConfig, engine: PPO) -> None:
     kwargs = method.resolve_kwargs(cfg.method_kwargs, transfer=True)
     try:
         method.transfer_init(engine.policy, ckpt["engine"]["policy"], kwargs)
+        if method.transfer_start is not None:
+            method.transfer_start(engine.policy, src, kwargs)
     except ValueError as e:
         raise ConfigError(f"cannot transfer from {src}: {e}") from e
     norm = ckpt["engine"]["obs_norm"]

@@ -45,6 +45,10 @@ Defaults (the paper's supplementary, which would hold its values, is not public;
 * the gating is re-initialized on transfer (``keep_gating=False``: the paper's re-initialized phi;
   ``keep_gating=True`` with ``keep_goal_norm=True`` is our ``hat-keep`` variant), and so is the critic by default
   (``keep_critic=False``; the ``standard`` preset keeps it); the critic trains in both phases;
+* the fresh gating starts with every gate at ``gating_init_weight`` (``gating_start="uniform"``); with
+  ``gating_start="source-blend"`` its output bias starts it at the source gating's average blend instead (the
+  mean of the source run's logged ``hat/weight_i`` over its last :data:`SOURCE_BLEND_UPDATES` updates), every
+  other gating weight as fresh: still a re-initialized phi, started where the source's gates were on average;
 * the goal statistics of the observation normalizer restart (``keep_goal_norm=False``), the state statistics are
   kept (:func:`~hatrl.methods.registry.keep_state_stats`): the primitives were trained on states normalized by
   them.
@@ -52,6 +56,8 @@ Defaults (the paper's supplementary, which would hold its values, is not public;
 
 from __future__ import annotations
 
+import csv
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -74,7 +80,14 @@ DEFAULT_PERIOD = 5
 HAT_PRETRAIN_KWARGS = {"alpha": DEFAULT_ALPHA, "beta": DEFAULT_BETA, "kl_max": DEFAULT_KL_MAX,
                        "ur_mode": DEFAULT_UR_MODE}
 """``hatrl train --method hat --method-kwargs`` and their defaults."""
-MCP_TRANSFER_KWARGS = {"keep_critic": False, "keep_goal_norm": False, "keep_gating": False}
+GATING_STARTS = ("uniform", "source-blend")
+"""Where a transfer's fresh gating starts (``gating_start``): every gate at ``gating_init_weight``, or at the
+source gating's average blend (:func:`source_gate_blend`)."""
+SOURCE_BLEND_UPDATES = 20
+"""The source run's last updates whose logged gate weights :func:`source_gate_blend` averages (~10k env steps of
+the finished pretraining's rollouts at 512 steps per update)."""
+MCP_TRANSFER_KWARGS = {"keep_critic": False, "keep_goal_norm": False, "keep_gating": False,
+                       "gating_start": "uniform"}
 """``hatrl transfer --method mcp --method-kwargs`` and their defaults (see the module docstring)."""
 HAT_TRANSFER_KWARGS = {"period": DEFAULT_PERIOD, "period_unit": "update", **MCP_TRANSFER_KWARGS}
 """``hatrl transfer --method hat --method-kwargs``: MCP's, and the alternation ``period`` in ``period_unit``s
@@ -128,12 +141,54 @@ def _init_from_primitives(policy: Policy, source: dict[str, Any], kwargs: dict[s
         module.load_state_dict(theirs)
 
 
+def source_gate_blend(src: Path, updates: int = SOURCE_BLEND_UPDATES) -> list[float]:
+    """The source gating's average weight per primitive: its logged ``hat/weight_i`` (each the mean gate over one
+    update's rollout), averaged over the last ``updates`` rows of ``src/progress.csv`` that log them."""
+    path = Path(src) / "progress.csv"
+    rows: list[dict[str, str]] = []
+    if path.exists():
+        with path.open(newline="") as f:
+            rows = [r for r in csv.DictReader(f) if r.get("hat/weight_0") not in (None, "", "nan")][-updates:]
+    if not rows:
+        raise ValueError(f"gating_start='source-blend' starts the gates at the source gating's logged average "
+                         f"weights, and {path} logs none (hat/weight_i): transfer from a HAT or MCP pretraining's "
+                         "run directory, or give gating_start='uniform'")
+    k = sum(1 for key in rows[0] if key.startswith("hat/weight_") and key[len("hat/weight_"):].isdigit())
+    return [sum(float(r[f"hat/weight_{i}"]) for r in rows) / len(rows) for i in range(k)]
+
+
+def _start_gates(policy: Policy, src: Path, kwargs: dict[str, Any]) -> None:
+    """``gating_start``: the fresh gating's output bias at the source's average blend (see the module docstring)."""
+    assert isinstance(policy, MCPPolicy)
+    _check_gating_start(kwargs)
+    if kwargs["gating_start"] == "source-blend":
+        blend = source_gate_blend(src)
+        if len(blend) != policy.n_primitives:
+            raise ValueError(f"the source run logs {len(blend)} gate weights, this policy has {policy.n_primitives} "
+                             "primitives")
+        policy.start_gates_at([min(max(w, 1e-4), 1.0 - 1e-4) for w in blend])
+
+
+def _check_gating_start(kw: dict[str, Any]) -> None:
+    start = kw.get("gating_start", "uniform")
+    if start not in GATING_STARTS:
+        raise ValueError(f"gating_start must be one of {', '.join(map(repr, GATING_STARTS))}, got {start!r}")
+    if start != "uniform" and kw.get("keep_gating"):
+        raise ValueError("gating_start starts a fresh gating; keep_gating keeps the source's: give one of them")
+
+
+def _mcp_transfer_schedule(kw: dict[str, Any]) -> Schedule:
+    _check_gating_start(kw)
+    return Fixed(("gating", "critic"))
+
+
 def _obs_stats(kwargs: dict[str, Any], keys: frozenset[str]) -> set[str]:
     """The state statistics, and with ``keep_goal_norm`` the goal's too (see the module docstring)."""
     return set(keys) if kwargs["keep_goal_norm"] else keep_state_stats(kwargs, keys)
 
 
 def _hat_transfer_schedule(kw: dict[str, Any]) -> Schedule:
+    _check_gating_start(kw)
     period, unit = kw["period"], kw.get("period_unit", "update")
     if unit not in ("update", "step"):
         raise ValueError(f"period_unit must be 'update' (PPO updates) or 'step' (minibatch gradient steps), got "
@@ -155,6 +210,7 @@ register_method(Method(
     transfer_kwargs=HAT_TRANSFER_KWARGS,
     transfer_schedule=_hat_transfer_schedule,
     transfer_init=_init_from_primitives,
+    transfer_start=_start_gates,
     transfer_obs_stats=_obs_stats,
     transfer_from=("hat", "mcp"),
     check_removed=_check_removed_kwargs,
@@ -168,8 +224,9 @@ register_method(Method(
     make_schedule=lambda kw: Schedule(),
     method_kwargs={},
     transfer_kwargs=MCP_TRANSFER_KWARGS,
-    transfer_schedule=lambda kw: Fixed(("gating", "critic")),
+    transfer_schedule=_mcp_transfer_schedule,
     transfer_init=_init_from_primitives,
+    transfer_start=_start_gates,
     transfer_obs_stats=_obs_stats,
     transfer_from=("mcp", "hat"),
 ))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -18,6 +19,9 @@ ScheduleFactory = Callable[[dict[str, Any]], Schedule]
 # (target policy, source policy state_dict, method kwargs) -> None; loads what the method keeps, re-initializes
 # the rest, and raises ValueError (with the reason) when the source cannot initialize the target.
 TransferInit = Callable[[Policy, dict[str, Any], dict[str, Any]], None]
+# (target policy, the source run's directory, method kwargs) -> None; after TransferInit: what a transfer takes from
+# the source run beyond its parameters (its logs), raising ValueError (with the reason) when it cannot.
+TransferStart = Callable[[Policy, Path, dict[str, Any]], None]
 # (method kwargs, the target's observation-normalizer keys) -> the keys whose statistics come from the source run.
 TransferObsStats = Callable[[dict[str, Any], frozenset[str]], set[str]]
 
@@ -42,6 +46,9 @@ class Method:
         transfer_kwargs: the keys ``--method-kwargs`` accepts for ``hatrl transfer``, with their defaults.
         transfer_schedule: ``method_kwargs -> Schedule`` for ``hatrl transfer``; None: no transfer variant.
         transfer_init: how a transfer initializes the policy from the source run's parameters.
+        transfer_start: after ``transfer_init``, what a transfer takes from the source run's directory beyond its
+            parameters (HAT's and MCP's fresh gates started at the source gating's logged average blend); None:
+            nothing.
         transfer_obs_stats: which observation-normalizer keys of a Dict observation a transfer takes from the
             source run (:func:`keep_state_stats` unless the method says otherwise); a Box observation keeps its
             statistics.
@@ -63,6 +70,7 @@ class Method:
     transfer_kwargs: dict[str, Any] = field(default_factory=dict)
     transfer_schedule: ScheduleFactory | None = None
     transfer_init: TransferInit | None = None
+    transfer_start: TransferStart | None = None
     transfer_obs_stats: TransferObsStats = keep_state_stats
     transfer_from: tuple[str, ...] = ()
     from_scratch: bool = True

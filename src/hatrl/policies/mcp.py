@@ -134,13 +134,18 @@ class MCPPolicy(Policy):
         """The gating head's output bias at ``logit(gating_init_weight)`` (0 for the default 1/2), so that every
         gate starts at ``gating_init_weight``; with ``gating_init_weights``, gate i at its own."""
         w0 = self.config.gating_init_weights
+        self.start_gates_at([self.gating_init_weight] * self.n_primitives if w0 is None else w0)
+
+    def start_gates_at(self, weights: list[float] | tuple[float, ...]) -> None:
+        """Set the gating head's output bias at ``logit(weights)``: gate i starts near ``weights[i]`` (exactly, at
+        the default small ``gating_init_gain``), every other gating parameter as it is. A transfer's fresh gating
+        started at the source gating's average blend (HAT's and MCP's ``gating_start="source-blend"``)."""
+        if len(weights) != self.n_primitives or not all(0.0 < float(x) < 1.0 for x in weights):
+            raise ValueError(f"the gates' start needs {self.n_primitives} weights in (0, 1), got {list(weights)}")
         with torch.no_grad():
             bias = self.gating["head"].layers[-1].bias
-            if w0 is None:
-                bias.fill_(math.log(self.gating_init_weight / (1.0 - self.gating_init_weight)))
-            else:
-                w = torch.tensor(w0, dtype=torch.float64)
-                bias.copy_(torch.log(w / (1.0 - w)).to(bias.dtype))
+            w = torch.tensor([float(x) for x in weights], dtype=torch.float64)
+            bias.copy_(torch.log(w / (1.0 - w)).to(bias.dtype))
 
     def _init_log_std_bias(self) -> None:
         with torch.no_grad():
