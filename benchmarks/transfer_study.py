@@ -157,6 +157,9 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
        policy_kwargs={"gating_init_gain": 4.0}),
     _c("hat-glr2e-4-keepcritic-ent", "hat", "adopted + an entropy bonus of 0.01 (exploration)",
        ppo={"group_lr": {"gating": 2e-4}, "ent_coef": 0.01}, method_kwargs={"keep_critic": True}),
+    _c("hat-glr2e-4-keepcritic-meangates-ent", "hat", "adopted + the source's average blend + an entropy bonus of "
+       "0.01", ppo={"group_lr": {"gating": 2e-4}, "ent_coef": 0.01}, method_kwargs={"keep_critic": True},
+       source_mean_gates=True),
     # MCP's adopted transfer (the critic kept) with the same levers: whatever is adopted for HAT's gating is tried
     # on MCP's, the other arm with a fresh gating.
     _c("mcp-keepcritic-meangates", "mcp", "adopted + the fresh gating starts at the source's average blend",
@@ -221,7 +224,8 @@ def train_cmd(c: Candidate, seed: int, steps: int, out: Path) -> list[str]:
     # adopts the study's choice, src/hatrl/presets.toml): a base candidate stays the pretraining's PPO and the
     # methods' defaults, whatever the presets say today (the values equal what its runs recorded).
     ppo = {**STANDARD_PPO, "group_lr": {}, **c.ppo} if c.arm in ("hat", "mcp") else {**STANDARD_PPO, **c.ppo}
-    method_kwargs = {"keep_critic": False, **c.method_kwargs} if c.arm in ("hat", "mcp") else c.method_kwargs
+    method_kwargs = ({"keep_critic": False, "gating_start": "uniform", **c.method_kwargs} if c.arm in ("hat", "mcp")
+                     else c.method_kwargs)
     exe = [sys.executable, "-m", "hatrl.cli"]
     common = ["--task", TARGET, "--steps", str(steps), "--seed", str(seed), "--out", str(out), "--quiet",
               "--eval-every", str(EVAL_EVERY), "--eval-episodes", str(EVAL_EPISODES), "--tensorboard", "false"]

@@ -78,7 +78,7 @@ def test_a_mean_gates_candidate_starts_the_fresh_gating_at_its_own_sources_avera
         pk = json.loads(cmd[cmd.index("--policy-kwargs") + 1])
         assert pk["hidden"] == [8]  # the source's networks, with the gates' start added
         assert pk["gating_init_weights"] == pytest.approx(list(w))
-        assert json.loads(cmd[cmd.index("--method-kwargs") + 1]) == {"keep_critic": True}
+        assert json.loads(cmd[cmd.index("--method-kwargs") + 1]) == {"keep_critic": True, "gating_start": "uniform"}
     (tmp_path / "flat").mkdir()
     (tmp_path / "flat" / "progress.csv").write_text("update,episode_return_mean\n1,5\n")
     with pytest.raises(ValueError, match="no gate weights"):
