@@ -120,7 +120,8 @@ PHASES: dict[str, Phase] = {p.name: p for p in (
     Phase("hat-pretrain", "hatrl/AntContinuousGoal-v0", "hat", 2_000_000, "pretrained/ant/hat", (*_MARKS, 2_000_000)),
     Phase("hat-transfer", ts.TARGET, "hat", 1_000_000, "pretrained/ant/hat", _MARKS, sources=ts.SOURCES["hat"]),
 )}
-HAT_TRANSFER = {"ppo": {"group_lr": {"gating": 2e-4}}, "method_kwargs": {"keep_critic": True}}
+HAT_TRANSFER = {"ppo": {"group_lr": {"gating": 2e-4}},
+                "method_kwargs": {"keep_critic": True, "gating_start": "source-blend"}}
 """HAT's adopted transfer settings over its pretraining's PPO (the standard preset's ``transfer.hat``), kept here as
 data so that the study's base stays what it was if the preset changes."""
 

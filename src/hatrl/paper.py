@@ -80,7 +80,8 @@ The key ``finetune`` is the paper's Finetune baseline, the hatrl method ``finetu
 
 VARIANT_METHODS: dict[str, MethodSpec] = {m.key: m for m in (
     MethodSpec("hat-keep", "HAT, source gating", "hat", "hat",
-               transfer_kwargs={"keep_gating": True, "keep_goal_norm": True}),
+               transfer_kwargs={"keep_gating": True, "keep_goal_norm": True, "gating_start": "uniform"}),
+    MethodSpec("hat-uniform", "HAT, uniform fresh gates", "hat", "hat", transfer_kwargs={"gating_start": "uniform"}),
     MethodSpec("finetune-base", "Finetune, the pretraining's PPO", "gaussian", "finetune", policy_kwargs=_FLAT,
                transfer_ppo={}),
 )}
@@ -91,7 +92,10 @@ the paper re-initializes the gating (``src/hatrl/methods/hat.py``): at small bud
 what the composite's transfer pays for (``benchmarks/results/transfer_preview.md``). ``finetune-base``: Finetune
 with the pretraining's PPO (lr 2e-5) where the scale gives Finetune its tuned transfer rate; the tuning chose the
 rate by the skill at 250k steps, and this arm shows what the other rate reaches at the whole budget (its runs are
-the ones Finetune made before the transfer settings existed)."""
+the ones Finetune made before the transfer settings existed). ``hat-uniform``: HAT's transfer with its fresh gates
+started uniform (every gate at ``gating_init_weight``) where the scale starts them at the source gating's average
+blend (``gating_start``, ``docs/decisions/transfer-settings.md``): its runs are the HAT runs made before that
+setting. ``hat-keep`` states ``gating_start="uniform"``: it keeps the source's gating, which no start applies to."""
 
 
 def method_spec(key: str) -> MethodSpec:

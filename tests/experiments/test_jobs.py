@@ -536,10 +536,11 @@ def test_only_seeds_out_of_range_or_not_numbers_is_one_clear_error(tmp_path, cap
 
 # The arms of every committed manifest that plan today with the fingerprint they recorded. The others changed
 # settings since (the tuned transfer settings: HAT, MCP, Finetune and hat-keep of the demo and of the 4-seed
-# comparison at the pretraining's PPO), and must not match.
+# comparison at the pretraining's PPO; HAT's fresh gates started at the source's average blend: results/standard's
+# HAT, whose runs are the hat-uniform arm's), and must not match.
 COMMITTED_FINGERPRINTS = {
     "results/demo/experiments/demo.json": {"Scratch"},
-    "results/standard/experiments/comparison.json": {"HAT", "MCP", "Finetune", "Scratch", "Option-Critic", "MLSH",
+    "results/standard/experiments/comparison.json": {"MCP", "Finetune", "Scratch", "Option-Critic", "MLSH",
                                                      "HAT, source gating", "Finetune, the pretraining's PPO"},
     "results/standard-pretraining-ppo/experiments/comparison.json": {"Scratch", "Option-Critic", "MLSH"},
 }
@@ -572,6 +573,29 @@ def test_every_committed_manifest_plans_today_with_the_fingerprints_its_unchange
             if (s["panel"], s["label"], s["x"]) in now and fingerprint_of(now[s["panel"], s["label"], s["x"]],
                                                                           list(s["seeds"])) == s["fingerprint"]}
     assert found == COMMITTED_FINGERPRINTS
+
+
+def test_hat_uniform_runs_hats_transfer_with_uniform_fresh_gates_as_the_hat_runs_made_before_the_blend_start():
+    """The standard scale starts HAT's fresh gates at the source's average blend; the variant plans them uniform,
+    under the job ids and configs of the HAT runs results/standard holds from before; hat-keep (a kept gating) and
+    MCP (whose fresh gating did not gain from the blend) keep theirs."""
+    from pathlib import Path
+
+    from hatrl.experiments.work import _same_config
+
+    results = Path(__file__).resolve().parents[2] / "results/standard"
+    graph, manifests = plan([EXPERIMENTS["comparison"]], get_scale("standard"),
+                            methods=("hat", "hat-uniform", "hat-keep", "mcp"), tasks=("TransAntContinuousGoal",))
+    arms = {s["method"]: s for s in manifests[0]["series"]}
+    job = {k: graph.jobs[arms[k]["seeds"]["0"]["run"]] for k in arms}
+    assert job["hat"].config["method_kwargs"]["gating_start"] == "source-blend"
+    assert "gating_startsource-blend" in job["hat"].id and job["hat"].id != job["hat-uniform"].id
+    for k in ("hat-uniform", "hat-keep", "mcp"):
+        assert job[k].config["method_kwargs"].get("gating_start", "uniform") == "uniform", k
+        assert "gating_start" not in job[k].id, k
+    for seed in ("0", "1", "2", "3"):
+        for k in ("hat-uniform", "hat-keep", "mcp"):
+            assert _same_config(graph.jobs[arms[k]["seeds"][seed]["run"]], results), (k, seed)
 
 
 def test_finetune_base_runs_finetune_with_the_pretrainings_ppo_as_the_runs_made_before_the_transfer_settings():

@@ -108,7 +108,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--retries", type=int, default=1, help="extra attempts of a failing job (default: 1)")
     e.add_argument("--methods", type=_csv, default=None, help="only these methods, comma-separated "
                    "(hat, mcp, finetune, scratch, option-critic, mlsh; in the comparison also our variant "
-                   "hat-keep: HAT keeping the source's gating; finetune-base: Finetune at the pretraining's PPO)")
+                   "hat-keep: HAT keeping the source's gating; hat-uniform: HAT's fresh gates started uniform; "
+                   "finetune-base: Finetune at the pretraining's PPO)")
     e.add_argument("--tasks", type=_csv, default=None, help="only arms on these tasks, comma-separated")
     e.add_argument("--dry-run", action="store_true",
                    help="print the jobs, their env steps and CPU-hours, and which of them --out already holds "

@@ -48,7 +48,8 @@ Defaults (the paper's supplementary, which would hold its values, is not public;
 * the fresh gating starts with every gate at ``gating_init_weight`` (``gating_start="uniform"``); with
   ``gating_start="source-blend"`` its output bias starts it at the source gating's average blend instead (the
   mean of the source run's logged ``hat/weight_i`` over its last :data:`SOURCE_BLEND_UPDATES` updates), every
-  other gating weight as fresh: still a re-initialized phi, started where the source's gates were on average;
+  other gating weight as fresh: still a re-initialized phi, started where the source's gates were on average
+  (the ``standard`` preset's for HAT since it measured faster transfers: ``docs/decisions/transfer-settings.md``);
 * the goal statistics of the observation normalizer restart (``keep_goal_norm=False``), the state statistics are
   kept (:func:`~hatrl.methods.registry.keep_state_stats`): the primitives were trained on states normalized by
   them.
