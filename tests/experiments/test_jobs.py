@@ -537,12 +537,12 @@ def test_only_seeds_out_of_range_or_not_numbers_is_one_clear_error(tmp_path, cap
 # The arms of every committed manifest that plan today with the fingerprint they recorded. The others changed
 # settings since (the tuned transfer settings: HAT, MCP, Finetune and hat-keep of the demo and of the 4-seed
 # comparison at the pretraining's PPO; HAT's fresh gates started at the source's average blend: results/standard's
-# HAT, whose runs are the hat-uniform arm's), and must not match.
+# HAT, whose runs are the hat-uniform arm's; Option-Critic's tuned transfer rate), and must not match.
 COMMITTED_FINGERPRINTS = {
     "results/demo/experiments/demo.json": {"Scratch"},
-    "results/standard/experiments/comparison.json": {"MCP", "Finetune", "Scratch", "Option-Critic", "MLSH",
+    "results/standard/experiments/comparison.json": {"MCP", "Finetune", "Scratch", "MLSH",
                                                      "HAT, source gating", "Finetune, the pretraining's PPO"},
-    "results/standard-pretraining-ppo/experiments/comparison.json": {"Scratch", "Option-Critic", "MLSH"},
+    "results/standard-pretraining-ppo/experiments/comparison.json": {"Scratch", "MLSH"},
 }
 
 
