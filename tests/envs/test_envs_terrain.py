@@ -135,6 +135,27 @@ def test_walls_are_spaced_and_sized_as_configured() -> None:
     assert np.all(u.terrain.height_at(starts + 1.0) == 0.0), "ground between walls"
 
 
+def test_wall_ramp_grows_the_same_walls_from_bumps_to_the_full_range() -> None:
+    """A ramp scales each wall's drawn height by its near face's distance over the ramp: the same wall positions
+    and, beyond the ramp, the same heights (the draws do not change); lower ones within it, in proportion."""
+    ramp = 20.0
+    plain = gym.make("hatrl/HalfCheetahWall-v0").unwrapped
+    ramped = gym.make("hatrl/HalfCheetahWall-v0", wall_ramp=ramp).unwrapped
+    plain.reset(seed=4)
+    ramped.reset(seed=4)
+    starts = plain.wall_starts
+    np.testing.assert_array_equal(starts, ramped.wall_starts)
+    h_plain, h_ramped = plain.terrain.height_at(starts + 0.15), ramped.terrain.height_at(starts + 0.15)
+    within = starts < ramp
+    assert within.sum() >= 3 and (~within).sum() > 40
+    np.testing.assert_allclose(h_ramped[within], h_plain[within] * starts[within] / ramp, rtol=1e-12)
+    np.testing.assert_array_equal(h_ramped[~within], h_plain[~within])
+    assert h_ramped[0] <= 0.35 * 5.0 / ramp  # the first wall a bump (its face within 5 m: at most 9 cm)
+    for bad in (-1.0, float("nan"), float("inf"), "20", True):
+        with pytest.raises(ValueError, match="wall_ramp must be a finite length"):
+            gym.make("hatrl/HalfCheetahWall-v0", wall_ramp=bad)
+
+
 def test_terraces_are_flat_platforms_with_steps_in_range() -> None:
     u = gym.make("hatrl/HalfCheetahTerrace-v0").unwrapped
     u.reset(seed=0)

@@ -116,6 +116,12 @@ class HalfCheetahWallEnv(_CheetahTerrainEnv, utils.EzPickle):
       over by a high gait, the high end needs a jump.
     - `wall_thickness=0.3`: wall thickness (m); must exceed the lookahead spacing so no wall hides between
       two samples.
+    - `wall_ramp=0`: a terrain curriculum within each episode (m; 0: none). With `wall_ramp` > 0 each wall's
+      drawn height is scaled by min(1, x / `wall_ramp`), x its near face: bumps at first, growing to the full
+      `wall_height_range` over the first `wall_ramp` metres, as the walker's `slope_ramp` does for its slopes.
+      The same draws either way (the spacing and every wall beyond the ramp are those drawn), and the low walls
+      count in `obstacles_passed` as any wall: judge a policy trained with a ramp on the task without it
+      (`hatrl evaluate --env-kwargs`).
     - `forward_reward_weight=1`, `healthy_reward=0.5`, `ctrl_cost_weight=0.1`: see Rewards.
     - `terminate_when_unhealthy=True`, `healthy_pitch_range=(-1.2, 1.2)`: see Episode End. ±69°: a gallop's or
       a jump's pitch stays well inside, a random policy's flip (|pitch| ~3) does not.
@@ -148,13 +154,18 @@ class HalfCheetahWallEnv(_CheetahTerrainEnv, utils.EzPickle):
         reset_noise_scale: float = 0.1,
         frame_skip: int = 5,
         default_camera_config: dict = DEFAULT_CAMERA_CONFIG,
+        wall_ramp: float = 0.0,
         **kwargs,
     ) -> None:
         utils.EzPickle.__init__(
             self, wall_spacing_range, wall_height_range, wall_thickness, forward_reward_weight, healthy_reward,
             ctrl_cost_weight, terminate_when_unhealthy, healthy_pitch_range, lookahead, terrain_length,
-            height_limit, reset_noise_scale, frame_skip, default_camera_config, **kwargs,
+            height_limit, reset_noise_scale, frame_skip, default_camera_config, wall_ramp, **kwargs,
         )
+        if isinstance(wall_ramp, bool) or not isinstance(wall_ramp, (int, float)) \
+                or not (math.isfinite(wall_ramp) and wall_ramp >= 0):
+            raise ValueError(f"wall_ramp must be a finite length >= 0 m (0: no ramp), got {wall_ramp!r}")
+        self._wall_ramp = float(wall_ramp)
         check_range("wall_spacing_range", wall_spacing_range, low=wall_thickness + 0.5)
         check_range("wall_height_range", wall_height_range, low=0.0)
         if wall_height_range[1] >= height_limit:
@@ -186,7 +197,7 @@ class HalfCheetahWallEnv(_CheetahTerrainEnv, utils.EzPickle):
     def _generate_terrain(self) -> Terrain:
         return walls(self.np_random, x_start=self._x_range[0], x_end=self._x_range[1],
                      spacing_range=self._wall_spacing_range, height_range=self._wall_height_range,
-                     thickness=self._wall_thickness)
+                     thickness=self._wall_thickness, height_ramp=self._wall_ramp)
 
     def _reward_terms(self, x_velocity: float, action: NDArray[np.float32], healthy: bool) -> dict[str, float]:
         return {"reward_forward": self._forward_reward_weight * x_velocity, **self._common_terms(action, healthy)}

@@ -176,14 +176,19 @@ def walls(
     spacing_range: tuple[float, float],
     height_range: tuple[float, float],
     thickness: float,
+    height_ramp: float = 0.0,
 ) -> Terrain:
     """Flat ground at z=0 (a plane in the model, no boxes) with a wall every ~U(spacing_range) m, the first
     ~U(spacing_range) from x=0, each ``thickness`` thick and ~U(height_range) high (a box from 0.1 m below the
-    ground up)."""
+    ground up). With ``height_ramp`` > 0 a wall's drawn height is scaled by min(1, x / height_ramp), x its near
+    face, so the walls grow from bumps to the full range over the first ``height_ramp`` metres (the same random
+    draws either way: the spacing and the walls beyond the ramp are those drawn)."""
     px, pz, boxes, passed = [x_start], [0.0], [], []
     pos = rng.uniform(*spacing_range)
     while pos < x_end:
         h = rng.uniform(*height_range)
+        if height_ramp > 0:
+            h *= min(1.0, pos / height_ramp)
         px += [pos, pos, pos + thickness, pos + thickness]
         pz += [0.0, h, h, 0.0]
         passed.append(pos + thickness)  # the wall's far face
