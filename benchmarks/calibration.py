@@ -270,7 +270,7 @@ CANDIDATES: dict[str, dict] = {
     "cheetah-zoo": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
     # the walls grown from bumps over the first 20 m (wall_ramp, the walker's slope_ramp for the cheetah): a seed
     # that stands at the first full wall (items 14-17) meets bumps it can run over first; its evaluations count the
-    # low walls too, so its final policy is judged on the task without the ramp (hatrl evaluate --env-kwargs)
+    # low walls too, so its final policy is judged on the task without the ramp (hatrl evaluate RUN --task ...)
     "cheetah-zoo-ramp20": {**_ZOO, "task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {"wall_ramp": 20.0}},
     # the ant's PPO on the cheetah learns on seed 0 (10.8 walls at 1M) and stands on seeds 1 and 2 (findings item
     # 15); rl-baselines3-zoo's own HalfCheetah PPO (minibatch 64, 20 epochs, lambda 0.92, ...; the same policy):

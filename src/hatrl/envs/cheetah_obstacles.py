@@ -121,7 +121,7 @@ class HalfCheetahWallEnv(_CheetahTerrainEnv, utils.EzPickle):
       `wall_height_range` over the first `wall_ramp` metres, as the walker's `slope_ramp` does for its slopes.
       The same draws either way (the spacing and every wall beyond the ramp are those drawn), and the low walls
       count in `obstacles_passed` as any wall: judge a policy trained with a ramp on the task without it
-      (`hatrl evaluate --env-kwargs`).
+      (`hatrl evaluate RUN --task hatrl/HalfCheetahWall-v0`).
     - `forward_reward_weight=1`, `healthy_reward=0.5`, `ctrl_cost_weight=0.1`: see Rewards.
     - `terminate_when_unhealthy=True`, `healthy_pitch_range=(-1.2, 1.2)`: see Episode End. ±69°: a gallop's or
       a jump's pitch stays well inside, a random policy's flip (|pitch| ~3) does not.
