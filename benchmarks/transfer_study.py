@@ -194,20 +194,18 @@ def _source(c: Candidate, seed: int) -> Path | None:
     return ROOT / sources[(seed - TUNING_SEEDS[0]) % len(sources)]
 
 
-MEAN_GATE_ROWS = 20
-"""The source's last progress rows (updates) whose logged gate weights :func:`source_mean_weights` averages:
-~10k env steps of the finished pretraining's rollouts."""
+def source_mean_weights(src: Path) -> list[float]:
+    """The source gating's average weight per primitive, as ``gating_start="source-blend"`` starts a transfer's
+    fresh gates (:func:`hatrl.methods.hat.source_gate_blend`: its logged ``hat/weight_i``, the last updates'
+    mean), rounded for the command line."""
+    from hatrl.methods.hat import source_gate_blend
 
-
-def source_mean_weights(src: Path, rows: int = MEAN_GATE_ROWS) -> list[float]:
-    """The source gating's average weight per primitive (``hat/weight_i``, each the mean gate over one update's
-    rollout, averaged over the last ``rows`` updates of the source's ``progress.csv``)."""
-    with (src / "progress.csv").open() as f:
-        prog = [r for r in csv.DictReader(f) if r.get("hat/weight_0") not in (None, "", "nan")][-rows:]
-    if not prog:
-        raise ValueError(f"{src}/progress.csv logs no gate weights (hat/weight_i): not a composite's pretraining")
-    k = sum(1 for key in prog[0] if key.startswith("hat/weight_") and key[11:].isdigit())
-    return [round(sum(float(r[f"hat/weight_{i}"]) for r in prog) / len(prog), 6) for i in range(k)]
+    try:
+        blend = source_gate_blend(src)
+    except ValueError:
+        raise ValueError(f"{src}/progress.csv logs no gate weights (hat/weight_i): not a composite's "
+                         "pretraining") from None
+    return [round(w, 6) for w in blend]
 
 
 def _missing_source(c: Candidate) -> str | None:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from hatrl.methods.hat import SOURCE_BLEND_UPDATES
 from tests.conftest import script_module
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,7 +72,8 @@ def test_a_mean_gates_candidate_starts_the_fresh_gating_at_its_own_sources_avera
     for seed, src, w in ((100, ts.SOURCES["hat"][0], (0.1, 0.3)), (101, ts.SOURCES["hat"][1], (0.2, 0.4))):
         _pack(tmp_path, src)
         rows = ["update,hat/weight_0,hat/weight_1,hat/weight_entropy", "1,0.9,0.9,0.5"]  # older: averaged out
-        rows += [f"{u},{w[0] + d},{w[1] - d},0.5" for u, d in zip(range(2, 2 + ts.MEAN_GATE_ROWS), (0.01, -0.01) * 10,
+        n = SOURCE_BLEND_UPDATES
+        rows += [f"{u},{w[0] + d},{w[1] - d},0.5" for u, d in zip(range(2, 2 + n), (0.01, -0.01) * (n // 2),
                                                                  strict=True)]
         (tmp_path / src / "progress.csv").write_text("\n".join(rows) + "\n")
         cmd = ts.train_cmd(ts.CANDIDATES["hat-glr2e-4-keepcritic-meangates"], seed, 1024, tmp_path / "out")

@@ -59,7 +59,14 @@ from hatrl.algos.option_losses import (
 )
 from hatrl.policies.base import Obs, Policy, PolicyEval, PolicyStep
 from hatrl.policies.gaussian import obs_dim_and_keys
-from hatrl.policies.networks import BatchedMLP, diag_gaussian_entropy, diag_gaussian_log_prob, flat_obs, mlp
+from hatrl.policies.networks import (
+    BatchedMLP,
+    check_hidden,
+    diag_gaussian_entropy,
+    diag_gaussian_log_prob,
+    flat_obs,
+    mlp,
+)
 
 
 def sample_categorical(log_probs: Tensor) -> Tensor:
@@ -137,10 +144,11 @@ class OptionCriticPolicy(Policy):
         hidden = tuple(hidden)
         self.option_means = BatchedMLP(n_options, in_dim, hidden, act_dim, activation, out_gain=0.01)
         self.option_log_std = nn.Parameter(torch.full((n_options, act_dim), self.log_std_init))
+        if termination_hidden is not None:
+            check_hidden(termination_hidden, "termination_hidden")
+            if not termination_hidden:
+                raise ValueError("termination_hidden must name at least one layer (or be null: hidden's sizes)")
         term_hidden = hidden if termination_hidden is None else tuple(termination_hidden)
-        if not term_hidden or not all(isinstance(n, int) and not isinstance(n, bool) and n > 0 for n in term_hidden):
-            raise ValueError(f"termination_hidden must be a list of positive layer sizes (or null: hidden's), got "
-                             f"{termination_hidden!r}")
         self.terminations = BatchedMLP(n_options, in_dim, term_hidden, 1, activation, out_gain=0.01)
         self.policy_over_options = mlp(in_dim, hidden, n_options, activation, out_gain=0.01)
         self.critic = mlp(in_dim, hidden, n_options, activation, out_gain=1.0)
