@@ -22,7 +22,8 @@ directories (checkpoints) are git-ignored under ``runs/transfer_study``; what th
     python benchmarks/transfer_study.py --summarize-only       # re-read the kept results, train nothing
 
 Writes ``benchmarks/results/transfer_study.md`` (table: goals at fixed steps, the first evaluation with a goal per
-episode, the training return), ``transfer_study.csv`` (every evaluation of every run) and ``transfer_study.png``.
+episode, the training return; then the comparison's own seeds before and after the study, read from
+``--comparison``, default ``results/standard``), ``transfer_study.csv`` (every evaluation of every run) and ``transfer_study.png``.
 Everything from the results file's "## Findings" heading on is kept when it is rewritten.
 """
 
@@ -328,12 +329,24 @@ def _row_summary(r: dict[str, Any]) -> dict[str, Any]:
             "kl100k": sum(kl) / len(kl) if kl else float("nan"), "steps": ret[-1][0] if ret else 0}
 
 
-STANDARD_RUNS = ROOT / "results" / "standard" / "runs"
+STANDARD_DIR = ROOT / "results" / "standard"
 _T = "transfer/TransAntContinuousGoal"
-STANDARD_ARMS = {"HAT": f"{_T}/hat/1M/*", "MCP": f"{_T}/mcp/1M/*", "Finetune": f"{_T}/finetune/1M/*",
-                 "Scratch": "scratch/TransAntContinuousGoal/*/1M",
-                 "hat-keep": f"{_T}/hat-keep_gatingtrue-keep_goal_normtrue/1M/*"}
-"""Each arm's runs in the committed standard comparison, as globs of the directory above ``seed<N>``."""
+_HAT_SRC = ("from-AntContinuousGoal.hat-critic_activationrelu-critic_hidden256x256-gating_init_gain1-gating_normalizedtrue"
+            "-log_std_init-1.307-state_dependent_stdfalse.2M")
+BEFORE_ARMS = {"HAT": f"{_T}/hat/1M/*", "MCP": f"{_T}/mcp/1M/*", "Finetune": f"{_T}/finetune/1M/*",
+               "Scratch": "scratch/TransAntContinuousGoal/*/1M",
+               "hat-keep": f"{_T}/hat-keep_gatingtrue-keep_goal_normtrue/1M/*"}
+"""Each arm's runs in the standard comparison before this study (every transfer at its pretraining's PPO), as
+globs of the directory above ``seed<N>`` under a results directory's ``runs/``."""
+AFTER_ARMS = {"HAT": f"{_T}/hat-gating_startsource-blend-keep_critictrue-group_lr.gating0.0002/1M/*",
+              "HAT, uniform fresh gates": f"{_T}/hat-keep_critictrue-group_lr.gating0.0002/1M/*",
+              "MCP": f"{_T}/mcp-keep_critictrue/1M/*", "Finetune": f"{_T}/finetune-lr6e-05/1M/*",
+              "Scratch": "scratch/TransAntContinuousGoal/*/1M",
+              "hat-keep": f"{_T}/hat-keep_critictrue-keep_gatingtrue-keep_goal_normtrue-group_lr.gating0.0002/1M/*"}
+"""The same arms at the settings this study adopted (``presets.toml``'s ``[standard.transfer.*]``; Scratch has no
+transfer setting: its runs are the same). "HAT, uniform fresh gates" is the variant ``hat-uniform``: HAT's adopted
+settings before the source-blend start."""
+AT_250K = 250_880  # the update (490 of 512 env steps) nearest 250k
 
 
 def _left_standing(prog: list[dict[str, str]]) -> int | None:
@@ -342,22 +355,58 @@ def _left_standing(prog: list[dict[str, str]]) -> int | None:
     return next((ret[i][0] for i in range(len(ret) - 9) if all(v > STANDING for _, v in ret[i:i + 10])), None)
 
 
-def standard_table() -> str:
-    """Before the study: when each arm of the committed standard comparison (the comparison's seeds, the
-    pretraining's PPO for every transfer) left the standing level, and its training return at 250k and 1M."""
-    lines = ["| arm | seed | return > 1100 from | training return @250k | @1M |", "|---|---|---|---:|---:|"]
-    for arm, pattern in STANDARD_ARMS.items():
-        for f in sorted(STANDARD_RUNS.glob(f"{pattern}/seed*/progress.csv")):
-            with f.open() as fh:
-                prog = list(csv.DictReader(fh))
-            at = {int(float(p["env_steps"])): p["episode_return_mean"] for p in prog}
-            left = _left_standing(prog)
-            lines.append(f"| {arm} | {f.parent.name[4:]} | {f'{left // 1000}k' if left else 'never'} | "
-                         f"{float(at.get(250_880, 'nan')):.0f} | {float(at.get(998_400, 'nan')):.0f} |")
+def _arm_seeds(root: Path, pattern: str) -> list[dict[str, Any]]:
+    """Per finished seed of one arm under ``root`` (a results directory): when its training return left the
+    standing level, its training return and training episodes' goals at 250k, its deterministic goals at 1M."""
+    out = []
+    for f in sorted((root / "runs").glob(f"{pattern}/seed*/progress.csv")):
+        run = f.parent.relative_to(root)
+        ev = root / "rollouts" / "evaluate" / "episodes10" / run.relative_to("runs") / "rollout.json"
+        if not ev.exists():  # not finished (the evaluation follows the run)
+            continue
+        with f.open() as fh:
+            prog = list(csv.DictReader(fh))
+        at = next((p for p in prog if int(float(p["env_steps"])) == AT_250K), {})
+        skill = at.get("episode_skill_mean", "")
+        out.append({"seed": int(f.parent.name[4:]), "left": _left_standing(prog),
+                    "ret250": float(at.get("episode_return_mean") or "nan"),
+                    "goals250": float(skill) if skill not in ("", None) else float("nan"),
+                    "goals1m": _goals(json.loads(ev.read_text()))})
+    return out
+
+
+def _mean_ci(xs: list[float], digits: int = 1) -> str:
+    from hatrl.analysis.stats import bootstrap_ci
+
+    xs = [x for x in xs if x == x]
+    if not xs:
+        return "–"
+    lo, hi = bootstrap_ci(xs)
+    return f"{sum(xs) / len(xs):.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def comparison_table(root: Path = STANDARD_DIR) -> str:
+    """The comparison's seeds before and after the study, per arm: deterministic goals at 1M (mean [95% bootstrap
+    CI] across seeds), the training return at 250k, the training episodes' goals at 250k (logged by runs made
+    since ``episode_skill_mean`` was added; the comparison's transfers evaluate the deterministic policy at 1M
+    only), and per seed the step the training return left the standing level."""
+    lines = ["| settings | arm | seeds | goals @1M (deterministic) | training return @250k | "
+             "training episodes' goals @250k | return > 1100 from, per seed |", "|---|---|---:|---|---|---|---|"]
+    for label, arms in (("before (the pretraining's PPO)", BEFORE_ARMS), ("after (adopted)", AFTER_ARMS)):
+        for arm, pattern in arms.items():
+            rows = _arm_seeds(root, pattern)
+            if not rows:
+                lines.append(f"| {label} | {arm} | 0 | – | – | – | – |")
+                continue
+            left = ", ".join(f"s{r['seed']} {r['left'] // 1000}k" if r["left"] else f"s{r['seed']} never"
+                             for r in rows)
+            lines.append(f"| {label} | {arm} | {len(rows)} | {_mean_ci([r['goals1m'] for r in rows])} | "
+                         f"{_mean_ci([r['ret250'] for r in rows], 0)} | "
+                         f"{_mean_ci([r['goals250'] for r in rows])} | {left} |")
     return "\n".join(lines)
 
 
-def summarize() -> str:
+def summarize(comparison: Path = STANDARD_DIR) -> str:
     rows = read_kept()
     with (RESULTS / f"{NAME}.csv").open("w", newline="") as f:
         w = csv.writer(f)
@@ -392,9 +441,12 @@ def summarize() -> str:
             f"Base PPO: the standard scale's (`{json.dumps(STANDARD_PPO)}`). \"return > 1100 from\": the first env "
             f"step from which 10 consecutive training-return rows exceed {STANDING:.0f} (standing earns ~950).\n\n"
             + "\n".join(lines) + "\n\n![skill curves](transfer_study.png)\n\n"
-            "## Before: the committed standard comparison\n\nThe comparison's seeds (0-3), every transfer at its "
-            "pretraining's PPO (`results/standard`; no skill curve was recorded there, so the training return):\n\n"
-            + standard_table() + "\n\n" + findings)
+            "## The comparison before and after: its seeds, at 1M and 250k\n\n"
+            f"The comparison's seeds (0-4) in `{comparison.relative_to(ROOT) if comparison.is_relative_to(ROOT) else comparison}`, "
+            "before the study (every transfer at its pretraining's PPO) and at the settings it adopted; mean [95% "
+            "bootstrap CI] across the finished seeds. The comparison's transfers evaluate their deterministic policy "
+            "at 1M only, so 250k is read from training: the return, and the training episodes' goals where the run "
+            "logged them:\n\n" + comparison_table(comparison) + "\n\n" + findings)
     md.write_text(text)
     return text
 
@@ -451,6 +503,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--runs", type=Path, default=ROOT / "runs" / NAME)
     ap.add_argument("--summarize-only", action="store_true")
     ap.add_argument("--list", action="store_true", help="the candidates, their commands and what is done")
+    ap.add_argument("--comparison", type=Path, default=STANDARD_DIR,
+                    help="the results directory whose comparison the page shows before and after (default: "
+                         "results/standard; runs/standard for a sweep still running)")
     a = ap.parse_args(argv)
     names = [n.strip() for n in a.candidates.split(",") if n.strip()]
     bad = [n for n in names if n not in CANDIDATES]
@@ -482,8 +537,8 @@ def main(argv: list[str] | None = None) -> None:
         with ThreadPoolExecutor(a.jobs) as pool:
             for fut in as_completed([pool.submit(run_one, c, s, a.steps, a.runs) for c, s in work]):
                 print(fut.result(), flush=True)
-                summarize()
-    print(summarize())
+                summarize(a.comparison)
+    print(summarize(a.comparison))
 
 
 if __name__ == "__main__":

@@ -97,3 +97,32 @@ def test_the_list_says_a_kept_run_is_done_where_its_run_directory_is_gone(ts, tm
     out = capsys.readouterr().out
     assert "finetune-base seed 100: kept (2 updates; the run directory is gone)" in out
     assert "finetune-lr6e-5 seed 100: 0 updates done" in out
+
+
+def _comparison_run(root: Path, rel: str, returns: list[float], goals: float | None, skill: bool = False) -> None:
+    """A comparison run under ``root`` (a results directory): progress rows every 512 env steps with the given
+    training returns, and its 1M evaluation with ``goals`` (None: not evaluated yet, so not finished)."""
+    d = root / "runs" / rel
+    d.mkdir(parents=True)
+    head = "update,env_steps,episode_return_mean" + (",episode_skill_mean" if skill else "")
+    rows = [f"{i + 1},{(i + 1) * 512},{r}" + (f",{r / 1000}" if skill else "") for i, r in enumerate(returns)]
+    (d / "progress.csv").write_text("\n".join([head, *rows]) + "\n")
+    if goals is not None:
+        ev = root / "rollouts" / "evaluate" / "episodes10" / rel
+        ev.mkdir(parents=True)
+        (ev / "rollout.json").write_text(json.dumps({"info_at_end_mean": {"goals_reached": goals}}))
+
+
+def test_the_comparison_table_gives_each_arms_finished_seeds_before_and_after(ts, tmp_path):
+    t = "transfer/TransAntContinuousGoal"
+    stand, walk = [950.0] * 600, [950.0] * 100 + [1200.0] * 500  # walks from update 101: 51,712 env steps
+    _comparison_run(tmp_path, f"{t}/finetune/1M/from-x/seed0", stand, 4.0)
+    _comparison_run(tmp_path, f"{t}/finetune/1M/from-x/seed1", walk, 8.0)
+    _comparison_run(tmp_path, f"{t}/finetune/1M/from-x/seed2", walk, None)  # still running: left out
+    _comparison_run(tmp_path, f"{t}/finetune-lr6e-05/1M/from-x/seed0", walk, 10.0, skill=True)
+    table = ts.comparison_table(tmp_path).splitlines()
+    before = next(r for r in table if r.startswith("| before") and "| Finetune |" in r)
+    after = next(r for r in table if r.startswith("| after") and "| Finetune |" in r)
+    assert "| 2 | 6.0 [4.0, 8.0] |" in before and "s0 never, s1 51k" in before
+    assert "| 1 | 10.0 [10.0, 10.0] | 1200 [1200, 1200] | 1.2 [1.2, 1.2] | s0 51k |" in after
+    assert "| after (adopted) | HAT | 0 | – |" in "\n".join(table)  # no run of an arm: said, not dropped
