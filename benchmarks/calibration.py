@@ -80,6 +80,16 @@ def _norm_g1(task: str = ANT, hat_method: dict | None = None, ppo: dict | None =
     return c
 
 
+_MLSH_PPO = {**_ZOO["ppo"], "kernels": "numpy"}
+"""The standard scale's PPO of the MLSH pretraining (rl-zoo's Ant settings on the numpy kernels)."""
+
+_MLSH_POLICY = {"activation": "relu", "hidden": [256, 256], "log_std_init": -2.0}
+"""The standard scale's MLSH sub-policies (the flat policy's network and initial std)."""
+
+_MLSH_METHOD = {"warmup_updates": 80, "joint_updates": 120, "master_entropy": 0.01}
+"""The standard scale's MLSH schedule (``presets.toml``: ``[standard.method] mlsh``); a candidate's
+``mlsh_method`` goes over it."""
+
 CANDIDATE_KL_MAX = 2.0
 """DR's bound of every HAT candidate that does not name its own: the library default when they were defined (it is
 10 since findings item 11), so that each candidate means what its runs were made with."""
@@ -298,6 +308,22 @@ CANDIDATES: dict[str, dict] = {
     "ant-zoo-hat-norm-g1-kl10-a001": _norm_g1(ANT, {"kl_max": 10.0, "alpha": 0.001}),
     "walker-default": {"task": "hatrl/WalkerTerrain-v0", "env_kwargs": {}},
     "cheetah-default": {"task": "hatrl/HalfCheetahWall-v0", "env_kwargs": {}},
+    # MLSH's standard pretraining stands on the ant (pretrained/ant/seed1/mlsh: 0.0 goals at 2M, its master near
+    # uniform: entropy 1.34 -> 1.06 of ln 4 in each 200-update life, approx-KL ~1e-3 per update; the diagnosis:
+    # benchmarks/results/mlsh_diagnosis.md). openai/mlsh steps its master with Adam at 0.01 against 3e-5 for the
+    # sub-policies; ours gave the master the sub-policies' 2e-5. The base is the standard scale's MLSH run exactly.
+    "ant-mlsh": {"task": ANT, "env_kwargs": {}, "ppo": _MLSH_PPO, "mlsh": _MLSH_POLICY},
+    "ant-mlsh-master3e-4": {"task": ANT, "env_kwargs": {}, "ppo": {**_MLSH_PPO, "group_lr": {"master": 3e-4}},
+                            "mlsh": _MLSH_POLICY},
+    "ant-mlsh-master1e-3": {"task": ANT, "env_kwargs": {}, "ppo": {**_MLSH_PPO, "group_lr": {"master": 1e-3}},
+                            "mlsh": _MLSH_POLICY},
+    # and the master never reset (one 4000-update life: a deviation from MLSH, whose reset marks a new task
+    # drawn; here every episode draws from the same distribution), the sub-policies trained in every update
+    "ant-mlsh-master1e-3-noreset": {"task": ANT, "env_kwargs": {}, "ppo": {**_MLSH_PPO, "group_lr": {"master": 1e-3}},
+                                    "mlsh": _MLSH_POLICY, "mlsh_method": {"warmup_updates": 0, "joint_updates": 4000}},
+    # MLSH's own shape of a life at the fast master: a short warmup (20 of 200 updates), the sub-policies trained in 90%
+    "ant-mlsh-master1e-3-w20": {"task": ANT, "env_kwargs": {}, "ppo": {**_MLSH_PPO, "group_lr": {"master": 1e-3}},
+                                "mlsh": _MLSH_POLICY, "mlsh_method": {"warmup_updates": 20, "joint_updates": 180}},
 }
 """The calibrations tried, by name: the task and its constructor keywords (the rest are the class defaults).
 ``ant-v5costs``: today's ant (Gymnasium Ant-v5's costs). ``ant-pybullet``: the control cost and the healthy
@@ -317,8 +343,10 @@ A candidate may also set ``ppo`` (PPO flags, every method), ``train`` (other ``h
 ``--method-kwargs``: alpha, beta, kl_max, ...) and ``hat_ppo`` (PPO flags of HAT's runs only, e.g. the composite's
 ``kernels``, so that adding HAT to a candidate leaves its flat runs' configs as they were)."""
 
-METHODS = {"flat": ("gaussian", "flat"), "hat": ("hat", None)}
-"""Method key -> (``--method``, policy-kwargs preset): ``flat`` starts at the composite's initial std 0.5."""
+METHODS = {"flat": ("gaussian", "flat"), "hat": ("hat", None), "mlsh": ("mlsh", "mlsh")}
+"""Method key -> (``--method``, policy-kwargs preset): ``flat`` starts at the composite's initial std 0.5; ``mlsh``
+takes the candidate's ``mlsh`` policy kwargs and ``mlsh_method`` over :data:`_MLSH_METHOD` (an MLSH candidate
+names them; the others have no MLSH run)."""
 
 
 def skill_keys(task: str) -> tuple[str, str | None]:
@@ -335,14 +363,17 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
 
     c = CANDIDATES[cand]
     m, preset = METHODS[method]
-    policy = {"log_std_init": FLAT_LOG_STD_INIT, **c.get("flat", {})} if preset == "flat" else c.get("hat", {})
-    hat_ppo = c.get("hat_ppo", {}) if preset != "flat" else {}
+    policy = ({"log_std_init": FLAT_LOG_STD_INIT, **c.get("flat", {})} if preset == "flat"
+              else c["mlsh"] if preset == "mlsh" else c.get("hat", {}))
+    hat_ppo = c.get("hat_ppo", {}) if preset is None else {}
     ppo = [a for k, v in {**c.get("ppo", {}), **hat_ppo, **c.get("train", {})}.items()
-           for a in (f"--{k.replace('_', '-')}", str(v))]
+           for a in (f"--{k.replace('_', '-')}", json.dumps(v) if isinstance(v, dict) else str(v))]
     # evaluations every eval_every updates of the default 2048 steps, whatever the candidate's rollout length
     rollout = int(c.get("ppo", {}).get("n_steps", 2048)) * int(c.get("train", {}).get("n_envs", 1))
     every = max(1, eval_every * 2048 // rollout)
-    if preset != "flat":
+    if preset == "mlsh":
+        ppo += ["--method-kwargs", json.dumps({**_MLSH_METHOD, **c.get("mlsh_method", {})})]
+    elif preset != "flat":
         # the candidates were defined when DR's default bound was 2 nats: they keep it unless they name theirs
         kwargs = {"kl_max": CANDIDATE_KL_MAX, **c.get("hat_method", {})}
         ppo += ["--method-kwargs", json.dumps(kwargs)]
@@ -891,7 +922,8 @@ def _end(ev: dict, key: str) -> float:
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--candidates", default="", help=f"comma-separated, of: {', '.join(CANDIDATES)}")
-    ap.add_argument("--methods", default="flat,hat", help="comma-separated, of: flat, hat")
+    ap.add_argument("--methods", default="flat,hat", help="comma-separated, of: flat, hat, mlsh (the ant-mlsh* "
+                    "candidates)")
     ap.add_argument("--seeds", default="0", help="comma-separated seeds")
     ap.add_argument("--steps", type=int, default=2_000_000)
     ap.add_argument("--eval-every", type=int, default=25, help="evaluations every this many x 2048 env steps")
@@ -933,6 +965,11 @@ def main(argv: list[str] | None = None) -> None:
         bad = [c for c in cands if c not in CANDIDATES] + [m for m in a.methods.split(",") if m not in METHODS]
         if bad or not cands:
             ap.error(f"unknown or missing --candidates/--methods {bad}: candidates are {', '.join(CANDIDATES)}")
+        methods = a.methods.split(",")
+        mismatch = [c for c in cands if ("mlsh" in methods) != ("mlsh" in CANDIDATES[c])]
+        if mismatch:
+            ap.error(f"--methods mlsh goes with the MLSH candidates ({', '.join(c for c in CANDIDATES if 'mlsh' in CANDIDATES[c])}) "
+                     f"and they with it alone: {', '.join(mismatch)} do not fit --methods {a.methods}")
         jobs = [(c, m, int(s)) for c in cands for m in a.methods.split(",") for s in a.seeds.split(",")]
         with ThreadPoolExecutor(a.jobs) as pool:
             for msg in pool.map(lambda j: run_one(*j, a.steps, a.eval_every, a.runs), jobs):

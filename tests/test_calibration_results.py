@@ -139,3 +139,41 @@ def test_the_log_std_gradient_paths_measure_the_path_through_the_mean(calibratio
     state_std = MCPPolicy(obs_space, act_space,
                           CompositeConfig(n_primitives=2, **{**small, "state_dependent_std": True}))
     assert np.isnan(calibration._log_std_paths(state_std, obs))  # no log-std parameter to measure
+
+
+def test_the_mlsh_base_candidate_is_the_standard_scales_mlsh_pretraining_and_its_variants_change_one_thing(
+        calibration, tmp_path):
+    """`ant-mlsh` must train what the standard sweep's MLSH pretraining trains (the run it diagnoses), and each
+    screen candidate only its named change: the master's own rate (valid JSON for --group-lr) and its schedule."""
+    from hatrl.experiments.jobs import plan
+    from hatrl.experiments.scales import get_scale
+    from hatrl.experiments.specs import get_experiments
+
+    graph, _ = plan(get_experiments("comparison"), get_scale("standard", 1), methods=("mlsh",),
+                    tasks=("TransAntContinuousGoal",))
+    cfg = next(j.config for j in graph.jobs.values() if j.id.startswith("runs/pretrain/AntContinuousGoal/mlsh"))
+
+    def flags(cand):
+        cmd = calibration.train_cmd(cand, "mlsh", 300, 2048, 1, tmp_path / cand)
+        return {cmd[i][2:]: cmd[i + 1] for i in range(len(cmd) - 1) if cmd[i].startswith("--") and
+                not cmd[i + 1].startswith("--")}
+
+    base = flags("ant-mlsh")
+    assert base["method"] == "mlsh" and base["task"] == cfg["task"]
+    assert json.loads(base["policy-kwargs"]) == cfg["policy_kwargs"]
+    assert {k: v for k, v in json.loads(base["method-kwargs"]).items()} == \
+        {k: v for k, v in cfg["method_kwargs"].items() if v is not None}
+    for k, v in calibration.CANDIDATES["ant-mlsh"]["ppo"].items():
+        assert cfg["ppo"][k] == v, k
+    fast = flags("ant-mlsh-master1e-3-w20")
+    assert json.loads(fast["group-lr"]) == {"master": 1e-3}
+    assert json.loads(fast["method-kwargs"]) == {**json.loads(base["method-kwargs"]), "warmup_updates": 20,
+                                                 "joint_updates": 180}
+    assert {k: v for k, v in fast.items() if k not in ("group-lr", "method-kwargs", "out")} == \
+        {k: v for k, v in base.items() if k not in ("method-kwargs", "out")}
+
+
+def test_mlsh_runs_take_the_mlsh_candidates_alone(calibration, capsys):
+    with pytest.raises(SystemExit):
+        calibration.main(["--candidates", "ant-zoo-hat-norm-g1", "--methods", "mlsh"])
+    assert "--methods mlsh goes with the MLSH candidates" in capsys.readouterr().err
