@@ -741,3 +741,43 @@ def test_the_sweep_imports_what_its_jobs_run_before_forking_them():
             "print(all(m in sys.modules for m in ('hatrl.experiments.rollouts', 'hatrl.train', 'hatrl.methods')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "True"
+
+
+def test_a_run_another_sweep_finishes_lets_this_sweep_run_its_evaluation(tmp_path, monkeypatch):
+    """Two sweeps into one directory: the other one holds a run, then finishes it, while this sweep has nothing
+    else to do but that run's evaluation, which stands before the run in its order (a seed's rollouts go first).
+    The sweep must start the evaluation, not stop with "sweep stalled" (as it did at the end of the
+    standard comparison)."""
+    import threading
+
+    from hatrl.experiments import runner, work
+    from hatrl.experiments.specs import Experiment, transfer_arm
+    from hatrl.paper import PAPER_METHODS
+
+    monkeypatch.setattr(runner, "BUSY_RETRY_S", 0.2)
+    counter = "hatrl_test/Counter-v0"
+    scale = dataclasses.replace(TOY_SCALE, seeds=1)
+    exp = Experiment("comparison", "Fig. T", "toy", "toy comparison", lambda s, _m: [
+        transfer_arm(PAPER_METHODS["scratch"], None, counter, s, panel="A")], ("scratch",))
+    graph, _ = plan([exp], scale)
+    run = next(j for j in graph.jobs.values() if j.kind == "train")
+    evaluation = next(j for j in graph.jobs.values() if j.kind == "rollout")
+    assert evaluation.deps == (run.id,)
+    held = threading.Event()
+
+    def other_sweep() -> None:  # what execute() does for the other sweep: the run trained under its lock
+        with work.job_lock(tmp_path, run):
+            held.set()
+            time.sleep(0.5)
+            work._train(run, tmp_path)
+            work.mark_done(tmp_path, run)
+
+    t = threading.Thread(target=other_sweep)
+    t.start()
+    held.wait(5)
+    buf = io.StringIO()
+    res = Sweep(graph, tmp_path, LocalBackend(tmp_path, 1), view=LiveView(stream=buf)).run()
+    t.join()
+    assert res.ok, buf.getvalue()
+    assert res.skipped == [run.id] and res.done == list(graph.jobs)
+    assert [(e["job"], e["event"]) for e in events(tmp_path)] == [(evaluation.id, "running"), (evaluation.id, "done")]

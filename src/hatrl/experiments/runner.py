@@ -308,32 +308,36 @@ class Sweep:
         another sweep holds waits, one it finished meanwhile is skipped."""
         now = time.time()
         free = self.backend.slots - len(st.running)
-        for jid in list(st.pending):
-            if free <= 0:
-                break
-            job = self.graph.jobs[jid]
-            if st.not_before.get(jid, 0) > now or not all(d in st.done for d in job.deps):
-                continue
-            if is_locked(self.out, job):  # another sweep into this directory is running it
-                if jid not in st.waiting:
-                    st.waiting.add(jid)
-                    self.view.event(f"waiting {jid}: another sweep is running it")
-                st.not_before[jid] = now + BUSY_RETRY_S
-                continue
-            if is_finished(job, self.out):  # another sweep into this directory finished it meanwhile
+        again = True
+        while again and free > 0:  # a job another sweep finished makes its dependents ready: pass again, since
+            again = False  # they may stand before it in the order (a seed's rollouts go before its training jobs)
+            for jid in list(st.pending):
+                if free <= 0:
+                    break
+                job = self.graph.jobs[jid]
+                if st.not_before.get(jid, 0) > now or not all(d in st.done for d in job.deps):
+                    continue
+                if is_locked(self.out, job):  # another sweep into this directory is running it
+                    if jid not in st.waiting:
+                        st.waiting.add(jid)
+                        self.view.event(f"waiting {jid}: another sweep is running it")
+                    st.not_before[jid] = now + BUSY_RETRY_S
+                    continue
+                if is_finished(job, self.out):  # another sweep into this directory finished it meanwhile
+                    st.pending.remove(jid)
+                    st.done.add(jid)
+                    res.skipped.append(jid)
+                    self.view.event(f"skipped {jid}: another sweep finished it")
+                    again = True
+                    continue
                 st.pending.remove(jid)
-                st.done.add(jid)
-                res.skipped.append(jid)
-                self.view.event(f"skipped {jid}: another sweep finished it")
-                continue
-            st.pending.remove(jid)
-            st.attempts[jid] = st.attempts.get(jid, 0) + 1
-            # an extend job's run starts from the copied previous stage: that is not this sweep's work
-            self._started[jid] = (now, max(self._progress.get(jid, 0), self._base_updates(job)))
-            self._record(job, "running", st.attempts[jid])
-            self.backend.submit(job)
-            st.running.add(jid)
-            free -= 1
+                st.attempts[jid] = st.attempts.get(jid, 0) + 1
+                # an extend job's run starts from the copied previous stage: that is not this sweep's work
+                self._started[jid] = (now, max(self._progress.get(jid, 0), self._base_updates(job)))
+                self._record(job, "running", st.attempts[jid])
+                self.backend.submit(job)
+                st.running.add(jid)
+                free -= 1
         if not st.running and st.pending and not any(st.not_before.get(j, 0) > now for j in st.pending):
             # nothing can start (should not happen: failures block their dependents)
             raise RuntimeError(f"sweep stalled with pending jobs {st.pending[:3]}...")
