@@ -68,3 +68,39 @@ def test_the_claims_table_at_the_top_is_the_report_it_quotes():
                            f"{diff} [{lo}, {hi}]; {seeds}", text
             checked += 1
     assert checked == 12
+
+
+def test_the_comparison_table_at_the_top_is_results_standard():
+    """The headline table of the 5-seed comparison: every arm's goals per seed and mean [95% CI] are
+    ``results/standard``'s deterministic evaluations (the report's numbers), and the standing level's step per
+    seed is the transfer study's reading of the same runs' training return."""
+    import sys
+
+    from hatrl.analysis.stats import Summary
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import transfer_study as ts
+
+    series = {s.method: s for s in load_results(ROOT / "results" / "standard")[0].series}
+    rows = _table_after("| arm (tuned transfer) | seed 0 | seed 1 | seed 2 | seed 3 | seed 4 |")
+    arms = {"**HAT**": ("hat", "HAT"), "HAT, uniform fresh gates": ("hat-uniform", "HAT, uniform fresh gates"),
+            "MCP": ("mcp", "MCP"), "Finetune (": ("finetune", "Finetune"), "Scratch": ("scratch", "Scratch"),
+            "`hat-keep`": ("hat-keep", "hat-keep")}
+    seen = []
+    for row in rows:
+        key = next((k for k in arms if row[0].startswith(k)), None)
+        if key is None:
+            continue
+        method, study_arm = arms[key]
+        goals = eval_values(series[method])["goals reached"]
+        assert row[1:6] == [f"{goals[s]:.1f}" if s in goals else "–" for s in range(5)], row[0]
+        assert row[6].replace("*", "") == Summary.of(list(goals.values())).fmt(2), row[0]
+        left = {r["seed"]: r["left"] for r in ts._arm_seeds(ROOT / "results" / "standard", ts.AFTER_ARMS[study_arm])}
+        assert row[7] == ", ".join(f"{v // 1000}k" if v else "never" for _, v in sorted(left.items())), row[0]
+        before = ts._arm_seeds(ROOT / "results" / "standard", ts.BEFORE_ARMS.get(study_arm, "none"))
+        if study_arm == "Scratch":
+            assert row[8] == "the same runs"
+        else:
+            assert row[8] == (", ".join(f"{r['goals1m']:.1f}" for r in before) if before else "–"), row[0]
+        seen.append(method)
+    assert sorted(seen) == sorted(m for m, _ in arms.values())
