@@ -540,8 +540,9 @@ def test_only_seeds_out_of_range_or_not_numbers_is_one_clear_error(tmp_path, cap
 # HAT, whose runs are the hat-uniform arm's; Option-Critic's tuned transfer rate), and must not match.
 COMMITTED_FINGERPRINTS = {
     "results/demo/experiments/demo.json": {"Scratch"},
-    "results/standard/experiments/comparison.json": {"MCP", "Finetune", "Scratch", "MLSH",
-                                                     "HAT, source gating", "Finetune, the pretraining's PPO"},
+    "results/standard/experiments/comparison.json": {"HAT", "MCP", "Finetune", "Scratch", "Option-Critic", "MLSH",
+                                                     "HAT, source gating", "HAT, uniform fresh gates",
+                                                     "Finetune, the pretraining's PPO"},
     "results/standard-pretraining-ppo/experiments/comparison.json": {"Scratch", "MLSH"},
 }
 
