@@ -132,10 +132,6 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
        ppo={"lr": 6e-5}, method_kwargs={"keep_critic": True}),
     _c("hat-glr2e-4-gain0.01", "hat", "the fresh gating starts uniform (logits ~ their bias)",
        ppo={"group_lr": {"gating": 2e-4}}, policy_kwargs={"gating_init_gain": 0.01}),
-    _c("hat-glr2e-4-p1", "hat", "alternation period 1 update", ppo={"group_lr": {"gating": 2e-4}},
-       method_kwargs={"period": 1}),
-    _c("hat-glr2e-4-p20", "hat", "alternation period 20 updates", ppo={"group_lr": {"gating": 2e-4}},
-       method_kwargs={"period": 20}),
     _c("hat-steps5", "hat", "the paper's period: 5 gradient steps per phase, inside each update",
        method_kwargs={"period": 5, "period_unit": "step"}),
     _c("hat-glr2e-4-steps5", "hat", "5 gradient steps per phase, the gating at 10x",
@@ -161,6 +157,12 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
     _c("hat-glr2e-4-keepcritic-meangates-ent", "hat", "adopted + the source's average blend + an entropy bonus of "
        "0.01", ppo={"group_lr": {"gating": 2e-4}, "ent_coef": 0.01}, method_kwargs={"keep_critic": True},
        source_mean_gates=True),
+    # The alternation's period at the adopted settings (blend start included), in both units: the paper's
+    # "gradient steps before switching" (minibatch steps inside each update) and ours, PPO updates (P = 5 adopted).
+    *[_c(f"hat-adopted-{unit}{p}", "hat", f"adopted (blend start) + period {p} {'PPO updates' if unit == 'p' else 'gradient steps'}",
+         ppo={"group_lr": {"gating": 2e-4}}, source_mean_gates=True,
+         method_kwargs={"keep_critic": True, "period": p, "period_unit": "update" if unit == "p" else "step"})
+      for unit, p in (("p", 1), ("p", 20), ("steps", 1), ("steps", 5), ("steps", 20))],
     # MCP's adopted transfer (the critic kept) with the same levers: whatever is adopted for HAT's gating is tried
     # on MCP's, the other arm with a fresh gating.
     _c("mcp-keepcritic-meangates", "mcp", "adopted + the fresh gating starts at the source's average blend",
