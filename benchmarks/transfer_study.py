@@ -378,13 +378,11 @@ def _arm_seeds(root: Path, pattern: str) -> list[dict[str, Any]]:
 
 
 def _mean_ci(xs: list[float], digits: int = 1) -> str:
-    from hatrl.analysis.stats import bootstrap_ci
+    """The report's "mean [95% bootstrap CI]" (:class:`hatrl.analysis.stats.Summary`), "–" without a value."""
+    from hatrl.analysis.stats import Summary
 
-    xs = [x for x in xs if x == x]
-    if not xs:
-        return "–"
-    lo, hi = bootstrap_ci(xs)
-    return f"{sum(xs) / len(xs):.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+    summary = Summary.of(xs)
+    return summary.fmt(digits) if summary.n else "–"
 
 
 def comparison_table(root: Path = STANDARD_DIR) -> str:
