@@ -147,7 +147,13 @@ def test_a_sweep_killed_with_sigkill_and_rerun_ends_complete_without_running_a_f
     _kill_when(proc, status_says_running)
     proc.wait()
     t_kill = time.time()
-    time.sleep(0.5)  # workers die with the sweep (PR_SET_PDEATHSIG)
+    # workers die with the sweep (PR_SET_PDEATHSIG), and their locks with them: on a loaded machine that takes more
+    # than a moment, and a lock still held means "running in another sweep" to the reader below
+    from hatrl.experiments.work import is_locked
+
+    deadline = time.time() + 60
+    while time.time() < deadline and any(is_locked(out, e["job"]) for e in events(out) if e["event"] == "running"):
+        time.sleep(0.1)
     finished_before = {e["job"] for e in events(out) if e["event"] == "done"}
     # the first reader sees that the sweep is gone and repairs the status and the job records (kill -9 left them
     # saying "running")
