@@ -324,6 +324,20 @@ CANDIDATES: dict[str, dict] = {
     # MLSH's own shape of a life at the fast master: a short warmup (20 of 200 updates), the sub-policies trained in 90%
     "ant-mlsh-master1e-3-w20": {"task": ANT, "env_kwargs": {}, "ppo": {**_MLSH_PPO, "group_lr": {"master": 1e-3}},
                                 "mlsh": _MLSH_POLICY, "mlsh_method": {"warmup_updates": 20, "joint_updates": 180}},
+    # Never reset at 1e-3 the master collapsed (entropy ~1e-5 from ~340k env steps, one sub-policy for every goal:
+    # calibration.md item 24), so the sub-policy that got all the data stood, goal-blind. Against the collapse and
+    # the tie of k identical sub-policies: a slower master (3e-4) with 3x the entropy bonus, started at choices
+    # that differ from state to state (master_init_gain 1), never reset, at MLSH's macro-level 0.99 / 0.98
+    # (macro_gamma, macro_lambda: the master's credit reaches ~50 decisions instead of ~3).
+    "ant-mlsh-steer": {"task": ANT, "env_kwargs": {}, "ppo": {**_MLSH_PPO, "group_lr": {"master": 3e-4}},
+                       "mlsh": {**_MLSH_POLICY, "master_init_gain": 1.0},
+                       "mlsh_method": {"warmup_updates": 0, "joint_updates": 4000, "master_entropy": 0.03,
+                                       "macro_gamma": 0.99, "macro_lambda": 0.98}},
+    # the same with MLSH's own Ant sub-policy count (its README: --num_subs 2): each gets half the data
+    "ant-mlsh-steer-k2": {"task": ANT, "env_kwargs": {}, "ppo": {**_MLSH_PPO, "group_lr": {"master": 3e-4}},
+                          "mlsh": {**_MLSH_POLICY, "master_init_gain": 1.0, "n_subpolicies": 2},
+                          "mlsh_method": {"warmup_updates": 0, "joint_updates": 4000, "master_entropy": 0.03,
+                                          "macro_gamma": 0.99, "macro_lambda": 0.98}},
 }
 """The calibrations tried, by name: the task and its constructor keywords (the rest are the class defaults).
 ``ant-v5costs``: today's ant (Gymnasium Ant-v5's costs). ``ant-pybullet``: the control cost and the healthy

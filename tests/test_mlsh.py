@@ -257,3 +257,55 @@ def test_resume_across_a_master_reset_equals_uninterrupted(tmp_path, monkeypatch
     a, b = load_checkpoint(full)["engine"], load_checkpoint(tmp_path / "cut")["engine"]
     assert all(torch.equal(a["policy"][k], b["policy"][k]) for k in a["policy"])
     assert all(torch.equal(a["state"][k], b["state"][k]) for k in a["state"])
+
+
+def _macro_roll(seed: int = 0):
+    """A hand-made rollout ``[T, N]`` of the extras :meth:`MLSHPolicy.postprocess_rollout` reads (period 3)."""
+    rng = np.random.default_rng(seed)
+    T, N = 12, 2
+    acted = np.zeros((T, N), bool)
+    acted[::3] = True
+    end = np.zeros((T, N), bool)
+    end[7, 0] = True
+    acted[8, 0] = True  # a new episode starts with a decision
+    ex = {"master_acted": torch.from_numpy(acted),
+          "master_value": torch.from_numpy(rng.normal(size=(T, N)).astype(np.float32))}
+    return {"rewards": rng.normal(size=(T, N)).astype(np.float32), "terminated": end.copy(), "episode_end": end,
+            "extras": ex}
+
+
+@pytest.mark.parametrize("macro_lambda", [None, 0.95, 0.0])
+def test_macro_lambda_sets_the_masters_gae_lambda_and_none_keeps_the_engines(macro_lambda):
+    """``macro_lambda`` is the master's own GAE lambda; None (the default, every run before the option) reuses
+    the engine's ``gae_lambda``: the advantages equal :func:`macro_gae`'s at that lambda, and differ from the
+    other's."""
+    space = gym.spaces.Dict({"state": gym.spaces.Box(-1, 1, (3,)), "goal": gym.spaces.Box(-1, 1, (2,))})
+    p = MLSHPolicy(space, gym.spaces.Box(-1, 1, (2,)), macro_duration=3, macro_lambda=macro_lambda)
+    roll = _macro_roll()
+    p.postprocess_rollout(roll, gamma=0.98, gae_lambda=0.8)
+    lam = 0.8 if macro_lambda is None else macro_lambda
+    ex = roll["extras"]
+    for want_lam, equal in ((lam, True), (0.5, False)):
+        want = macro_gae(roll["rewards"], ex["master_acted"].numpy(), roll["terminated"], roll["episode_end"],
+                         ex["master_value"].numpy(), macro_gamma=0.98 ** 3, gae_lambda=want_lam, macro_duration=3)
+        assert np.allclose(ex["master_return"].numpy(), want["returns"], rtol=1e-6) == equal
+
+
+def test_master_init_gain_scales_the_masters_last_layer_at_start_and_at_every_reset():
+    """The master's output layer is orthogonal with gain ``master_init_gain`` (its singular values), at the
+    start and after the pretraining's resets; a non-positive gain or a macro lambda outside [0, 1] is refused."""
+    space = gym.spaces.Dict({"state": gym.spaces.Box(-1, 1, (3,)), "goal": gym.spaces.Box(-1, 1, (2,))})
+    act = gym.spaces.Box(-1, 1, (2,))
+    for gain in (0.01, 1.0):
+        torch.manual_seed(0)
+        p = MLSHPolicy(space, act, n_subpolicies=4, hidden=(16,), master_init_gain=gain)
+        for _ in range(2):
+            last = p.master.layers[-1].weight.detach()
+            torch.testing.assert_close(torch.linalg.svdvals(last), torch.full((4,), gain), rtol=1e-5, atol=1e-7)
+            with torch.no_grad():
+                p.master.layers[-1].weight.mul_(3.0)  # trained away from its start
+            p.reset_group("master")
+    with pytest.raises(ValueError, match="master_init_gain"):
+        MLSHPolicy(space, act, master_init_gain=0.0)
+    with pytest.raises(ValueError, match="macro_lambda"):
+        MLSHPolicy(space, act, macro_lambda=1.5)

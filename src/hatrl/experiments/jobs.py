@@ -376,6 +376,7 @@ LATER_FIELDS: dict[tuple[str, ...], Any] = {
     ("ppo", "group_lr"): {},
     ("method_kwargs", "period_unit"): "update",
     ("method_kwargs", "gating_start"): "uniform",
+    ("method_kwargs", "macro_lambda"): None,
 }
 """Run config fields added after manifests began to record each arm's fingerprint, with the value that keeps the
 behaviour every run before them had. :func:`seed_items` leaves a field out while it holds that value, so an arm

@@ -36,13 +36,14 @@ METHOD_KWARGS: dict[str, Any] = {
     "joint_updates": 30,  # MLSH's --train_time
     "master_entropy": 0.01,
     "macro_gamma": None,  # None: gamma ** macro_duration
+    "macro_lambda": None,  # None: the engine's gae_lambda
 }
 """``hatrl train --method mlsh --method-kwargs`` and their defaults (the master's are documented in
 :class:`MLSHPolicy`). The structure (``n_subpolicies`` 4, ``macro_duration`` 10, ``hidden``, ...) is
 ``--policy-kwargs``, which ``hatrl transfer`` copies from the source run: the sub-policies were trained for
 that period."""
 
-TRANSFER_KWARGS: dict[str, Any] = {"master_entropy": 0.01, "macro_gamma": None}
+TRANSFER_KWARGS: dict[str, Any] = {"master_entropy": 0.01, "macro_gamma": None, "macro_lambda": None}
 """``hatrl transfer --method mlsh --method-kwargs``: the new master's settings."""
 
 _SCHEDULE_KWARGS = ("warmup_updates", "joint_updates")

@@ -75,7 +75,7 @@ class MLSHPolicy(Policy):
     Networks are ``hidden`` (64x64) ``activation`` (tanh) MLPs like the flat baseline's (MLSH used 32x32; the
     same size as the other baselines keeps the comparison about the hierarchy, not capacity). The k sub-policy
     means are one :class:`~hatrl.policies.networks.BatchedMLP` (output gain 0.01), with state-independent
-    log-stds ``[k, A]``; the master's logits start near uniform (gain 0.01).
+    log-stds ``[k, A]``; the master's logits start near uniform (gain ``master_init_gain``, 0.01).
 
     Parameter groups: ``subpolicies`` (means + log-stds), ``critic`` (the low-level critic), ``master`` (master
     policy + master critic, reset together).
@@ -98,13 +98,23 @@ class MLSHPolicy(Policy):
         macro_gamma: discount per macro step; ``None`` (default) gives ``gamma ** N``, so that the master's
             horizon in env steps equals the flat methods' (MLSH uses 0.99 per macro step, i.e. a 10x longer
             horizon than its sub-policies').
+        macro_lambda: GAE lambda of the master's macro steps; ``None`` (default) reuses the engine's
+            ``gae_lambda``, as every run before this option did. MLSH uses 0.98 at the macro level; at the
+            standard scale's low-level 0.8, ``lambda * macro_gamma`` = 0.65 per decision is a master credit of
+            about three decisions (1.5 s), which a master that must steer toward goals 5 m away may lack.
+        master_init_gain: gain of the master's last layer at its initialization (and at every reset). The
+            default 0.01 starts it near uniform, as the flat policy's actor; a gain of ~1 starts it with
+            choices that differ from state to state (and goal to goal), so that the sub-policies see different
+            data from the first update: with near-uniform choices among k identical sub-policies (all start at
+            the same near-zero output) no sub-policy's data differ from another's, and nothing breaks the tie.
         hidden, activation, log_std_init: network sizes, nonlinearity, initial log-std of the sub-policies.
     """
 
     def __init__(self, observation_space: gym.Space, action_space: gym.spaces.Box, *, n_subpolicies: int = 4,
                  macro_duration: int = 10, master_entropy: float = 0.01, master_vf_coef: float = 0.5,
-                 master_clip: float = 0.2, macro_gamma: float | None = None, hidden: Sequence[int] = (64, 64),
-                 activation: str = "tanh", log_std_init: float = 0.0) -> None:
+                 master_clip: float = 0.2, macro_gamma: float | None = None, macro_lambda: float | None = None,
+                 hidden: Sequence[int] = (64, 64), activation: str = "tanh", log_std_init: float = 0.0,
+                 master_init_gain: float = 0.01) -> None:
         super().__init__()
         if not isinstance(action_space, gym.spaces.Box):
             raise TypeError(f"MLSHPolicy needs a Box action space, got {action_space}")
@@ -116,6 +126,10 @@ class MLSHPolicy(Policy):
             raise ValueError("master_entropy and master_vf_coef must be >= 0 and master_clip > 0")
         if macro_gamma is not None and not 0.0 <= macro_gamma <= 1.0:
             raise ValueError(f"macro_gamma must lie in [0, 1] (or be null), got {macro_gamma}")
+        if macro_lambda is not None and not 0.0 <= macro_lambda <= 1.0:
+            raise ValueError(f"macro_lambda must lie in [0, 1] (or be null), got {macro_lambda}")
+        if not master_init_gain > 0:
+            raise ValueError(f"master_init_gain must be > 0, got {master_init_gain}")
         in_dim, self.obs_keys = obs_dim_and_keys(observation_space)
         if isinstance(observation_space, gym.spaces.Dict):
             if "state" not in observation_space.spaces:
@@ -127,13 +141,13 @@ class MLSHPolicy(Policy):
         act_dim = int(np.prod(action_space.shape))
         self.k, self.N = n_subpolicies, macro_duration
         self.master_entropy, self.master_vf_coef = float(master_entropy), float(master_vf_coef)
-        self.master_clip, self.macro_gamma = float(master_clip), macro_gamma
+        self.master_clip, self.macro_gamma, self.macro_lambda = float(master_clip), macro_gamma, macro_lambda
         self.log_std_init = float(log_std_init)
         hidden = tuple(hidden)
         self.sub_means = BatchedMLP(n_subpolicies, state_dim, hidden, act_dim, activation, out_gain=0.01)
         self.sub_log_std = nn.Parameter(torch.full((n_subpolicies, act_dim), self.log_std_init))
         self.critic = mlp(in_dim + n_subpolicies + 1, hidden, 1, activation, out_gain=1.0)
-        self.master = mlp(in_dim, hidden, n_subpolicies, activation, out_gain=0.01)
+        self.master = mlp(in_dim, hidden, n_subpolicies, activation, out_gain=float(master_init_gain))
         self.master_critic = mlp(in_dim, hidden, 1, activation, out_gain=1.0)
 
     # ------------------------------------------------------------------ networks
@@ -233,7 +247,8 @@ class MLSHPolicy(Policy):
         ex = roll["extras"]
         macro_gamma = gamma ** self.N if self.macro_gamma is None else self.macro_gamma
         out = macro_gae(roll["rewards"], ex["master_acted"].numpy(), roll["terminated"], roll["episode_end"],
-                        ex["master_value"].numpy(), macro_gamma=macro_gamma, gae_lambda=gae_lambda,
+                        ex["master_value"].numpy(), macro_gamma=macro_gamma,
+                        gae_lambda=gae_lambda if self.macro_lambda is None else self.macro_lambda,
                         macro_duration=self.N)
         ex["master_advantage"] = torch.from_numpy(normalize_masked(out["advantages"], out["valid"]))
         ex["master_return"] = torch.from_numpy(out["returns"])
