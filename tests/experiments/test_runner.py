@@ -534,7 +534,8 @@ def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destin
     dest = tmp_path / "dest"
     (dest / "NOTES.md").parent.mkdir(parents=True)
     (dest / "NOTES.md").write_text("mine")
-    n, _ = export_results(out, dest)
+    n, _, unfinished = export_results(out, dest)
+    assert unfinished == []
     got = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*") if p.is_file())
     assert got == ["NOTES.md", "experiments/comparison.json", "figures/f.png", "report.md",
                    "runs/a/seed0/config.json", "runs/a/seed0/progress.csv", "sweep/status.json"] and n == 6
@@ -546,6 +547,46 @@ def test_export_copies_results_without_checkpoints_and_keeps_files_of_the_destin
         assert len(err) == 1 and err[0].startswith("hatrl: error:"), err
     assert main(["export", str(out), str(tmp_path / "d2")]) == 0
     assert "exported 6 files" in capsys.readouterr().out
+
+
+def test_export_leaves_out_the_jobs_a_sweep_started_and_has_not_finished(tmp_path, capsys):
+    """A running sweep's finished jobs export as they finish: a job whose last event is ``running``,
+    ``interrupted`` or ``failed`` is left out with its job record (what the destination holds of it stays), one
+    that ended ``done`` (after an interruption, too) and one without events (imported) are copied, and the CLI
+    names what it left out."""
+    import json
+
+    from hatrl.cli import main
+    from hatrl.experiments.runner import safe_name
+    from hatrl.experiments.suite import export_results
+
+    out = tmp_path / "res"
+    jobs = {"runs/done/seed0": ["running", "done"], "runs/again/seed0": ["running", "interrupted", "running", "done"],
+            "runs/now/seed0": ["running"], "runs/cut/seed0": ["running", "interrupted"],
+            "runs/bad/seed0": ["running", "failed"], "runs/imported/seed0": []}
+    events = [json.dumps({"time": 0, "job": j, "event": e}) for j, evs in jobs.items() for e in evs]
+    files = {"experiments/comparison.json": "{}", "sweep/events.jsonl": "\n".join(events) + '\n{"time": 1, "jo'}
+    for j in jobs:
+        files[f"{j}/config.json"] = "{}"
+        files[f"{j}/progress.csv"] = "update\n1\n"
+        files[f"sweep/jobs/{safe_name(j)}.json"] = "{}"
+    for rel, text in files.items():
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        (out / rel).write_text(text)
+    dest = tmp_path / "dest"
+    (dest / "runs/cut/seed0").mkdir(parents=True)
+    (dest / "runs/cut/seed0/progress.csv").write_text("exported before")
+    n, _, unfinished = export_results(out, dest)
+    assert unfinished == ["runs/bad/seed0", "runs/cut/seed0", "runs/now/seed0"]
+    for j in jobs:
+        copied = (dest / j / "config.json").exists()
+        assert copied == (j not in unfinished), j
+        assert (dest / "sweep/jobs" / f"{safe_name(j)}.json").exists() == copied, j
+    assert (dest / "runs/cut/seed0/progress.csv").read_text() == "exported before"
+    assert n == 2 + 3 * 3  # the manifest, the events; three jobs' config, progress and record
+    assert main(["export", str(out), str(tmp_path / "d2")]) == 0
+    printed = capsys.readouterr().out
+    assert "left out 3 jobs" in printed and "  runs/now/seed0" in printed and "runs/done/seed0" not in printed
 
 
 def test_the_repository_commits_what_export_writes_and_ignores_the_sweep_directories():

@@ -70,8 +70,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_export(args: argparse.Namespace) -> int:
     from hatrl.experiments.suite import export_results
 
-    n, size = export_results(args.dir, args.dest)
+    n, size, unfinished = export_results(args.dir, args.dest)
     print(f"exported {n} files ({size / 1e6:.1f} MB) to {args.dest}")
+    if unfinished:
+        print(f"left out {len(unfinished)} jobs a sweep started and has not finished (running, interrupted or "
+              f"failed; export again once they are done):")
+        for jid in unfinished:
+            print(f"  {jid}")
     return 0
 
 
@@ -146,8 +151,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
     x = sub.add_parser("export", help="copy a results directory without its checkpoints (what to commit)",
                        description="Copy DIR to DEST without checkpoints, the sweep's locks, logs and outcome "
-                       "records: manifests, configs, progress CSVs, rollouts, figures and the report. Files only in "
-                       "DEST are kept; `hatrl report DEST` rebuilds the report from the copy.")
+                       "records: manifests, configs, progress CSVs, rollouts, figures and the report. The jobs a sweep "
+                       "started and has not finished (running now, interrupted, failed) are left out and named, so a "
+                       "running sweep's finished jobs export as they finish. Files only in DEST are kept; `hatrl "
+                       "report DEST` rebuilds the report from the copy.")
     x.add_argument("dir", metavar="DIR", help="a results directory written by `hatrl experiment`")
     x.add_argument("dest", metavar="DEST", help="where to copy it (e.g. results/quick in the repository)")
     x.set_defaults(func=_cmd_export)
