@@ -58,7 +58,7 @@ def test_resolve_by_task_and_method():
     assert resolve("standard", TRANS, "finetune", transfer=True)["transfer_ppo"] == table["finetune"]["ppo"]
     assert resolve("standard", TRANS, "gaussian")["transfer_ppo"] == {}  # Scratch: no transfer
     assert resolve("sb3-defaults", "Ant-v5", "gaussian") == {"ppo": {}, "policy_kwargs": {}, "method_kwargs": {},
-                                                             "env_kwargs": {}, "transfer_ppo": {}}
+                                                             "env_kwargs": {}, "transfer_ppo": {}, "n_envs": 1}
 
 
 def test_a_presets_transfer_settings_go_over_the_sources(tmp_path, capsys, monkeypatch):
@@ -136,6 +136,44 @@ def test_a_transfer_takes_its_source_runs_ppo_unless_told_otherwise(tmp_path, ca
     code, _, err = run_cli([*t, "--out", tmp_path / "t3", "--preset", "standard", "--steps", 512], capsys)
     assert code == 0, err
     assert read_config(tmp_path / "t3").ppo.lr == 2e-5 and read_config(tmp_path / "t3").ppo.n_steps == 512
+
+
+def test_a_transfer_takes_its_source_runs_envs_and_a_preset_states_its_own(tmp_path, capsys, monkeypatch):
+    """A transfer's update is its source's (n_steps x n_envs), unless told otherwise; a preset's ``n_envs`` is what
+    a new run gets for the flag it was not given, and a bad one is one clear error."""
+    import hatrl.presets as presets_mod
+
+    src = tmp_path / "src"
+    code, _, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 256, "--preset", "sb3-defaults",
+                            "--n-steps", 32, "--n-envs", 4, "--minibatch-size", 64, "--policy-kwargs", SMALL_NETS,
+                            "--out", src, "--quiet"], capsys)
+    assert code == 0, err
+    t = ["transfer", "--from", src, "--task", TRANS, "--method", "hat", "--steps", 256, "--quiet"]
+    code, stdout, err = run_cli([*t, "--out", tmp_path / "t1"], capsys)
+    assert code == 0, err
+    cfg = read_config(tmp_path / "t1")
+    assert (cfg.n_envs, cfg.ppo.n_steps, cfg.batch_size) == (4, 32, 128)  # the source's update, not 1 x 32
+    assert "; 4 envs;" in stdout.splitlines()[0]
+    code, _, err = run_cli([*t, "--out", tmp_path / "t2", "--n-envs", 2], capsys)
+    assert code == 0, err
+    assert read_config(tmp_path / "t2").n_envs == 2  # given: wins
+    table = presets_mod.presets()
+    table["standard"]["n_envs"] = 2
+    monkeypatch.setattr(presets_mod, "_load", lambda: table)
+    out = tmp_path / "own"
+    code, _, err = run_cli(["train", "--task", ANT, "--method", "gaussian", "--steps", 1024, "--out", out,
+                            "--quiet"], capsys)
+    assert code == 0, err
+    assert read_config(out).n_envs == 2 and read_config(out).ppo.n_steps == 512
+    for bad, match in ((0, "n_envs must be an integer >= 1, got 0"), ("8", "n_envs must be an integer")):
+        table["standard"]["n_envs"] = bad
+        code, _, err = run_cli(["train", "--task", ANT, "--steps", 1024, "--out", tmp_path / f"bad{bad}",
+                                "--quiet"], capsys)
+        assert code == 2 and match in err and not (tmp_path / f"bad{bad}").exists()
+    del table["standard"]["n_envs"]
+    table["standard"]["tasks"]["AntContinuousGoal"] = {"n_envs": 4}
+    code, _, err = run_cli(["train", "--task", ANT, "--steps", 1024, "--out", tmp_path / "task", "--quiet"], capsys)
+    assert code == 2 and "not for task 'AntContinuousGoal'" in err
 
 
 def test_resume_runs_the_saved_values_whatever_the_presets_say(tmp_path, capsys, monkeypatch):

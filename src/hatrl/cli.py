@@ -120,10 +120,11 @@ def _train_config(args: argparse.Namespace, source: Path | None = None) -> Train
         method = top.get("method", TrainConfig.method)
         p = presets.resolve(name, top["task"], method, transfer=source is not None)
         if source is not None and not args.preset:  # a transfer trains as its source did, unless told otherwise
-            base_ppo = {**read_config(source).ppo.__dict__, **p["transfer_ppo"]}
+            src = read_config(source)  # its PPO and its envs: an update of the source's n_steps x n_envs steps
+            base_ppo, n_envs = {**src.ppo.__dict__, **p["transfer_ppo"]}, src.n_envs
         else:
-            base_ppo = {**p["ppo"], **p["transfer_ppo"]}
-        base = {"preset": name, **{k: p[k] for k in _MERGED}}
+            base_ppo, n_envs = {**p["ppo"], **p["transfer_ppo"]}, p["n_envs"]
+        base = {"preset": name, "n_envs": n_envs, **{k: p[k] for k in _MERGED}}
     for k in _MERGED:
         if k in base and k in top:
             top[k] = {**base[k], **top[k]}
@@ -137,7 +138,8 @@ def _announce(cfg: TrainConfig, source: Path | None) -> None:
     ppo = ", ".join(f"{k} {v}" for k, v in cfg.ppo.__dict__.items() if getattr(d, k) != v) or "the engine's"
     where = f"preset {cfg.preset}" + (f", PPO from {source}" if source is not None else "")
     pk = json.dumps(cfg.policy_kwargs) if cfg.policy_kwargs else ("the source's" if source else "the defaults")
-    print(f"{cfg.method} on {cfg.task} ({where}): PPO {ppo}; policy {pk}"
+    envs = f"; {cfg.n_envs} envs" if cfg.n_envs != 1 else ""
+    print(f"{cfg.method} on {cfg.task} ({where}): PPO {ppo}{envs}; policy {pk}"
           + (f"; method {json.dumps(cfg.method_kwargs)}" if cfg.method_kwargs else "")
           + (f"; task {json.dumps(cfg.env_kwargs)}" if cfg.env_kwargs else ""), flush=True)
 

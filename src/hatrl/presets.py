@@ -57,16 +57,24 @@ def default_preset(task: str) -> str:
     return "standard" if task.startswith("hatrl/") else "sb3-defaults"
 
 
-def resolve(name: str, task: str, method: str, transfer: bool = False) -> dict[str, dict[str, Any]]:
+def resolve(name: str, task: str, method: str, transfer: bool = False) -> dict[str, Any]:
     """The preset's values for a run of ``method`` on ``task``: ``{"ppo", "policy_kwargs", "method_kwargs",
-    "env_kwargs", "transfer_ppo"}``. A task's own entry wins over the preset's common values. For a transfer
-    the networks come from the source run, so ``policy_kwargs`` is empty; ``method_kwargs`` are the transfer's
-    (``transfer.<method>.method``) and ``transfer_ppo`` the PPO fields a transfer by ``method`` sets over the
-    source run's (``transfer.<method>.ppo``)."""
+    "env_kwargs", "transfer_ppo", "n_envs"}``. A task's own entry wins over the preset's common values. For a
+    transfer the networks come from the source run, so ``policy_kwargs`` is empty; ``method_kwargs`` are the
+    transfer's (``transfer.<method>.method``) and ``transfer_ppo`` the PPO fields a transfer by ``method`` sets over
+    the source run's (``transfer.<method>.ppo``). ``n_envs``: the preset's, else 1 (one for every task: the
+    scales have one); one update is ``ppo.n_steps`` steps of each env."""
     p = preset(name)
     task_entry = p.get("tasks", {}).get(task_short_name(task), {})
     family = policy_family(method)
+    n_envs = p.get("n_envs", 1)
+    if "n_envs" in task_entry:  # the experiments' scales have one n_envs for every run
+        raise ConfigError(f"preset {name!r}: n_envs is set for the whole preset, not for task "
+                          f"{task_short_name(task)!r} ({PRESETS_FILE})")
+    if not isinstance(n_envs, int) or isinstance(n_envs, bool) or n_envs < 1:
+        raise ConfigError(f"preset {name!r}: n_envs must be an integer >= 1, got {n_envs!r} ({PRESETS_FILE})")
     return {
+        "n_envs": n_envs,
         "ppo": {**p.get("ppo", {}), **task_entry.get("ppo", {})},
         "policy_kwargs": {} if transfer else {**p.get("policy", {}).get(family, {}),
                                               **task_entry.get("policy", {}).get(family, {})},

@@ -392,6 +392,39 @@ def test_a_manifest_written_before_scales_had_policy_and_method_kwargs_is_the_sa
     assert len(got) == 1 and got[0]["fingerprint"] == walker_std[0]["series"][0]["fingerprint"]
 
 
+def test_a_scales_n_envs_goes_into_every_runs_config_and_its_identity(tmp_path):
+    """Scale.n_envs reaches every job's config (its update: n_steps x n_envs env steps); a manifest written before
+    the field existed reads as 1 envs, so its arms stay beside a 1-env plan's and go for an 8-env plan."""
+    import json
+    from dataclasses import replace
+
+    from hatrl.experiments.suite import fingerprints, write_manifests
+
+    exp, sc = get_experiments("comparison"), get_scale("quick")
+    graph, _ = plan(exp, replace(sc, n_envs=8, n_steps=256), methods=("hat",), tasks=("TransAntContinuousGoal",))
+    assert {j.config["n_envs"] for j in graph.jobs.values() if j.config} == {8}
+    assert {j.config["ppo"]["n_steps"] for j in graph.jobs.values() if j.config} == {256}
+    graph1, ant = plan(exp, sc, methods=("hat",), tasks=("TransAntContinuousGoal",))
+    assert {j.config["n_envs"] for j in graph1.jobs.values() if j.config} == {1}
+    write_manifests(tmp_path, ant)
+    f = tmp_path / "experiments" / "comparison.json"
+    old = json.loads(f.read_text())
+    del old["scale"]["n_envs"]
+    for s in old["series"]:
+        del s["fingerprint"]  # as written before arms had one: kept only if the scale is the same
+    f.write_text(json.dumps(old))
+    _, walker = plan(exp, sc, methods=("hat",), tasks=("WalkerHalfSlope",))
+    write_manifests(tmp_path, walker, fingerprints(exp, sc))
+    assert len(json.loads(f.read_text())["series"]) == 2  # the same scale: merged
+    f.write_text(json.dumps(old))
+    eight = replace(sc, n_envs=8)
+    _, walker8 = plan(exp, eight, methods=("hat",), tasks=("WalkerHalfSlope",))
+    write_manifests(tmp_path, walker8, fingerprints(exp, eight))
+    assert len(json.loads(f.read_text())["series"]) == 1  # another scale: the old arm is dropped
+    with pytest.raises(ConfigError, match="n_envs must be >= 1"):
+        replace(sc, n_envs=0)
+
+
 def test_a_changed_setting_drops_the_arms_it_changes_and_keeps_the_others(tmp_path):
     """Arms accumulate across runs in parts while the scale plans the same runs for them; a setting changed in
     between (here MLSH's schedule, as on 2026-12-19) drops the arms whose runs it changes, not every arm."""

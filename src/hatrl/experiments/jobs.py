@@ -245,6 +245,7 @@ def _config(task: str, method: str, steps: int, seed: int, kwargs: dict[str, Any
     """``ppo``: PPO fields over the scale's and the task's (a transfer's, :attr:`Scale.transfer_ppo`)."""
     # tensorboard off: progress.csv holds the same numbers and the sweep writes many runs.
     cfg = TrainConfig(task=task_id(task), method=method, total_steps=steps, seed=seed, method_kwargs=kwargs,
+                      n_envs=scale.n_envs,
                       env_kwargs=dict(scale.task_env_kwargs.get(short_task(task), {})),
                       policy_kwargs=dict(policy_kwargs), tensorboard=False, checkpoint_every=scale.checkpoint_every,
                       ppo=PPOConfig(**{**scale.ppo, **scale.task_ppo.get(short_task(task), {}), **(ppo or {}),

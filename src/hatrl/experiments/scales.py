@@ -71,7 +71,13 @@ class Scale:
     random_weight_steps: int = 200
     """Environment steps per random-weight rollout (10 s of simulated time at dt 0.05)."""
     n_steps: int = 2048
-    """PPO rollout length (one update = n_steps env steps with one env)."""
+    """PPO rollout length per env (one update = ``n_steps * n_envs`` env steps)."""
+    n_envs: int = 1
+    """Envs per run, stepped together: the rollout's policy calls are batched over them, which is most of what an
+    env step costs outside the simulator at batch 1 (``benchmarks/results/rollout_cost.md``). Every budget stays
+    in env steps summed over the envs; a change of ``n_envs`` at equal ``n_steps * n_envs`` changes the
+    rollout's episodes' interleaving, so it is a change of settings (part of the scale's identity and of every
+    run's config)."""
     ppo: dict[str, Any] = field(default_factory=dict)
     """Other PPOConfig fields for every run (empty: hatrl's defaults, the SB3/CleanRL MuJoCo settings)."""
     policy_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -129,6 +135,8 @@ class Scale:
     def __post_init__(self) -> None:
         if self.seeds < 1:
             raise ConfigError(f"--seeds must be >= 1, got {self.seeds}")
+        if self.n_envs < 1 or self.n_steps < 1:
+            raise ConfigError(f"a scale's n_steps and n_envs must be >= 1, got {self.n_steps} and {self.n_envs}")
         if self.pretrain_seed is not None and self.pretrain_seed < 0:
             raise ConfigError(f"pretrain_seed must be None or >= 0, got {self.pretrain_seed}")
         bad = [k for k in self.pretrained
@@ -227,7 +235,8 @@ SCALES: dict[str, Scale] = {
         quality_stages=(500_000, 1_000_000, 2_000_000),
         trajectory_stages=(100_000, 300_000, 1_000_000),
         trajectory_episodes=3, eval_episodes=10,
-        n_steps=512, ppo=CALIBRATED_PPO, policy_kwargs=CALIBRATED_POLICIES, method_kwargs=CALIBRATED_METHODS,
+        n_steps=_STANDARD["ppo"]["n_steps"], n_envs=_STANDARD.get("n_envs", 1), ppo=CALIBRATED_PPO,
+        policy_kwargs=CALIBRATED_POLICIES, method_kwargs=CALIBRATED_METHODS,
         task_ppo={t: e["ppo"] for t, e in _TASKS.items() if "ppo" in e},
         task_policy_kwargs={t: e["policy"] for t, e in _TASKS.items() if "policy" in e},
         task_env_kwargs={t: e["env"] for t, e in _TASKS.items() if "env" in e},

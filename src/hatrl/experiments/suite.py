@@ -27,12 +27,15 @@ def manifest_dir(out: Path) -> Path:
     return out / "experiments"
 
 
-SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps", "ppo", "policy_kwargs",
-                  "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs", "transfer_kwargs",
-                  "transfer_ppo")
+SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps", "n_envs", "ppo",
+                  "policy_kwargs", "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs",
+                  "transfer_kwargs", "transfer_ppo")
 """The Scale fields that made two manifests the same scale, for manifests written before each arm recorded its
-``fingerprint`` (:func:`~hatrl.experiments.jobs.series_fingerprint`); a field a manifest lacks was empty."""
+``fingerprint`` (:func:`~hatrl.experiments.jobs.series_fingerprint`); a field a manifest lacks was empty, or
+:data:`_LATER_DEFAULTS`'s value."""
 
+_LATER_DEFAULTS = {"n_envs": 1}
+"""Scale fields added after manifests began to record the scale, with the value every scale had before."""
 _EMPTY_BY_DEFAULT = ("policy_kwargs", "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs",
                      "transfer_kwargs", "transfer_ppo")
 
@@ -55,7 +58,7 @@ come in the order of ``current`` (the whole experiment's plan), so the report li
 part ran last."""
     def ident(m: dict) -> dict:
         sc = json.loads(json.dumps(m.get("scale") or {}))  # as read back: tuples are lists
-        return {k: sc.get(k, {} if k in _EMPTY_BY_DEFAULT else None) for k in SCALE_IDENTITY}
+        return {k: sc.get(k, {} if k in _EMPTY_BY_DEFAULT else _LATER_DEFAULTS.get(k)) for k in SCALE_IDENTITY}
 
     same_scale = ident(old) == ident(new)
     current = current or {}
