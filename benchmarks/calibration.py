@@ -982,7 +982,8 @@ def main(argv: list[str] | None = None) -> None:
         methods = a.methods.split(",")
         mismatch = [c for c in cands if ("mlsh" in methods) != ("mlsh" in CANDIDATES[c])]
         if mismatch:
-            ap.error(f"--methods mlsh goes with the MLSH candidates ({', '.join(c for c in CANDIDATES if 'mlsh' in CANDIDATES[c])}) "
+            mlsh_cands = ", ".join(c for c in CANDIDATES if "mlsh" in CANDIDATES[c])
+            ap.error(f"--methods mlsh goes with the MLSH candidates ({mlsh_cands}) "
                      f"and they with it alone: {', '.join(mismatch)} do not fit --methods {a.methods}")
         jobs = [(c, m, int(s)) for c in cands for m in a.methods.split(",") for s in a.seeds.split(",")]
         with ThreadPoolExecutor(a.jobs) as pool:

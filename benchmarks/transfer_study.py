@@ -23,7 +23,8 @@ directories (checkpoints) are git-ignored under ``runs/transfer_study``; what th
 
 Writes ``benchmarks/results/transfer_study.md`` (table: goals at fixed steps, the first evaluation with a goal per
 episode, the training return; then the comparison's own seeds before and after the study, read from
-``--comparison``, default ``results/standard``), ``transfer_study.csv`` (every evaluation of every run) and ``transfer_study.png``.
+``--comparison``, default ``results/standard``), ``transfer_study.csv`` (every evaluation of every run) and
+``transfer_study.png``.
 Everything from the results file's "## Findings" heading on is kept when it is rewritten.
 """
 
@@ -159,7 +160,8 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
        source_mean_gates=True),
     # The alternation's period at the adopted settings (blend start included), in both units: the paper's
     # "gradient steps before switching" (minibatch steps inside each update) and ours, PPO updates (P = 5 adopted).
-    *[_c(f"hat-adopted-{unit}{p}", "hat", f"adopted (blend start) + period {p} {'PPO updates' if unit == 'p' else 'gradient steps'}",
+    *[_c(f"hat-adopted-{unit}{p}", "hat",
+         f"adopted (blend start) + period {p} {'PPO updates' if unit == 'p' else 'gradient steps'}",
          ppo={"group_lr": {"gating": 2e-4}}, source_mean_gates=True,
          method_kwargs={"keep_critic": True, "period": p, "period_unit": "update" if unit == "p" else "step"})
       for unit, p in (("p", 1), ("p", 20), ("steps", 1), ("steps", 5), ("steps", 20))],
@@ -333,7 +335,8 @@ def _row_summary(r: dict[str, Any]) -> dict[str, Any]:
 
 STANDARD_DIR = ROOT / "results" / "standard"
 _T = "transfer/TransAntContinuousGoal"
-_HAT_SRC = ("from-AntContinuousGoal.hat-critic_activationrelu-critic_hidden256x256-gating_init_gain1-gating_normalizedtrue"
+_HAT_SRC = ("from-AntContinuousGoal.hat-critic_activationrelu-critic_hidden256x256-gating_init_gain1-"
+            "gating_normalizedtrue"
             "-log_std_init-1.307-state_dependent_stdfalse.2M")
 BEFORE_ARMS = {"HAT": f"{_T}/hat/1M/*", "MCP": f"{_T}/mcp/1M/*", "Finetune": f"{_T}/finetune/1M/*",
                "Scratch": "scratch/TransAntContinuousGoal/*/1M",
@@ -442,7 +445,8 @@ def summarize(comparison: Path = STANDARD_DIR) -> str:
             f"step from which 10 consecutive training-return rows exceed {STANDING:.0f} (standing earns ~950).\n\n"
             + "\n".join(lines) + "\n\n![skill curves](transfer_study.png)\n\n"
             "## The comparison before and after: its seeds, at 1M and 250k\n\n"
-            f"The comparison's seeds (0-4) in `{comparison.relative_to(ROOT) if comparison.is_relative_to(ROOT) else comparison}`, "
+            f"The comparison's seeds (0-4) in "
+            f"`{comparison.relative_to(ROOT) if comparison.is_relative_to(ROOT) else comparison}`, "
             "before the study (every transfer at its pretraining's PPO) and at the settings it adopted; mean [95% "
             "bootstrap CI] across the finished seeds. The comparison's transfers evaluate their deterministic policy "
             "at 1M only, so 250k is read from training: the return, and the training episodes' goals where the run "
