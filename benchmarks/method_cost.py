@@ -56,28 +56,43 @@ def _mlsh_updates() -> tuple[int, int]:
     return int(kw.get("warmup_updates", 20)), int(kw.get("joint_updates", 30))
 
 
+SETTINGS = {"env8": {"n_envs": 8, "ppo": {"n_steps": 64, "minibatch_size": 128, "n_epochs": 5}}}
+"""``--settings``: rows of every method at other PPO settings over the standard preset's, named ``<row> @<name>``:
+``env8`` is the cost study's ``env8-mb128-e5`` levers (8 envs x 64 steps, minibatch 128, 5 epochs: the same 512 env
+steps per update; its learning rate changes no cost), ``benchmarks/results/cost_study.md``. Each row's ratio is to
+the flat policy at the same settings, in the same round."""
+
 VARIANTS = {"option-critic/term64x64": {"termination_hidden": [64, 64]}}
 """``--variants``: rows of a method with policy kwargs over the standard preset's (a design not adopted, measured
 for what it would cost): Option-Critic with DeepRL's 64x64 termination networks."""
 
 
-def rows(variants: bool = False) -> list[str]:
-    """The measured rows: a method, ``mlsh/<phase>``, or with ``variants`` a :data:`VARIANTS` key."""
+def rows(variants: bool = False, settings: tuple[str, ...] = ()) -> list[str]:
+    """The measured rows: a method, ``mlsh/<phase>``, with ``variants`` a :data:`VARIANTS` key, and each of those
+    but the variants at each of ``settings`` (:data:`SETTINGS`) as ``<row> @<settings>``."""
     out = [m for m in METHODS if m != "mlsh"] + [f"mlsh/{p}" for p in MLSH_PHASES]
-    return out + list(VARIANTS) if variants else out
+    return out + (list(VARIANTS) if variants else []) + [f"{r} @{st}" for st in settings for r in out]
 
 
-def make_engine(method: str, seed: int, policy_kwargs: dict | None = None):
+def split_row(row: str) -> tuple[str, str | None]:
+    """``"mlsh/joint @env8"`` -> ``("mlsh/joint", "env8")``; a row at the standard settings -> ``(row, None)``."""
+    name, _, st = row.partition(" @")
+    return name, st or None
+
+
+def make_engine(method: str, seed: int, policy_kwargs: dict | None = None, settings: str | None = None):
     from hatrl.config import PPOConfig, TrainConfig
     from hatrl.presets import resolve
     from hatrl.train import build
 
     r = resolve(SCALE, TASK, method)
-    ppo = PPOConfig(**r["ppo"])
+    over = SETTINGS[settings] if settings is not None else {}
+    ppo = PPOConfig(**{**r["ppo"], **over.get("ppo", {})})
+    n_envs = int(over.get("n_envs", r["n_envs"]))
     cfg = TrainConfig(task=TASK, method=method, env_kwargs=r["env_kwargs"],
                       policy_kwargs={**r["policy_kwargs"], **(policy_kwargs or {})},
-                      method_kwargs=r["method_kwargs"], seed=seed, n_envs=1, total_steps=1000 * ppo.n_steps,
-                      ppo=ppo)
+                      method_kwargs=r["method_kwargs"], seed=seed, n_envs=n_envs,
+                      total_steps=1000 * ppo.n_steps * n_envs, ppo=ppo)
     engine, envs = build(cfg, full_info=False)
     engine.reset(seed)
     return engine, envs
@@ -97,18 +112,19 @@ def one_update(engine, update_idx: int | None = None) -> tuple[float, float, int
     return t1 - t0, t2 - t1, batch.size
 
 
-def worker(rounds: int, seed: int, variants: bool = False) -> None:
+def worker(rounds: int, seed: int, variants: bool = False, settings: tuple[str, ...] = ()) -> None:
     """This process's checkout: every row's per-round (rollout, update) µs per env step, one JSON line."""
     from hatrl.threads import limit_threads
 
     limit_threads(1)
     warmup, _ = _mlsh_updates()
     engines = {}
-    for row in rows(variants):
-        method = row.split("/")[0]
-        engines[row] = make_engine(method, seed, VARIANTS.get(row))
+    for row in rows(variants, settings):
+        name, st = split_row(row)
+        engines[row] = make_engine(name.split("/")[0], seed, VARIANTS.get(name), st)
     # MLSH's phases: one engine each, its update index kept inside the first block's phase (no master reset)
-    where = {"mlsh/warmup": lambda i: 1 + i % max(warmup - 1, 1), "mlsh/joint": lambda i: warmup + 1 + i}
+    phase = {"mlsh/warmup": lambda i: 1 + i % max(warmup - 1, 1), "mlsh/joint": lambda i: warmup + 1 + i}
+    where = {row: phase[split_row(row)[0]] for row in engines if split_row(row)[0] in phase}
     for row, (e, _) in engines.items():  # warm-up update (allocator, first-call paths), not timed
         one_update(e, where[row](0) if row in where else None)
     out: dict[str, list[list[float]]] = {row: [] for row in engines}
@@ -129,13 +145,15 @@ def summarize(res: dict[str, list[list[float]]], mlsh_mix: tuple[int, int]) -> d
     for row, vals in res.items():
         out[row] = {"rollout": [v[0] for v in vals], "update": [v[1] for v in vals],
                     "total": [v[0] + v[1] for v in vals]}
-    if all(f"mlsh/{p}" in out for p in MLSH_PHASES):
-        w, j = mlsh_mix
-        a, b = out["mlsh/warmup"], out["mlsh/joint"]
-        out["mlsh (run)"] = {k: [(w * x + j * y) / (w + j) for x, y in zip(a[k], b[k], strict=True)]
-                             for k in ("rollout", "update", "total")}
-    flat = out[FLAT]["total"]
-    for row in out.values():
+    for tail in sorted({" @" + st for st in (split_row(r)[1] for r in res) if st} | {""}):
+        if all(f"mlsh/{p}{tail}" in out for p in MLSH_PHASES):
+            w, j = mlsh_mix
+            a, b = out[f"mlsh/warmup{tail}"], out[f"mlsh/joint{tail}"]
+            out[f"mlsh (run){tail}"] = {k: [(w * x + j * y) / (w + j) for x, y in zip(a[k], b[k], strict=True)]
+                                        for k in ("rollout", "update", "total")}
+    for name, row in out.items():  # the flat policy at the same settings, the same round
+        st = split_row(name)[1]
+        flat = out[FLAT + (f" @{st}" if st else "")]["total"]
         row["ratio"] = [t / f for t, f in zip(row["total"], flat, strict=True)]
     return out
 
@@ -153,15 +171,23 @@ def main() -> None:
     ap.add_argument("--no-write", action="store_true", help="print only")
     ap.add_argument("--variants", action="store_true",
                     help=f"also the designs not adopted ({', '.join(VARIANTS)}); not with --baseline")
+    ap.add_argument("--settings", default="",
+                    help=f"also every method at these settings over the preset's, comma-separated "
+                         f"({', '.join(SETTINGS)}); each ratio is to the flat policy at the same settings")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    settings = tuple(x for x in args.settings.split(",") if x)
+    unknown = [x for x in settings if x not in SETTINGS]
+    if unknown:
+        ap.error(f"--settings {','.join(unknown)}: not a setting of this benchmark; choose from {', '.join(SETTINGS)}")
     if args.worker:
-        worker(args.per_worker, args.seed, args.variants)
+        worker(args.per_worker, args.seed, args.variants, settings)
         return
     if args.rounds < 1 or args.per_worker < 1:
         ap.error("--rounds and --per-worker must be >= 1")
-    if args.variants and args.baseline:
-        ap.error("--variants measures options a baseline's code may not have: run it without --baseline")
+    if (args.variants or settings) and args.baseline:
+        ap.error("--variants and --settings measure options a baseline's code may not have: run them without "
+                 "--baseline")
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     with checkouts(args.baseline, ap.error) as srcs:
@@ -169,7 +195,8 @@ def main() -> None:
         for r in range(args.rounds):
             for name in (list(srcs) if r % 2 == 0 else list(srcs)[::-1]):
                 res = run_worker(__file__, srcs[name], ["--per-worker", str(args.per_worker), "--seed", str(args.seed),
-                                                        *(["--variants"] if args.variants else [])])
+                                                        *(["--variants"] if args.variants else []),
+                                                        *(["--settings", args.settings] if settings else [])])
                 for row, vals in res.items():
                     raw[name].setdefault(row, []).extend(vals)
                 print(f"round {r + 1}/{args.rounds} {name} done ({time.perf_counter() - t0:.0f} s)", flush=True)
@@ -208,6 +235,15 @@ def _report(args, per, load0: float, wall: float, mix: tuple[int, int]) -> str:
         for row, v in rows_.items():
             lines.append(f"| {name} | {row} | {_med(v['rollout'])} | {_med(v['update'])} | {_med(v['total'])} | "
                          f"**{statistics.median(v['ratio']):.2f}x** | {min(v['ratio']):.2f}-{max(v['ratio']):.2f} |")
+    for name, rows_ in per.items():
+        at = {r: v for r, v in rows_.items() if split_row(r)[1]}
+        if at:
+            def own(r: str, v: dict[str, list[float]], rows_: dict = rows_) -> float:  # the row at the preset's
+                base = rows_[split_row(r)[0]]["total"]
+                return statistics.median([a / b for a, b in zip(v["total"], base, strict=True)])
+
+            lines += ["", f"Total cost at other settings / at the standard preset's, per row ({name}, medians of the "
+                      "per-round ratios): " + ", ".join(f"{r} {own(r, v):.2f}" for r, v in at.items()) + "."]
     if len(per) == 2:
         (b_name, b), (c_name, c) = per.items()
         lines += ["", f"Total cost, {c_name} / {b_name}, per row (medians): " + ", ".join(

@@ -61,3 +61,23 @@ def test_a_variant_row_builds_its_method_with_its_policy_kwargs_over_the_presets
         assert engine.kernels is not None and engine.kernels.has_grads
     finally:
         envs.close()
+
+
+def test_settings_rows_are_every_method_at_other_settings_each_against_the_flat_policy_at_them(mc):
+    got = mc.rows(settings=("env8",))
+    assert set(got) == set(mc.rows()) | {f"{r} @env8" for r in mc.rows()}
+    assert mc.split_row("mlsh/joint @env8") == ("mlsh/joint", "env8") and mc.split_row("hat") == ("hat", None)
+    res = {"gaussian": [[600.0, 400.0]], "option-critic": [[1000.0, 1000.0]],
+           "gaussian @env8": [[300.0, 100.0]], "option-critic @env8": [[600.0, 400.0]]}
+    out = mc.summarize(res, (80, 120))
+    assert out["option-critic"]["ratio"] == [2.0] and out["option-critic @env8"]["ratio"] == [2.5]
+    engine, envs = mc.make_engine("mlsh", seed=0, settings="env8")
+    try:
+        assert envs.num_envs == 8 and engine.p.n_steps == 64 and engine.p.minibatch_size == 128
+        from hatrl.presets import resolve
+
+        assert engine.p.n_epochs == 5 and engine.p.lr == resolve("standard", mc.TASK, "mlsh")["ppo"]["lr"]
+        ro, up, n = mc.one_update(engine, update_idx=mc._mlsh_updates()[0] + 1)
+        assert n == 512 and ro > 0 and up > 0  # the same 512 env steps per update, 8 x 64
+    finally:
+        envs.close()
