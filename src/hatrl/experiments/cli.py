@@ -41,7 +41,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
                           backend=args.backend, address=args.address, retries=args.retries,
                           methods=args.methods, tasks=args.tasks, dry_run=args.dry_run, quiet=args.quiet,
                           report=not args.no_report, pretrained=args.pretrained, only_seeds=only,
-                          only_phases=phases, pack_pretrainings=args.pack_pretrainings)
+                          only_phases=phases, pack_pretrainings=args.pack_pretrainings,
+                          export_to=args.export_to)
     if res is None:
         return 0
     return 130 if res.interrupted else (0 if res.ok else 1)
@@ -130,6 +131,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    "the ablation's variants apart) and {seed}, e.g. "
                    "'pretrained/{task}/{method}/seed{seed}': keep that directory (commit it) and a lost machine "
                    "costs no finished pretraining; an existing destination is never overwritten")
+    e.add_argument("--export-to", default=None, metavar="DEST",
+                   help="`hatrl export` the results directory into DEST each time a job finishes (the jobs still "
+                   "running left out; at the start for those finished before) and after the report, e.g. --out runs/standard --export-to "
+                   "results/standard: keep DEST (commit it) and a lost machine costs no finished job")
     e.add_argument("--no-report", action="store_true", help="do not write DIR/report.md at the end")
     e.add_argument("--quiet", action="store_true", help="no live view")
     e.set_defaults(func=_cmd_experiment)

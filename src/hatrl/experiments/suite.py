@@ -339,7 +339,8 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
                     pretrained: Sequence[str | Path] = (),
                     only_seeds: Sequence[int] | None = None,
                     only_phases: Sequence[str] | None = None,
-                    pack_pretrainings: str | None = None) -> SweepResult | None:
+                    pack_pretrainings: str | None = None,
+                    export_to: str | Path | None = None) -> SweepResult | None:
     """Plan experiment ``name`` (or ``all``, or a list of :class:`Experiment`) at ``scale`` into ``out`` and run it;
     returns ``None`` for a dry run. ``pretrained``: finished pretrainings to copy in instead of training them
     (:func:`with_pretrained`). ``only_seeds``: run only these seeds' jobs and the jobs they need
@@ -348,14 +349,18 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
     ``only_phases`` (of :data:`~hatrl.experiments.jobs.PHASES`): likewise only these phases' jobs, e.g. the
     pretrainings (and their source evaluations) alone, to pack them before any transfer starts.
     ``pack_pretrainings``: a destination template (:func:`pretraining_packer`): every pretraining the sweep trains
-    is packed there the moment it finishes (and those already finished, at the start)."""
+    is packed there the moment it finishes (and those already finished, at the start). ``export_to``: a directory
+    that :func:`export_results` copies ``out`` into each time a job finishes (at the start for those finished
+    before) and after the report
+    (:func:`results_exporter`), so that a lost machine costs no finished job once that directory is kept."""
     if out is None:
         if not dry_run:
             raise ConfigError("give the results directory (--out) of the sweep; only a dry run goes without one")
         with tempfile.TemporaryDirectory() as tmp:  # a directory that holds nothing: every job is left to run
             return run_experiments(name, scale, Path(tmp) / "none", seeds=seeds, methods=methods, tasks=tasks,
                                    dry_run=True, pretrained=pretrained, only_seeds=only_seeds,
-                                   only_phases=only_phases, pack_pretrainings=pack_pretrainings)
+                                   only_phases=only_phases, pack_pretrainings=pack_pretrainings,
+                                   export_to=export_to)
     exps = get_experiments(name) if isinstance(name, str) else list(name)
     if not isinstance(name, str):
         name = "+".join(e.name for e in exps)
@@ -366,6 +371,8 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
         check_pack_template(pack_pretrainings)
     sc, added = with_pretrained(sc, pretrained)
     out = Path(out).resolve()
+    if export_to is not None:
+        check_export_destination(out, export_to, "--export-to")
     graph, manifests = plan(exps, sc, methods=methods, tasks=tasks)
     check_pretrained_runs(graph, out, sc, added)
     if pack_pretrainings is not None:
@@ -406,7 +413,8 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
     view.event(f"{label}: {len(graph)} jobs on {backend} ({be.slots} at once) -> {out}")
     try:
         with _sigterm_interrupts():
-            on_done = pretraining_packer(pack_pretrainings, out) if pack_pretrainings is not None else None
+            on_done = _chained(pretraining_packer(pack_pretrainings, out) if pack_pretrainings is not None else None,
+                               results_exporter(out, export_to) if export_to is not None else None)
             res = Sweep(graph, out, be, retries=retries, view=view, name=label, on_done=on_done).run()
     finally:
         be.shutdown()
@@ -422,7 +430,57 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
 
         path = write_report(out)
         print(f"report: {path}", file=sys.stderr)
+    if export_to is not None:
+        n, size, left = export_results(out, export_to)
+        print(f"exported {n} files ({size / 1e6:.1f} MB) to {export_to}"
+              + (f", leaving out {len(left)} unfinished jobs" if left else ""), file=sys.stderr)
     return res
+
+
+def _chained(*hooks: Callable[[Job], str | None] | None) -> Callable[[Job], str | None] | None:
+    """One ``on_done`` calling each of ``hooks`` (None: none) in turn; their messages joined by newlines."""
+    live = [h for h in hooks if h is not None]
+    if not live:
+        return None
+
+    def run(job: Job) -> str | None:
+        msgs = [m for m in (h(job) for h in live) if m]
+        return "\n".join(msgs) or None
+
+    return run
+
+
+def check_export_destination(out: Path, dest: str | Path, flag: str = "export destination") -> None:
+    """Refuse an export destination that is ``out`` or lies inside it (the copy would copy itself)."""
+    d = Path(dest).resolve()
+    if d == out.resolve() or out.resolve() in d.parents:
+        raise ConfigError(f"{flag} {dest} must lie outside the results directory {out} (e.g. results/standard "
+                          f"for --out runs/standard)")
+    if d.exists() and not d.is_dir():
+        raise ConfigError(f"{flag} {dest} is a file; give a directory (a results directory's copy)")
+
+
+def results_exporter(out: Path, dest: str | Path) -> Callable[[Job], str | None]:
+    """The sweep's ``on_done`` for ``--export-to``: :func:`export_results` of ``out`` into ``dest`` whenever a job
+    has finished since the last export (the sweep's events file changed: the jobs already finished at the start
+    make one export, not one each). The jobs still running are left out, as ``hatrl export`` leaves them."""
+    seen: list[tuple[int, int] | None] = [None]
+
+    def export(job: Job) -> str | None:
+        ev = out / "sweep" / "events.jsonl"
+        try:
+            st = ev.stat()
+            key: tuple[int, int] | None = (st.st_mtime_ns, st.st_size)
+        except OSError:
+            key = None
+        if key is not None and key == seen[0]:
+            return None
+        n, size, left = export_results(out, dest)
+        seen[0] = key
+        return f"exported {n} files ({size / 1e6:.1f} MB) to {dest} after {job.id}" + (
+            f" ({len(left)} unfinished jobs left out)" if left else "")
+
+    return export
 
 
 EXPORT_SKIP_NAMES = ("checkpoint.pt", RESULTS_ID)
@@ -470,8 +528,7 @@ def export_results(out: str | Path, dest: str | Path) -> tuple[int, int, list[st
     out, dest = Path(out).resolve(), Path(dest).resolve()
     if not (out / "experiments").is_dir():
         raise ConfigError(f"{out} is not a results directory of `hatrl experiment` (no experiments/ in it)")
-    if dest == out or out in dest.parents:
-        raise ConfigError(f"export destination {dest} must be outside {out}")
+    check_export_destination(out, dest)
     unfinished = unfinished_jobs(out)
     skip_dirs = (*EXPORT_SKIP_DIRS, *unfinished)
     skip_records = {f"sweep/jobs/{safe_name(j)}.json" for j in unfinished}
