@@ -132,9 +132,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                    "'pretrained/{task}/{method}/seed{seed}': keep that directory (commit it) and a lost machine "
                    "costs no finished pretraining; an existing destination is never overwritten")
     e.add_argument("--export-to", default=None, metavar="DEST",
-                   help="`hatrl export` the results directory into DEST each time a job finishes (the jobs still "
-                   "running left out; at the start for those finished before) and after the report, e.g. --out runs/standard --export-to "
-                   "results/standard: keep DEST (commit it) and a lost machine costs no finished job")
+                   help="`hatrl export` the results directory into DEST each time a job finishes (the jobs "
+                   "still running left out; at the start for those finished before) and after the report, e.g. "
+                   "--out runs/standard --export-to results/standard: keep DEST (commit it) and a lost machine "
+                   "costs no finished job")
     e.add_argument("--no-report", action="store_true", help="do not write DIR/report.md at the end")
     e.add_argument("--quiet", action="store_true", help="no live view")
     e.set_defaults(func=_cmd_experiment)
