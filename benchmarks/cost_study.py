@@ -177,6 +177,10 @@ _VARIANTS: tuple[tuple[tuple[str, ...], str, str, dict[str, Any]], ...] = (
      {**_ALL_LEVERS, "lr_scale": 4.0}),
     (ALL, "env8-mb128-e5-lr8", "every lever at once, lr x8: the base's lr x gradient steps per update",
      {**_ALL_LEVERS, "lr_scale": 8.0}),
+    (ALL, "env8-mb128-e5-lr8-anneal", "every lever at once, lr x8 annealed linearly to 0: lr x8 learned the flat "
+     "policy's and HAT's pretraining skills sooner than the base, but HAT's transfer less late (tuning seed 200: "
+     "14.1 goals at 1M against 21.6, approx-KL per update 0.079 against 0.045 over the last 750 updates)",
+     {**_ALL_LEVERS, "ppo": {**_ALL_LEVERS["ppo"], "anneal_lr": True}, "lr_scale": 8.0}),
     (ALL, "env8-mb64-e5-lr2", "8 x 64 steps, minibatch 64, 5 epochs, lr x2: twice the gradient steps of "
      "minibatch 128 (40 per update against the base's 160) at about the same cost (candidate_cost.md: the rollout "
      "is most of what is left)",
