@@ -23,6 +23,16 @@ def run_cli(args, capsys):
     return code, cap.out, cap.err
 
 
+def small_source(tmp_path, capsys, *flags):
+    """A small HAT run under the sb3-defaults preset (minibatch 64) and the command that transfers from it."""
+    src = tmp_path / "src"
+    code, _, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 256, "--preset", "sb3-defaults",
+                            "--minibatch-size", 64, "--policy-kwargs", SMALL_NETS, "--out", src, "--quiet", *flags],
+                           capsys)
+    assert code == 0, err
+    return src, ["transfer", "--from", src, "--task", TRANS, "--method", "hat", "--steps", 256, "--quiet"]
+
+
 def test_the_scale_and_the_presets_are_one_source():
     from hatrl.experiments.scales import (
         CALIBRATED_METHODS,
@@ -69,12 +79,7 @@ def test_a_presets_transfer_settings_go_over_the_sources(tmp_path, capsys, monke
     table = presets_mod.presets()
     table["standard"]["transfer"] = {"hat": {"ppo": {"group_lr": {"gating": 2e-4}}, "method": {"keep_critic": True}}}
     monkeypatch.setattr(presets_mod, "_load", lambda: table)
-    src = tmp_path / "src"
-    code, _, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 256, "--preset", "sb3-defaults",
-                            "--n-steps", 128, "--minibatch-size", 64, "--policy-kwargs", SMALL_NETS, "--out", src,
-                            "--quiet"], capsys)
-    assert code == 0, err
-    t = ["transfer", "--from", src, "--task", TRANS, "--method", "hat", "--steps", 256, "--quiet"]
+    src, t = small_source(tmp_path, capsys, "--n-steps", 128)
     code, _, err = run_cli([*t, "--out", tmp_path / "t"], capsys)
     assert code == 0, err
     cfg = read_config(tmp_path / "t")
@@ -117,12 +122,7 @@ def test_a_stock_task_keeps_the_engine_defaults_and_given_values_win(tmp_path, c
 
 
 def test_a_transfer_takes_its_source_runs_ppo_unless_told_otherwise(tmp_path, capsys):
-    src = tmp_path / "src"
-    code, _, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 256, "--preset", "sb3-defaults",
-                            "--n-steps", 128, "--minibatch-size", 64, "--lr", "7e-5", "--policy-kwargs", SMALL_NETS,
-                            "--out", src, "--quiet"], capsys)
-    assert code == 0, err
-    t = ["transfer", "--from", src, "--task", TRANS, "--method", "hat", "--steps", 256, "--quiet"]
+    src, t = small_source(tmp_path, capsys, "--n-steps", 128, "--lr", "7e-5")
     code, stdout, err = run_cli([*t, "--out", tmp_path / "t1"], capsys)
     assert code == 0, err
     cfg = read_config(tmp_path / "t1")
@@ -143,12 +143,7 @@ def test_a_transfer_takes_its_source_runs_envs_and_a_preset_states_its_own(tmp_p
     a new run gets for the flag it was not given, and a bad one is one clear error."""
     import hatrl.presets as presets_mod
 
-    src = tmp_path / "src"
-    code, _, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 256, "--preset", "sb3-defaults",
-                            "--n-steps", 32, "--n-envs", 4, "--minibatch-size", 64, "--policy-kwargs", SMALL_NETS,
-                            "--out", src, "--quiet"], capsys)
-    assert code == 0, err
-    t = ["transfer", "--from", src, "--task", TRANS, "--method", "hat", "--steps", 256, "--quiet"]
+    src, t = small_source(tmp_path, capsys, "--n-steps", 32, "--n-envs", 4)
     code, stdout, err = run_cli([*t, "--out", tmp_path / "t1"], capsys)
     assert code == 0, err
     cfg = read_config(tmp_path / "t1")
