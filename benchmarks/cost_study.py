@@ -145,7 +145,7 @@ ALL = tuple(PHASES)
 _K4_LOG_STD = round(-2.0 + math.log(4 * 0.5) / 2, 3)
 """The primitives' initial log-std that starts 4 gates of 1/2 at the flat policy's std exp(-2), as the base's -1.307
 (-2 + ln(8 * 0.5) / 2) does for 8: the initial noise is a lever of its own (``flat_noise_ant.md``)."""
-_ALL_LEVERS: dict[str, Any] = {"train": {"n_envs": 8}, "ppo": {"n_steps": 64, "minibatch_size": 128, "n_epochs": 5}}
+ALL_LEVERS: dict[str, Any] = {"train": {"n_envs": 8}, "ppo": {"n_steps": 64, "minibatch_size": 128, "n_epochs": 5}}
 """8 envs x 64 steps, minibatch 128, 5 epochs: the candidates that can halve the cost, at several learning rates."""
 _VARIANTS: tuple[tuple[tuple[str, ...], str, str, dict[str, Any]], ...] = (
     (ALL, "base", "today's settings", {}),
@@ -171,16 +171,16 @@ _VARIANTS: tuple[tuple[tuple[str, ...], str, str, dict[str, Any]], ...] = (
     (ALL, "anneal-lr2", "lr x2 annealed linearly to 0 (--anneal-lr): faster early, as small late",
      {"ppo": {"anneal_lr": True}, "lr_scale": 2.0}),
     (ALL, "env8-mb128-e5-lr2", "every lever at once (8 x 64 steps, minibatch 128, 5 epochs, lr x2): the one most "
-     "likely to reach half the cost", {**_ALL_LEVERS, "lr_scale": 2.0}),
+     "likely to reach half the cost", {**ALL_LEVERS, "lr_scale": 2.0}),
     (ALL, "env8-mb128-e5-lr4", "every lever at once, lr x4: at lr x2 the flat policy's approx-KL per update was "
      "0.0031 against the base's 0.0045 (first 200 updates, tuning seed 200), 8x fewer gradient steps moving it less",
-     {**_ALL_LEVERS, "lr_scale": 4.0}),
+     {**ALL_LEVERS, "lr_scale": 4.0}),
     (ALL, "env8-mb128-e5-lr8", "every lever at once, lr x8: the base's lr x gradient steps per update",
-     {**_ALL_LEVERS, "lr_scale": 8.0}),
+     {**ALL_LEVERS, "lr_scale": 8.0}),
     (ALL, "env8-mb128-e5-lr8-anneal", "every lever at once, lr x8 annealed linearly to 0: lr x8 learned the flat "
      "policy's and HAT's pretraining skills sooner than the base, but HAT's transfer less late (tuning seed 200: "
      "14.1 goals at 1M against 21.6, approx-KL per update 0.079 against 0.045 over the last 750 updates)",
-     {**_ALL_LEVERS, "ppo": {**_ALL_LEVERS["ppo"], "anneal_lr": True}, "lr_scale": 8.0}),
+     {**ALL_LEVERS, "ppo": {**ALL_LEVERS["ppo"], "anneal_lr": True}, "lr_scale": 8.0}),
     (ALL, "env8-mb64-e5-lr2", "8 x 64 steps, minibatch 64, 5 epochs, lr x2: twice the gradient steps of "
      "minibatch 128 (40 per update against the base's 160) at about the same cost (candidate_cost.md: the rollout "
      "is most of what is left)",

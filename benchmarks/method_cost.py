@@ -36,6 +36,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 if str(HERE) not in sys.path:  # run as a script, benchmarks/ is on the path already; imported by a test, not
     sys.path.insert(0, str(HERE))
+import cost_study  # noqa: E402  (its candidates' settings)
 from rollout_cost import checkouts, run_worker, write_keeping_findings  # noqa: E402  (side-by-side checkouts)
 
 ROOT = HERE.parent
@@ -56,7 +57,7 @@ def _mlsh_updates() -> tuple[int, int]:
     return int(kw.get("warmup_updates", 20)), int(kw.get("joint_updates", 30))
 
 
-SETTINGS = {"env8": {"n_envs": 8, "ppo": {"n_steps": 64, "minibatch_size": 128, "n_epochs": 5}}}
+SETTINGS = {"env8": cost_study.ALL_LEVERS}
 """``--settings``: rows of every method at other PPO settings over the standard preset's, named ``<row> @<name>``:
 ``env8`` is the cost study's ``env8-mb128-e5`` levers (8 envs x 64 steps, minibatch 128, 5 epochs: the same 512 env
 steps per update; its learning rate changes no cost), ``benchmarks/results/cost_study.md``. Each row's ratio is to
@@ -88,7 +89,7 @@ def make_engine(method: str, seed: int, policy_kwargs: dict | None = None, setti
     r = resolve(SCALE, TASK, method)
     over = SETTINGS[settings] if settings is not None else {}
     ppo = PPOConfig(**{**r["ppo"], **over.get("ppo", {})})
-    n_envs = int(over.get("n_envs", r["n_envs"]))
+    n_envs = int(over.get("train", {}).get("n_envs", r["n_envs"]))
     cfg = TrainConfig(task=TASK, method=method, env_kwargs=r["env_kwargs"],
                       policy_kwargs={**r["policy_kwargs"], **(policy_kwargs or {})},
                       method_kwargs=r["method_kwargs"], seed=seed, n_envs=n_envs,
