@@ -39,6 +39,7 @@ def test_the_scale_and_the_presets_are_one_source():
         CALIBRATED_POLICIES,
         CALIBRATED_PPO,
         SCALES,
+        STANDARD_VERSIONS,
         WALKER_PPO,
         mlsh_schedule,
     )
@@ -47,11 +48,75 @@ def test_the_scale_and_the_presets_are_one_source():
     assert {**CALIBRATED_PPO, "n_steps": SCALES["standard"].n_steps} == std["ppo"]
     assert CALIBRATED_POLICIES == std["policy"] and CALIBRATED_METHODS == std["method"]
     assert SCALES["standard"].task_ppo == {"WalkerTerrain": WALKER_PPO, "WalkerHalfSlope": WALKER_PPO}
-    assert std["method"]["mlsh"] == mlsh_schedule(std["ppo"]["n_steps"])  # the data follows MLSH's rule
-    for p in (preset(n) for n in ("sb3-defaults", "standard")):  # every PPO key is a PPOConfig field
-        PPOConfig(**p.get("ppo", {}))
-        for t in p.get("tasks", {}).values():
-            PPOConfig(**{**p.get("ppo", {}), **t.get("ppo", {})})
+    for name in STANDARD_VERSIONS:  # the data follows MLSH's rule: the master's lifetime in env steps
+        v = preset(name)
+        assert v["method"]["mlsh"] == mlsh_schedule(v["ppo"]["n_steps"] * v.get("n_envs", 1)), name
+        sc = SCALES[name]
+        assert (sc.name, sc.n_steps, sc.n_envs, sc.family_ppo) == (name, v["ppo"]["n_steps"], v.get("n_envs", 1),
+                                                                   v.get("family_ppo", {}))
+    for p in (preset(n) for n in ("sb3-defaults", *STANDARD_VERSIONS)):  # every PPO key is a PPOConfig field
+        for fam in ({}, *p.get("family_ppo", {}).values()):
+            PPOConfig(**{**p.get("ppo", {}), **fam})
+            for t in p.get("tasks", {}).values():
+                PPOConfig(**{**p.get("ppo", {}), **fam, **t.get("ppo", {})})
+
+
+def test_standard_is_the_current_version_and_a_version_states_what_it_changes():
+    from hatrl.experiments.scales import SCALES, STANDARD, STANDARD_VERSIONS
+    from hatrl.presets import canonical
+
+    assert canonical("standard") == STANDARD in STANDARD_VERSIONS and SCALES["standard"] is SCALES[STANDARD]
+    assert preset("standard") == preset(STANDARD) and canonical("standard-v2") == "standard-v2"
+    v1, v2 = preset("standard-v1"), preset("standard-v2")
+    assert v2["n_envs"] == 8 and "n_envs" not in v1
+    assert {k: v2["ppo"][k] for k in ("n_steps", "minibatch_size", "n_epochs", "lr")} == {
+        "n_steps": 64, "minibatch_size": 128, "n_epochs": 5, "lr": 8 * v1["ppo"]["lr"]}
+    changed = ("n_steps", "minibatch_size", "n_epochs", "lr")
+    assert {k: v for k, v in v2["ppo"].items() if k not in changed} == {
+        k: v for k, v in v1["ppo"].items() if k not in changed}
+    assert v2["policy"] == v1["policy"] and v2["method"] == v1["method"]  # what it does not set is the base's
+    assert v2["tasks"]["WalkerTerrain"]["env"] == v1["tasks"]["WalkerTerrain"]["env"]  # tables merged key by key
+    assert v2["tasks"]["WalkerTerrain"]["ppo"]["gamma"] == v1["tasks"]["WalkerTerrain"]["ppo"]["gamma"]
+    assert v2["transfer"]["hat"]["method"] == v1["transfer"]["hat"]["method"]
+    assert v2["transfer"]["hat"]["ppo"]["group_lr"]["gating"] == 8 * v1["transfer"]["hat"]["ppo"]["group_lr"]["gating"]
+    hat, flat = resolve("standard-v2", ANT, "hat"), resolve("standard-v2", ANT, "gaussian")
+    assert hat["ppo"]["anneal_lr"] is True and "anneal_lr" not in flat["ppo"]  # by policy family
+    assert hat["n_envs"] == flat["n_envs"] == 8
+    assert resolve("standard-v2", "hatrl/WalkerTerrain-v0", "hat")["ppo"]["anneal_lr"] is True  # under the task's
+
+
+@pytest.mark.parametrize("table, match", [
+    ({"a": {"alias": "b", "ppo": {"lr": 1.0}}, "b": {}}, "is an alias of 'b' and may set nothing else"),
+    ({"a": {"alias": "b"}, "b": {"alias": "a"}}, "cycle: a -> b -> a"),
+    ({"a": {"alias": "zz"}}, "its alias 'zz' is not a preset"),
+    ({"a": {"base": "zz"}}, "its base 'zz' is not a preset"),
+    ({"a": {"base": "b"}, "b": {"base": "a"}}, "must be a preset of its own values"),
+    ({"a": {"base": "b"}, "b": {"alias": "c"}, "c": {}}, "must be a preset of its own values"),
+])
+def test_a_broken_alias_or_base_is_one_clear_error(monkeypatch, table, match):
+    import hatrl.presets as presets_mod
+    from hatrl.errors import ConfigError
+
+    monkeypatch.setattr(presets_mod, "_load", lambda: table)
+    with pytest.raises(ConfigError, match=match):
+        presets_mod.preset("a")
+
+
+def test_a_run_at_standard_v2_records_its_version_envs_and_schedule(tmp_path, capsys):
+    out = tmp_path / "v2"
+    code, stdout, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 512, "--preset", "standard-v2",
+                                 "--out", out, "--quiet"], capsys)
+    assert code == 0, err
+    cfg = read_config(out)
+    assert (cfg.preset, cfg.n_envs, cfg.ppo.n_steps, cfg.batch_size) == ("standard-v2", 8, 64, 512)
+    assert cfg.ppo.anneal_lr is True and cfg.ppo.minibatch_size == 128 and cfg.ppo.lr == 1.6e-4
+    assert stdout.splitlines()[0].startswith(f"hat on {ANT} (preset standard-v2)") and "; 8 envs;" in stdout
+    code, _, err = run_cli(["transfer", "--from", out, "--task", TRANS, "--method", "hat", "--steps", 512,
+                            "--out", tmp_path / "t", "--quiet"], capsys)
+    assert code == 0, err
+    t = read_config(tmp_path / "t")  # the source's PPO and envs, the current version's transfer settings over them
+    assert (t.n_envs, t.ppo.n_steps, t.ppo.anneal_lr, t.ppo.lr) == (8, 64, True, 1.6e-4)
+    assert t.preset == "standard-v1" and t.ppo.group_lr == preset("standard")["transfer"]["hat"]["ppo"]["group_lr"]
 
 
 def test_resolve_by_task_and_method():
@@ -77,7 +142,7 @@ def test_a_presets_transfer_settings_go_over_the_sources(tmp_path, capsys, monke
     import hatrl.presets as presets_mod
 
     table = presets_mod.presets()
-    table["standard"]["transfer"] = {"hat": {"ppo": {"group_lr": {"gating": 2e-4}}, "method": {"keep_critic": True}}}
+    table["standard-v1"]["transfer"] = {"hat": {"ppo": {"group_lr": {"gating": 2e-4}}, "method": {"keep_critic": True}}}
     monkeypatch.setattr(presets_mod, "_load", lambda: table)
     src, t = small_source(tmp_path, capsys, "--n-steps", 128)
     code, _, err = run_cli([*t, "--out", tmp_path / "t"], capsys)
@@ -97,11 +162,11 @@ def test_a_plain_train_on_a_hatrl_task_runs_the_standard_settings(tmp_path, caps
     assert code == 0, err
     cfg = read_config(out)
     std = preset("standard")
-    assert cfg.preset == "standard"
+    assert cfg.preset == "standard-v1"  # the version the alias names
     assert all(getattr(cfg.ppo, k) == v for k, v in std["ppo"].items())
     assert cfg.policy_kwargs == std["policy"]["composite"] and cfg.method_kwargs["kl_max"] == 10.0
     first = stdout.splitlines()[0]
-    assert first.startswith(f"hat on {ANT} (preset standard): PPO n_steps 512") and "lr 2e-05" in first
+    assert first.startswith(f"hat on {ANT} (preset standard-v1): PPO n_steps 512") and "lr 2e-05" in first
 
 
 def test_a_stock_task_keeps_the_engine_defaults_and_given_values_win(tmp_path, capsys):
@@ -153,7 +218,7 @@ def test_a_transfer_takes_its_source_runs_envs_and_a_preset_states_its_own(tmp_p
     assert code == 0, err
     assert read_config(tmp_path / "t2").n_envs == 2  # given: wins
     table = presets_mod.presets()
-    table["standard"]["n_envs"] = 2
+    table["standard-v1"]["n_envs"] = 2
     monkeypatch.setattr(presets_mod, "_load", lambda: table)
     out = tmp_path / "own"
     code, _, err = run_cli(["train", "--task", ANT, "--method", "gaussian", "--steps", 1024, "--out", out,
@@ -161,12 +226,12 @@ def test_a_transfer_takes_its_source_runs_envs_and_a_preset_states_its_own(tmp_p
     assert code == 0, err
     assert read_config(out).n_envs == 2 and read_config(out).ppo.n_steps == 512
     for bad, match in ((0, "n_envs must be an integer >= 1, got 0"), ("8", "n_envs must be an integer")):
-        table["standard"]["n_envs"] = bad
+        table["standard-v1"]["n_envs"] = bad
         code, _, err = run_cli(["train", "--task", ANT, "--steps", 1024, "--out", tmp_path / f"bad{bad}",
                                 "--quiet"], capsys)
         assert code == 2 and match in err and not (tmp_path / f"bad{bad}").exists()
-    del table["standard"]["n_envs"]
-    table["standard"]["tasks"]["AntContinuousGoal"] = {"n_envs": 4}
+    del table["standard-v1"]["n_envs"]
+    table["standard-v1"]["tasks"]["AntContinuousGoal"] = {"n_envs": 4}
     code, _, err = run_cli(["train", "--task", ANT, "--steps", 1024, "--out", tmp_path / "task", "--quiet"], capsys)
     assert code == 2 and "not for task 'AntContinuousGoal'" in err
 

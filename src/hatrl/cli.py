@@ -116,7 +116,7 @@ def _train_config(args: argparse.Namespace, source: Path | None = None) -> Train
         base_ppo, base = saved.pop("ppo"), saved
         base.pop("init_from", None)
     else:
-        name = top.get("preset") or presets.default_preset(top["task"])
+        name = presets.canonical(top.get("preset") or presets.default_preset(top["task"]))  # the version run
         method = top.get("method", TrainConfig.method)
         p = presets.resolve(name, top["task"], method, transfer=source is not None)
         if source is not None and not args.preset:  # a transfer trains as its source did, unless told otherwise

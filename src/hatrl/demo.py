@@ -1,10 +1,10 @@
 """`make demo`: skill transfer on the ant pair in about 15 minutes on a 2-core machine, from the committed
 pretrainings.
 
-The pretrainings of the ``standard`` scale (2M env steps on ``AntContinuousGoal``, goals in front; HAT with DR
+The pretrainings of the ``standard-v1`` scale (2M env steps on ``AntContinuousGoal``, goals in front; HAT with DR
 and UR, MCP without) are committed packed under ``pretrained/ant/`` (:mod:`hatrl.pack`; ``pretrained/README.md``
 says how they were made and what they reach). The demo copies them into its results directory and transfers
-from them to ``TransAntContinuousGoal`` (goals behind) with the standard scale's PPO, beside Scratch (flat PPO on
+from them to ``TransAntContinuousGoal`` (goals behind) with that scale's PPO, beside Scratch (flat PPO on
 the target only), 2 seeds each, by the same sweep runner as every experiment (two worker processes): job graph,
 resumable sweep, figures, report with the paper's claims (listed without a verdict: both seeds of a transfer
 share one pretraining, so their spread is the transfer's alone), the task's skill measure (goals
@@ -67,14 +67,20 @@ DEMO_EXPERIMENT = Experiment(
 """The demo as an experiment; the report renders it as the comparison."""
 
 
+DEMO_SETTINGS = "standard-v1"
+"""The version of the standard scale the demo runs (:data:`~hatrl.experiments.scales.STANDARD_VERSIONS`): the one the
+committed pretrainings were made at (an import must equal its pretraining job's config), whatever version
+``standard`` names."""
+
+
 def demo_scale(steps: int | None = None, full: bool = False) -> Scale:
     """The demo's scale: the standard scale's PPO, networks and pretraining on the ant pair, ``steps`` transfer
     steps (default :data:`DEMO_TRANSFER_STEPS`), :data:`DEMO_SEEDS` seeds from the pretraining of seed 0; the
     committed pretrainings unless ``full``."""
     t = DEMO_TRANSFER_STEPS if steps is None else steps
-    std = SCALES["standard"]
-    if t < std.n_steps:
-        raise ConfigError(f"--steps must be at least one PPO rollout ({std.n_steps}), got {t}")
+    std = SCALES[DEMO_SETTINGS]
+    if t < std.n_steps * std.n_envs:
+        raise ConfigError(f"--steps must be at least one PPO rollout ({std.n_steps * std.n_envs}), got {t}")
     pretrained = {} if full else {k: str(PRETRAINED_DIR / v) for k, v in DEMO_PRETRAINED.items()}
     return replace(std, name="demo", seeds=DEMO_SEEDS, transfer_steps=t, comparison_pairs=(ANT_PAIR,),
                    eval_episodes=DEMO_EVAL_EPISODES, pretrained=pretrained, pretrain_seed=0)

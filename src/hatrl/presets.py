@@ -28,16 +28,60 @@ def _load() -> dict[str, Any]:
 
 
 def presets() -> dict[str, dict[str, Any]]:
-    """Every preset by name (a copy: callers may change it)."""
+    """Every preset by name, as written (a copy: callers may change it): an ``alias`` or ``base`` not followed
+    (:func:`preset` follows them)."""
     return copy.deepcopy(_load())
 
 
+def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``over``'s keys over it, tables merged key by key (a value that is not a table replaces)."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
+
+
+def canonical(name: str) -> str:
+    """The preset that ``name`` stands for: itself, or the one its ``alias`` names (``standard`` is the current
+    version of the standard settings, e.g. ``standard-v1``). What a run's config records, so that a run says which
+    version made it after the alias moves on."""
+    table, seen = _load(), [name]
+    while True:
+        if seen[-1] not in table:
+            raise ConfigError(f"--preset {seen[-1]!r} is not a preset; choose one of: {', '.join(table)} "
+                              "(see `hatrl presets`)" if len(seen) == 1 else
+                              f"preset {seen[-2]!r}: its alias {seen[-1]!r} is not a preset ({PRESETS_FILE})")
+        target = table[seen[-1]].get("alias")
+        if target is None:
+            return seen[-1]
+        extra = set(table[seen[-1]]) - {"alias", "description"}
+        if extra:
+            raise ConfigError(f"preset {seen[-1]!r} is an alias of {target!r} and may set nothing else; it sets "
+                              f"{sorted(extra)} ({PRESETS_FILE})")
+        if target in seen:
+            raise ConfigError(f"preset aliases form a cycle: {' -> '.join([*seen, target])} ({PRESETS_FILE})")
+        seen.append(target)
+
+
 def preset(name: str) -> dict[str, Any]:
-    """The preset ``name`` (a copy); a ConfigError names the presets when it is unknown."""
+    """The preset ``name`` (a copy), its ``alias`` followed and its ``base`` merged under it (a version that
+    changes a few values of the one before: every key it does not set is the base's, tables merged key by key);
+    a ConfigError names the presets when it is unknown."""
     table = _load()
-    if name not in table:
-        raise ConfigError(f"--preset {name!r} is not a preset; choose one of: {', '.join(table)} (see `hatrl presets`)")
-    return copy.deepcopy(table[name])
+    name = canonical(name)
+    chain = [name]
+    while "base" in table[chain[-1]]:
+        b = table[chain[-1]]["base"]
+        if b not in table:
+            raise ConfigError(f"preset {chain[-1]!r}: its base {b!r} is not a preset ({PRESETS_FILE})")
+        if b in chain or "alias" in table[b]:
+            raise ConfigError(f"preset {chain[-1]!r}: base {b!r} must be a preset of its own values, not an alias "
+                              f"nor one of {chain} ({PRESETS_FILE})")
+        chain.append(b)
+    out: dict[str, Any] = {}
+    for n in reversed(chain):
+        out = _merged(out, {k: v for k, v in table[n].items() if k != "base"})
+    return out
 
 
 def policy_family(method: str) -> str:
@@ -59,7 +103,9 @@ def default_preset(task: str) -> str:
 
 def resolve(name: str, task: str, method: str, transfer: bool = False) -> dict[str, Any]:
     """The preset's values for a run of ``method`` on ``task``: ``{"ppo", "policy_kwargs", "method_kwargs",
-    "env_kwargs", "transfer_ppo", "n_envs"}``. A task's own entry wins over the preset's common values. For a
+    "env_kwargs", "transfer_ppo", "n_envs"}``. ``ppo``: the preset's common PPO, its policy family's
+    (``family_ppo.<family>``, :func:`policy_family`) over it, the task's over both. A task's own entry wins over
+    the preset's common values. For a
     transfer the networks come from the source run, so ``policy_kwargs`` is empty; ``method_kwargs`` are the
     transfer's (``transfer.<method>.method``) and ``transfer_ppo`` the PPO fields a transfer by ``method`` sets over
     the source run's (``transfer.<method>.ppo``). ``n_envs``: the preset's, else 1 (one for every task: the
@@ -75,7 +121,7 @@ def resolve(name: str, task: str, method: str, transfer: bool = False) -> dict[s
         raise ConfigError(f"preset {name!r}: n_envs must be an integer >= 1, got {n_envs!r} ({PRESETS_FILE})")
     return {
         "n_envs": n_envs,
-        "ppo": {**p.get("ppo", {}), **task_entry.get("ppo", {})},
+        "ppo": {**p.get("ppo", {}), **p.get("family_ppo", {}).get(family, {}), **task_entry.get("ppo", {})},
         "policy_kwargs": {} if transfer else {**p.get("policy", {}).get(family, {}),
                                               **task_entry.get("policy", {}).get(family, {})},
         "method_kwargs": dict(p.get("transfer", {}).get(method, {}).get("method", {})) if transfer

@@ -7,8 +7,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from hatrl.experiments.scales import CALIBRATED_POLICIES, CALIBRATED_PPO
-from hatrl.presets import policy_family
+from hatrl.experiments.scales import CALIBRATED_POLICIES
+from hatrl.presets import policy_family, preset
+
+V1_MINIBATCH: int = preset("standard-v1")["ppo"]["minibatch_size"]
+"""standard-v1's minibatch (32): what :data:`CALIBRATED_SPEEDUP`'s rates were measured at."""
 
 THROUGHPUT: dict[str, float] = {
     "gaussian": 2380.0, "finetune": 2380.0, "hat": 940.0, "mcp": 980.0, "option-critic": 680.0, "mlsh": 740.0,
@@ -42,13 +45,48 @@ CALIBRATED_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
     ("numpy-flat", True): {**_FLAT_CALIBRATED, "gaussian": 0.92, "finetune": 0.92, "hat": 0.92, "mcp": 0.83},
     ("numpy", True): {**_FLAT_CALIBRATED, "gaussian": 0.92, "finetune": 0.92, "hat": 1.39, "mcp": 1.33},
 }
-"""Env steps per CPU-second at the calibrated settings (:data:`~hatrl.experiments.scales.CALIBRATED_PPO`'s minibatch of
+"""Env steps per CPU-second at the calibrated settings (standard-v1's minibatch of
 32 and :data:`~hatrl.experiments.scales.CALIBRATED_POLICIES`' 256x256 ReLU networks, the ``standard`` scale's), against
 :data:`THROUGHPUT`'s (the default settings on the default path), by ``(--kernels, at least 8 envs)`` and method:
 the composite's and the flat policy's measured side by side with the defaults in one run on one BLAS thread
 (``benchmarks/results/hat_cost.md``), Option-Critic's and MLSH's relative to the flat policy's: on the closed-form
 path measured side by side (``benchmarks/results/method_cost.md``), on the others from the standard sweep (their
 autograd updates). How each factor was derived, and on which machine: ``benchmarks/results/experiment_costs.md``."""
+
+
+_V2_FLAT = THROUGHPUT["gaussian"] * CALIBRATED_SPEEDUP[("numpy", False)]["gaussian"] / 0.64
+V2_THROUGHPUT: dict[str, float] = {
+    "gaussian": _V2_FLAT, "finetune": _V2_FLAT, "hat": _V2_FLAT / 1.28, "mcp": _V2_FLAT / 1.25,
+    "option-critic": _V2_FLAT / 1.65, "mlsh": _V2_FLAT / 1.24,
+}
+"""Env steps per CPU-second of one job at standard-v2's settings (:func:`is_v2`: 8 envs x 64 steps, minibatch 128, 5
+epochs, the calibrated networks, the closed-form kernels), by hatrl method: the flat policy at standard-v1's rate on
+its path over 0.64, its cost at v2 against v1 measured side by side; the others at their cost relative to the flat
+policy's at v2 in the same run (HAT 1.28x, MCP 1.25x, Option-Critic 1.65x, MLSH 1.24x:
+``benchmarks/results/method_cost.md``, ``--settings env8``, 2026-12-25, AMD EPYC)."""
+
+
+def is_v2(config: dict[str, Any]) -> bool:
+    """Whether a run's config trains at standard-v2's cost (:data:`V2_THROUGHPUT`): at least 8 envs, minibatch
+    128, 5 epochs and its method's calibrated networks."""
+    ppo = config.get("ppo", {})
+    return (config.get("n_envs", 1) >= 8 and ppo.get("minibatch_size") == 128 and ppo.get("n_epochs") == 5
+            and _calibrated_networks(config))
+
+
+def _calibrated_networks(config: dict[str, Any]) -> bool:
+    kwargs = config.get("policy_kwargs", {})
+    calibrated = CALIBRATED_POLICIES[policy_family(config["method"])]
+    return all(kwargs.get(k) == v for k, v in calibrated.items() if "hidden" in k)
+
+
+def config_throughput(config: dict[str, Any]) -> float:
+    """Env steps per CPU-second of one job run with ``config`` (``TrainConfig.to_dict()``): standard-v2's rate
+    (:func:`is_v2`), else :func:`throughput` at its path, envs and whether it is calibrated."""
+    if is_v2(config):
+        return V2_THROUGHPUT.get(config["method"], min(V2_THROUGHPUT.values()))
+    return throughput(config["method"], config.get("ppo", {}).get("kernels", "numpy-flat"),
+                      config.get("n_envs", 1), calibrated=is_calibrated(config))
 
 
 def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1, calibrated: bool = False) -> float:
@@ -61,13 +99,10 @@ def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1, calibr
 
 
 def is_calibrated(config: dict[str, Any]) -> bool:
-    """Whether a run's config (``TrainConfig.to_dict()``) trains at the calibrated settings' cost: the calibrated
-    minibatch and its method's calibrated networks (:data:`~hatrl.experiments.scales.CALIBRATED_POLICIES`). What decides
+    """Whether a run's config (``TrainConfig.to_dict()``) trains at the calibrated settings' cost: standard-v1's
+    minibatch (:data:`V1_MINIBATCH`) and its method's calibrated networks (:data:`~hatrl.experiments.scales.CALIBRATED_POLICIES`). What decides
     the cost is the network widths and the minibatch; the learning rate, gamma and the like cost nothing. Not modelled:
     the epochs per update. The walker pair's runs (:data:`~hatrl.experiments.scales.WALKER_PPO`: 20 epochs at minibatch
     32, 64x64 networks) are costed at the default settings' rates, which they match as measured
     (``benchmarks/results/experiment_costs.md``)."""
-    ppo, kwargs = config.get("ppo", {}), config.get("policy_kwargs", {})
-    calibrated = CALIBRATED_POLICIES[policy_family(config["method"])]
-    return (ppo.get("minibatch_size") == CALIBRATED_PPO["minibatch_size"]
-            and all(kwargs.get(k) == v for k, v in calibrated.items() if "hidden" in k))
+    return config.get("ppo", {}).get("minibatch_size") == V1_MINIBATCH and _calibrated_networks(config)

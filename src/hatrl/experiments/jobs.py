@@ -228,27 +228,27 @@ class JobGraph:
 
 def est_seconds(job: Job) -> float:
     """A job's expected duration on one worker, from :func:`~hatrl.experiments.costs.throughput` at its path and
-    settings (:func:`~hatrl.experiments.costs.is_calibrated`)."""
-    from hatrl.experiments.costs import is_calibrated, throughput
+    settings (:func:`~hatrl.experiments.costs.config_throughput`)."""
+    from hatrl.experiments.costs import config_throughput, throughput
 
     if not job.config:
         return job.steps / throughput("rollout")
-    cfg = job.config
-    return job.steps / throughput(cfg["method"], cfg.get("ppo", {}).get("kernels", "numpy-flat"),
-                                  cfg.get("n_envs", 1), calibrated=is_calibrated(cfg))
+    return job.steps / config_throughput(job.config)
 
 
 # ------------------------------------------------------------------------------------------------ arms -> jobs
 
 def _config(task: str, method: str, steps: int, seed: int, kwargs: dict[str, Any], scale: Scale,
             policy_kwargs: dict[str, Any], ppo: dict[str, Any] | None = None) -> dict[str, Any]:
-    """``ppo``: PPO fields over the scale's and the task's (a transfer's, :attr:`Scale.transfer_ppo`)."""
+    """``ppo``: PPO fields over the scale's, its policy family's and the task's (a transfer's,
+    :attr:`Scale.transfer_ppo`)."""
     # tensorboard off: progress.csv holds the same numbers and the sweep writes many runs.
     cfg = TrainConfig(task=task_id(task), method=method, total_steps=steps, seed=seed, method_kwargs=kwargs,
                       n_envs=scale.n_envs,
                       env_kwargs=dict(scale.task_env_kwargs.get(short_task(task), {})),
                       policy_kwargs=dict(policy_kwargs), tensorboard=False, checkpoint_every=scale.checkpoint_every,
-                      ppo=PPOConfig(**{**scale.ppo, **scale.task_ppo.get(short_task(task), {}), **(ppo or {}),
+                      ppo=PPOConfig(**{**scale.ppo, **scale.family_ppo.get(policy_family(method), {}),
+                                       **scale.task_ppo.get(short_task(task), {}), **(ppo or {}),
                                        "n_steps": scale.n_steps}))
     return cfg.to_dict()
 

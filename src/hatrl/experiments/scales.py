@@ -12,7 +12,9 @@ Budgets (see :data:`SCALES`), and why. What each scale costs (``hatrl experiment
   transfer comparison (primitive quality is itself an experiment, with stages 0.5M, 1M, 2M, 5M from barely
   walking to converged). 5x the transfer budget is the margin; it is also most of the cost (pretraining is most
   of the env steps): a cluster's job (``--backend ray``).
-* ``standard``: the scale at which the skills are learned. **The calibrated settings**
+* ``standard``: the scale at which the skills are learned, in versions of its settings (:data:`STANDARD_VERSIONS`:
+  ``standard-v1``, the first calibration, and ``standard-v2``, the same budgets at about half the CPU per env step;
+  ``standard`` is the current one). **The calibrated settings**
   (:data:`CALIBRATED_PPO`, :data:`CALIBRATED_POLICIES`, :data:`CALIBRATED_METHODS`: the flat policy walks to 9.7
   goals per episode on the ant at 1M steps under them, and HAT with DR and UR on reaches its skill by 1.5M;
   ``benchmarks/results/calibration.md``), **2M pretraining** (the composite's 1.5M plus a margin, the flat policy's
@@ -32,7 +34,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from hatrl.errors import ConfigError
-from hatrl.presets import preset
+from hatrl.presets import canonical, preset
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,10 @@ class Scale:
     run's config)."""
     ppo: dict[str, Any] = field(default_factory=dict)
     """Other PPOConfig fields for every run (empty: hatrl's defaults, the SB3/CleanRL MuJoCo settings)."""
+    family_ppo: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """PPOConfig fields by policy family (:func:`~hatrl.presets.policy_family`) over :attr:`ppo` and under
+    :attr:`task_ppo`, for every run of a method of that family (a pretraining, a transfer, Scratch): e.g. the
+    composite's annealed learning rate. Part of the job ids only through the configs, as :attr:`task_ppo`."""
     policy_kwargs: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Policy kwargs of every run by policy family (:func:`~hatrl.presets.policy_family`: ``"flat"`` for the methods
     whose actions come from one Gaussian network, ``"composite"`` for HAT's and MCP's): the scale's calibration of the
@@ -151,20 +157,31 @@ WALKER_PAIR = ("WalkerTerrain", "WalkerHalfSlope")
 CHEETAH_PAIR = ("HalfCheetahWall", "HalfCheetahTerrace")
 """The (source, target) task pairs of the comparison, by their short names."""
 
-_STANDARD = preset("standard")
-"""The ``standard`` preset (``src/hatrl/presets.toml``): the one place its values are written; the scale reads
+STANDARD_VERSIONS = ("standard-v1", "standard-v2")
+"""The versions of the standard scale's settings, each a preset of ``src/hatrl/presets.toml`` and a scale of its
+name: ``standard-v1``, the calibration every run to 2026-12-25 was made with (1 env, minibatch 32, 10 epochs);
+``standard-v2``, the cost study's settings at about half the CPU per env step (8 envs x 64 steps, minibatch 128, 5
+epochs, lr x8, the composite's annealed: ``benchmarks/results/cost_study.md``). ``--scale standard`` is the version
+the ``standard`` preset names (:data:`STANDARD`). A version's results go to a results directory of their own
+(``results/standard`` holds standard-v1's): the job ids of two versions are the same and their configs differ."""
+STANDARD = canonical("standard")
+"""The current version: what ``--scale standard`` and a plain ``hatrl train`` on a hatrl task run."""
+
+_STANDARD = preset(STANDARD)
+"""The current version's preset (``src/hatrl/presets.toml``): the one place its values are written; the scale reads
 them here, and ``hatrl train`` on a hatrl task gets the same (why each value:
 ``docs/decisions/calibrated-settings.md``)."""
 CALIBRATED_PPO: dict[str, Any] = {k: v for k, v in _STANDARD["ppo"].items() if k != "n_steps"}
-"""The calibrated PPO (with ``n_steps`` 512, :attr:`Scale.n_steps`), the same for every method: rl-baselines3-zoo's
-PPO for Ant, under which flat PPO learns the ant's and the cheetah's skills within 1M steps where hatrl's default
-PPO collapses its noise and learns neither."""
+"""The current version's common PPO (``n_steps`` is :attr:`Scale.n_steps`); standard-v1's, the same for every
+method: rl-baselines3-zoo's PPO for Ant at 512 steps, under which flat PPO learns the ant's and the cheetah's skills
+within 1M steps where hatrl's default PPO collapses its noise and learns neither."""
 
 CALIBRATED_POLICIES: dict[str, dict[str, Any]] = _STANDARD["policy"]
-"""The calibrated networks by :func:`~hatrl.presets.policy_family`: the zoo's 256x256 ReLU Gaussian at initial std
-exp(-2) for every flat method; the composite with one log-std parameter per primitive and action dimension, the flat
-policy's critic, gates rescaled to a fixed sum whose output layer starts at gain 1, and primitives at log-std -2 +
-ln(4)/2, so that 8 gates of 1/2 start the composite at the flat policy's std exp(-2)."""
+"""The calibrated networks by :func:`~hatrl.presets.policy_family` (the same in every version): the zoo's 256x256
+ReLU Gaussian at initial std exp(-2) for every flat method; the composite with one log-std parameter per primitive
+and action dimension, the flat policy's critic, gates rescaled to a fixed sum whose output layer starts at gain 1,
+and primitives at log-std -2 + ln(4)/2, so that 8 gates of 1/2 start the composite at the flat policy's std
+exp(-2)."""
 
 MLSH_ROLLOUT_STEPS = 2048
 """The rollout MLSH's schedule is counted in (openai/mlsh's Ant runs: ``--num_rollouts 2000`` env steps per
@@ -172,10 +189,11 @@ update; hatrl's default ``n_steps`` 2048): :func:`mlsh_schedule` keeps a master'
 
 
 def mlsh_schedule(n_steps: int, warmup: int = 20, joint: int = 30) -> dict[str, int]:
-    """MLSH's ``warmup_updates``/``joint_updates`` for PPO updates of ``n_steps`` env steps, so that a master
-    lives as many env steps as in MLSH (20 + 30 updates of ~2000 steps, ~100k steps per task sample) whatever the
-    update size: 80 + 120 at the calibrated 512. Counted in updates at 512 steps, the defaults gave the master a
-    quarter of MLSH's experience before each reset (25.6k steps) and the sub-policies four times as many resets."""
+    """MLSH's ``warmup_updates``/``joint_updates`` for PPO updates of ``n_steps`` env steps (summed over the
+    envs), so that a master lives as many env steps as in MLSH (20 + 30 updates of ~2000 steps, ~100k steps per
+    task sample) whatever the update size: 80 + 120 at the calibrated 512. Counted in updates at 512 steps, the
+    defaults gave the master a quarter of MLSH's experience before each reset (25.6k steps) and the sub-policies
+    four times as many resets."""
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     f = MLSH_ROLLOUT_STEPS / n_steps
@@ -189,24 +207,46 @@ the scale states its whole calibration) and MLSH's schedule at the calibrated 51
 
 _WALKER = _STANDARD["tasks"]["WalkerTerrain"]
 WALKER_PPO: dict[str, Any] = _WALKER["ppo"]
-"""The walker pair's PPO (on :data:`CALIBRATED_PPO`'s 512 steps and minibatch 32): rl-baselines3-zoo's Walker2d
-settings, under which the ant's settings fall on WalkerTerrain's first slope."""
+"""The walker pair's PPO in the current version (standard-v1: on :data:`CALIBRATED_PPO`'s 512 steps and minibatch
+32): rl-baselines3-zoo's Walker2d settings, under which the ant's settings fall on WalkerTerrain's first slope."""
 WALKER_POLICIES: dict[str, dict[str, Any]] = _WALKER["policy"]
 """The walker pair's networks: SB3's default 64x64 tanh actor and critic at initial std 1, the composite at the
 same sizes with its 8 primitives at log-std ln(4)/2 under gates of 1/2."""
 WALKER_TASK_KWARGS: dict[str, Any] = _WALKER["env"]
 """The walker pair's terrain: slopes ramped in over the first 10 m past the flat start (``slope_ramp``)."""
 
-_TASKS = _STANDARD.get("tasks", {})
-
 TRANSFER_PPO: dict[str, dict[str, Any]] = {m: t["ppo"] for m, t in _STANDARD.get("transfer", {}).items()
                                            if t.get("ppo")}
-"""The standard scale's transfer PPO by hatrl transfer method (the preset's ``transfer.<method>.ppo``), over the
+"""The current version's transfer PPO by hatrl transfer method (the preset's ``transfer.<method>.ppo``), over the
 pretraining's PPO; chosen on tuning seeds by ``benchmarks/transfer_study.py``; why each value:
 ``docs/decisions/transfer-settings.md``."""
 TRANSFER_KWARGS: dict[str, dict[str, Any]] = {m: t["method"] for m, t in _STANDARD.get("transfer", {}).items()
                                               if t.get("method")}
-"""The standard scale's transfer method kwargs by hatrl method (the preset's ``transfer.<method>.method``)."""
+"""The current version's transfer method kwargs by hatrl method (the preset's ``transfer.<method>.method``)."""
+
+
+def standard_scale(version: str) -> Scale:
+    """The standard scale at the settings of preset ``version`` (one of :data:`STANDARD_VERSIONS`): the
+    budgets, seeds and experiment design of every version alike (below), the settings the preset's."""
+    p = preset(version)
+    tasks, transfer = p.get("tasks", {}), p.get("transfer", {})
+    return Scale(
+        name=version, seeds=5, pretrain_steps=2_000_000, transfer_steps=1_000_000,
+        comparison_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
+        periods=(1, 5, 20), period_pairs=(ANT_PAIR,), period_units=("update", "step"),
+        quality_stages=(500_000, 1_000_000, 2_000_000),
+        trajectory_stages=(100_000, 300_000, 1_000_000),
+        trajectory_episodes=3, eval_episodes=10,
+        n_steps=p["ppo"]["n_steps"], n_envs=p.get("n_envs", 1),
+        ppo={k: v for k, v in p["ppo"].items() if k != "n_steps"}, family_ppo=p.get("family_ppo", {}),
+        policy_kwargs=p["policy"], method_kwargs=p["method"],
+        task_ppo={t: e["ppo"] for t, e in tasks.items() if "ppo" in e},
+        task_policy_kwargs={t: e["policy"] for t, e in tasks.items() if "policy" in e},
+        task_env_kwargs={t: e["env"] for t, e in tasks.items() if "env" in e},
+        transfer_kwargs={m: t["method"] for m, t in transfer.items() if t.get("method")},
+        transfer_ppo={m: t["ppo"] for m, t in transfer.items() if t.get("ppo")},
+    )
+
 
 SCALES: dict[str, Scale] = {
     "tiny": Scale(
@@ -228,20 +268,6 @@ SCALES: dict[str, Scale] = {
         trajectory_stages=(40_000, 100_000, 200_000),
         trajectory_episodes=2, eval_episodes=5,
     ),
-    "standard": Scale(
-        name="standard", seeds=5, pretrain_steps=2_000_000, transfer_steps=1_000_000,
-        comparison_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
-        periods=(1, 5, 20), period_pairs=(ANT_PAIR,), period_units=("update", "step"),
-        quality_stages=(500_000, 1_000_000, 2_000_000),
-        trajectory_stages=(100_000, 300_000, 1_000_000),
-        trajectory_episodes=3, eval_episodes=10,
-        n_steps=_STANDARD["ppo"]["n_steps"], n_envs=_STANDARD.get("n_envs", 1), ppo=CALIBRATED_PPO,
-        policy_kwargs=CALIBRATED_POLICIES, method_kwargs=CALIBRATED_METHODS,
-        task_ppo={t: e["ppo"] for t, e in _TASKS.items() if "ppo" in e},
-        task_policy_kwargs={t: e["policy"] for t, e in _TASKS.items() if "policy" in e},
-        task_env_kwargs={t: e["env"] for t, e in _TASKS.items() if "env" in e},
-        transfer_kwargs=TRANSFER_KWARGS, transfer_ppo=TRANSFER_PPO,
-    ),
     "paper": Scale(
         name="paper", seeds=10, pretrain_steps=5_000_000, transfer_steps=1_000_000,
         comparison_pairs=(ANT_PAIR, WALKER_PAIR, CHEETAH_PAIR),
@@ -252,6 +278,10 @@ SCALES: dict[str, Scale] = {
         trajectory_episodes=5, eval_episodes=10,
     ),
 }
+_VERSIONS = {v: standard_scale(v) for v in STANDARD_VERSIONS}
+SCALES = {"tiny": SCALES["tiny"], "quick": SCALES["quick"], "standard": _VERSIONS[STANDARD], **_VERSIONS,
+          "paper": SCALES["paper"]}
+"""``standard`` is the current version (its ``name`` says which: what every manifest and report records)."""
 
 
 def get_scale(name: str, seeds: int | None = None) -> Scale:

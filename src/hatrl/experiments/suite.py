@@ -27,7 +27,7 @@ def manifest_dir(out: Path) -> Path:
     return out / "experiments"
 
 
-SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps", "n_envs", "ppo",
+SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps", "n_envs", "ppo", "family_ppo",
                   "policy_kwargs", "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs",
                   "transfer_kwargs", "transfer_ppo")
 """The Scale fields that made two manifests the same scale, for manifests written before each arm recorded its
@@ -36,7 +36,7 @@ SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps"
 
 _LATER_DEFAULTS = {"n_envs": 1}
 """Scale fields added after manifests began to record the scale, with the value every scale had before."""
-_EMPTY_BY_DEFAULT = ("policy_kwargs", "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs",
+_EMPTY_BY_DEFAULT = ("family_ppo", "policy_kwargs", "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs",
                      "transfer_kwargs", "transfer_ppo")
 
 
@@ -137,7 +137,7 @@ def cost_summary(graph: JobGraph, finished: frozenset[str] = frozenset()) -> str
     walls = ", ".join(f"{k} workers ~{max(cpu_s / k, longest) / 3600:.1f} h" for k in (2, 16, 64))
     return "\n".join(rows + [f"  {'total':10s} {len(left):5d} jobs {total / 1e6:9.2f}M env steps",
                               f"  estimated {cpu_s / 3600:.1f} CPU-hours at the measured throughput of each job's path "
-                              f"and settings (hatrl.experiments.costs.throughput); wall: {walls} "
+                              f"and settings (hatrl.experiments.costs.config_throughput); wall: {walls} "
                               f"(longest chain {longest / 3600:.1f} h)"])
 
 
