@@ -165,14 +165,16 @@ def test_every_method_of_the_experiments_starts_at_the_composites_action_noise(s
     assert all(abs(s / std - 1) < 0.1 for s in stds.values()), stds
 
 
-def test_the_standard_scale_runs_every_method_with_the_calibration():
-    """Every run of the standard scale gets the calibrated PPO, its family's calibrated networks and HAT's DR bound;
-    a spec's own kwargs still win (the ablation's alpha 0), transfers build their networks as their sources did, and
-    the quick scale's ids and configs are as before (no calibration: nothing added to them)."""
+@pytest.mark.parametrize("version", ["standard-v1", "standard-v2"])
+def test_the_standard_scale_runs_every_method_with_the_calibration(version):
+    """Every run of each version of the standard scale gets its PPO (its policy family's over it), its family's
+    calibrated networks and HAT's DR bound; a spec's own kwargs still win (the ablation's alpha 0), transfers build
+    their networks as their sources did, and the quick scale's ids and configs are as before (no calibration:
+    nothing added to them)."""
     from hatrl.algos.regularizers import DEFAULT_KL_MAX
-    from hatrl.experiments.scales import CALIBRATED_METHODS, CALIBRATED_POLICIES, CALIBRATED_PPO
+    from hatrl.experiments.scales import CALIBRATED_METHODS, CALIBRATED_POLICIES
 
-    sc = get_scale("standard")
+    sc = get_scale(version)
     graph, _ = plan(get_experiments("comparison"), sc, tasks=("TransAntContinuousGoal",))
     plan(get_experiments("ablation"), sc, graph=graph)
     jobs = [j for j in graph.jobs.values() if j.config]
@@ -184,10 +186,12 @@ def test_the_standard_scale_runs_every_method_with_the_calibration():
             j.id.split("/from-")[1].split(".")[0]  # a transfer's networks are its source's
         walker += task in ("WalkerTerrain", "WalkerHalfSlope")
         own = sc.transfer_ppo.get(j.config["method"], {}) if j.id.startswith("runs/transfer/") else {}
-        assert ppo["n_steps"] == 512 and all(ppo[k] == v for k, v in {**CALIBRATED_PPO, **sc.task_ppo.get(task, {}),
-                                                                        **own}.items()), j.id
-        assert j.config["env_kwargs"] == sc.task_env_kwargs.get(task, {}), j.id
         family = "composite" if j.config["method"] in ("hat", "mcp") else "flat"
+        want = {**sc.ppo, **sc.family_ppo.get(family, {}), **sc.task_ppo.get(task, {}), **own}
+        assert ppo["n_steps"] == sc.n_steps and all(ppo[k] == v for k, v in want.items()), j.id
+        assert j.config["n_envs"] == sc.n_envs and ppo["anneal_lr"] is (version == "standard-v2"
+                                                                        and family == "composite"), j.id
+        assert j.config["env_kwargs"] == sc.task_env_kwargs.get(task, {}), j.id
         assert j.config["policy_kwargs"] == {**CALIBRATED_POLICIES[family],
                                              **sc.task_policy_kwargs.get(built_on, {}).get(family, {})}, j.id
     assert walker  # the ablation's walker pair: the walker's own calibration
@@ -672,3 +676,27 @@ def test_the_period_experiment_counts_p_in_updates_and_in_the_papers_gradient_st
     assert {j for j in updates_only.jobs if j.startswith("runs/transfer/")} < set(tr)  # the update arms unchanged
     comparison, _ = plan([EXPERIMENTS["comparison"]], sc, methods=("hat",), tasks=("TransAntContinuousGoal",))
     assert {j for j in comparison.jobs if j.startswith("runs/transfer/")} < set(tr)  # P = 5: the comparison's run
+
+
+def test_standard_v2_is_costed_at_its_own_rates():
+    """The cost model prices standard-v2's runs at :data:`~hatrl.experiments.costs.V2_THROUGHPUT` (8 envs,
+    minibatch 128, 5 epochs, the calibrated networks), standard-v1's as before; the walker's v2 runs (their own
+    networks and epochs) are not v2-priced; the whole plan at v2 costs less than at v1."""
+    from hatrl.experiments.costs import V2_THROUGHPUT, config_throughput, is_calibrated, is_v2
+    from hatrl.experiments.jobs import est_seconds
+
+    cost = {}
+    for version in ("standard-v1", "standard-v2"):
+        graph, _ = plan(get_experiments("comparison"), get_scale(version, 1))
+        jobs = [j for j in graph.jobs.values() if j.config]
+        ant = [j for j in jobs if "Ant" in j.config["task"]]
+        walker = [j for j in jobs if "Walker" in j.config["task"]]
+        assert ant and walker
+        assert all(is_v2(j.config) is (version == "standard-v2") for j in ant)
+        assert not any(is_v2(j.config) for j in walker)
+        if version == "standard-v2":
+            assert all(config_throughput(j.config) == V2_THROUGHPUT[j.config["method"]] for j in ant)
+        else:
+            assert all(is_calibrated(j.config) for j in ant)
+        cost[version] = sum(est_seconds(j) for j in jobs)
+    assert 0.4 < cost["standard-v2"] / cost["standard-v1"] < 0.8, cost
