@@ -2,7 +2,9 @@
 
 Issue 39, item 2: settings that cost less per env step at the same learning per env step, for the flat policy's
 pretraining, HAT's pretraining and HAT's transfer on the ant pair (the paper's budgets stay: 1M transfer steps). The
-target: HAT's 2M pretraining and 1M transfer at half today's CPU-seconds per env step, the skill kept.
+target: HAT's 2M pretraining and 1M transfer at half today's CPU-seconds per env step, the skill kept. The phases
+``mcp-transfer``, ``finetune-transfer`` and ``oc-transfer`` check the settings adopted as standard-v2 on the other
+arms' transfers (each from its committed standard-v1 pretrainings, at its standard-v1 transfer settings as the base).
 
 Each *candidate* is one phase's training with today's settings (``base``: the committed standard pretraining's
 config, ``pretrained/ant/{flat,hat}/config.json``; for the transfer, the pretraining's PPO with HAT's adopted
@@ -111,19 +113,35 @@ class Phase:
     the throughput the cost estimate uses."""
     marks: tuple[int, ...]
     sources: tuple[str, ...] = ()
-    """A transfer's committed pretrainings: tuning seed 200 + i transfers from the (i mod 2)-th (transfer_study's)."""
+    """A transfer's committed pretrainings: tuning seed 200 + i transfers from the (i mod n)-th (transfer_study's)."""
+    transfer: dict[str, Any] = field(default_factory=dict)
+    """A transfer's base settings over its source's PPO: ``ppo`` fields and ``method_kwargs``, the arm's
+    standard-v1 transfer settings (the preset's ``transfer.<method>``), kept here as data so that the base stays
+    what it was when the presets change."""
 
 
 _MARKS = (250_000, 500_000, 1_000_000)
+HAT_TRANSFER = {"ppo": {"group_lr": {"gating": 2e-4}},
+                "method_kwargs": {"keep_critic": True, "gating_start": "source-blend"}}
+"""HAT's adopted transfer settings over its pretraining's PPO (standard-v1's ``transfer.hat``)."""
+MCP_TRANSFER: dict[str, Any] = {"ppo": {}, "method_kwargs": {"keep_critic": True}}
+"""MCP's (standard-v1's ``transfer.mcp``)."""
+LR_TRANSFER: dict[str, Any] = {"ppo": {"lr": 6e-5}, "method_kwargs": {}}
+"""Finetune's and Option-Critic's: every weight at 3x the pretraining's rate (standard-v1's ``transfer.finetune``
+and ``transfer.option-critic``)."""
 PHASES: dict[str, Phase] = {p.name: p for p in (
     Phase("flat", "hatrl/AntContinuousGoal-v0", "gaussian", 1_000_000, "pretrained/ant/flat", _MARKS),
     Phase("hat-pretrain", "hatrl/AntContinuousGoal-v0", "hat", 2_000_000, "pretrained/ant/hat", (*_MARKS, 2_000_000)),
-    Phase("hat-transfer", ts.TARGET, "hat", 1_000_000, "pretrained/ant/hat", _MARKS, sources=ts.SOURCES["hat"]),
+    Phase("hat-transfer", ts.TARGET, "hat", 1_000_000, "pretrained/ant/hat", _MARKS, sources=ts.SOURCES["hat"],
+          transfer=HAT_TRANSFER),
+    # the other arms' transfers, to check standard-v2's settings on them before its results are reported
+    Phase("mcp-transfer", ts.TARGET, "mcp", 1_000_000, "pretrained/ant/mcp", _MARKS, sources=ts.SOURCES["mcp"],
+          transfer=MCP_TRANSFER),
+    Phase("finetune-transfer", ts.TARGET, "finetune", 1_000_000, "pretrained/ant/flat", _MARKS,
+          sources=ts.SOURCES["finetune"], transfer=LR_TRANSFER),
+    Phase("oc-transfer", ts.TARGET, "option-critic", 1_000_000, ts.SOURCES["option-critic"][0], _MARKS,
+          sources=ts.SOURCES["option-critic"], transfer=LR_TRANSFER),
 )}
-HAT_TRANSFER = {"ppo": {"group_lr": {"gating": 2e-4}},
-                "method_kwargs": {"keep_critic": True, "gating_start": "source-blend"}}
-"""HAT's adopted transfer settings over its pretraining's PPO (the standard preset's ``transfer.hat``), kept here as
-data so that the study's base stays what it was if the preset changes."""
 
 
 @dataclass(frozen=True)
@@ -198,10 +216,10 @@ CANDIDATES: dict[tuple[str, str], Candidate] = {
 
 def base_settings(phase: Phase) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     """The base's PPO, policy kwargs and method kwargs: the committed run's, complete (a transfer's: its source's
-    PPO with :data:`HAT_TRANSFER`, the source's networks, the adopted transfer kwargs)."""
+    PPO with the phase's :attr:`Phase.transfer`, the source's networks, the adopted transfer kwargs)."""
     cfg = json.loads((ROOT / phase.base_run / "config.json").read_text())["config"]
     if phase.sources:
-        return {**cfg["ppo"], **HAT_TRANSFER["ppo"]}, {}, dict(HAT_TRANSFER["method_kwargs"])
+        return {**cfg["ppo"], **phase.transfer["ppo"]}, {}, dict(phase.transfer["method_kwargs"])
     return dict(cfg["ppo"]), dict(cfg["policy_kwargs"]), dict(cfg["method_kwargs"])
 
 

@@ -50,7 +50,9 @@ def test_list_refuses_a_table_with_an_unknown_option(cs, monkeypatch):
 
 def test_the_base_runs_todays_settings(cs):
     from hatrl.config import PPOConfig
-    from hatrl.experiments.scales import TRANSFER_KWARGS, TRANSFER_PPO
+    from hatrl.presets import preset
+
+    v1 = preset("standard-v1")["transfer"]  # the base is standard-v1's, whatever `standard` names
 
     for phase, run in (("flat", "pretrained/ant/flat"), ("hat-pretrain", "pretrained/ant/hat")):
         committed = json.loads((ROOT / run / "config.json").read_text())["config"]
@@ -62,8 +64,15 @@ def test_the_base_runs_todays_settings(cs):
         source = json.loads((ROOT / src / "config.json").read_text())["config"]
         cfg = cs.resolved(cs.CANDIDATES[("hat-transfer", "base")], seed).to_dict()
         assert cfg["init_from"] == str(ROOT / src) and cfg["policy_kwargs"] == source["policy_kwargs"]
-        assert cfg["ppo"] == dataclasses.asdict(PPOConfig(**{**source["ppo"], **TRANSFER_PPO["hat"]}))
-        assert TRANSFER_KWARGS["hat"].items() <= cfg["method_kwargs"].items()
+        assert cfg["ppo"] == dataclasses.asdict(PPOConfig(**{**source["ppo"], **v1["hat"]["ppo"]}))
+        assert v1["hat"]["method"].items() <= cfg["method_kwargs"].items()
+    for phase, arm in (("mcp-transfer", "mcp"), ("finetune-transfer", "finetune"), ("oc-transfer", "option-critic")):
+        src = cs.source(cs.CANDIDATES[(phase, "base")], 200)
+        source = json.loads((src / "config.json").read_text())["config"]
+        cfg = cs.resolved(cs.CANDIDATES[(phase, "base")]).to_dict()
+        assert cfg["method"] == arm and cfg["init_from"] == str(src)
+        assert cfg["ppo"] == dataclasses.asdict(PPOConfig(**{**source["ppo"], **v1[arm].get("ppo", {})})), phase
+        assert v1[arm].get("method", {}).items() <= cfg["method_kwargs"].items(), phase
 
 
 def test_lr_scale_scales_every_group(cs):
