@@ -127,8 +127,8 @@ class TrainConfig:
     method_kwargs: dict = _f({}, "JSON dict of keyword arguments for the method (e.g. alpha, beta, period)")
     preset: str | None = _f(None, "settings preset the unset values came from (hatrl presets; default: standard for "
                                   "the hatrl tasks, sb3-defaults for other ids; a transfer starts from its source "
-                                  "run's PPO). A record: every value it gave is in this config, and an alias (standard) is "
-                                  "recorded as the version it names (standard-v1)")
+                                  "run's PPO). A record: every value it gave is in this config, and an alias "
+                                  "(standard) is recorded as the version it names (standard-v1)")
     checkpoint_every: int = _f(10, "write checkpoint.pt every this many updates (and at the end)")
     torch_threads: int = _f(1, "threads of torch's intra-op pool and of numpy's BLAS (1 is fastest for these small "
                                "networks, and several runs on a machine would contend for its cores)")

@@ -99,10 +99,10 @@ def throughput(method: str, kernels: str = "numpy-flat", n_envs: int = 1, calibr
 
 
 def is_calibrated(config: dict[str, Any]) -> bool:
-    """Whether a run's config (``TrainConfig.to_dict()``) trains at the calibrated settings' cost: standard-v1's
-    minibatch (:data:`V1_MINIBATCH`) and its method's calibrated networks (:data:`~hatrl.experiments.scales.CALIBRATED_POLICIES`). What decides
-    the cost is the network widths and the minibatch; the learning rate, gamma and the like cost nothing. Not modelled:
-    the epochs per update. The walker pair's runs (:data:`~hatrl.experiments.scales.WALKER_PPO`: 20 epochs at minibatch
-    32, 64x64 networks) are costed at the default settings' rates, which they match as measured
-    (``benchmarks/results/experiment_costs.md``)."""
+    """Whether a run's config (``TrainConfig.to_dict()``) trains at the calibrated settings' cost:
+    standard-v1's minibatch (:data:`V1_MINIBATCH`) and its method's calibrated networks
+    (:data:`~hatrl.experiments.scales.CALIBRATED_POLICIES`). What decides the cost is the network widths and the
+    minibatch; the learning rate, gamma and the like cost nothing. Not modelled: the epochs per update. The walker
+    pair's runs (:data:`~hatrl.experiments.scales.WALKER_PPO`: 20 epochs at minibatch 32, 64x64 networks) are costed
+    at the default settings' rates, which they match as measured (``benchmarks/results/experiment_costs.md``)."""
     return config.get("ppo", {}).get("minibatch_size") == V1_MINIBATCH and _calibrated_networks(config)

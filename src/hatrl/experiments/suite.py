@@ -36,8 +36,8 @@ SCALE_IDENTITY = ("name", "seeds", "pretrain_steps", "transfer_steps", "n_steps"
 
 _LATER_DEFAULTS = {"n_envs": 1}
 """Scale fields added after manifests began to record the scale, with the value every scale had before."""
-_EMPTY_BY_DEFAULT = ("family_ppo", "policy_kwargs", "method_kwargs", "task_ppo", "task_env_kwargs", "task_policy_kwargs",
-                     "transfer_kwargs", "transfer_ppo")
+_EMPTY_BY_DEFAULT = ("family_ppo", "policy_kwargs", "method_kwargs", "task_ppo", "task_env_kwargs",
+                     "task_policy_kwargs", "transfer_kwargs", "transfer_ppo")
 
 
 def _series_key(s: dict) -> tuple:
