@@ -90,7 +90,7 @@ def test_a_dry_run_needs_no_out_and_a_sweep_does(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(["experiment", "period", "--scale", "standard", "--seeds", "1", "--dry-run"]) == 0
     printed = capsys.readouterr().out
-    assert "period/standard: 1 seeds" in printed and "already finished" not in printed
+    assert "period/standard-v1: 1 seeds" in printed and "already finished" not in printed  # `standard`'s version
     assert main(["experiment", "period", "--scale", "standard", "--seeds", "1"]) == 2
     err = capsys.readouterr().err
     assert "--out DIR is required" in err and "only --dry-run goes without one" in err
