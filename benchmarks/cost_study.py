@@ -234,7 +234,8 @@ def settings(c: Candidate) -> tuple[dict[str, Any], dict[str, Any], dict[str, An
     if c.lr_scale != 1.0:
         ppo["lr"] = _scaled(ppo["lr"], c.lr_scale)
         ppo["group_lr"] = {g: _scaled(v, c.lr_scale) for g, v in ppo.get("group_lr", {}).items()}
-    return ppo, {**pk, **c.policy_kwargs}, mk, dict(c.train)
+    base_envs = json.loads((ROOT / PHASES[c.phase].base_run / "config.json").read_text())["config"].get("n_envs", 1)
+    return ppo, {**pk, **c.policy_kwargs}, mk, {"n_envs": base_envs, **c.train}  # stated: no preset's count
 
 
 def describe(c: Candidate) -> str:

@@ -42,7 +42,7 @@ from rollout_cost import checkouts, run_worker, write_keeping_findings  # noqa: 
 ROOT = HERE.parent
 RESULTS = ROOT / "benchmarks" / "results" / "method_cost.md"
 TASK = "hatrl/AntContinuousGoal-v0"
-SCALE = "standard"
+SCALE = "standard-v1"  # the settings every method was measured at before --settings env8 (standard-v2's)
 METHODS = ("gaussian", "hat", "mcp", "option-critic", "mlsh")
 FLAT = "gaussian"
 MLSH_PHASES = ("warmup", "joint")

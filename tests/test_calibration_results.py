@@ -82,7 +82,7 @@ def test_the_standard_scales_walker_is_the_candidate_it_was_chosen_from(calibrat
     from hatrl.experiments.specs import get_experiments
 
     cand = calibration.CANDIDATES["walker-w2d-sb3pol-ramp"]
-    graph, _ = plan(get_experiments("comparison"), get_scale("standard", 1), methods=("finetune", "hat"),
+    graph, _ = plan(get_experiments("comparison"), get_scale("standard-v1", 1), methods=("finetune", "hat"),
                     tasks=("WalkerHalfSlope",))
     pre = {j.config["method"]: j.config for j in graph.jobs.values()
            if j.id.startswith("runs/pretrain/WalkerTerrain/") and j.config}
@@ -149,7 +149,7 @@ def test_the_mlsh_base_candidate_is_the_standard_scales_mlsh_pretraining_and_its
     from hatrl.experiments.scales import get_scale
     from hatrl.experiments.specs import get_experiments
 
-    graph, _ = plan(get_experiments("comparison"), get_scale("standard", 1), methods=("mlsh",),
+    graph, _ = plan(get_experiments("comparison"), get_scale("standard-v1", 1), methods=("mlsh",),
                     tasks=("TransAntContinuousGoal",))
     cfg = next(j.config for j in graph.jobs.values() if j.id.startswith("runs/pretrain/AntContinuousGoal/mlsh"))
 

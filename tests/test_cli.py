@@ -216,7 +216,7 @@ def test_evaluate_on_another_task_measures_the_transfer_gap_and_keeps_eval_json(
     import json
 
     run = tmp_path / "ant"
-    assert main(["train", "--task", "hatrl/AntContinuousGoal-v0", "--steps", "64", "--n-steps", "64",
+    assert main(["train", "--task", "hatrl/AntContinuousGoal-v0", "--steps", "64", "--n-steps", "64", "--n-envs", "1",
                  "--minibatch-size", "32", "--quiet", "--tensorboard", "false", "--out", str(run)]) == 0
     assert main(["evaluate", str(run), "--episodes", "1"]) == 0
     own = (run / "eval.json").read_text()

@@ -17,8 +17,8 @@ from hatrl.cli import main
 from hatrl.config import TrainConfig
 from hatrl.runs import CHECKPOINT, RunDir, load_checkpoint
 
-TINY = ["--n-steps", "64", "--n-epochs", "2", "--minibatch-size", "32", "--checkpoint-every", "1", "--quiet",
-        "--tensorboard", "false"]
+TINY = ["--n-steps", "64", "--n-envs", "1", "--n-epochs", "2", "--minibatch-size", "32", "--checkpoint-every", "1",
+        "--quiet", "--tensorboard", "false"]  # one env whatever the preset's count: a 64-step update
 
 
 def run_cli(args, capsys):
@@ -377,8 +377,8 @@ def test_networks_that_do_not_fit_in_memory_are_one_line(tmp_path, capsys, monke
     ("Ant-v5", {"ctrl_cost_weight": False}, "0.5"),
 ])
 def test_a_boolean_for_a_numeric_task_kwarg_is_refused(tmp_path, capsys, task, kwargs, default):
-    code, _, err = run_cli(["train", "--task", task, "--steps", 64, "--n-steps", 64, "--minibatch-size", 32,
-                            "--quiet", "--env-kwargs", json.dumps(kwargs), "--out", tmp_path / "r"], capsys)
+    code, _, err = run_cli(["train", "--task", task, "--steps", 64, "--n-steps", 64, "--n-envs", 1,
+                            "--minibatch-size", 32, "--quiet", "--env-kwargs", json.dumps(kwargs), "--out", tmp_path / "r"], capsys)
     assert code == 2
     key = next(iter(kwargs))
     assert_one_line(err, f"{key} takes a number, got {json.dumps(kwargs[key])}", f'{{"{key}": {default}}}')

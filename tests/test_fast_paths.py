@@ -539,8 +539,10 @@ def test_the_cost_model_counts_the_calibrated_settings() -> None:
     rate for its path; the calibrated learning rate alone costs nothing, nor does a wider network alone."""
     from hatrl.experiments.costs import CALIBRATED_SPEEDUP, THROUGHPUT, is_calibrated
     from hatrl.experiments.jobs import Job, est_seconds
-    from hatrl.experiments.scales import CALIBRATED_POLICIES, CALIBRATED_PPO
+    from hatrl.experiments.scales import CALIBRATED_POLICIES, SCALES
     from hatrl.presets import policy_family
+
+    CALIBRATED_PPO = SCALES["standard-v1"].ppo  # the settings CALIBRATED_SPEEDUP was measured at
 
     def job(method: str, path: str, n_envs: int, ppo: dict, wide: bool) -> Job:
         kwargs = CALIBRATED_POLICIES[policy_family(method)] if wide else {}

@@ -76,7 +76,7 @@ def test_settings_rows_are_every_method_at_other_settings_each_against_the_flat_
         assert envs.num_envs == 8 and engine.p.n_steps == 64 and engine.p.minibatch_size == 128
         from hatrl.presets import resolve
 
-        assert engine.p.n_epochs == 5 and engine.p.lr == resolve("standard", mc.TASK, "mlsh")["ppo"]["lr"]
+        assert engine.p.n_epochs == 5 and engine.p.lr == resolve(mc.SCALE, mc.TASK, "mlsh")["ppo"]["lr"]
         ro, up, n = mc.one_update(engine, update_idx=mc._mlsh_updates()[0] + 1)
         assert n == 512 and ro > 0 and up > 0  # the same 512 env steps per update, 8 x 64
     finally:

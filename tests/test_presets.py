@@ -116,13 +116,15 @@ def test_a_run_at_standard_v2_records_its_version_envs_and_schedule(tmp_path, ca
     assert code == 0, err
     t = read_config(tmp_path / "t")  # the source's PPO and envs, the current version's transfer settings over them
     assert (t.n_envs, t.ppo.n_steps, t.ppo.anneal_lr, t.ppo.lr) == (8, 64, True, 1.6e-4)
-    assert t.preset == "standard-v1" and t.ppo.group_lr == preset("standard")["transfer"]["hat"]["ppo"]["group_lr"]
+    from hatrl.experiments.scales import STANDARD
+
+    assert t.preset == STANDARD and t.ppo.group_lr == preset("standard")["transfer"]["hat"]["ppo"]["group_lr"]
 
 
 def test_resolve_by_task_and_method():
     assert default_preset(ANT) == "standard" and default_preset("HalfCheetah-v5") == "sb3-defaults"
     assert task_short_name("hatrl/WalkerHalfSlope-v0") == "WalkerHalfSlope" and task_short_name("Ant-v5") == "Ant"
-    walker = resolve("standard", "hatrl/WalkerTerrain-v0", "hat")
+    walker = resolve("standard-v1", "hatrl/WalkerTerrain-v0", "hat")
     assert walker["ppo"]["lr"] == 5.05e-5 and walker["ppo"]["minibatch_size"] == 32  # the task's over the common
     assert walker["policy_kwargs"]["activation"] == "tanh" and walker["policy_kwargs"]["gating_normalized"] is True
     assert walker["env_kwargs"] == {"slope_ramp": 10.0} and walker["method_kwargs"] == {"kl_max": 10.0}
@@ -142,6 +144,7 @@ def test_a_presets_transfer_settings_go_over_the_sources(tmp_path, capsys, monke
     import hatrl.presets as presets_mod
 
     table = presets_mod.presets()
+    table["standard"]["alias"] = "standard-v1"  # whatever the current version
     table["standard-v1"]["transfer"] = {"hat": {"ppo": {"group_lr": {"gating": 2e-4}}, "method": {"keep_critic": True}}}
     monkeypatch.setattr(presets_mod, "_load", lambda: table)
     src, t = small_source(tmp_path, capsys, "--n-steps", 128)
@@ -160,13 +163,16 @@ def test_a_plain_train_on_a_hatrl_task_runs_the_standard_settings(tmp_path, caps
     code, stdout, err = run_cli(["train", "--task", ANT, "--method", "hat", "--steps", 512, "--out", out, "--quiet"],
                                 capsys)
     assert code == 0, err
+    from hatrl.experiments.scales import STANDARD
+
     cfg = read_config(out)
-    std = preset("standard")
-    assert cfg.preset == "standard-v1"  # the version the alias names
-    assert all(getattr(cfg.ppo, k) == v for k, v in std["ppo"].items())
-    assert cfg.policy_kwargs == std["policy"]["composite"] and cfg.method_kwargs["kl_max"] == 10.0
+    std = resolve("standard", ANT, "hat")
+    assert cfg.preset == STANDARD  # the version the alias names
+    assert all(getattr(cfg.ppo, k) == v for k, v in std["ppo"].items()) and cfg.n_envs == std["n_envs"]
+    assert cfg.policy_kwargs == std["policy_kwargs"] and cfg.method_kwargs["kl_max"] == 10.0
     first = stdout.splitlines()[0]
-    assert first.startswith(f"hat on {ANT} (preset standard-v1): PPO n_steps 512") and "lr 2e-05" in first
+    assert first.startswith(f"hat on {ANT} (preset {STANDARD}): PPO n_steps {std['ppo']['n_steps']}")
+    assert f"lr {std['ppo']['lr']}" in first
 
 
 def test_a_stock_task_keeps_the_engine_defaults_and_given_values_win(tmp_path, capsys):
@@ -182,7 +188,7 @@ def test_a_stock_task_keeps_the_engine_defaults_and_given_values_win(tmp_path, c
                             "--policy-kwargs", '{"hidden": [32, 32]}'], capsys)
     assert code == 0, err
     cfg = read_config(out)
-    assert cfg.ppo.lr == 1e-4 and cfg.ppo.n_steps == 512
+    assert cfg.ppo.lr == 1e-4 and cfg.ppo.n_steps == preset("standard")["ppo"]["n_steps"]
     assert cfg.policy_kwargs == {"hidden": [32, 32], "activation": "relu", "log_std_init": -2.0}
 
 
@@ -198,7 +204,7 @@ def test_a_transfer_takes_its_source_runs_ppo_unless_told_otherwise(tmp_path, ca
     code, _, err = run_cli([*t, "--out", tmp_path / "t2", "--lr", "3e-5"], capsys)
     assert code == 0, err
     assert read_config(tmp_path / "t2").ppo.lr == 3e-5 and read_config(tmp_path / "t2").ppo.n_steps == 128
-    code, _, err = run_cli([*t, "--out", tmp_path / "t3", "--preset", "standard", "--steps", 512], capsys)
+    code, _, err = run_cli([*t, "--out", tmp_path / "t3", "--preset", "standard-v1", "--steps", 512], capsys)
     assert code == 0, err
     assert read_config(tmp_path / "t3").ppo.lr == 2e-5 and read_config(tmp_path / "t3").ppo.n_steps == 512
 
@@ -218,6 +224,7 @@ def test_a_transfer_takes_its_source_runs_envs_and_a_preset_states_its_own(tmp_p
     assert code == 0, err
     assert read_config(tmp_path / "t2").n_envs == 2  # given: wins
     table = presets_mod.presets()
+    table["standard"]["alias"] = "standard-v1"  # whatever the current version
     table["standard-v1"]["n_envs"] = 2
     monkeypatch.setattr(presets_mod, "_load", lambda: table)
     out = tmp_path / "own"

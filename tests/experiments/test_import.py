@@ -149,7 +149,7 @@ def test_hatrl_experiment_pretrained_takes_the_committed_runs_and_refuses_a_bad_
     from hatrl.demo import PRETRAINED_DIR
 
     runs = ",".join(str(PRETRAINED_DIR / "ant" / m) for m in ("hat", "mcp", "flat"))
-    argv = ["experiment", "comparison", "--scale", "standard", "--seeds", "1", "--tasks", "TransAntContinuousGoal",
+    argv = ["experiment", "comparison", "--scale", "standard-v1", "--seeds", "1", "--tasks", "TransAntContinuousGoal",
             "--out", str(tmp_path / "res"), "--dry-run"]
     assert main([*argv, "--pretrained", runs]) == 0
     printed = capsys.readouterr().out

@@ -216,14 +216,15 @@ def test_a_task_calibration_reaches_the_runs_on_that_task_and_no_other():
     pair's runs stay as the scale has them."""
     from dataclasses import replace
 
-    from hatrl.experiments.scales import CALIBRATED_POLICIES, CALIBRATED_PPO
+    from hatrl.experiments.scales import CALIBRATED_POLICIES, SCALES
 
+    CALIBRATED_PPO = SCALES["standard-v1"].ppo  # one version's, whatever `standard` names
     # different settings per task, so that a run taking its source's where it should take its target's shows
     src_ppo, tgt_ppo = {"lr": 5e-5, "n_epochs": 20}, {"lr": 4e-5, "n_epochs": 15}
     src_env, tgt_env = {"slope_ramp": 10.0}, {"slope_ramp": 8.0}
     src_pk = {"hidden": [64, 64], "activation": "tanh", "log_std_init": 0.0}
     tgt_pk = {"hidden": [32, 32], "activation": "tanh", "log_std_init": 0.0}
-    sc = replace(get_scale("standard"), task_ppo={"WalkerTerrain": src_ppo, "WalkerHalfSlope": tgt_ppo},
+    sc = replace(get_scale("standard-v1"), task_ppo={"WalkerTerrain": src_ppo, "WalkerHalfSlope": tgt_ppo},
                  transfer_ppo={}, transfer_kwargs={},  # a transfer's own settings go over these (tested below)
                  task_env_kwargs={"WalkerTerrain": src_env, "WalkerHalfSlope": tgt_env},
                  task_policy_kwargs={"WalkerTerrain": {"flat": src_pk}, "WalkerHalfSlope": {"flat": tgt_pk}})
@@ -262,11 +263,12 @@ def test_a_scales_transfer_settings_reach_its_transfers_alone_and_name_them():
     from dataclasses import replace
 
     from hatrl.experiments.jobs import ppo_tag
-    from hatrl.experiments.scales import CALIBRATED_PPO, TRANSFER_KWARGS, TRANSFER_PPO
+    from hatrl.experiments.scales import CALIBRATED_PPO, STANDARD, TRANSFER_KWARGS, TRANSFER_PPO
     from hatrl.presets import preset
 
     std = get_scale("standard")
     table = preset("standard").get("transfer", {})
+    assert std is get_scale(STANDARD)
     assert std.transfer_ppo == TRANSFER_PPO == {m: t["ppo"] for m, t in table.items() if t.get("ppo")}
     assert std.transfer_kwargs == TRANSFER_KWARGS == {m: t["method"] for m, t in table.items() if t.get("method")}
     sc = replace(std, transfer_ppo={"hat": {"group_lr": {"gating": 2e-4}}, "finetune": {"lr": 6e-5}},
@@ -316,13 +318,13 @@ def test_mlsh_masters_live_as_many_env_steps_at_every_scale():
     with pytest.raises(ValueError, match="n_steps"):
         mlsh_schedule(0)
     lifetimes = set()
-    for name in ("quick", "standard"):
+    for name in ("quick", "standard-v1", "standard-v2"):
         graph, _ = plan(get_experiments("comparison"), get_scale(name), methods=("mlsh",),
                         tasks=("TransAntContinuousGoal",))
         (pre,) = [j for j in graph.jobs.values() if j.id.startswith("runs/pretrain/") and j.id.endswith("/seed0")]
-        mk, n = pre.config["method_kwargs"], pre.config["ppo"]["n_steps"]
+        mk, n = pre.config["method_kwargs"], pre.config["ppo"]["n_steps"] * pre.config["n_envs"]  # per update
         lifetimes.add((mk["warmup_updates"] + mk["joint_updates"]) * n)
-        assert ("warmup_updates80" in pre.id) == (name == "standard"), pre.id
+        assert ("warmup_updates80" in pre.id) == name.startswith("standard"), pre.id
     assert lifetimes == {50 * 2048}
 
 
@@ -622,7 +624,7 @@ def test_hat_uniform_runs_hats_transfer_with_uniform_fresh_gates_as_the_hat_runs
     from hatrl.experiments.work import _same_config
 
     results = Path(__file__).resolve().parents[2] / "results/standard"
-    graph, manifests = plan([EXPERIMENTS["comparison"]], get_scale("standard"),
+    graph, manifests = plan([EXPERIMENTS["comparison"]], get_scale("standard-v1"),
                             methods=("hat", "hat-uniform", "hat-keep", "mcp"), tasks=("TransAntContinuousGoal",))
     arms = {s["method"]: s for s in manifests[0]["series"]}
     job = {k: graph.jobs[arms[k]["seeds"]["0"]["run"]] for k in arms}
@@ -644,11 +646,11 @@ def test_finetune_base_runs_finetune_with_the_pretrainings_ppo_as_the_runs_made_
     from hatrl.experiments.work import _same_config
 
     results = Path(__file__).resolve().parents[2] / "results/standard"
-    graph, manifests = plan([EXPERIMENTS["comparison"]], get_scale("standard"), methods=("finetune", "finetune-base"),
-                            tasks=("TransAntContinuousGoal",))
+    graph, manifests = plan([EXPERIMENTS["comparison"]], get_scale("standard-v1"),
+                            methods=("finetune", "finetune-base"), tasks=("TransAntContinuousGoal",))
     arms = {s["method"]: s for s in manifests[0]["series"]}
     base, tuned = (graph.jobs[arms[k]["seeds"]["0"]["run"]] for k in ("finetune-base", "finetune"))
-    assert base.config["ppo"]["lr"] == get_scale("standard").ppo["lr"] == 2e-5
+    assert base.config["ppo"]["lr"] == get_scale("standard-v1").ppo["lr"] == 2e-5
     assert tuned.config["ppo"]["lr"] == 6e-5 and base.id != tuned.id
     for seed in ("0", "1", "2", "3"):
         job = graph.jobs[arms["finetune-base"]["seeds"][seed]["run"]]

@@ -12,6 +12,7 @@ from toy import TOY_SCALE, toy_experiment
 
 from hatrl.cli import main
 from hatrl.errors import ConfigError
+from hatrl.experiments.scales import STANDARD
 from hatrl.experiments.suite import run_experiments
 
 PRE = "runs/pretrain/Counter/gaussian/256/seed{seed}"
@@ -90,7 +91,7 @@ def test_a_dry_run_needs_no_out_and_a_sweep_does(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(["experiment", "period", "--scale", "standard", "--seeds", "1", "--dry-run"]) == 0
     printed = capsys.readouterr().out
-    assert "period/standard-v1: 1 seeds" in printed and "already finished" not in printed  # `standard`'s version
+    assert f"period/{STANDARD}: 1 seeds" in printed and "already finished" not in printed  # `standard`'s version
     assert main(["experiment", "period", "--scale", "standard", "--seeds", "1"]) == 2
     err = capsys.readouterr().err
     assert "--out DIR is required" in err and "only --dry-run goes without one" in err
