@@ -378,7 +378,8 @@ def test_networks_that_do_not_fit_in_memory_are_one_line(tmp_path, capsys, monke
 ])
 def test_a_boolean_for_a_numeric_task_kwarg_is_refused(tmp_path, capsys, task, kwargs, default):
     code, _, err = run_cli(["train", "--task", task, "--steps", 64, "--n-steps", 64, "--n-envs", 1,
-                            "--minibatch-size", 32, "--quiet", "--env-kwargs", json.dumps(kwargs), "--out", tmp_path / "r"], capsys)
+                            "--minibatch-size", 32, "--quiet", "--env-kwargs", json.dumps(kwargs),
+                            "--out", tmp_path / "r"], capsys)
     assert code == 2
     key = next(iter(kwargs))
     assert_one_line(err, f"{key} takes a number, got {json.dumps(kwargs[key])}", f'{{"{key}": {default}}}')
