@@ -279,3 +279,26 @@ def test_export_leaves_out_the_clip_of_a_rendering_killed_midway(rendered, tmp_p
     (tmp_path / "exported" / "NOTES.md").write_text("kept")
     export_results(out, tmp_path / "exported")
     assert _gifs(tmp_path / "exported") == EXPECTED and (tmp_path / "exported" / "NOTES.md").exists()
+
+
+def test_a_report_without_clips_shows_the_clips_as_rendered_and_renders_nothing(rendered, tmp_path, monkeypatch):
+    """``hatrl report DIR`` (a fresh clone's rebuild) keeps the clips section that ``--clips`` wrote, rendering and
+    removing nothing; a clip it lacks is listed as not rendered yet; with no clip there is no section."""
+    import hatrl.video
+
+    out = _copy(rendered, tmp_path)
+    section = (out / "report.md").read_text().split("### Clips")[1]
+    monkeypatch.setattr(hatrl.video, "record_video", lambda *a, **kw: pytest.fail("rendered without --clips"))
+    for f in (out / "clips").rglob("*"):  # a clone: every file as new as the checkout, checkpoints too
+        os.utime(f, (1, 1))
+    assert main(["report", str(out), "--quiet"]) == 0
+    assert (out / "report.md").read_text().split("### Clips")[1] == section and _gifs(out) == EXPECTED
+    (out / EXPECTED[0]).unlink()
+    assert main(["report", str(out), "--quiet"]) == 0
+    rep = (out / "report.md").read_text()
+    assert "- HAT on AntContinuousGoal, best (seed 1): not rendered yet: `hatrl report --clips` renders it" in rep
+    assert EXPECTED[1] in rep and EXPECTED[0] not in rep.split("Not rendered:")[0]
+    for rel in EXPECTED[1:]:
+        (out / rel).unlink()
+    assert main(["report", str(out), "--quiet"]) == 0
+    assert "### Clips" not in (out / "report.md").read_text()

@@ -47,6 +47,7 @@ per second), every 18th of the walker. A walking ant's tracking camera moves the
 frame, so a GIF's size is about its number of frames times its pixels: the default 200 ant steps are 67 frames,
 well under 1 MB at :data:`CLIP_SIZE`."""
 NO_CHECKPOINT = "no checkpoint"
+NOT_RENDERED = "not rendered yet: `hatrl report --clips` renders it"
 
 
 @dataclass
@@ -148,6 +149,25 @@ def _read_index(d: Path) -> dict[str, Any]:
         return index if isinstance(index, dict) else {}
     except (OSError, json.JSONDecodeError):
         return {}
+
+
+def kept_clips(out: Path, clips: list[Clip]) -> int | None:
+    """What ``hatrl report`` without ``--clips`` shows: the clips as last rendered, nothing rendered or removed.
+    Each of ``clips`` that ``out/clips`` holds for its run and episode (``index.json``) is shown; the others are
+    marked ``skipped`` (:data:`NO_CHECKPOINT`, or :data:`NOT_RENDERED`). Returns the steps the held ones were
+    rendered at, or None when it holds none of them (the report then has no clips section). No mtimes are compared:
+    a fresh clone's files all have the checkout's, and ``--clips`` is what renders a stale clip again."""
+    from hatrl.runs import CHECKPOINT
+
+    index = _read_index(out / CLIPS_DIR)
+    steps = None
+    for c in clips:
+        entry = index.get(c.path, {})
+        if (out / c.path).exists() and entry.get("run") == c.run_id and entry.get("episode", 0) == c.episode:
+            steps = steps or entry.get("settings", {}).get("steps", CLIP_STEPS)
+        else:
+            c.skipped = NOT_RENDERED if (out / c.run_id / CHECKPOINT).exists() else NO_CHECKPOINT
+    return steps
 
 
 def _tmp(path: Path) -> Path:

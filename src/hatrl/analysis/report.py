@@ -20,7 +20,7 @@ import numpy as np
 
 from hatrl.analysis import figures as fg
 from hatrl.analysis.claims import HEADER, LEVEL, MARK, MIN_SEEDS, NOT_RUN, Arm, Claim, Verdict, greater, insensitive
-from hatrl.analysis.clips import CLIP_SIZE, CLIP_STEPS, clips_markdown, plan_clips, render_clips
+from hatrl.analysis.clips import CLIP_SIZE, CLIP_STEPS, clips_markdown, kept_clips, plan_clips, render_clips
 from hatrl.analysis.results import ExperimentResults, Series, load_results
 from hatrl.analysis.stats import Summary
 from hatrl.analysis.tables import SHAPING_TERMS as SHAPING_TERMS  # the name the reports' tables cite
@@ -326,13 +326,14 @@ def write_report(out: str | Path, *, clips: bool = False, clip_steps: int = CLIP
                  clip_size: tuple[int, int] = CLIP_SIZE, log: Callable[[str], None] | None = None) -> Path:
     """Write ``out/report.md`` (and ``out/figures/``) from the results in ``out``; returns the report's path.
 
-    ``clips``: also show each arm's best and median seed (by its progress measure where every seed's
+    ``clips``: render, and show, each arm's best and median seed (by its progress measure where every seed's
     deterministic evaluation has one, else by its final return) as a GIF of ``clip_steps`` steps at
     ``clip_size`` (width, height) in ``out/clips/``, in its experiment's section (:mod:`hatrl.analysis.clips`;
     ``log`` hears of each clip). Rendering takes seconds per clip on a CPU: the report is written first without
     them, so an interrupted or failed rendering loses nothing else, and rewritten once they are done. When
     MuJoCo cannot render, the rewritten report says so in each clips section, and :class:`~hatrl.video.RenderError`
-    is raised after it is written."""
+    is raised after it is written. Without ``clips`` the clips already rendered are shown as they are
+    (:func:`~hatrl.analysis.clips.kept_clips`)."""
     out = Path(out)
     if not (out / "experiments").is_dir():
         raise ConfigError(f"{out} holds no experiment results (no {out / 'experiments'}); run "
@@ -357,9 +358,14 @@ def write_report(out: str | Path, *, clips: bool = False, clip_steps: int = CLIP
     stamp = time.strftime("%Y-%m-%d %H:%M")
     path = out / "report.md"
     atomic_write_text(path, _markdown(out, stamp, sections))
-    if not clips:
-        return path
     planned = {e.name: plan_clips(e) for e in exps}
+    if not clips:  # the clips already rendered, as they are: a report rebuilt from a clone keeps them
+        kept = {name: kept_clips(out, cs) for name, cs in planned.items()}
+        if any(steps is not None for steps in kept.values()):
+            atomic_write_text(path, _markdown(out, stamp, sections, {
+                name: clips_markdown(cs, steps) for name, cs in planned.items()
+                if (steps := kept[name]) is not None}))
+        return path
     error = render_clips(out, [c for cs in planned.values() for c in cs], clip_steps, clip_size, log)
     atomic_write_text(path, _markdown(out, stamp, sections,
                                 {name: clips_markdown(cs, clip_steps, error) for name, cs in planned.items()}))
