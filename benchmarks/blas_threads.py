@@ -36,13 +36,14 @@ def main() -> None:
     from threadpoolctl import threadpool_info, threadpool_limits
 
     from hatrl.config import PPOConfig, TrainConfig
-    from hatrl.experiments.scales import CALIBRATED_METHODS, CALIBRATED_POLICIES, CALIBRATED_PPO
+    from hatrl.experiments.scales import CALIBRATED_METHODS, CALIBRATED_POLICIES, SCALES
     from hatrl.runs import cpu_name
     from hatrl.train import build
 
     torch.set_num_threads(1)
     cores = os.cpu_count() or 1
     default = max(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+    CALIBRATED_PPO = SCALES["standard-v1"].ppo  # the settings its results were measured at (1 env, 512 steps)
     cfg = TrainConfig(task="hatrl/AntContinuousGoal-v0", method="hat", seed=0, tensorboard=False,
                       policy_kwargs=dict(CALIBRATED_POLICIES["composite"]),
                       method_kwargs=dict(CALIBRATED_METHODS["hat"]),

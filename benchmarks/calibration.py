@@ -394,7 +394,7 @@ def train_cmd(cand: str, method: str, seed: int, steps: int, eval_every: int, ou
     cmd = [sys.executable, "-m", "hatrl.cli", "train", "--task", c["task"], "--method", m, "--steps", str(steps),
            "--seed", str(seed), "--env-kwargs", json.dumps(c["env_kwargs"]), "--policy-kwargs", json.dumps(policy),
            "--eval-every", str(every), "--eval-episodes", "5", "--tensorboard", "false", "--quiet",
-           *ppo, "--out", str(out)]
+           "--preset", "standard-v1", *ppo, "--out", str(out)]  # the version the candidates were made on
     if (out / "config.json").exists():
         cmd.append("--resume")
     return cmd

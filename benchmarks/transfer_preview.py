@@ -79,7 +79,7 @@ def run_one(arm: str, seed: int, steps: int, eval_every: int, runs: Path) -> Non
     out = run_dir(runs, arm, seed)
     cmd = [sys.executable, "-m", "hatrl.cli", cmd_name, "--task", TARGET, "--method", method, "--steps", str(steps),
            "--seed", str(seed), "--eval-every", str(eval_every), "--eval-episodes", "5", "--tensorboard", "false",
-           "--quiet", *config_flags(src_cfg["ppo"]), "--out", str(out)]
+           "--quiet", *config_flags(src_cfg["ppo"]), "--n-envs", str(src_cfg.get("n_envs", 1)), "--out", str(out)]
     if cmd_name == "transfer":
         cmd[4:4] = ["--from", str(src)]
     if method_kwargs:

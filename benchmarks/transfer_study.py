@@ -68,7 +68,7 @@ SOURCES = {"hat": ("pretrained/ant/hat", "pretrained/ant/seed3/hat"),
 (i mod 2)-th: seeds 100 and 102 from seed 0's, 101 and 103 from seed 3's (transfers of one pretraining differ in
 their transfer seed). Option-Critic and MLSH: seed 1's, once it is pretrained and packed (:data:`PRETRAIN_HOW`; their
 seed-0 runs of 2026-12-19 were kept as results only, Option-Critic's, or lost unfinished, MLSH's)."""
-PRETRAIN_HOW = ("hatrl experiment comparison --scale standard --tasks TransAntContinuousGoal --methods {method} "
+PRETRAIN_HOW = ("hatrl experiment comparison --scale standard-v1 --tasks TransAntContinuousGoal --methods {method} "
                 "--only-phases pretrain --only-seeds 1 --out runs/standard, then hatrl pack "
                 "runs/standard/runs/pretrain/AntContinuousGoal/{method}-.../2M/seed1 {source}")
 """How a missing source is made: the standard sweep's own seed-1 pretraining, packed where :data:`SOURCES` says."""
@@ -222,6 +222,13 @@ def _missing_source(c: Candidate) -> str | None:
                 None)
 
 
+def src_cfg_envs(c: Candidate, seed: int) -> int:
+    """The envs of a candidate's run, stated so that no preset's count changes it: its source's (a transfer), 1
+    (Scratch, as every Scratch run of the study was made)."""
+    src = _source(c, seed)
+    return 1 if src is None else int(json.loads((src / "config.json").read_text())["config"].get("n_envs", 1))
+
+
 def train_cmd(c: Candidate, seed: int, steps: int, out: Path) -> list[str]:
     # Every candidate states the values the presets' transfer tables would otherwise fill (the standard preset
     # adopts the study's choice, src/hatrl/presets.toml): a base candidate stays the pretraining's PPO and the
@@ -231,6 +238,7 @@ def train_cmd(c: Candidate, seed: int, steps: int, out: Path) -> list[str]:
                      else c.method_kwargs)
     exe = [sys.executable, "-m", "hatrl.cli"]
     common = ["--task", TARGET, "--steps", str(steps), "--seed", str(seed), "--out", str(out), "--quiet",
+              "--n-envs", str(src_cfg_envs(c, seed)),
               "--eval-every", str(EVAL_EVERY), "--eval-episodes", str(EVAL_EPISODES), "--tensorboard", "false"]
     for k, v in ppo.items():
         common += [f"--{k.replace('_', '-')}", json.dumps(v) if isinstance(v, dict) else str(v)]

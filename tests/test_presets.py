@@ -114,11 +114,51 @@ def test_a_run_at_standard_v2_records_its_version_envs_and_schedule(tmp_path, ca
     code, _, err = run_cli(["transfer", "--from", out, "--task", TRANS, "--method", "hat", "--steps", 512,
                             "--out", tmp_path / "t", "--quiet"], capsys)
     assert code == 0, err
-    t = read_config(tmp_path / "t")  # the source's PPO and envs, the current version's transfer settings over them
+    t = read_config(tmp_path / "t")  # the source's PPO and envs, its version's transfer settings over them
     assert (t.n_envs, t.ppo.n_steps, t.ppo.anneal_lr, t.ppo.lr) == (8, 64, True, 1.6e-4)
-    from hatrl.experiments.scales import STANDARD
+    assert t.preset == "standard-v2" and t.ppo.group_lr == {"gating": 1.6e-3}  # whatever `standard` names
+    assert t.method_kwargs["keep_critic"] is True and t.method_kwargs["gating_start"] == "source-blend"
 
-    assert t.preset == STANDARD and t.ppo.group_lr == preset("standard")["transfer"]["hat"]["ppo"]["group_lr"]
+
+@pytest.mark.parametrize("current", ["standard-v1", "standard-v2"])
+def test_a_transfer_takes_the_transfer_settings_of_its_sources_version(tmp_path, capsys, monkeypatch, current):
+    """The committed pretrainings (standard-v1's, recording no preset) transfer at standard-v1's settings whichever
+    version ``standard`` names; the experiments' transfer of the same job at that version is the same config."""
+    import dataclasses
+
+    import hatrl.presets as presets_mod
+    from hatrl.experiments.jobs import plan
+    from hatrl.experiments.scales import get_scale
+    from hatrl.experiments.specs import get_experiments
+    from hatrl.presets import standard_version_of
+
+    table = presets_mod.presets()
+    table["standard"]["alias"] = current
+    monkeypatch.setattr(presets_mod, "_load", lambda: table)
+    src = Path(__file__).parents[1] / "pretrained" / "ant" / "hat"
+    s = read_config(src)
+    assert s.preset is None and standard_version_of(s.task, s.method, s.n_envs, s.ppo.__dict__) == "standard-v1"
+    code, _, err = run_cli(["transfer", "--from", src, "--task", TRANS, "--method", "hat", "--steps", 512,
+                            "--out", tmp_path / "t", "--quiet"], capsys)
+    assert code == 0, err
+    t = read_config(tmp_path / "t")
+    assert t.preset == "standard-v1" and t.ppo.group_lr == {"gating": 2e-4} and t.ppo.lr == 2e-5 and t.n_envs == 1
+    graph, _ = plan(get_experiments("comparison"), get_scale("standard-v1", 1), methods=("hat",),
+                    tasks=("TransAntContinuousGoal",))
+    (job,) = [j for j in graph.jobs.values() if j.id.startswith("runs/transfer/") and j.config]
+    assert job.config["ppo"] == dataclasses.asdict(t.ppo) and job.config["method_kwargs"] == t.method_kwargs
+
+
+def test_a_version_changes_a_fields_value_whole():
+    from hatrl.presets import _merged
+
+    base = {"ppo": {"group_lr": {"gating": 1.0, "critic": 2.0}, "lr": 1.0}, "method": {"hat": {"a": 1, "b": 2}},
+            "transfer": {"hat": {"ppo": {"group_lr": {"gating": 1.0}}, "method": {"x": 1, "y": 2}}}}
+    over = {"ppo": {"group_lr": {"gating": 3.0}}, "method": {"hat": {"a": 5}},
+            "transfer": {"hat": {"ppo": {"group_lr": {}}, "method": {"x": 9}}}}
+    assert _merged(base, over) == {
+        "ppo": {"group_lr": {"gating": 3.0}, "lr": 1.0}, "method": {"hat": {"a": 5, "b": 2}},
+        "transfer": {"hat": {"ppo": {"group_lr": {}}, "method": {"x": 9, "y": 2}}}}
 
 
 def test_resolve_by_task_and_method():

@@ -118,9 +118,12 @@ def _train_config(args: argparse.Namespace, source: Path | None = None) -> Train
     else:
         name = presets.canonical(top.get("preset") or presets.default_preset(top["task"]))  # the version run
         method = top.get("method", TrainConfig.method)
+        src = read_config(source) if source is not None and not args.preset else None
+        if src is not None and name in presets.STANDARD_VERSIONS:  # the transfer settings of its source's version
+            name = presets.standard_version_of(src.task, src.method, src.n_envs, src.ppo.__dict__) or name
         p = presets.resolve(name, top["task"], method, transfer=source is not None)
-        if source is not None and not args.preset:  # a transfer trains as its source did, unless told otherwise
-            src = read_config(source)  # its PPO and its envs: an update of the source's n_steps x n_envs steps
+        if src is not None:  # a transfer trains as its source did, unless told otherwise
+            # its PPO and its envs: an update of the source's n_steps x n_envs steps
             base_ppo, n_envs = {**src.ppo.__dict__, **p["transfer_ppo"]}, src.n_envs
         else:
             base_ppo, n_envs = {**p["ppo"], **p["transfer_ppo"]}, p["n_envs"]

@@ -17,6 +17,9 @@ from typing import Any
 from hatrl.errors import ConfigError
 
 PRESETS_FILE = Path(__file__).with_name("presets.toml")
+STANDARD_VERSIONS = ("standard-v1", "standard-v2")
+"""The versions of the standard settings, oldest first (``standard`` is an alias of one of them): each a preset of
+:data:`PRESETS_FILE` and a scale of its name (``docs/decisions/calibrated-settings.md``)."""
 COMPOSITE_METHODS = frozenset({"hat", "mcp"})
 """The hatrl methods whose policy is the composite (:class:`~hatrl.policies.mcp.MCPPolicy`)."""
 
@@ -33,12 +36,24 @@ def presets() -> dict[str, dict[str, Any]]:
     return copy.deepcopy(_load())
 
 
-def _merged(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """``base`` with ``over``'s keys over it, tables merged key by key (a value that is not a table replaces)."""
+def _merged(base: dict[str, Any], over: dict[str, Any], path: tuple[str, ...] = ()) -> dict[str, Any]:
+    """``base`` with ``over``'s keys over it, tables merged key by key (a value that is not a table replaces). In
+    a table of fields or kwargs (:data:`_FIELD_TABLES`) each value replaces whole: a version's ``group_lr`` is its
+    own, not the base's groups with its own over them."""
     out = copy.deepcopy(base)
+    fields = any(len(path) == len(pat) and all(q in ("*", k) for q, k in zip(pat, path)) for pat in _FIELD_TABLES)
     for k, v in over.items():
-        out[k] = _merged(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and not fields:
+            out[k] = _merged(out[k], v, (*path, k))
+        else:
+            out[k] = copy.deepcopy(v)
     return out
+
+
+_FIELD_TABLES = (("ppo",), ("family_ppo", "*"), ("policy", "*"), ("method", "*"), ("tasks", "*", "ppo"),
+                 ("tasks", "*", "env"), ("tasks", "*", "policy", "*"), ("transfer", "*", "ppo"),
+                 ("transfer", "*", "method"))
+"""Where a preset's tables hold fields or kwargs (the file's header names them; ``*``: any name)."""
 
 
 def canonical(name: str) -> str:
@@ -82,6 +97,20 @@ def preset(name: str) -> dict[str, Any]:
     for n in reversed(chain):
         out = _merged(out, {k: v for k, v in table[n].items() if k != "base"})
     return out
+
+
+def standard_version_of(task: str, method: str, n_envs: int, ppo: dict[str, Any]) -> str | None:
+    """The version of the standard settings (:data:`STANDARD_VERSIONS`, the newest first) that a run of ``method`` on
+    ``task`` with ``n_envs`` envs and PPO fields ``ppo`` was trained at, by its values: the one whose PPO for it
+    (:func:`resolve`) ``ppo`` holds, at its env count; None if none (another preset, or values given). What a
+    transfer's settings follow, so that a source of one version transfers at that version's settings whatever
+    ``standard`` names now (runs record where their values came from only since versions exist, and the
+    experiments' runs record no preset)."""
+    for v in reversed(STANDARD_VERSIONS):
+        r = resolve(v, task, method)
+        if r["n_envs"] == n_envs and all(ppo.get(k) == val for k, val in r["ppo"].items()):
+            return v
+    return None
 
 
 def policy_family(method: str) -> str:

@@ -46,3 +46,17 @@ def test_the_cli_refuses_a_file_as_the_destination(tmp_path, capsys):
     code = main(["experiment", "comparison", "--scale", "tiny", "--out", str(tmp_path / "runs"), "--export-to", str(f)])
     assert code == 2 and "is a file; give a directory" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists() and f.read_text() == "x"
+
+
+def test_a_destination_of_another_scale_is_refused_before_anything_runs(tmp_path):
+    """Two versions of a scale have the same job ids: one's export would overwrite the other's runs."""
+    from dataclasses import replace
+
+    dest = tmp_path / "results"
+    assert run_experiments([toy_experiment()], replace(TOY_SCALE, seeds=1), tmp_path / "a", quiet=True,
+                           export_to=dest).ok
+    before = sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*"))
+    other = replace(TOY_SCALE, seeds=1, name="toy-v2")
+    with pytest.raises(ConfigError, match=r"holds results of scale toy and .* of toy-v2: give each scale"):
+        run_experiments([toy_experiment()], other, tmp_path / "b", quiet=True, export_to=dest)
+    assert not (tmp_path / "b").exists() and sorted(p.relative_to(dest).as_posix() for p in dest.rglob("*")) == before

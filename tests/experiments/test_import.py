@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 from dataclasses import replace
 
 import pytest
@@ -230,3 +231,15 @@ def test_a_pretrained_key_that_stands_for_no_pretraining_of_the_plan_is_refused(
                                           "can stand for .*Counter/gaussian/seed0"):
         run_experiments([toy_experiment()], scale, tmp_path / "res", quiet=True)
     assert not (tmp_path / "res").exists()
+
+
+def test_a_committed_pretraining_of_another_version_names_the_scale_that_imports_it(tmp_path, capsys):
+    """The committed pretrainings are standard-v1's: at standard-v2 the refusal says which scale takes them."""
+    from hatrl.cli import main
+
+    src = Path(__file__).resolve().parents[2] / "pretrained" / "ant" / "hat"
+    code = main(["experiment", "comparison", "--scale", "standard-v2", "--tasks", "TransAntContinuousGoal",
+                 "--methods", "hat", "--seeds", "1", "--pretrained", str(src), "--dry-run"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert "it was trained at standard-v1's settings: `--scale standard-v1` imports it" in err

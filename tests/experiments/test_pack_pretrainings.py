@@ -96,3 +96,20 @@ def test_a_dry_run_needs_no_out_and_a_sweep_does(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "--out DIR is required" in err and "only --dry-run goes without one" in err
     assert list(tmp_path.iterdir()) == []  # nothing written anywhere
+
+
+def test_another_versions_pack_of_the_same_job_id_is_left_as_it_is_and_said(tmp_path, monkeypatch, capsys):
+    """Two versions of a scale have the same job ids: a pack of the job made at other settings is not taken as
+    this sweep's, nor overwritten."""
+    monkeypatch.chdir(tmp_path)
+    template = str(tmp_path / "packed" / "seed{seed}-{method}")
+    v1, v2 = replace(TOY_SCALE, seeds=1), replace(TOY_SCALE, seeds=1, ppo={**TOY_SCALE.ppo, "lr": 1e-3})
+    assert run_experiments([toy_experiment()], v1, tmp_path / "v1", workers=1, quiet=True, report=False,
+                           pack_pretrainings=template).ok
+    stamp = (tmp_path / "packed" / "seed0-gaussian" / "PACKED.json").read_text()
+    capsys.readouterr()
+    assert run_experiments([toy_experiment()], v2, tmp_path / "v2", workers=1, quiet=True, report=False,
+                           pack_pretrainings=template).ok
+    assert "holds a pack of runs/pretrain/Counter/gaussian/256/seed0 made with other settings" in \
+        capsys.readouterr().err
+    assert (tmp_path / "packed" / "seed0-gaussian" / "PACKED.json").read_text() == stamp

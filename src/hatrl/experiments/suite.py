@@ -260,7 +260,8 @@ def pretraining_packer(template: str, out: Path) -> Callable[[Job], str | None]:
     its source task's short name, hatrl method, settings tag and seed, so that a lost machine costs no finished
     pretraining once that directory is kept (committed, copied off). A destination that exists is never
     overwritten: one holding a pack of this job (its recorded source ends in the job's id: the same job of any
-    results directory, wherever it lies) is taken as done, anything else is left as it is and said."""
+    results directory, wherever it lies) with its config is taken as done, anything else (another version's pack of
+    the same job id included) is left as it is and said."""
     from hatrl.pack import PACKED, pack_run
     from hatrl.runs import results_only
 
@@ -276,7 +277,10 @@ def pretraining_packer(template: str, out: Path) -> Callable[[Job], str | None]:
             except (OSError, ValueError, KeyError, TypeError):
                 source = None
             if source is not None and source.rstrip("/").endswith("/" + job.id):
-                return None  # packed by an earlier sweep
+                if _holds_config(dest, job, out):
+                    return None  # packed by an earlier sweep
+                return (f"not packed: {dest} holds a pack of {job.id} made with other settings (another version "
+                        "of the scale: their job ids are the same); left as it is (give another template)")
             return f"not packed: {dest} exists and is no pack of {job.id}; left as it is (give another template)"
         try:  # the source as the user would name it (PACKED.json records it): relative where it can be
             src = run.relative_to(Path.cwd())
@@ -286,6 +290,18 @@ def pretraining_packer(template: str, out: Path) -> Callable[[Job], str | None]:
         return f"packed  {job.id} -> {dest}" + ("" if info.get("finished") else " (unfinished)")
 
     return pack
+
+
+def _holds_config(run: Path, job: Job, out: Path) -> bool:
+    """Whether the run directory ``run`` holds ``job``'s config (``init_from`` may differ)."""
+    from hatrl.config import config_diff
+    from hatrl.errors import HatrlError
+
+    try:
+        saved = read_config(run).to_dict()
+    except HatrlError:
+        return False
+    return all(d.startswith("init_from:") for d in config_diff(saved, job.train_config(out).to_dict()))
 
 
 def check_no_results_only(graph: JobGraph, out: Path) -> None:
@@ -372,7 +388,7 @@ def run_experiments(name: str | Sequence[Experiment], scale: str | Scale, out: s
     sc, added = with_pretrained(sc, pretrained)
     out = Path(out).resolve()
     if export_to is not None:
-        check_export_destination(out, export_to, "--export-to")
+        check_export_destination(out, export_to, "--export-to", scale=sc.name)
     graph, manifests = plan(exps, sc, methods=methods, tasks=tasks)
     check_pretrained_runs(graph, out, sc, added)
     if pack_pretrainings is not None:
@@ -450,14 +466,34 @@ def _chained(*hooks: Callable[[Job], str | None] | None) -> Callable[[Job], str 
     return run
 
 
-def check_export_destination(out: Path, dest: str | Path, flag: str = "export destination") -> None:
-    """Refuse an export destination that is ``out`` or lies inside it (the copy would copy itself)."""
+def check_export_destination(out: Path, dest: str | Path, flag: str = "export destination",
+                             scale: str | None = None) -> None:
+    """Refuse an export destination that is ``out`` or lies inside it (the copy would copy itself), and one whose
+    experiments were run at another scale than ``out``'s (or ``scale``, the sweep's about to run): two versions of
+    the standard scale have the same job ids, so one's export would overwrite the other's runs."""
     d = Path(dest).resolve()
     if d == out.resolve() or out.resolve() in d.parents:
         raise ConfigError(f"{flag} {dest} must lie outside the results directory {out} (e.g. results/standard "
                           f"for --out runs/standard)")
     if d.exists() and not d.is_dir():
         raise ConfigError(f"{flag} {dest} is a file; give a directory (a results directory's copy)")
+    ours = ({scale} if scale is not None else set()) | _manifest_scales(out)
+    theirs = _manifest_scales(d)
+    if ours and theirs and ours != theirs:
+        raise ConfigError(f"{flag} {dest} holds results of scale {', '.join(sorted(theirs))} and {out} of "
+                          f"{', '.join(sorted(ours))}: give each scale (version) a directory of its own (e.g. "
+                          "results/standard-v2)")
+
+
+def _manifest_scales(out: Path) -> set[str]:
+    """The scale names the experiment manifests of results directory ``out`` record (unreadable ones left out)."""
+    names = set()
+    for f in sorted(manifest_dir(out).glob("*.json")) if manifest_dir(out).is_dir() else []:
+        try:
+            names.add(str(json.loads(f.read_text())["scale"]["name"]))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return names
 
 
 def results_exporter(out: Path, dest: str | Path) -> Callable[[Job], str | None]:

@@ -240,8 +240,13 @@ def check_import(job: Job, out: Path) -> None:
     diff = [d for d in config_diff(read_config(src).to_dict(), job.train_config(out).to_dict())
             if not d.startswith("init_from:")]
     if diff:
+        from hatrl.presets import standard_version_of
+
+        c = read_config(src)
+        version = standard_version_of(c.task, c.method, c.n_envs, c.ppo.__dict__)
+        hint = f" (it was trained at {version}'s settings: `--scale {version}` imports it)" if version else ""
         raise RunDirError(f"the pretrained run {src} was trained with other settings than this experiment's "
-                          f"pretraining {job.id} ({'; '.join(diff)}): pretrain it anew (the demo: `hatrl demo "
+                          f"pretraining {job.id}{hint} ({'; '.join(diff)}): pretrain it anew (the demo: `hatrl demo "
                           "--full`; an experiment: without --pretrained), or give a run trained with these settings")
     total = TrainConfig.from_dict(job.config or {}).num_updates
     done = min(checkpoint_updates(src), last_update(src))  # both, as is_finished reads them once it is copied
