@@ -41,7 +41,8 @@ def _merged(base: dict[str, Any], over: dict[str, Any], path: tuple[str, ...] = 
     a table of fields or kwargs (:data:`_FIELD_TABLES`) each value replaces whole: a version's ``group_lr`` is its
     own, not the base's groups with its own over them."""
     out = copy.deepcopy(base)
-    fields = any(len(path) == len(pat) and all(q in ("*", k) for q, k in zip(pat, path, strict=True)) for pat in _FIELD_TABLES)
+    fields = any(len(path) == len(pat) and all(q in ("*", k) for q, k in zip(pat, path, strict=True))
+                 for pat in _FIELD_TABLES)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict) and not fields:
             out[k] = _merged(out[k], v, (*path, k))
