@@ -273,13 +273,14 @@ def _cmd_tasks(args: argparse.Namespace) -> int:
 
 
 def _cmd_presets(args: argparse.Namespace) -> int:
-    from hatrl.presets import PRESETS_FILE, presets
+    from hatrl.presets import PRESETS_FILE, canonical, presets
 
     for name, p in presets().items():
         print(f"{name}: {p.pop('description', '')}")
         for key, value in p.items():
             print(f"    {key}: {json.dumps(value)}")
-    print(f"(defaults: standard for the hatrl tasks, sb3-defaults for other ids; the data: {PRESETS_FILE})")
+    print(f"(defaults: standard, now {canonical('standard')}, for the hatrl tasks, sb3-defaults for other ids; the "
+          f"data: {PRESETS_FILE})")
     return 0
 
 
