@@ -33,7 +33,8 @@ FAST_PATH_SPEEDUP: dict[tuple[str, bool], dict[str, float]] = {
 envs)`` and method (others: 1), measured side by side at the default sizes and PPO settings on one BLAS thread
 (``benchmarks/results/hat_cost.md``; how each factor was derived: ``benchmarks/results/experiment_costs.md``). The
 closed-form composite gradient (``numpy``) changes float32 rounding only; 8 envs of ``n_steps / 8`` change the
-rollout's segments, and at the calibrated settings they learn worse (``hat_cost.md``), so no scale uses them."""
+rollout's segments, and at standard-v1's settings they learn worse (``hat_cost.md``); standard-v2 runs 8 envs with
+its PPO retuned for them, priced at :data:`V2_THROUGHPUT`."""
 
 
 _FLAT_CALIBRATED = {"gaussian": 0.72, "finetune": 0.72, "option-critic": 0.46, "mlsh": 0.58}
