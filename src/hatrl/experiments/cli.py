@@ -134,7 +134,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--export-to", default=None, metavar="DEST",
                    help="`hatrl export` the results directory into DEST each time a job finishes (the jobs "
                    "still running left out; at the start for those finished before) and after the report, e.g. "
-                   "--out runs/standard --export-to results/standard: keep DEST (commit it) and a lost machine "
+                   "--out runs/standard-v2 --export-to results/standard-v2: keep DEST (commit it) and a lost machine "
                    "costs no finished job")
     e.add_argument("--no-report", action="store_true", help="do not write DIR/report.md at the end")
     e.add_argument("--quiet", action="store_true", help="no live view")
