@@ -64,7 +64,8 @@ V2_THROUGHPUT: dict[str, float] = {
 epochs, the calibrated networks, the closed-form kernels), by hatrl method: the flat policy at standard-v1's rate on
 its path over 0.64, its cost at v2 against v1 measured side by side; the others at their cost relative to the flat
 policy's at v2 in the same run (HAT 1.28x, MCP 1.25x, Option-Critic 1.65x, MLSH 1.24x:
-``benchmarks/results/method_cost.md``, ``--settings env8``, 2026-12-25, AMD EPYC)."""
+``benchmarks/results/method_cost.md``, ``--settings env8``; the derivation:
+``benchmarks/results/experiment_costs.md``)."""
 
 
 def is_v2(config: dict[str, Any]) -> bool:

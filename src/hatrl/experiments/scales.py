@@ -159,7 +159,7 @@ CHEETAH_PAIR = ("HalfCheetahWall", "HalfCheetahTerrace")
 
 STANDARD_VERSIONS = ("standard-v1", "standard-v2")
 """The versions of the standard scale's settings, each a preset of ``src/hatrl/presets.toml`` and a scale of its
-name: ``standard-v1``, the calibration every run to 2026-12-25 was made with (1 env, minibatch 32, 10 epochs);
+name: ``standard-v1``, the first calibration, which made the committed results (1 env, minibatch 32, 10 epochs);
 ``standard-v2``, the cost study's settings at about half the CPU per env step (8 envs x 64 steps, minibatch 128, 5
 epochs, lr x8, the composite's annealed: ``benchmarks/results/cost_study.md``). ``--scale standard`` is the version
 the ``standard`` preset names (:data:`STANDARD`). A version's results go to a results directory of their own

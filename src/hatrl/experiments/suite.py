@@ -19,7 +19,15 @@ from hatrl.experiments.jobs import PHASES, Job, JobGraph, est_seconds, fingerpri
 from hatrl.experiments.runner import LiveView, Sweep, SweepResult
 from hatrl.experiments.scales import Scale, get_scale
 from hatrl.experiments.specs import Experiment, get_experiments
-from hatrl.experiments.work import RESULTS_ID, check_import, imported_from, is_export_of, is_finished, safe_name
+from hatrl.experiments.work import (
+    RESULTS_ID,
+    check_import,
+    holds_config,
+    imported_from,
+    is_export_of,
+    is_finished,
+    safe_name,
+)
 from hatrl.runs import CONFIG, atomic_write_text, read_config
 
 
@@ -277,7 +285,7 @@ def pretraining_packer(template: str, out: Path) -> Callable[[Job], str | None]:
             except (OSError, ValueError, KeyError, TypeError):
                 source = None
             if source is not None and source.rstrip("/").endswith("/" + job.id):
-                if _holds_config(dest, job, out):
+                if holds_config(dest, job, out):
                     return None  # packed by an earlier sweep
                 return (f"not packed: {dest} holds a pack of {job.id} made with other settings (another version "
                         "of the scale: their job ids are the same); left as it is (give another template)")
@@ -290,18 +298,6 @@ def pretraining_packer(template: str, out: Path) -> Callable[[Job], str | None]:
         return f"packed  {job.id} -> {dest}" + ("" if info.get("finished") else " (unfinished)")
 
     return pack
-
-
-def _holds_config(run: Path, job: Job, out: Path) -> bool:
-    """Whether the run directory ``run`` holds ``job``'s config (``init_from`` may differ)."""
-    from hatrl.config import config_diff
-    from hatrl.errors import HatrlError
-
-    try:
-        saved = read_config(run).to_dict()
-    except HatrlError:
-        return False
-    return all(d.startswith("init_from:") for d in config_diff(saved, job.train_config(out).to_dict()))
 
 
 def check_no_results_only(graph: JobGraph, out: Path) -> None:

@@ -108,8 +108,14 @@ def is_finished(job: Job, out: Path) -> bool:
 
 def _same_config(job: Job, out: Path) -> bool:
     """Whether the run directory holds ``job``'s config (``init_from`` may differ: a moved results directory)."""
+    return holds_config(out / job.id, job, out)
+
+
+def holds_config(run: Path, job: Job, out: Path) -> bool:
+    """Whether run directory ``run`` (``job``'s place in ``out``, or a pack of it elsewhere) holds ``job``'s config,
+    ``init_from`` aside."""
     try:
-        saved = read_config(out / job.id).to_dict()
+        saved = read_config(run).to_dict()
     except HatrlError:
         return False
     return all(d.startswith("init_from:") for d in config_diff(saved, job.train_config(out).to_dict()))
